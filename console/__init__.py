@@ -1,0 +1,1 @@
+"""The operator side: the Textual console and publishing."""

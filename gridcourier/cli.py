@@ -1,0 +1,129 @@
+"""The ``gridcourier`` command: one parser, subcommands loaded only when run.
+
+Parsing needs nothing beyond the standard library, so ``gridcourier --help`` and the runtime's
+commands work on a Pi that has neither numpy, torch nor textual installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from typing import NoReturn
+
+from gridcourier import __version__
+from gridcourier.errors import GridcourierError
+
+Handler = Callable[[argparse.Namespace], int]
+
+#: Optional third-party packages, with the extra that installs each.
+OPTIONAL_PACKAGES = {"numpy": "rl", "torch": "dqn", "textual": "console", "pigpio": "all",
+                     "aiomqtt": "all", "httpx": "all"}
+
+#: Exit status for bad input (arguments, files, courses, plans).
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _lazy(target: str) -> Handler:
+    """A handler that imports ``module:function`` only when the subcommand runs."""
+
+    def run(args: argparse.Namespace) -> int:
+        module_name, func_name = target.split(":")
+        handler: Handler = getattr(importlib.import_module(module_name), func_name)
+        return handler(args)
+
+    return run
+
+
+def _add_course_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
+    course = sub.add_parser("course", help="make and show courses")
+    course_sub = course.add_subparsers(dest="course_command", required=True, metavar="ACTION")
+    new = course_sub.add_parser("new", help="generate a random solvable course")
+    new.add_argument("--rows", type=int, required=True, help="number of rows")
+    new.add_argument("--cols", type=int, required=True, help="number of columns")
+    new.add_argument("--density", type=float, default=0.2, help="share of cells blocked (0-0.9)")
+    new.add_argument("--seed", type=int, default=0, help="random seed")
+    new.add_argument("--name", help="course name")
+    new.add_argument("--out", help="write here (.txt for a text map) instead of stdout")
+    new.add_argument("--text", action="store_true", help="print a text map instead of JSON")
+    new.set_defaults(handler=_lazy("rl.cli:cmd_course_new"))
+    show = course_sub.add_parser("show", help="draw a course, with a plan's path if given")
+    show.add_argument("course", metavar="COURSE", help="course file (JSON or text map)")
+    show.add_argument("plan", metavar="PLAN", nargs="?", help="plan file whose path to draw")
+    show.add_argument("--json", action="store_true", help="print the course and path as JSON")
+    show.set_defaults(handler=_lazy("rl.cli:cmd_course_show"))
+
+
+def _add_train_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
+    train = sub.add_parser("train", help="learn a path with Q-learning or DQN and write the plan")
+    train.add_argument("course", metavar="COURSE", help="course file (JSON or text map)")
+    train.add_argument("--algo", choices=("q", "dqn"), required=True, help="learner")
+    train.add_argument("--seed", type=int, default=0, help="random seed")
+    train.add_argument("--out", metavar="PLAN.json", help="write the plan here (else stdout)")
+    train.add_argument("--model", metavar="PATH", help="save the trained model here")
+    train.add_argument("--json", action="store_true", help="print a one-object summary")
+    train.add_argument("--robot", metavar="ID", help="robot id to put in the plan")
+    train.add_argument("--max-steps", type=int, help="budget of environment steps")
+    train.add_argument("--progress", action="store_true", help="report progress on stderr")
+    train.set_defaults(handler=_lazy("rl.cli:cmd_train"))
+    path = sub.add_parser("path", help="re-derive the plan from a saved model, without training")
+    path.add_argument("model", metavar="MODEL", help="model file written by train --model")
+    path.add_argument("--out", metavar="PLAN.json", help="write the plan here (else stdout)")
+    path.add_argument("--robot", metavar="ID", help="robot id to put in the plan")
+    path.add_argument("--json", action="store_true", help="print a one-object summary")
+    path.set_defaults(handler=_lazy("rl.cli:cmd_path"))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser."""
+    parser = _Parser(prog="gridcourier",
+                     description="Plan grid courses with Q-learning or DQN and drive a robot along them.")
+    parser.add_argument("--version", action="version", version=f"gridcourier {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=_Parser)
+    _add_train_commands(sub)
+    _add_course_commands(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``gridcourier`` command; return its exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose > 1 else logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        return int(args.handler(args))
+    except GridcourierError as exc:
+        print(f"gridcourier: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except ModuleNotFoundError as exc:
+        missing = (exc.name or "").split(".")[0]
+        if missing not in OPTIONAL_PACKAGES:
+            raise
+        print(f"gridcourier: error: this command needs {missing}, which is not installed "
+              f"(pip install 'gridcourier[{OPTIONAL_PACKAGES[missing]}]')", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"gridcourier: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("gridcourier: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,197 @@
+"""The wire contract between the console and the robot (stdlib only, versioned).
+
+A plan is the paper's direction array plus metadata::
+
+    {"array": ["2", "2", "3"], "version": 1, "plan_id": "9f1c…", "revision": 1,
+     "robot_id": "courier-1", "course": {...}, "start": [0, 0], "heading": 2,
+     "algo": "q", "created_at": "2026-12-13T01:00:00Z"}
+
+Directions travel as digit strings, exactly as the paper's Pi reads them. The bare paper form
+``{"array": ["1", "2"]}`` (strings or integers) is a valid plan too: every other field is optional.
+"""
+
+from __future__ import annotations
+
+import json
+import uuid
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+from gridcourier.errors import CourseError, PlanError
+from gridcourier.grid import Cell, Course, Direction
+
+#: Version of the message formats in this module.
+PROTOCOL_VERSION = 1
+
+#: Most directions a plan may carry (a serpentine over the largest course stays well below).
+MAX_PLAN_MOVES = 65_536
+
+#: Largest plan document accepted, in bytes.
+MAX_PLAN_BYTES = 4_000_000
+
+_PLAN_FIELDS = {"array", "version", "plan_id", "revision", "robot_id", "course", "start",
+                "heading", "algo", "created_at"}
+
+
+def utc_now_iso() -> str:
+    """The current UTC time as an ISO 8601 string with a ``Z`` suffix, to the second."""
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Plan:
+    """A path for one robot: the direction array and what it was made for."""
+
+    directions: tuple[Direction, ...]
+    """The moves, in order."""
+    plan_id: str = field(default_factory=lambda: uuid.uuid4().hex)
+    """Identifies the plan; a redelivered plan with a known id and revision is ignored."""
+    revision: int = 1
+    """Bumped each time the plan is replaced (live replanning)."""
+    robot_id: str | None = None
+    """The robot the plan is for; None for any."""
+    course: Course | None = None
+    """The course the plan was made for, so the robot can check it."""
+    start: Cell | None = None
+    """The cell the path starts from; the course's source when omitted."""
+    heading: Direction | None = None
+    """The robot's heading at the start; the robot's own when omitted."""
+    algo: str | None = None
+    """The learner that made the plan (``q`` or ``dqn``)."""
+    created_at: str | None = None
+    """When the plan was made, ISO 8601 UTC."""
+
+    def __post_init__(self) -> None:
+        if len(self.directions) > MAX_PLAN_MOVES:
+            raise PlanError(f"plan has {len(self.directions)} moves; the most is {MAX_PLAN_MOVES}")
+        if self.revision < 0:
+            raise PlanError(f"revision must be 0 or more, got {self.revision}")
+        if self.course is not None:
+            problem = self.course.walk_error(self.start_cell, self.directions)
+            if problem is not None:
+                raise PlanError(f"plan does not fit its course: {problem}")
+
+    @property
+    def start_cell(self) -> Cell:
+        """Where the path begins: ``start``, else the course's source."""
+        if self.start is not None:
+            return self.start
+        if self.course is not None:
+            return self.course.source
+        raise PlanError("plan has neither a start cell nor a course")
+
+    @property
+    def array(self) -> list[str]:
+        """The direction array as the paper's digit strings."""
+        return [str(int(d)) for d in self.directions]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The plan as a JSON object, ``array`` first, omitting unset optional fields."""
+        data: dict[str, Any] = {"array": self.array, "version": PROTOCOL_VERSION,
+                                "plan_id": self.plan_id, "revision": self.revision}
+        if self.robot_id is not None:
+            data["robot_id"] = self.robot_id
+        if self.course is not None:
+            data["course"] = self.course.to_dict()
+        if self.start is not None:
+            data["start"] = list(self.start)
+        if self.heading is not None:
+            data["heading"] = int(self.heading)
+        if self.algo is not None:
+            data["algo"] = self.algo
+        if self.created_at is not None:
+            data["created_at"] = self.created_at
+        return data
+
+    def to_json(self) -> str:
+        """The plan as compact JSON text."""
+        return json.dumps(self.to_dict(), separators=(",", ":"))
+
+    @classmethod
+    def from_dict(cls, data: object) -> Plan:
+        """Read a plan object, bare (``{"array": [...]}``) or full, naming the field at fault."""
+        if not isinstance(data, Mapping):
+            raise PlanError(f"a plan must be a JSON object, got {type(data).__name__}")
+        if "array" not in data:
+            raise PlanError("plan is missing field 'array'")
+        unknown = sorted(set(data) - _PLAN_FIELDS)
+        if unknown:
+            raise PlanError(f"plan has unknown field {unknown[0]!r}")
+        version = data.get("version", PROTOCOL_VERSION)
+        if version != PROTOCOL_VERSION:
+            raise PlanError(f"plan version {version!r} is not supported (this is {PROTOCOL_VERSION})")
+        directions = _parse_array(data["array"])
+        try:
+            course = Course.from_dict(data["course"]) if data.get("course") is not None else None
+        except CourseError as exc:
+            raise PlanError(f"plan course: {exc}") from exc
+        start = _optional_cell(data.get("start"), "start")
+        heading = data.get("heading")
+        try:
+            parsed_heading = Direction.parse(heading) if heading is not None else None
+        except ValueError as exc:
+            raise PlanError(f"plan heading: {exc}") from exc
+        return cls(
+            directions=directions,
+            plan_id=_text(data.get("plan_id"), "plan_id") or uuid.uuid4().hex,
+            revision=_integer(data.get("revision", 1), "revision"),
+            robot_id=_text(data.get("robot_id"), "robot_id"),
+            course=course,
+            start=start,
+            heading=parsed_heading,
+            algo=_text(data.get("algo"), "algo"),
+            created_at=_text(data.get("created_at"), "created_at"),
+        )
+
+    @classmethod
+    def from_json(cls, text: str | bytes) -> Plan:
+        """Parse a plan from JSON text."""
+        if len(text) > MAX_PLAN_BYTES:
+            raise PlanError(f"plan is {len(text)} bytes; the most is {MAX_PLAN_BYTES}")
+        try:
+            data = json.loads(text)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise PlanError(f"plan is not valid JSON: {exc}") from exc
+        return cls.from_dict(data)
+
+
+def _parse_array(value: object) -> tuple[Direction, ...]:
+    if not isinstance(value, Sequence) or isinstance(value, (str, bytes)):
+        raise PlanError(f"plan array must be a list of direction codes, got {type(value).__name__}")
+    if len(value) > MAX_PLAN_MOVES:
+        raise PlanError(f"plan array has {len(value)} moves; the most is {MAX_PLAN_MOVES}")
+    out = []
+    for i, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, (int, str)):
+            raise PlanError(f"plan array[{i}] must be 0-3 as a digit string or integer, got {item!r}")
+        if isinstance(item, str) and item not in ("0", "1", "2", "3"):
+            raise PlanError(f"plan array[{i}] is not a direction code 0-3: {item!r}")
+        if isinstance(item, int) and not 0 <= item <= 3:
+            raise PlanError(f"plan array[{i}] is not a direction code 0-3: {item!r}")
+        out.append(Direction(int(item)))
+    return tuple(out)
+
+
+def _optional_cell(value: object, name: str) -> Cell | None:
+    if value is None:
+        return None
+    if (not isinstance(value, (list, tuple)) or len(value) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
+        raise PlanError(f"plan {name} must be a [row, col] pair of integers, got {value!r}")
+    return (value[0], value[1])
+
+
+def _text(value: object, name: str) -> str | None:
+    if value is None:
+        return None
+    if not isinstance(value, str) or len(value) > 200:
+        raise PlanError(f"plan {name} must be a string of at most 200 characters, got {value!r:.60}")
+    return value
+
+
+def _integer(value: object, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise PlanError(f"plan {name} must be an integer, got {value!r}")
+    return value

@@ -1,0 +1,166 @@
+"""Handlers of the learning subcommands: ``train``, ``path``, ``course new`` and ``course show``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from gridcourier.errors import ModelError, PlanError
+from gridcourier.fileio import atomic_write_text
+from gridcourier.grid import Cell, Course, directions_to_cells
+from gridcourier.protocol import MAX_PLAN_BYTES, Plan, utc_now_iso
+from rl.course import course_json, load_course, render_map, save_course
+from rl.generate import random_course
+from rl.training import Progress, TrainResult
+
+
+def _emit(text: str, out: str | None) -> None:
+    """Write ``text`` to the file ``out`` atomically, or to stdout."""
+    if out:
+        atomic_write_text(out, text)
+    else:
+        sys.stdout.write(text)
+
+
+def make_plan(course: Course, path: list[Cell], algo: str, robot: str | None) -> Plan:
+    """The plan for a learned path: directions plus the course, start and algorithm."""
+    from gridcourier.grid import cells_to_directions
+
+    directions = tuple(cells_to_directions(path))
+    heading = directions[0] if directions else None
+    return Plan(directions=directions, robot_id=robot, course=course, start=course.source,
+                heading=heading, algo=algo, created_at=utc_now_iso())
+
+
+def _print_progress(p: Progress) -> None:
+    length = "-" if p.path_length is None else str(p.path_length)
+    print(f"{p.algo} episode {p.episode} steps {p.steps} epsilon {p.epsilon:.3f} "
+          f"path {length} elapsed {p.elapsed_s:.2f}s", file=sys.stderr)
+
+
+def run_training(course: Course, algo: str, seed: int, max_steps: int | None,
+                 progress: bool) -> tuple[TrainResult, Any]:
+    """Train ``algo`` on ``course``; returns the result and the model."""
+    callback = _print_progress if progress else None
+    extra: dict[str, Any] = {"seed": seed}
+    if max_steps is not None:
+        extra["max_steps"] = max_steps
+    if algo == "q":
+        from rl import qlearning
+
+        return qlearning.train(course, qlearning.QConfig(**extra), on_progress=callback)
+    from rl import dqn
+
+    return dqn.train(course, dqn.DQNConfig(**extra), on_progress=callback)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """``gridcourier train``: learn a path and write its plan."""
+    course = load_course(args.course)
+    result, model = run_training(course, args.algo, args.seed, args.max_steps, args.progress)
+    if args.model:
+        model.save(args.model)
+    if result.path is None:
+        print(f"gridcourier: error: {args.algo} found no path in {result.steps} steps "
+              "(raise --max-steps)", file=sys.stderr)
+        if args.json:
+            print(json.dumps(result.summary()))
+        return 1
+    plan = make_plan(course, result.path, args.algo, args.robot)
+    if args.json:
+        if args.out:
+            _emit(json.dumps(plan.to_dict()) + "\n", args.out)
+        summary = result.summary() | {"plan_id": plan.plan_id, "array": plan.array}
+        print(json.dumps(summary))
+    else:
+        _emit(json.dumps(plan.to_dict()) + "\n", args.out)
+        if args.out:
+            print(f"{args.algo}: {result.path_length} moves (shortest {result.bfs_length}) in "
+                  f"{result.seconds:.3f}s, {result.episodes} episodes -> {args.out}", file=sys.stderr)
+    return 0
+
+
+def load_model(path: str) -> Any:
+    """Load a Q table or a DQN model written by ``train --model`` (told apart by content)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+    except FileNotFoundError as exc:
+        raise ModelError(f"model file {path!r} does not exist") from exc
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise ModelError(f"model file {path!r} is not a gridcourier model") from exc
+    if "q.npy" in names:
+        from rl.qlearning import QModel
+
+        return QModel.load(path)
+    from rl.dqn import DQNModel
+
+    return DQNModel.load(path)
+
+
+def cmd_path(args: argparse.Namespace) -> int:
+    """``gridcourier path``: re-derive a plan from a saved model."""
+    model = load_model(args.model)
+    algo = "q" if type(model).__name__ == "QModel" else "dqn"
+    path = model.greedy_path()
+    if path is None:
+        print(f"gridcourier: error: the model in {args.model!r} does not reach the destination",
+              file=sys.stderr)
+        return 1
+    plan = make_plan(model.course, path, algo, args.robot)
+    if args.json:
+        if args.out:
+            _emit(json.dumps(plan.to_dict()) + "\n", args.out)
+        print(json.dumps({"algo": algo, "path_length": len(path) - 1, "array": plan.array,
+                          "plan_id": plan.plan_id}))
+    else:
+        _emit(json.dumps(plan.to_dict()) + "\n", args.out)
+    return 0
+
+
+def cmd_course_new(args: argparse.Namespace) -> int:
+    """``gridcourier course new``: a seeded random solvable course."""
+    course = random_course(args.rows, args.cols, args.density, args.seed, name=args.name)
+    if args.out:
+        save_course(args.out, course)
+    else:
+        sys.stdout.write(render_map(course) if args.text else course_json(course))
+    return 0
+
+
+def read_plan(path: str) -> Plan:
+    """Read a plan file, with a one-line error naming the problem."""
+    p = Path(path)
+    try:
+        if p.stat().st_size > MAX_PLAN_BYTES:
+            raise PlanError(f"plan file {path!r} is larger than {MAX_PLAN_BYTES} bytes")
+        text = p.read_bytes()
+    except FileNotFoundError as exc:
+        raise PlanError(f"plan file {path!r} does not exist") from exc
+    try:
+        return Plan.from_json(text)
+    except PlanError as exc:
+        raise PlanError(f"{p.name}: {exc}") from exc
+
+
+def cmd_course_show(args: argparse.Namespace) -> int:
+    """``gridcourier course show``: draw a course, with a plan's path when one is given."""
+    course = load_course(args.course)
+    cells: list[Cell] = []
+    if args.plan:
+        plan = read_plan(args.plan)
+        start = plan.start if plan.start is not None else course.source
+        problem = course.walk_error(start, plan.directions)
+        if problem is not None:
+            raise PlanError(f"plan does not fit course {Path(args.course).name}: {problem}")
+        cells = directions_to_cells(start, plan.directions)
+    if args.json:
+        print(json.dumps({"course": course.to_dict(), "path": [list(c) for c in cells]}))
+    else:
+        sys.stdout.write(render_map(course, cells))
+    return 0

@@ -1,0 +1,116 @@
+"""The grid MDP both learners see, as lookup tables so that many agents can step at once.
+
+States are cell indices ``row * cols + col``; actions are the four directions (0 LEFT, 1 UP,
+2 RIGHT, 3 DOWN).
+
+Reward design (it decides optimality as much as the algorithm does):
+
+=====================  ==========  ================================================
+transition             reward      effect
+=====================  ==========  ================================================
+move to a free cell    -1          one step of cost
+bump a wall/obstacle   -2          the robot stays where it was
+enter the destination  -1          the episode ends (terminal, value 0)
+=====================  ==========  ================================================
+
+Every move costs the same and nothing is paid for arriving, so an episode's return is minus the
+number of moves taken (minus one more per bump): maximising return *is* finding the shortest
+collision-free path. Starting the values at 0, above every true value, makes the learners
+optimistic, so they keep trying untried moves instead of settling on the first path that works
+(the flaw of the sparse 0/+1 reward).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gridcourier.grid import Cell, Course
+
+STEP_REWARD = -1.0
+BUMP_REWARD = -2.0
+
+_DR = np.array([0, -1, 0, 1])
+_DC = np.array([-1, 0, 1, 0])
+
+
+@dataclass(frozen=True)
+class GridMDP:
+    """Transition, reward and termination tables of a course, indexed ``[state, action]``."""
+
+    course: Course
+    next_state: np.ndarray
+    """int64 (S, 4): the state reached by each action."""
+    reward: np.ndarray
+    """float32 (S, 4): the reward of each action."""
+    terminal: np.ndarray
+    """bool (S, 4): whether the action enters the destination."""
+    free: np.ndarray
+    """bool (S,): whether the state is a free cell."""
+
+    @classmethod
+    def from_course(cls, course: Course) -> GridMDP:
+        """Build the tables for ``course``."""
+        rows, cols = course.rows, course.cols
+        free = np.ones((rows, cols), dtype=bool)
+        for r, c in course.obstacles:
+            free[r, c] = False
+        rr, cc = np.divmod(np.arange(rows * cols), cols)
+        nr = rr[:, None] + _DR[None, :]
+        nc = cc[:, None] + _DC[None, :]
+        inside = (nr >= 0) & (nr < rows) & (nc >= 0) & (nc < cols)
+        nr_c = np.clip(nr, 0, rows - 1)
+        nc_c = np.clip(nc, 0, cols - 1)
+        ok = inside & free[nr_c, nc_c]
+        here = np.arange(rows * cols)[:, None]
+        next_state = np.where(ok, nr_c * cols + nc_c, here).astype(np.int64)
+        reward = np.where(ok, STEP_REWARD, BUMP_REWARD).astype(np.float32)
+        terminal = next_state == course.destination[0] * cols + course.destination[1]
+        terminal &= ok
+        return cls(course, next_state, reward, terminal, free.ravel())
+
+    @property
+    def n_states(self) -> int:
+        """Number of states (cells, obstacles included)."""
+        return self.course.rows * self.course.cols
+
+    def index(self, cell: Cell) -> int:
+        """The state index of ``cell``."""
+        return cell[0] * self.course.cols + cell[1]
+
+    def cell(self, state: int) -> Cell:
+        """The cell of state index ``state``."""
+        return divmod(int(state), self.course.cols)
+
+    @property
+    def source(self) -> int:
+        """State index of the source."""
+        return self.index(self.course.source)
+
+    @property
+    def destination(self) -> int:
+        """State index of the destination."""
+        return self.index(self.course.destination)
+
+    def free_states(self) -> np.ndarray:
+        """Indices of the free states other than the destination (valid episode starts)."""
+        states = np.flatnonzero(self.free)
+        return states[states != self.destination]
+
+    def greedy_path(self, actions: np.ndarray) -> list[Cell] | None:
+        """Follow ``actions[state]`` from the source; the cells to the destination, or None.
+
+        None means the policy bumps a wall or revisits a cell, so it never arrives.
+        """
+        nxt = self.next_state[np.arange(self.n_states), actions].tolist()
+        state, goal = self.source, self.destination
+        seen = {state}
+        path = [state]
+        while state != goal:
+            state = nxt[state]
+            if state in seen:
+                return None
+            seen.add(state)
+            path.append(state)
+        return [self.cell(s) for s in path]

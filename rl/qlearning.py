@@ -1,0 +1,233 @@
+"""Tabular Q-learning with epsilon-greedy exploration, many agents stepped together in numpy.
+
+The update is the paper's Bellman rule::
+
+    Q[s, a] <- Q[s, a] + alpha * (r + gamma * max_a' Q[s', a'] - Q[s, a])     (no bootstrap at the goal)
+
+What makes it fast is doing it for ``n_agents`` independent episodes at once: each iteration is a
+dozen numpy operations over arrays of ``n_agents``, so the Python overhead is paid once for all of
+them. Agents that land on the same (state, action) in one iteration compute the same target (the
+course is deterministic), so their writes agree.
+
+Values start at 0, above every true value (all rewards are negative, see :mod:`rl.env`), plus a
+tiny random offset that breaks ties differently in each state. With ``alpha = 1`` (exact on a
+deterministic course) this is optimistic exploration: an agent tries what it has not yet tried.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+import zipfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gridcourier.errors import ConfigError, ModelError
+from gridcourier.fileio import atomic_write_bytes
+from gridcourier.grid import Cell, Course
+from rl.env import GridMDP
+from rl.training import Cancel, CurvePoint, Progress, ProgressCallback, StopRule, TrainResult, finish
+
+ALGO = "q"
+
+
+@dataclass(frozen=True, kw_only=True)
+class QConfig:
+    """Hyperparameters of tabular Q-learning."""
+
+    alpha: float = 1.0
+    """Learning rate; 1 is exact on a deterministic course."""
+    gamma: float = 0.99
+    """Discount factor."""
+    epsilon_start: float = 0.1
+    """Probability of a random action at the start."""
+    epsilon_end: float = 0.01
+    """Probability of a random action after the decay."""
+    epsilon_decay_steps: int = 50_000
+    """Environment steps over which epsilon falls linearly from start to end."""
+    n_agents: int = 256
+    """Episodes run side by side."""
+    random_start_fraction: float = 0.5
+    """Share of episodes that start on a random free cell instead of the source (exploring starts)."""
+    max_episode_steps: int = 0
+    """Moves before an episode is cut off; 0 means twice the number of cells."""
+    check_every: int = 0
+    """Iterations (each moves every agent once and replays once) between stop-rule checks;
+    0 means a quarter of rows + cols, at least 4."""
+    patience: int = 3
+    """Checks in a row the greedy path length must hold to stop."""
+    max_steps: int = 50_000_000
+    """Budget of environment steps (all agents together)."""
+    seed: int = 0
+    """Seed of every random choice."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "alpha": 0.0 < self.alpha <= 1.0,
+            "gamma": 0.0 < self.gamma <= 1.0,
+            "epsilon_start": 0.0 <= self.epsilon_start <= 1.0,
+            "epsilon_end": 0.0 <= self.epsilon_end <= 1.0,
+            "epsilon_decay_steps": self.epsilon_decay_steps >= 1,
+            "n_agents": 1 <= self.n_agents <= 65_536,
+            "random_start_fraction": 0.0 <= self.random_start_fraction <= 1.0,
+            "max_episode_steps": self.max_episode_steps >= 0,
+            "check_every": self.check_every >= 0,
+            "patience": self.patience >= 1,
+            "max_steps": self.max_steps >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ConfigError(f"q-learning {name} is out of range: {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class QModel:
+    """A learned Q table for one course."""
+
+    course: Course
+    q: np.ndarray
+    """float32 (rows * cols, 4)."""
+
+    def greedy_path(self) -> list[Cell] | None:
+        """The path the greedy policy walks from the source, None if it does not arrive."""
+        if self.course.source == self.course.destination:
+            return [self.course.source]
+        return GridMDP.from_course(self.course).greedy_path(self.q.argmax(axis=1))
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the table and its course to an ``.npz`` file atomically."""
+        buf = io.BytesIO()
+        meta = {"format": "gridcourier-q", "version": 1, "course": self.course.to_dict()}
+        np.savez_compressed(buf, q=self.q, meta=np.array(json.dumps(meta)))
+        atomic_write_bytes(path, buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> QModel:
+        """Read a table written by :meth:`save`, checking it matches its course."""
+        p = Path(path)
+        try:
+            with np.load(p, allow_pickle=False) as data:
+                q = np.asarray(data["q"], dtype=np.float32)
+                meta = json.loads(str(data["meta"]))
+        except FileNotFoundError as exc:
+            raise ModelError(f"model file {str(p)!r} does not exist") from exc
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            raise ModelError(f"model file {str(p)!r} is not a gridcourier Q model: {exc}") from exc
+        if not isinstance(meta, dict) or meta.get("format") != "gridcourier-q":
+            raise ModelError(f"model file {str(p)!r} is not a gridcourier Q model")
+        course = Course.from_dict(meta.get("course"))
+        if q.shape != (course.rows * course.cols, 4):
+            raise ModelError(f"model file {str(p)!r} has a table of shape {q.shape} for a "
+                             f"{course.rows}x{course.cols} course")
+        return cls(course, q)
+
+
+def train(
+    course: Course,
+    config: QConfig | None = None,
+    *,
+    on_progress: ProgressCallback | None = None,
+    cancel: Cancel | None = None,
+) -> tuple[TrainResult, QModel]:
+    """Learn a path for ``course``; stop by the stop rule, the step budget or ``cancel``."""
+    cfg = config or QConfig()
+    mdp = GridMDP.from_course(course)
+    rng = np.random.default_rng(cfg.seed)
+    n_states = mdp.n_states
+    q = rng.uniform(0.0, 1e-4, size=(n_states, 4)).astype(np.float32)
+    q[mdp.destination] = 0.0
+    t0 = time.perf_counter()
+    if course.source == course.destination:
+        result = finish(ALGO, course, [course.source], episodes=0, steps=0, seconds=0.0,
+                        converged=True, cancelled=False, curve=[], config=asdict(cfg))
+        return result, QModel(course, q)
+
+    k = cfg.n_agents
+    max_len = cfg.max_episode_steps or 2 * n_states
+    check_every = cfg.check_every or max(4, (course.rows + course.cols) // 4)
+    starts = mdp.free_states()
+    source = mdp.source
+    # Flat views: indexing by s * 4 + a is much cheaper than two fancy indices.
+    next_flat = mdp.next_state.ravel()
+    reward_flat = mdp.reward.ravel()
+    terminal_flat = mdp.terminal.ravel()
+    bootstrap = (cfg.gamma * ~mdp.terminal).astype(np.float32)
+    seen = np.zeros((n_states, 4), dtype=bool)
+    seen_flat = seen.ravel()
+    q_flat = q.ravel()
+    target = np.empty_like(q)
+    agents = np.arange(k)
+    stop = StopRule(cfg.patience, span_per_move=1.0)
+    curve: list[CurvePoint] = []
+
+    def new_starts(n: int) -> np.ndarray:
+        spread = rng.random(n) < cfg.random_start_fraction
+        return np.where(spread, starts[rng.integers(len(starts), size=n)], source)
+
+    s = new_starts(k)
+    ep_len = np.zeros(k, dtype=np.int64)
+    ep_ret = np.zeros(k, dtype=np.float64)
+    steps = episodes = sweeps = 0
+    ret_sum, ret_count = 0.0, 0
+    converged = cancelled = False
+    path: list[Cell] | None = None
+    decay = (cfg.epsilon_start - cfg.epsilon_end) / cfg.epsilon_decay_steps
+    eps = cfg.epsilon_start
+
+    while steps < cfg.max_steps:
+        eps = max(cfg.epsilon_end, cfg.epsilon_start - decay * steps)
+        # Draw the exploration choices for a whole block of iterations at once.
+        explore = rng.random((check_every, k)) < eps
+        random_a = rng.integers(0, 4, size=(check_every, k))
+        for i in range(check_every):
+            a = q[s].argmax(axis=1)
+            np.copyto(a, random_a[i], where=explore[i])
+            sa = s * 4 + a
+            seen_flat[sa] = True
+            s2 = next_flat[sa]
+            ep_len += 1
+            ep_ret += reward_flat[sa]
+            # Replay every stored transition through the Bellman update (the ones just taken
+            # included): one sweep carries the destination's value one move further back.
+            np.multiply(bootstrap, q.max(axis=1)[mdp.next_state], out=target)
+            target += mdp.reward
+            if cfg.alpha == 1.0:
+                np.copyto(q, target, where=seen)
+            else:
+                q += cfg.alpha * seen * (target - q)
+            done = terminal_flat[sa] | (ep_len >= max_len)
+            if done.any():
+                idx = agents[done]
+                episodes += len(idx)
+                ret_sum += float(ep_ret[idx].sum())
+                ret_count += len(idx)
+                ep_len[idx] = 0
+                ep_ret[idx] = 0.0
+                s2[idx] = new_starts(len(idx))
+            s = s2
+        steps += check_every * k
+        sweeps += check_every
+
+        path = mdp.greedy_path(q_flat.reshape(n_states, 4).argmax(axis=1))
+        length = len(path) - 1 if path is not None else None
+        mean_ret = ret_sum / ret_count if ret_count else None
+        ret_sum, ret_count = 0.0, 0
+        curve.append(CurvePoint(steps, episodes, mean_ret, length))
+        if on_progress is not None:
+            on_progress(Progress(ALGO, episodes, steps, eps, mean_ret, length,
+                                 time.perf_counter() - t0))
+        if stop.update(length, clock=sweeps):
+            converged = True
+            break
+        if cancel is not None and cancel.is_set():
+            cancelled = True
+            break
+
+    result = finish(ALGO, course, path, episodes=episodes, steps=steps,
+                    seconds=time.perf_counter() - t0, converged=converged, cancelled=cancelled,
+                    curve=curve, config=asdict(cfg))
+    return result, QModel(course, q)

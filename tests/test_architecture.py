@@ -1,0 +1,90 @@
+"""The import rules of the house style, checked rather than hoped for."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+STDLIB_ONLY = ["gridcourier/errors.py", "gridcourier/grid.py", "gridcourier/protocol.py",
+               "gridcourier/fileio.py", "gridcourier/cli.py"]
+LAPTOP_ONLY = {"rl", "console", "torch", "numpy", "textual"}
+
+
+def imported_roots(path: Path) -> set[str]:
+    """Top-level names of every module ``path`` imports (at any depth, lazily or not)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    roots: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            roots.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            roots.add(node.module.split(".")[0])
+    return roots
+
+
+def test_runtime_imports_no_laptop_package() -> None:
+    files = sorted((ROOT / "runtime").rglob("*.py"))
+    assert files, "runtime/ has no modules"
+    for path in files:
+        bad = imported_roots(path) & LAPTOP_ONLY
+        assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_shared_modules_are_stdlib_only() -> None:
+    allowed = set(sys.stdlib_module_names) | {"gridcourier"}
+    for name in STDLIB_ONLY:
+        extra = imported_roots(ROOT / name) - allowed
+        assert not extra, f"{name} imports {sorted(extra)}"
+
+
+def test_rl_never_imports_console_or_runtime() -> None:
+    for path in sorted((ROOT / "rl").rglob("*.py")):
+        bad = imported_roots(path) & {"console", "runtime", "textual"}
+        assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_only_the_dqn_module_imports_torch() -> None:
+    users = {p.name for p in (ROOT / "rl").rglob("*.py") if "torch" in imported_roots(p)}
+    assert users <= {"dqn.py"}
+
+
+def test_cli_help_needs_no_third_party_package() -> None:
+    # Block numpy, torch and textual at import time, as on a bare Pi, and ask for help.
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in {'numpy', 'torch', 'textual'}:\n"
+        "            raise ImportError(f'blocked {name}')\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "from gridcourier.cli import main\n"
+        "try:\n"
+        "    main(['--help'])\n"
+        "except SystemExit as e:\n"
+        "    sys.exit(e.code)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert "train" in done.stdout
+
+
+def test_missing_numpy_is_a_clear_error(tmp_path: Path) -> None:
+    course = tmp_path / "c.txt"
+    course.write_text("S.\n.D\n")
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] == 'numpy':\n"
+        "            raise ModuleNotFoundError(f'No module named {name!r}', name=name)\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "from gridcourier.cli import main\n"
+        f"sys.exit(main(['train', {str(course)!r}, '--algo', 'q']))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1, done.stderr
+    assert "needs numpy, which is not installed" in done.stderr

@@ -1,0 +1,121 @@
+"""Tabular Q-learning learns valid, optimal paths; it is seeded, reports progress and can stop."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from gridcourier.errors import ConfigError, ModelError
+from gridcourier.grid import Course, directions_to_cells
+from rl.bfs import shortest_length
+from rl.generate import random_course
+from rl.qlearning import QConfig, QModel, train
+from rl.training import Cancel, Progress
+
+
+def assert_valid_path(course: Course, path: list[tuple[int, int]] | None) -> None:
+    """The path starts at the source, moves one cell at a time over free cells, ends at the destination."""
+    assert path is not None
+    assert path[0] == course.source and path[-1] == course.destination
+    for a, b in itertools.pairwise(path):
+        assert abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1
+        assert course.is_free(b)
+
+
+@given(
+    rows=st.integers(2, 15),
+    cols=st.integers(2, 15),
+    density=st.floats(0.0, 0.35),
+    course_seed=st.integers(0, 10_000),
+    seed=st.integers(0, 10_000),
+)
+def test_learned_path_is_valid_and_optimal(rows: int, cols: int, density: float, course_seed: int,
+                                           seed: int) -> None:
+    course = random_course(rows, cols, density, course_seed)
+    result, _ = train(course, QConfig(seed=seed))
+    assert result.converged
+    assert_valid_path(course, result.path)
+    assert result.path_length == shortest_length(course)
+    assert result.optimal
+    assert directions_to_cells(course.source, result.directions) == result.path
+
+
+def test_same_seed_same_run() -> None:
+    course = random_course(12, 12, 0.25, 5)
+    a, qa = train(course, QConfig(seed=3))
+    b, qb = train(course, QConfig(seed=3))
+    assert a.path == b.path and a.steps == b.steps and a.episodes == b.episodes
+    assert np.array_equal(qa.q, qb.q)
+
+
+def test_progress_reports_and_curve() -> None:
+    seen: list[Progress] = []
+    course = random_course(10, 10, 0.2, 1)
+    result, _ = train(course, QConfig(seed=0), on_progress=seen.append)
+    assert seen and len(seen) == len(result.curve)
+    assert [p.steps for p in seen] == sorted(p.steps for p in seen)
+    assert seen[-1].path_length == result.path_length
+    assert all(p.algo == "q" and 0.0 <= p.epsilon <= 1.0 and p.elapsed_s >= 0 for p in seen)
+
+
+def test_cancel_stops_training_and_keeps_the_result() -> None:
+    cancel = Cancel()
+    course = random_course(60, 60, 0.2, 2)
+
+    def stop_at_first(_: Progress) -> None:
+        cancel.set()
+
+    result, _ = train(course, QConfig(seed=0), on_progress=stop_at_first, cancel=cancel)
+    assert result.cancelled and not result.converged
+    assert len(result.curve) == 1
+
+
+def test_budget_ends_training_without_convergence() -> None:
+    course = random_course(40, 40, 0.2, 2)
+    result, _ = train(course, QConfig(seed=0, max_steps=1000))
+    assert not result.converged and not result.cancelled
+    assert result.steps < 40_000
+
+
+def test_source_is_destination_gives_empty_plan() -> None:
+    course = Course(rows=3, cols=3, source=(1, 1), destination=(1, 1))
+    result, model = train(course)
+    assert result.path == [(1, 1)] and result.directions == [] and result.optimal
+    assert model.greedy_path() == [(1, 1)]
+
+
+def test_model_save_load_rederives_the_path(tmp_path: Path) -> None:
+    course = random_course(9, 9, 0.3, 4)
+    result, model = train(course, QConfig(seed=1))
+    file = tmp_path / "q.npz"
+    model.save(file)
+    loaded = QModel.load(file)
+    assert loaded.course == course
+    assert loaded.greedy_path() == result.path
+
+
+def test_model_load_errors(tmp_path: Path) -> None:
+    with pytest.raises(ModelError, match="does not exist"):
+        QModel.load(tmp_path / "none.npz")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ModelError, match="is not a gridcourier Q model"):
+        QModel.load(bad)
+
+
+@pytest.mark.parametrize(("kw", "name"), [({"alpha": 0.0}, "alpha"), ({"n_agents": 0}, "n_agents"),
+                                          ({"patience": 0}, "patience"), ({"gamma": 1.5}, "gamma")])
+def test_config_rejects_out_of_range(kw: dict[str, float], name: str) -> None:
+    with pytest.raises(ConfigError, match=name):
+        QConfig(**kw)  # type: ignore[arg-type]
+
+
+def test_partial_learning_rate_still_learns() -> None:
+    course = random_course(8, 8, 0.2, 9)
+    result, _ = train(course, QConfig(seed=0, alpha=0.5))
+    assert result.optimal
