@@ -83,6 +83,34 @@ def _add_train_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     path.set_defaults(handler=_lazy("rl.cli:cmd_path"))
 
 
+def _heading(text: str) -> object:
+    from gridcourier.grid import Direction
+
+    try:
+        return Direction.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
+    decode = sub.add_parser("decode", help="print the robot moves of a plan, one per line")
+    decode.add_argument("plan", metavar="PLAN",
+                        help="plan file (the paper's {\"array\": [...]} or a full plan)")
+    decode.add_argument("--heading", type=_heading,
+                        help="robot heading at the start: 0-3 or left/up/right/down")
+    decode.set_defaults(handler=_lazy("runtime.cli:cmd_decode"))
+    drive = sub.add_parser("drive", help="drive one plan on the simulated robot, no network")
+    drive.add_argument("plan", metavar="PLAN", help="plan file")
+    drive.add_argument("--course", metavar="COURSE", help="start at this course's source and check the plan")
+    drive.add_argument("--backend", choices=("sim",), default="sim", help="robot backend (sim only)")
+    drive.add_argument("--seed", type=int, default=0, help="simulator seed (motor imbalance, noise)")
+    drive.add_argument("--no-pid", action="store_true", help="drive open loop, without the PID")
+    drive.add_argument("--speed", type=float, metavar="FACTOR", help="scale cruise and turn speeds")
+    drive.add_argument("--heading", type=_heading, help="robot heading at the start")
+    drive.add_argument("--json", action="store_true", help="print one JSON object")
+    drive.set_defaults(handler=_lazy("runtime.cli:cmd_drive"))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser."""
     parser = _Parser(prog="gridcourier",
@@ -93,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 parser_class=_Parser)
     _add_train_commands(sub)
     _add_course_commands(sub)
+    _add_robot_commands(sub)
     return parser
 
 

@@ -1,0 +1,105 @@
+"""Handlers of the robot-side subcommands: ``decode`` and ``drive``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from gridcourier.errors import PlanError
+from gridcourier.grid import Cell, Course, Direction
+from gridcourier.protocol import MAX_PLAN_BYTES, Plan
+from runtime.config import DriveConfig
+from runtime.decoder import decode
+
+
+def read_plan(path: str) -> Plan:
+    """Read a plan file (bare paper array or full plan), naming the file in any error."""
+    p = Path(path)
+    try:
+        if p.stat().st_size > MAX_PLAN_BYTES:
+            raise PlanError(f"plan file {path!r} is larger than {MAX_PLAN_BYTES} bytes")
+        raw = p.read_bytes()
+    except FileNotFoundError as exc:
+        raise PlanError(f"plan file {path!r} does not exist") from exc
+    except IsADirectoryError as exc:
+        raise PlanError(f"plan file {path!r} is a directory") from exc
+    try:
+        return Plan.from_json(raw)
+    except PlanError as exc:
+        raise PlanError(f"{p.name}: {exc}") from exc
+
+
+def start_heading(plan: Plan, given: Direction | None) -> Direction:
+    """The heading to decode from: the flag, else the plan's, else facing the first move."""
+    if given is not None:
+        return given
+    if plan.heading is not None:
+        return plan.heading
+    return plan.directions[0] if plan.directions else Direction.RIGHT
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    """``gridcourier decode``: print the robot moves of a plan, one per line."""
+    plan = read_plan(args.plan)
+    for move in decode(plan.directions, start_heading(plan, args.heading)):
+        print(move.value)
+    return 0
+
+
+def _load_course(path: str) -> Course:
+    # The course format is owned by rl; the runtime reads the JSON form only, with the same checks.
+    from gridcourier.errors import CourseError
+
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError as exc:
+        raise CourseError(f"course file {path!r} does not exist") from exc
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CourseError(f"{p.name}: course is not valid JSON") from exc
+    try:
+        return Course.from_dict(data)
+    except CourseError as exc:
+        raise CourseError(f"{p.name}: {exc}") from exc
+
+
+def cmd_drive(args: argparse.Namespace) -> int:
+    """``gridcourier drive``: drive one plan on the simulated robot, no network."""
+    from runtime.drive import drive_simulated
+
+    plan = read_plan(args.plan)
+    course = _load_course(args.course) if args.course else plan.course
+    start: Cell
+    if args.course and course is not None:
+        start = course.source
+    elif plan.start is not None:
+        start = plan.start
+    elif course is not None:
+        start = course.source
+    else:
+        start = (0, 0)
+    if course is not None:
+        problem = course.walk_error(start, plan.directions)
+        if problem is not None:
+            raise PlanError(f"plan does not fit the course: {problem}")
+    config = DriveConfig()
+    if args.speed is not None:
+        if not 0.1 <= args.speed <= 3.0:
+            raise PlanError(f"--speed must be between 0.1 and 3, got {args.speed}")
+        config = replace(config, cruise_ticks_s=config.cruise_ticks_s * args.speed,
+                         turn_ticks_s=config.turn_ticks_s * args.speed)
+    heading = start_heading(plan, args.heading)
+    report = drive_simulated(list(plan.directions), start, heading, seed=args.seed,
+                             use_pid=not args.no_pid, config=config)
+    if args.json:
+        print(json.dumps(report.to_dict()))
+    else:
+        state = "arrived" if report.arrived else "did NOT arrive"
+        print(f"{state}: {report.moves} moves in {report.seconds:.1f}s simulated, "
+              f"{report.final_error_cells:.3f} cell from the destination, worst "
+              f"{report.max_cell_error_cells:.3f} cell from a path cell, heading off by "
+              f"{report.heading_error_deg:.1f} deg")
+    return 0 if report.arrived else 1
+

@@ -1,0 +1,90 @@
+"""Configuration of the robot: drive calibration and gains (validated, frozen, units in names)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+from gridcourier.errors import ConfigError
+
+
+@dataclass(frozen=True, kw_only=True)
+class DriveConfig:
+    """Calibration and gains of the encoder-PID drive.
+
+    The defaults are calibrated for the simulated robot (:class:`runtime.sim.SimParams`); a real
+    robot is calibrated as the README describes and sets them in its TOML file.
+    """
+
+    loop_hz: float = 50.0
+    """Rate of the encoder-PID loop."""
+    ticks_per_cell: float = 58.76
+    """Encoder ticks of one wheel for one cell forward."""
+    ticks_per_turn: float = 32.0
+    """Ticks of each wheel for a 90-degree spin in place (a pivot's outer wheel needs twice)."""
+    turn_mode: str = "spin"
+    """``spin`` (in place, the sides turn opposite ways) or ``pivot`` (the paper's: one side
+    drives, the other halts)."""
+    cruise_ticks_s: float = 60.0
+    """Wheel speed on a straight, ticks per second."""
+    turn_ticks_s: float = 40.0
+    """Wheel speed while turning, ticks per second."""
+    ramp_ticks: float = 15.0
+    """Ticks before the target where the speed starts ramping down."""
+    min_speed_fraction: float = 0.2
+    """Lowest speed of the ramp, as a fraction of the cruise speed."""
+    speed_kp: float = 0.004
+    """Speed PID proportional gain, duty per tick/s."""
+    speed_ki: float = 0.03
+    """Speed PID integral gain, duty per tick."""
+    speed_kd: float = 0.0
+    """Speed PID derivative gain, duty per tick/s^2."""
+    straight_gain: float = 4.0
+    """Straightness correction, tick/s of wheel speed per tick of heading error."""
+    deadband: float = 0.12
+    """Duty below which the motors do not turn (feedforward offset)."""
+    full_duty_ticks_s: float = 120.0
+    """Wheel speed at full duty, ticks per second (feedforward slope)."""
+    stall_s: float = 0.5
+    """Duty applied with no ticks for this long is a stall: motors stop and a fault is raised."""
+    settle_s: float = 0.1
+    """Wait after a move's ticks are reached, so the coast is counted in that move."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "turn_mode":
+                if value not in ("pivot", "spin"):
+                    raise ConfigError(f"turn_mode must be 'pivot' or 'spin', got {value!r}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"{f.name} must be a number, got {value!r}")
+            if value < 0 or (value == 0 and f.name not in ("speed_ki", "speed_kd", "deadband")):
+                raise ConfigError(f"{f.name} must be positive, got {value!r}")
+        if not 1 <= self.loop_hz <= 1000:
+            raise ConfigError(f"loop_hz must be between 1 and 1000, got {self.loop_hz}")
+        if self.deadband >= 1:
+            raise ConfigError(f"deadband must be below 1, got {self.deadband}")
+        if self.min_speed_fraction > 1:
+            raise ConfigError(f"min_speed_fraction must be at most 1, got {self.min_speed_fraction}")
+
+    @property
+    def track_ticks(self) -> float:
+        """Effective track width in ticks of wheel travel (from the turn calibration)."""
+        return self.ticks_per_turn * 4 / math.pi
+
+    def feedforward(self, speed_ticks_s: float) -> float:
+        """The duty expected to give ``speed_ticks_s`` (0 for 0)."""
+        if speed_ticks_s <= 0:
+            return 0.0
+        return min(1.0, self.deadband + speed_ticks_s / self.full_duty_ticks_s * (1 - self.deadband))
+
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any], where: str = "drive") -> DriveConfig:
+        """Build from a TOML table, naming unknown keys."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}")
+        return cls(**data)

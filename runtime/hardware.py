@@ -1,0 +1,61 @@
+"""The one small interface between the controller and a robot, real or simulated.
+
+Duties are signed fractions of full PWM: ``+1`` full forward, ``-1`` full reverse. Encoders are
+single-channel slotted disks, so they count edges but cannot tell direction; the controller
+knows the sign it commanded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from gridcourier.errors import GridcourierError
+
+
+class HardwareError(GridcourierError, RuntimeError):
+    """The robot's hardware (or its daemon) failed; motors must be considered unsafe."""
+
+
+@dataclass(frozen=True)
+class EncoderReading:
+    """Cumulative edge counts of both wheels and the time of each side's latest edge."""
+
+    left_ticks: int
+    right_ticks: int
+    left_edge_s: float | None
+    """Clock time of the last left edge, None before the first."""
+    right_edge_s: float | None
+    """Clock time of the last right edge, None before the first."""
+
+
+class Clock(Protocol):
+    """Time for the control loop: real, or simulated so tests run faster than real time."""
+
+    def now(self) -> float:
+        """Seconds on this clock."""
+        ...
+
+    async def sleep_until(self, deadline: float) -> None:
+        """Return once the clock reads ``deadline`` or later."""
+        ...
+
+
+class Hardware(Protocol):
+    """Motors and encoders of a skid-steer robot."""
+
+    def set_duty(self, left: float, right: float) -> None:
+        """Drive each side at a signed duty in [-1, 1]."""
+        ...
+
+    def stop(self) -> None:
+        """Zero both sides' duty now (safe to call at any time, repeatedly)."""
+        ...
+
+    def read_encoders(self) -> EncoderReading:
+        """The encoders' counts so far."""
+        ...
+
+    def close(self) -> None:
+        """Stop the motors and release the hardware."""
+        ...

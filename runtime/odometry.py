@@ -1,0 +1,45 @@
+"""Pose from wheel ticks (dead reckoning), as a pure function.
+
+The robot reports this pose; it is what the encoders say, not the truth (the simulator knows the
+truth, the controller does not). Units: cells for position, radians for heading, with the same
+frame as :mod:`runtime.sim` (x = column, y = row, 0 rad facing RIGHT, a right turn increases it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from gridcourier.grid import Cell, Direction
+
+HEADING_RAD = {Direction.RIGHT: 0.0, Direction.DOWN: math.pi / 2, Direction.LEFT: math.pi,
+               Direction.UP: -math.pi / 2}
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A position in cells and a heading in radians."""
+
+    x: float
+    y: float
+    heading_rad: float
+
+    @classmethod
+    def at(cls, cell: Cell, heading: Direction) -> Pose:
+        """The pose at the centre of ``cell`` facing ``heading``."""
+        return cls(cell[1] + 0.5, cell[0] + 0.5, HEADING_RAD[heading])
+
+    def cell(self) -> Cell:
+        """The cell the pose lies in."""
+        return (math.floor(self.y), math.floor(self.x))
+
+
+def integrate(pose: Pose, d_left_ticks: float, d_right_ticks: float, *, cell_per_tick: float,
+              track_cells: float) -> Pose:
+    """Advance ``pose`` by signed wheel travel in ticks (midpoint rule, exact for arcs' chords)."""
+    d_l = d_left_ticks * cell_per_tick
+    d_r = d_right_ticks * cell_per_tick
+    ds = (d_l + d_r) / 2
+    dtheta = (d_l - d_r) / track_cells
+    mid = pose.heading_rad + dtheta / 2
+    return Pose(pose.x + ds * math.cos(mid), pose.y + ds * math.sin(mid), pose.heading_rad + dtheta)

@@ -1,0 +1,183 @@
+"""A simulated four-wheel skid-steer robot, honest enough to make the PID earn its keep.
+
+What it models, per side (the two wheels of a side share one L298N channel):
+
+- motors: a deadband, a per-side gain imbalance, first-order lag towards the speed the duty
+  asks for, and a little speed noise;
+- slotted-disk encoders: edges at fixed wheel angles (quantisation), stamped with the time they
+  happen, now and then a missed edge or a contact bounce that counts twice;
+- kinematics: skid-steer turning, whose effective track is wider than the wheels' spacing and
+  wanders a little (slip during turns);
+- a true pose the controller never sees: it reads only ticks.
+
+Positions are in cells (x = column, y = row, cell centres at .5), the heading is in radians with
+0 facing RIGHT and pi/2 facing DOWN (y grows downward, so a right turn increases it).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+from gridcourier.grid import Cell, Direction
+from runtime.hardware import Clock, EncoderReading
+from runtime.odometry import HEADING_RAD
+
+#: How soon after an edge a contact bounce repeats it.
+_BOUNCE_S = 20e-6
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimParams:
+    """Physical parameters of the simulated robot."""
+
+    cell_m: float = 0.30
+    """Side of a grid cell, metres."""
+    wheel_radius_m: float = 0.0325
+    """Wheel radius, metres."""
+    track_m: float = 0.16
+    """Distance between the left and right wheels, metres."""
+    skid_factor: float = 1.3
+    """Effective track / geometric track when turning (skid-steer scrubbing)."""
+    ticks_per_rev: int = 40
+    """Encoder edges per wheel revolution (20-slot disk, both edges counted)."""
+    max_rev_s: float = 3.0
+    """Wheel speed at full duty, revolutions per second."""
+    deadband: float = 0.12
+    """Duty below which a motor does not turn."""
+    motor_lag_s: float = 0.08
+    """Time constant of the motors' response."""
+    imbalance: float = 0.10
+    """Each side's gain is drawn uniformly within 1 +- this."""
+    speed_noise: float = 0.02
+    """Relative noise on the wheel speed."""
+    slip_noise: float = 0.005
+    """Relative wander of the effective track (slip during turns)."""
+    missed_edge_prob: float = 0.0002
+    """Chance that an encoder edge is not counted (nothing can see it: the error stays)."""
+    bounce_prob: float = 0.002
+    """Chance that an edge bounces: a second edge 20 microseconds after it."""
+    glitch_filter_s: float = 100e-6
+    """Edges closer than this to the previous one are dropped (pigpio's glitch filter); 0 = off."""
+    physics_dt_s: float = 0.001
+    """Integration step."""
+
+
+@dataclass
+class TruePose:
+    """Where the robot really is, in cell units."""
+
+    x: float
+    y: float
+    heading_rad: float
+    trail: list[tuple[float, float]] = field(default_factory=list)
+
+
+class SimRobot:
+    """A simulated robot implementing :class:`runtime.hardware.Hardware`, advanced by its clock."""
+
+    def __init__(self, clock: Clock, *, cell: Cell = (0, 0), heading: Direction = Direction.RIGHT,
+                 params: SimParams | None = None, seed: int = 0) -> None:
+        self.params = p = params or SimParams()
+        self.clock = clock
+        self._rng = random.Random(seed)
+        self.gain = (1.0 + self._rng.uniform(-p.imbalance, p.imbalance),
+                     1.0 + self._rng.uniform(-p.imbalance, p.imbalance))
+        self._duty = [0.0, 0.0]
+        self._omega = [0.0, 0.0]  # wheel speed, rad/s
+        self._phase = [0.0, 0.0]  # signed wheel angle in edge units; an edge at each integer
+        self._ticks = [0, 0]
+        self._edge_at: list[float | None] = [None, None]
+        self._skid = p.skid_factor
+        self._skid_redraw_s = 0.0
+        self._t = clock.now()
+        self.pose = TruePose(cell[1] + 0.5, cell[0] + 0.5, HEADING_RAD[heading])
+        self.pose.trail.append((self.pose.x, self.pose.y))
+        self.duty_log: list[tuple[float, float, float]] = []
+        self.closed = False
+
+    # -- Hardware ----------------------------------------------------------------------------
+    def set_duty(self, left: float, right: float) -> None:
+        """Drive each side at a signed duty in [-1, 1]."""
+        self._advance(self.clock.now())
+        self._duty = [max(-1.0, min(1.0, left)), max(-1.0, min(1.0, right))]
+        self.duty_log.append((self._t, self._duty[0], self._duty[1]))
+
+    def stop(self) -> None:
+        """Zero both duties."""
+        self.set_duty(0.0, 0.0)
+
+    def read_encoders(self) -> EncoderReading:
+        """Edge counts so far."""
+        self._advance(self.clock.now())
+        return EncoderReading(self._ticks[0], self._ticks[1], self._edge_at[0], self._edge_at[1])
+
+    def close(self) -> None:
+        """Stop; the simulator keeps its pose for inspection."""
+        self.stop()
+        self.closed = True
+
+    # -- physics -----------------------------------------------------------------------------
+    @property
+    def duty(self) -> tuple[float, float]:
+        """The duties last set."""
+        return (self._duty[0], self._duty[1])
+
+    @property
+    def moving(self) -> bool:
+        """Whether either wheel still turns noticeably."""
+        return max(abs(w) for w in self._omega) > 0.05
+
+    def _target_omega(self, side: int) -> float:
+        p = self.params
+        duty = self._duty[side]
+        mag = abs(duty)
+        if mag <= p.deadband:
+            return 0.0
+        frac = (mag - p.deadband) / (1.0 - p.deadband)
+        return math.copysign(frac * p.max_rev_s * 2 * math.pi * self.gain[side], duty)
+
+    def _advance(self, until: float) -> None:
+        p = self.params
+        dt = p.physics_dt_s
+        per_edge = 2 * math.pi / p.ticks_per_rev
+        cell_per_m = 1.0 / p.cell_m
+        while self._t + dt <= until + 1e-12:
+            self._t += dt
+            if self._t >= self._skid_redraw_s:
+                self._skid = p.skid_factor * (1.0 + self._rng.gauss(0.0, p.slip_noise))
+                self._skid_redraw_s = self._t + 0.5
+            for side in (0, 1):
+                target = self._target_omega(side)
+                if target:
+                    target *= 1.0 + self._rng.gauss(0.0, p.speed_noise)
+                self._omega[side] += (target - self._omega[side]) * dt / p.motor_lag_s
+                if abs(self._omega[side]) < 1e-3 and target == 0.0:
+                    self._omega[side] = 0.0
+                # A slotted disk gives an edge wherever a slot boundary passes the sensor, in either
+                # direction: reversing re-crosses the boundary it last passed.
+                before = math.floor(self._phase[side])
+                self._phase[side] += self._omega[side] * dt / per_edge
+                for _ in range(abs(math.floor(self._phase[side]) - before)):
+                    roll = self._rng.random()
+                    if roll < p.missed_edge_prob:
+                        continue
+                    self._ticks[side] += 1
+                    self._edge_at[side] = self._t
+                    if roll > 1.0 - p.bounce_prob and p.glitch_filter_s <= _BOUNCE_S:
+                        self._ticks[side] += 1
+                        self._edge_at[side] = self._t + _BOUNCE_S
+            v_l = self._omega[0] * p.wheel_radius_m
+            v_r = self._omega[1] * p.wheel_radius_m
+            v = (v_l + v_r) / 2 * cell_per_m
+            yaw = (v_l - v_r) / (p.track_m * self._skid)
+            pose = self.pose
+            pose.heading_rad += yaw * dt
+            pose.x += v * math.cos(pose.heading_rad) * dt
+            pose.y += v * math.sin(pose.heading_rad) * dt
+            if v:
+                last = pose.trail[-1]
+                if abs(pose.x - last[0]) + abs(pose.y - last[1]) > 0.02:
+                    pose.trail.append((pose.x, pose.y))
+        # Keep sub-step remainders: time catches up at the next call.

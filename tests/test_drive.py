@@ -1,0 +1,179 @@
+"""The encoder-PID drive on the simulated robot: accuracy, the PID's worth, stalls, e-stops."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import statistics
+import subprocess
+import sys
+
+import pytest
+
+from gridcourier.grid import Direction
+from runtime.clock import SimulatedClock
+from runtime.config import DriveConfig
+from runtime.control import DriveController, EStopError, SpeedEstimator, StallError
+from runtime.decoder import Move
+from runtime.drive import drive, drive_simulated
+from runtime.odometry import Pose
+from runtime.sim import SimParams, SimRobot
+
+# A 10-move course with five turns (right, left, left, right, right).
+ROUTE = [2, 2, 3, 3, 2, 2, 1, 2, 3, 3]
+START = (2, 0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_pid_drive_lands_on_every_cell(seed: int) -> None:
+    report = drive_simulated(ROUTE, START, Direction.RIGHT, seed=seed)
+    assert report.arrived
+    assert report.max_cell_error_cells <= 0.2
+    assert report.final_error_cells <= 0.1
+    assert report.heading_error_deg <= 5.0
+
+
+def test_without_pid_the_robot_ends_at_least_3x_further_off() -> None:
+    seeds = range(5)
+    with_pid = [drive_simulated(ROUTE, START, Direction.RIGHT, seed=s).final_error_cells for s in seeds]
+    without = [drive_simulated(ROUTE, START, Direction.RIGHT, seed=s, use_pid=False).final_error_cells
+               for s in seeds]
+    assert statistics.mean(without) >= 3 * statistics.mean(with_pid)
+
+
+def test_simulated_robot_is_imbalanced_and_seeded() -> None:
+    clock = SimulatedClock()
+    a, b = SimRobot(clock, seed=1), SimRobot(clock, seed=1)
+    assert a.gain == b.gain and a.gain[0] != a.gain[1]
+    assert all(0.9 <= g <= 1.1 for g in a.gain)
+
+
+def test_spin_turn_mode_and_pivot_mode_both_turn() -> None:
+    for mode in ("spin", "pivot"):
+        report = drive_simulated([3], (0, 0), Direction.RIGHT, config=DriveConfig(turn_mode=mode))
+        assert report.heading_error_deg < 5.0, mode
+
+
+class JammedRobot(SimRobot):
+    """A simulated robot whose left wheel jams after ``jam_at_s`` (an injected motor fault)."""
+
+    jam_at_s = 0.5
+
+    def _target_omega(self, side: int) -> float:
+        if side == 0 and self._t >= self.jam_at_s:
+            self._omega[0] = 0.0
+            return 0.0
+        return super()._target_omega(side)
+
+
+def test_stall_stops_the_motors_within_300_ms() -> None:
+    async def go() -> tuple[float, SimRobot]:
+        clock = SimulatedClock()
+        robot = JammedRobot(clock, seed=0)
+        with pytest.raises(StallError, match="left wheel stalled"):
+            await drive(robot, clock, DriveConfig(stall_s=0.25), [2, 2, 2], (0, 0), Direction.RIGHT)
+        return clock.now(), robot
+
+    stopped_at, robot = asyncio.run(go())
+    assert robot.duty == (0.0, 0.0)
+    last_ticking = JammedRobot.jam_at_s
+    assert stopped_at - last_ticking <= 0.3 + 0.02
+
+
+def test_estop_zeroes_motors_at_once_and_fails_the_move() -> None:
+    async def go() -> None:
+        clock = SimulatedClock()
+        robot = SimRobot(clock, seed=0)
+        controller = DriveController(robot, clock, DriveConfig(), start=Pose.at((0, 0), Direction.RIGHT))
+        loop_task = asyncio.create_task(controller.run())
+        move = asyncio.create_task(controller.execute(Move.FORWARD, Pose.at((0, 3), Direction.RIGHT)))
+        await clock.sleep_until(0.5)
+        assert robot.duty != (0.0, 0.0)
+        controller.emergency_stop()
+        assert robot.duty == (0.0, 0.0)
+        with pytest.raises(EStopError):
+            await move
+        with pytest.raises(EStopError, match="resume first"):
+            await controller.execute(Move.FORWARD, Pose.at((0, 3), Direction.RIGHT))
+        loop_task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await loop_task
+        assert robot.duty == (0.0, 0.0)
+
+    asyncio.run(go())
+
+
+def test_control_loop_keeps_its_rate_on_absolute_deadlines() -> None:
+    async def go() -> DriveController:
+        clock = SimulatedClock()
+        robot = SimRobot(clock, seed=0)
+        controller = DriveController(robot, clock, DriveConfig(), record_periods=True)
+        task = asyncio.create_task(controller.run())
+        await clock.sleep_until(2.0)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return controller
+
+    controller = asyncio.run(go())
+    periods = controller.stats.periods_s[1:]
+    assert len(periods) >= 95
+    assert max(abs(p - 0.02) for p in periods) < 1e-9
+
+
+def test_simulated_clock_wakes_sleepers_in_deadline_order() -> None:
+    async def go() -> list[tuple[str, float]]:
+        clock = SimulatedClock()
+        log: list[tuple[str, float]] = []
+
+        async def ticker(name: str, period: float, until: float) -> None:
+            t = 0.0
+            while t + period <= until:
+                t += period
+                await clock.sleep_until(t)
+                log.append((name, clock.now()))
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(ticker("fast", 0.02, 0.1))
+            tg.create_task(ticker("slow", 0.05, 0.1))
+        return log
+
+    log = asyncio.run(go())
+    times = [t for _, t in log]
+    assert times == sorted(times)
+    assert [n for n, _ in log].count("fast") == 5 and [n for n, _ in log].count("slow") == 2
+
+
+def test_speed_estimator_from_edge_times() -> None:
+    est = SpeedEstimator(window_s=0.2)
+    for k in range(10):
+        speed = est.update(k, k * 0.02, k * 0.02)
+    assert speed == pytest.approx(50.0)
+    # No new edge for a long time: the estimate decays instead of holding the last speed.
+    assert est.update(9, 0.18, 1.0) < 2.0
+
+
+def test_no_glitch_filter_lets_bounces_through() -> None:
+    params = SimParams(bounce_prob=0.05, glitch_filter_s=0.0)
+    noisy = drive_simulated([2, 2, 2], (0, 0), Direction.RIGHT, params=params)
+    clean = drive_simulated([2, 2, 2], (0, 0), Direction.RIGHT, params=SimParams(bounce_prob=0.05))
+    assert noisy.final_error_cells > clean.final_error_cells
+    assert math.isfinite(noisy.final_error_cells)
+
+
+def test_runtime_runs_without_numpy_torch_or_textual() -> None:
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in {'numpy', 'torch', 'textual', 'rl', 'console'}:\n"
+        "            raise ImportError(f'blocked {name}')\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "from gridcourier.grid import Direction\n"
+        "from runtime.drive import drive_simulated\n"
+        "import runtime.cli, runtime.control, runtime.sim\n"
+        "r = drive_simulated([2, 3], (0, 0), Direction.RIGHT)\n"
+        "sys.exit(0 if r.arrived else 1)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
