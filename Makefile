@@ -23,11 +23,19 @@ lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 
+# Until `gridcourier demo` (console + broker + blob server + runtime) exists, the demo runs the
+# pipeline from the command line: make a course, train both learners, draw the path, drive it.
 demo: setup
-	$(PY) -m gridcourier demo
+	@mkdir -p demo-out
+	$(VENV)/bin/gridcourier course show examples/warehouse.txt
+	$(VENV)/bin/gridcourier train examples/warehouse.txt --algo q --out demo-out/plan-q.json --json
+	$(VENV)/bin/gridcourier train examples/warehouse.txt --algo dqn --out demo-out/plan-dqn.json --json
+	$(VENV)/bin/gridcourier course show examples/warehouse.txt demo-out/plan-q.json
+	$(VENV)/bin/gridcourier decode demo-out/plan-q.json
+	$(VENV)/bin/gridcourier drive demo-out/plan-q.json --json
 
 bench: setup
 	$(PY) bench/run_all.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache demo-out

@@ -110,16 +110,28 @@ class DQNConfig:
     """Checks in a row the greedy path length must hold to stop."""
     max_steps: int = 3_000_000
     """Budget of env steps (all envs together)."""
+    value_scale: float = 1.0
+    """Rewards are divided by this inside the learner (greedy actions are unchanged); 0 means
+    rows + cols, which keeps the outputs near 1 in size. Measured: more robust on 20x20 at
+    lr 3e-3, slower on 12x12, so off by default."""
+    n_step: int = 1
+    """Steps summed into each target (n-step returns): the destination's value travels n moves
+    back per target sync instead of one."""
     double: bool = False
     """Double DQN: the main network picks the next action, the target network values it."""
+    threads: int = 1
+    """Torch CPU threads during training (restored afterwards); 1 is fastest for these small
+    networks on few cores, 0 keeps torch's default."""
     device: str = "auto"
     """``cpu``, ``cuda`` or ``auto`` (CUDA when available, else CPU)."""
     seed: int = 0
     """Seed of numpy and torch random choices."""
 
     def __post_init__(self) -> None:
-        positive = ("hidden", "layers", "batch_size", "buffer_size", "n_envs", "updates_per_step",
-                    "target_sync_every", "epsilon_decay_steps", "check_every", "patience",
+        if self.value_scale < 0:
+            raise ConfigError(f"dqn value_scale must be 0 or more, got {self.value_scale!r}")
+        positive = ("hidden", "layers", "n_step", "batch_size", "buffer_size", "n_envs",
+                    "updates_per_step", "target_sync_every", "epsilon_decay_steps", "check_every", "patience",
                     "max_steps")
         for name in positive:
             if getattr(self, name) < 1:
@@ -131,12 +143,39 @@ class DQNConfig:
             "epsilon_end": 0.0 <= self.epsilon_end <= 1.0,
             "random_start_fraction": 0.0 <= self.random_start_fraction <= 1.0,
             "learning_starts": self.learning_starts >= 0,
+            "threads": self.threads >= 0,
             "max_episode_steps": self.max_episode_steps >= 0,
             "device": self.device in ("auto", "cpu", "cuda"),
         }
         for name, ok in ranges.items():
             if not ok:
                 raise ConfigError(f"dqn {name} is out of range: {getattr(self, name)!r}")
+
+
+def _sample_n_step(rng: np.random.Generator, batch: int, pos: int, size: int, cap: int, k: int,
+                   n: int, discounts: np.ndarray, buf_r: np.ndarray, buf_s2: np.ndarray,
+                   buf_term: np.ndarray, buf_done: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample transitions and build their n-step returns from the buffer.
+
+    The ``k`` environments write side by side, so an environment's next transition sits ``k``
+    slots later. Returns (indices, summed discounted rewards, bootstrap states, bootstrap factors).
+    Only transitions with ``n - 1`` successors already written are drawn.
+    """
+    oldest = (pos - size) % cap
+    usable = max(1, size - (n - 1) * k)
+    j = (oldest + rng.integers(usable, size=batch)) % cap
+    ret = buf_r[j].astype(np.float32)
+    s_next = buf_s2[j].copy()
+    boot = np.where(buf_term[j], 0.0, discounts[1]).astype(np.float32)
+    alive = ~buf_done[j]
+    for i in range(1, n):
+        jj = (j + i * k) % cap
+        ret += np.where(alive, discounts[i] * buf_r[jj], 0.0).astype(np.float32)
+        s_next = np.where(alive, buf_s2[jj], s_next)
+        boot = np.where(alive, np.where(buf_term[jj], 0.0, discounts[i + 1]), boot).astype(np.float32)
+        alive &= ~buf_done[jj]
+    return j, ret, s_next, boot
 
 
 def _build_network(n_states: int, hidden: int, layers: int) -> torch.nn.Module:
@@ -228,6 +267,17 @@ def train(
     """Learn a path for ``course`` with DQN; stop by the stop rule, the step budget or ``cancel``."""
     torch = _torch()
     cfg = config or DQNConfig()
+    previous_threads = torch.get_num_threads()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    try:
+        return _train(torch, course, cfg, on_progress, cancel)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _train(torch: Any, course: Course, cfg: DQNConfig, on_progress: ProgressCallback | None,
+           cancel: Cancel | None) -> tuple[TrainResult, DQNModel]:
     device = _resolve_device(cfg.device)
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
@@ -248,7 +298,8 @@ def train(
     starts = mdp.free_states()
     source = mdp.source
     next_flat = mdp.next_state.ravel()
-    reward_flat = mdp.reward.ravel()
+    scale = cfg.value_scale or float(course.rows + course.cols)
+    reward_flat = mdp.reward.ravel() / scale
     terminal_flat = mdp.terminal.ravel()
     all_states = torch.arange(n_states, device=device)
 
@@ -258,9 +309,11 @@ def train(
     buf_a = np.zeros(cap, dtype=np.int64)
     buf_r = np.zeros(cap, dtype=np.float32)
     buf_s2 = np.zeros(cap, dtype=np.int64)
-    buf_boot = np.zeros(cap, dtype=np.float32)
-    boot_flat = (cfg.gamma * ~terminal_flat).astype(np.float32)
+    buf_term = np.zeros(cap, dtype=bool)
+    buf_done = np.zeros(cap, dtype=bool)
     size = pos = 0
+    n = cfg.n_step
+    discounts = cfg.gamma ** np.arange(n + 1, dtype=np.float32)
 
     def new_starts(n: int) -> np.ndarray:
         spread = rng.random(n) < cfg.random_start_fraction
@@ -294,12 +347,13 @@ def train(
         buf_a[idx] = a
         buf_r[idx] = r
         buf_s2[idx] = s2
-        buf_boot[idx] = boot_flat[sa]
+        buf_term[idx] = term
+        buf_done[idx] = term | (ep_len + 1 >= max_len)
         pos = (pos + k) % cap
         size = min(size + k, cap)
         steps += k
         ep_len += 1
-        ep_ret += r
+        ep_ret += r * scale
         done = term | (ep_len >= max_len)
         if done.any():
             ended = np.flatnonzero(done)
@@ -316,10 +370,11 @@ def train(
 
         # 3. learn
         for _ in range(cfg.updates_per_step):
-            j = rng.integers(size, size=cfg.batch_size)
+            j, ret, s_next, boot = _sample_n_step(rng, cfg.batch_size, pos, size, cap, k, n,
+                                                  discounts, buf_r, buf_s2, buf_term, buf_done)
             b_s = torch.from_numpy(buf_s[j]).to(device)
             b_a = torch.from_numpy(buf_a[j]).to(device)
-            b_s2 = torch.from_numpy(buf_s2[j]).to(device)
+            b_s2 = torch.from_numpy(s_next).to(device)
             with torch.no_grad():
                 q_next = target(b_s2)
                 if cfg.double:
@@ -327,8 +382,7 @@ def train(
                     v_next = q_next.gather(1, best).squeeze(1)
                 else:
                     v_next = q_next.max(dim=1).values
-                y = (torch.from_numpy(buf_r[j]).to(device)
-                     + torch.from_numpy(buf_boot[j]).to(device) * v_next)
+                y = torch.from_numpy(ret).to(device) + torch.from_numpy(boot).to(device) * v_next
             q = main(b_s).gather(1, b_a.unsqueeze(1)).squeeze(1)
             loss = torch.nn.functional.smooth_l1_loss(q, y)
             optimizer.zero_grad(set_to_none=True)
