@@ -88,3 +88,67 @@ class DriveConfig:
         if unknown:
             raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}")
         return cls(**data)
+
+
+def _check_gpio(name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 27:
+        raise ConfigError(f"{name} must be a BCM GPIO number 0-27, got {value!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PinConfig:
+    """Wiring of the L298N and the encoders (BCM GPIO numbers) and the PWM settings."""
+
+    ena: int = 12
+    """L298N ENA (left side PWM); GPIO12 is hardware PWM0."""
+    enb: int = 13
+    """L298N ENB (right side PWM); GPIO13 is hardware PWM1."""
+    in1: int = 5
+    """L298N IN1 (left forward)."""
+    in2: int = 6
+    """L298N IN2 (left reverse)."""
+    in3: int = 16
+    """L298N IN3 (right forward)."""
+    in4: int = 20
+    """L298N IN4 (right reverse)."""
+    encoder_left: int = 17
+    """Left encoder output."""
+    encoder_right: int = 27
+    """Right encoder output."""
+    hardware_pwm: bool = True
+    """Use the hardware PWM peripheral (ENA/ENB must be GPIO12/13/18/19); else pigpio's DMA PWM."""
+    pwm_hz: int = 1000
+    """PWM frequency."""
+    pwm_range: int = 1000
+    """Software PWM range (steps of duty), when hardware_pwm is off."""
+    glitch_filter_us: int = 100
+    """Encoder edges must hold this long to count (removes contact bounce)."""
+
+    def __post_init__(self) -> None:
+        names = ("ena", "enb", "in1", "in2", "in3", "in4", "encoder_left", "encoder_right")
+        for name in names:
+            _check_gpio(name, getattr(self, name))
+        values = [getattr(self, n) for n in names]
+        for name in names:
+            if values.count(getattr(self, name)) > 1:
+                raise ConfigError(f"{name} shares GPIO {getattr(self, name)} with another pin")
+        if self.hardware_pwm:
+            for name in ("ena", "enb"):
+                if getattr(self, name) not in (12, 13, 18, 19):
+                    raise ConfigError(f"{name} GPIO {getattr(self, name)} has no hardware PWM "
+                                      "(use 12, 13, 18 or 19, or set hardware_pwm = false)")
+        if not 1 <= self.pwm_hz <= 100_000:
+            raise ConfigError(f"pwm_hz must be between 1 and 100000, got {self.pwm_hz}")
+        if not 25 <= self.pwm_range <= 40_000:
+            raise ConfigError(f"pwm_range must be between 25 and 40000, got {self.pwm_range}")
+        if not 0 <= self.glitch_filter_us <= 300_000:
+            raise ConfigError(f"glitch_filter_us must be between 0 and 300000, got {self.glitch_filter_us}")
+
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any], where: str = "pins") -> PinConfig:
+        """Build from a TOML table, naming unknown keys."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}")
+        return cls(**data)

@@ -1,0 +1,204 @@
+"""An emulated pigpio daemon speaking pigpio's socket protocol, for testing the real client library.
+
+Protocol (as the ``pigpio`` Python client speaks it)::
+
+    command   16 bytes  <I cmd><I p1><I p2><I p3>   then p3 bytes of extension
+    response  16 bytes  <I cmd><I p1><I p2><i result>
+    NOIB (99) turns the connection into a notification stream of 12-byte reports:
+              <H seqno><H flags><I tick><I levels>  (flags 0: a level change)
+    NB (19)   p1 = notification handle, p2 = bit mask of the GPIOs to report
+
+It records what the client set (modes, levels, PWM, glitch filters), can inject encoder edges
+(with any tick, so wraparound can be tested) and can die like a crashed daemon.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import struct
+import threading
+from dataclasses import dataclass, field
+
+CMD = {"MODES": 0, "MODEG": 1, "PUD": 2, "READ": 3, "WRITE": 4, "PWM": 5, "PRS": 6, "PFS": 7,
+       "BR1": 10, "TICK": 16, "HWVER": 17, "NB": 19, "NP": 20, "NC": 21, "PRG": 22, "PFG": 23,
+       "PIGPV": 26, "HP": 86, "FG": 97, "NOIB": 99}
+NAMES = {v: k for k, v in CMD.items()}
+
+
+@dataclass
+class PinState:
+    """What the client last set on one GPIO."""
+
+    mode: int | None = None
+    level: int = 0
+    pud: int | None = None
+    pwm_duty: int = 0
+    pwm_range: int = 255
+    pwm_freq: int = 800
+    hw_pwm: tuple[int, int] | None = None
+    """(frequency, duty out of 1,000,000) set by the HP command."""
+    glitch_us: int = 0
+
+
+@dataclass
+class _Notifier:
+    conn: socket.socket
+    bits: int = 0
+    seq: int = 0
+
+
+@dataclass
+class FakePigpiod:
+    """A pigpiod on 127.0.0.1 and a free port; use as a context manager."""
+
+    tick: int = 1_000_000
+    pins: dict[int, PinState] = field(default_factory=dict)
+    log: list[tuple[str, int, int]] = field(default_factory=list)
+    fail_commands: set[str] = field(default_factory=set)
+    """Names of commands to answer with an error (-1), to inject refusals."""
+
+    def __post_init__(self) -> None:
+        self._server = socket.create_server(("127.0.0.1", 0))
+        self.port = self._server.getsockname()[1]
+        self._lock = threading.RLock()
+        self._conns: list[socket.socket] = []
+        self._notifiers: dict[int, _Notifier] = {}
+        self._alive = True
+        self._threads = [threading.Thread(target=self._accept, daemon=True)]
+        self._threads[0].start()
+
+    def __enter__(self) -> FakePigpiod:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.kill()
+
+    # -- test controls -----------------------------------------------------------------------
+    def pin(self, gpio: int) -> PinState:
+        """The recorded state of ``gpio``."""
+        with self._lock:
+            return self.pins.setdefault(gpio, PinState())
+
+    def levels(self) -> int:
+        """All GPIO levels as pigpio's bit mask."""
+        with self._lock:
+            return sum(1 << g for g, p in self.pins.items() if p.level)
+
+    def edge(self, gpio: int, tick: int | None = None) -> None:
+        """Toggle an input's level and report it to the notification streams that watch it."""
+        with self._lock:
+            if tick is not None:
+                self.tick = tick % (1 << 32)
+            state = self.pin(gpio)
+            state.level ^= 1
+            levels = self.levels()
+            for note in list(self._notifiers.values()):
+                if note.bits & (1 << gpio):
+                    note.seq = (note.seq + 1) & 0xFFFF
+                    with contextlib.suppress(OSError):
+                        note.conn.sendall(struct.pack("<HHII", note.seq, 0, self.tick, levels))
+
+    def kill(self) -> None:
+        """Die like a crashed daemon: every connection and the listener close at once."""
+        with self._lock:
+            self._alive = False
+            for conn in self._conns:
+                with contextlib.suppress(OSError):
+                    conn.shutdown(socket.SHUT_RDWR)
+                conn.close()
+            self._conns.clear()
+            self._notifiers.clear()
+        self._server.close()
+
+    # -- the daemon --------------------------------------------------------------------------
+    def _accept(self) -> None:
+        while self._alive:
+            try:
+                conn, _ = self._server.accept()
+            except OSError:
+                return
+            with self._lock:
+                if not self._alive:
+                    conn.close()
+                    return
+                self._conns.append(conn)
+            thread = threading.Thread(target=self._serve, args=(conn,), daemon=True)
+            self._threads.append(thread)
+            thread.start()
+
+    def _recv(self, conn: socket.socket, n: int) -> bytes | None:
+        data = b""
+        while len(data) < n:
+            try:
+                chunk = conn.recv(n - len(data))
+            except OSError:
+                return None
+            if not chunk:
+                return None
+            data += chunk
+        return data
+
+    def _serve(self, conn: socket.socket) -> None:
+        while self._alive:
+            head = self._recv(conn, 16)
+            if head is None:
+                return
+            cmd, p1, p2, p3 = struct.unpack("<IIII", head)
+            ext = self._recv(conn, p3) if p3 else b""
+            if ext is None:
+                return
+            result = self._handle(conn, cmd, p1, p2, ext)
+            try:
+                conn.sendall(struct.pack("<IIIi", cmd, p1, p2, result))
+            except OSError:
+                return
+
+    def _handle(self, conn: socket.socket, cmd: int, p1: int, p2: int, ext: bytes) -> int:
+        name = NAMES.get(cmd, f"CMD{cmd}")
+        with self._lock:
+            self.log.append((name, p1, p2))
+            if name in self.fail_commands:
+                return -1
+            if name == "MODES":
+                self.pin(p1).mode = p2
+            elif name == "PUD":
+                self.pin(p1).pud = p2
+            elif name == "READ":
+                return self.pin(p1).level
+            elif name == "WRITE":
+                state = self.pin(p1)
+                state.level = p2
+                state.pwm_duty = 0
+                state.hw_pwm = None
+            elif name == "PWM":
+                self.pin(p1).pwm_duty = p2
+            elif name == "PRS":
+                self.pin(p1).pwm_range = p2
+                return p2
+            elif name == "PFS":
+                self.pin(p1).pwm_freq = p2
+                return p2
+            elif name == "HP":
+                (duty,) = struct.unpack("<I", ext)
+                self.pin(p1).hw_pwm = (p2, duty)
+            elif name == "FG":
+                self.pin(p1).glitch_us = p2
+            elif name == "BR1":
+                return self.levels()
+            elif name == "TICK":
+                return self.tick if self.tick < (1 << 31) else self.tick - (1 << 32)
+            elif name == "HWVER":
+                return 0xA02082  # a Pi 3B
+            elif name == "PIGPV":
+                return 79
+            elif name == "NOIB":
+                handle = len(self._notifiers)
+                self._notifiers[handle] = _Notifier(conn)
+                return handle
+            elif name == "NB":
+                if p1 in self._notifiers:
+                    self._notifiers[p1].bits = p2
+            elif name == "NC":
+                self._notifiers.pop(p1, None)
+        return 0
