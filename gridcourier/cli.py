@@ -109,6 +109,14 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     drive.add_argument("--heading", type=_heading, help="robot heading at the start")
     drive.add_argument("--json", action="store_true", help="print one JSON object")
     drive.set_defaults(handler=_lazy("runtime.cli:cmd_drive"))
+    service = sub.add_parser("runtime", help="the robot service (plans over MQTT or jsonblob)")
+    service.add_argument("--config", metavar="FILE", help="TOML configuration")
+    service.add_argument("--backend", choices=("sim", "pigpio"), help="robot backend (default: sim)")
+    service.add_argument("--mqtt", metavar="URL", help="broker, mqtt://[user:pass@]host[:port]")
+    service.add_argument("--robot", metavar="ID", help="robot id")
+    service.add_argument("--course", metavar="COURSE", help="place the simulated robot on its source")
+    service.add_argument("--jsonblob", metavar="URL", help="poll this jsonblob-style URL for plans")
+    service.set_defaults(handler=_lazy("runtime.cli:cmd_runtime"))
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -195,3 +195,63 @@ def _integer(value: object, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise PlanError(f"plan {name} must be an integer, got {value!r}")
     return value
+
+
+# -- robot messages --------------------------------------------------------------------------
+#: Topic names under ``gridcourier/<robot-id>/``.
+TOPICS = ("plan", "telemetry", "state", "availability", "cmd", "event")
+
+#: Commands a robot accepts on its ``cmd`` topic.
+COMMANDS = ("stop", "resume", "estop")
+
+#: Events a robot reports on its ``event`` topic.
+EVENTS = ("plan_accepted", "plan_rejected", "move_done", "arrived", "fault", "stopped")
+
+MAX_MESSAGE_BYTES = 64_000
+
+
+def topic(robot_id: str, name: str) -> str:
+    """The MQTT topic ``gridcourier/<robot_id>/<name>``."""
+    if name not in TOPICS:
+        raise ValueError(f"unknown topic {name!r}; topics are {', '.join(TOPICS)}")
+    if not robot_id or any(c in robot_id for c in "/+#") or len(robot_id) > 64:
+        raise PlanError(f"robot id must be 1-64 characters without '/', '+' or '#', got {robot_id!r}")
+    return f"gridcourier/{robot_id}/{name}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Command:
+    """An operator command: ``stop`` (finish nothing more), ``resume``, ``estop`` (motors off now)."""
+
+    command: str
+    id: str | None = None
+
+    @classmethod
+    def from_json(cls, payload: bytes | str) -> Command:
+        """Parse ``{"command": "estop"}`` (or the bare word ``estop``)."""
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise PlanError(f"command is {len(payload)} bytes; the most is {MAX_MESSAGE_BYTES}")
+        text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
+        stripped = text.strip()
+        if stripped in COMMANDS:
+            return cls(command=stripped)
+        try:
+            data = json.loads(stripped)
+        except json.JSONDecodeError as exc:
+            raise PlanError(f"command is not valid JSON: {exc.msg}") from exc
+        if not isinstance(data, Mapping) or data.get("command") not in COMMANDS:
+            got = data.get("command") if isinstance(data, Mapping) else data
+            raise PlanError(f"command must be one of {', '.join(COMMANDS)}, got {got!r:.60}")
+        return cls(command=data["command"], id=_text(data.get("id"), "id"))
+
+    def to_json(self) -> str:
+        """As JSON."""
+        data: dict[str, Any] = {"command": self.command, "version": PROTOCOL_VERSION}
+        if self.id is not None:
+            data["id"] = self.id
+        return json.dumps(data)
+
+
+def message(kind: str, **fields: Any) -> str:
+    """A robot message (telemetry, state or event) as JSON with its version and kind."""
+    return json.dumps({"version": PROTOCOL_VERSION, "kind": kind, **fields}, separators=(",", ":"))

@@ -10,8 +10,9 @@ from pathlib import Path
 from gridcourier.errors import PlanError
 from gridcourier.grid import Cell, Course, Direction
 from gridcourier.protocol import MAX_PLAN_BYTES, Plan
-from runtime.config import DriveConfig
+from runtime.config import DriveConfig, RuntimeConfig
 from runtime.decoder import decode
+from runtime.hardware import Hardware
 
 
 def read_plan(path: str) -> Plan:
@@ -103,3 +104,76 @@ def cmd_drive(args: argparse.Namespace) -> int:
               f"{report.heading_error_deg:.1f} deg")
     return 0 if report.arrived else 1
 
+
+
+def cmd_runtime(args: argparse.Namespace) -> int:
+    """``gridcourier runtime``: the robot service, until SIGTERM or SIGINT."""
+    import asyncio
+    import signal
+
+    from runtime.config import load_runtime_config
+    from runtime.service import raise_on_hardware_failure
+
+    start_cell = None
+    if args.course:
+        start_cell = _load_course(args.course).source
+    config = load_runtime_config(args.config, backend=args.backend, mqtt_url=args.mqtt,
+                                 robot_id=args.robot, jsonblob_url=args.jsonblob, start_cell=start_cell)
+
+    async def serve() -> None:
+        main_task = asyncio.current_task()
+        assert main_task is not None
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, main_task.cancel)
+        await run_service(config)
+
+    try:
+        asyncio.run(serve())
+    except asyncio.CancelledError:
+        return 0
+    except BaseExceptionGroup as group:
+        failure = raise_on_hardware_failure(group)
+        if failure is None:
+            raise
+        raise failure from None
+    return 0
+
+
+async def run_service(config: RuntimeConfig) -> None:
+    """Build the hardware and links that ``config`` names and run the service."""
+    from runtime.clock import MonotonicClock
+    from runtime.service import RobotService
+
+    clock = MonotonicClock()
+    hardware: Hardware
+    if config.backend == "pigpio":
+        from runtime.pigpio_backend import PigpioHardware
+
+        hardware = PigpioHardware(config.pins, clock, host=config.pigpio_host, port=config.pigpio_port)
+    else:
+        from runtime.sim import SimRobot
+
+        hardware = SimRobot(clock, cell=config.start_cell, heading=Direction(config.start_heading))
+    extra = []
+    link = None
+    service = RobotService(config, hardware, clock)
+    if config.mqtt_url:
+        from runtime.mqtt_link import MqttLink, Outgoing
+
+        link = MqttLink(config.mqtt_url, config.robot_id, service.on_mqtt)
+        service.publish = lambda name, payload, qos, retain: link.send(Outgoing(name, payload, qos, retain))
+        extra.append(link.run())
+    if config.jsonblob_url:
+        from runtime.blob_poller import BlobPoller
+
+        async def from_blob(document: object) -> None:
+            service.submit_document(document, "jsonblob")
+
+        extra.append(BlobPoller(config.jsonblob_url, config.poll_interval_s, from_blob).run())
+    try:
+        await service.run(extra)
+    finally:
+        hardware.close()
+        if link is not None:
+            await link.goodbye()

@@ -152,3 +152,99 @@ class PinConfig:
         if unknown:
             raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}")
         return cls(**data)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RuntimeConfig:
+    """Everything the robot service needs, from a TOML file and command-line overrides."""
+
+    robot_id: str = "courier-1"
+    """This robot's id: its MQTT topics are ``gridcourier/<robot_id>/...``."""
+    backend: str = "sim"
+    """``pigpio`` for the real robot, ``sim`` for the simulated one."""
+    mqtt_url: str | None = None
+    """Broker, ``mqtt://[user:password@]host[:port]`` or ``mqtts://...``; None: no MQTT."""
+    jsonblob_url: str | None = None
+    """A jsonblob-style URL to poll for plans; None: no polling."""
+    poll_interval_s: float = 2.0
+    """Seconds between polls of ``jsonblob_url``."""
+    telemetry_hz: float = 10.0
+    """Telemetry messages per second."""
+    state_interval_s: float = 1.0
+    """Seconds between retained state messages."""
+    start_cell: tuple[int, int] = (0, 0)
+    """Where the robot stands when the service starts, ``[row, col]``."""
+    start_heading: int = 2
+    """The robot's heading at start: 0 LEFT, 1 UP, 2 RIGHT, 3 DOWN."""
+    pigpio_host: str = "127.0.0.1"
+    """pigpiod's address."""
+    pigpio_port: int = 8888
+    """pigpiod's port."""
+    drive: DriveConfig = DriveConfig()
+    """The ``[drive]`` table: calibration and gains."""
+    pins: PinConfig = PinConfig()
+    """The ``[pins]`` table: wiring."""
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("sim", "pigpio"):
+            raise ConfigError(f"backend must be 'sim' or 'pigpio', got {self.backend!r}")
+        if not isinstance(self.robot_id, str) or not self.robot_id or len(self.robot_id) > 64 \
+                or any(c in self.robot_id for c in "/+#"):
+            raise ConfigError(f"robot_id must be 1-64 characters without '/', '+' or '#', got "
+                              f"{self.robot_id!r}")
+        for name in ("mqtt_url", "jsonblob_url"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            schemes = ("mqtt://", "mqtts://") if name == "mqtt_url" else ("http://", "https://")
+            if not isinstance(value, str) or not value.startswith(schemes):
+                raise ConfigError(f"{name} must start with {' or '.join(schemes)}, got {value!r}")
+        for name, low, high in (("poll_interval_s", 0.1, 3600), ("telemetry_hz", 0.1, 50),
+                                ("state_interval_s", 0.1, 3600)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+                raise ConfigError(f"{name} must be between {low} and {high}, got {value!r}")
+        cell = self.start_cell
+        if (not isinstance(cell, (list, tuple)) or len(cell) != 2
+                or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in cell)):
+            raise ConfigError(f"start_cell must be a [row, col] pair of non-negative integers, got {cell!r}")
+        object.__setattr__(self, "start_cell", (cell[0], cell[1]))
+        if self.start_heading not in (0, 1, 2, 3):
+            raise ConfigError(f"start_heading must be 0-3, got {self.start_heading!r}")
+        if not isinstance(self.pigpio_port, int) or not 1 <= self.pigpio_port <= 65535:
+            raise ConfigError(f"pigpio_port must be 1-65535, got {self.pigpio_port!r}")
+
+
+def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:
+    """Read a TOML file (or nothing) and apply overrides that are not None."""
+    import tomllib
+
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError as exc:
+            raise ConfigError(f"config file {path!r} does not exist") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {path!r} is not valid TOML: {exc}") from exc
+    known = {f.name for f in fields(RuntimeConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(f"config has unknown key {unknown[0]!r}")
+    for table, cls in (("drive", DriveConfig), ("pins", PinConfig)):
+        if table in data:
+            if not isinstance(data[table], dict):
+                raise ConfigError(f"[{table}] must be a table")
+            data[table] = cls.from_mapping(data[table], table)
+    if isinstance(data.get("start_heading"), str):
+        names = {"left": 0, "up": 1, "right": 2, "down": 3}
+        heading = data["start_heading"].lower()
+        if heading not in names:
+            raise ConfigError(f"start_heading must be 0-3 or left/up/right/down, got {heading!r}")
+        data["start_heading"] = names[heading]
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return RuntimeConfig(**data)
+    except TypeError as exc:
+        raise ConfigError(f"config: {exc}") from exc

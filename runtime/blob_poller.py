@@ -1,0 +1,72 @@
+"""Polls a jsonblob-style URL for plans (the only module that imports httpx).
+
+404, 5xx, timeouts and bodies that are not JSON all mean "no new plan"; the last good plan stays.
+Redirects are followed (jsonblob.com answers http with a redirect to https). ``ETag`` and
+``If-None-Match`` keep polls cheap against servers that support them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import random
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import httpx
+
+log = logging.getLogger(__name__)
+
+OnDocument = Callable[[Any], Awaitable[None]]
+
+
+class BlobPoller:
+    """GET ``url`` every ``interval_s`` (with backoff and jitter after failures) until cancelled."""
+
+    def __init__(self, url: str, interval_s: float, on_document: OnDocument, *,
+                 transport: httpx.AsyncBaseTransport | None = None, max_backoff_s: float = 60.0) -> None:
+        self.url = url
+        self.interval_s = interval_s
+        self.on_document = on_document
+        self.transport = transport
+        self.max_backoff_s = max_backoff_s
+        self._etag: str | None = None
+        self._last_body: bytes | None = None
+
+    async def poll_once(self, client: httpx.AsyncClient) -> bool:
+        """One poll; True if it went well (whether or not the plan changed)."""
+        headers = {"Accept": "application/json"}
+        if self._etag:
+            headers["If-None-Match"] = self._etag
+        try:
+            response = await client.get(self.url, headers=headers)
+        except httpx.HTTPError as exc:
+            log.info("poll of %s failed: %s", self.url, exc)
+            return False
+        if response.status_code == 304:
+            return True
+        if response.status_code != 200:
+            log.info("poll of %s: HTTP %d, no new plan", self.url, response.status_code)
+            return response.status_code == 404
+        body = response.content
+        if body == self._last_body:
+            return True
+        try:
+            document = json.loads(body)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            log.info("poll of %s: the body is not JSON, no new plan", self.url)
+            return False
+        self._etag = response.headers.get("ETag")
+        self._last_body = body
+        await self.on_document(document)
+        return True
+
+    async def run(self) -> None:
+        """Poll forever."""
+        delay = self.interval_s
+        async with httpx.AsyncClient(follow_redirects=True, timeout=5.0, transport=self.transport) as client:
+            while True:
+                ok = await self.poll_once(client)
+                delay = self.interval_s if ok else min(self.max_backoff_s, delay * 2)
+                await asyncio.sleep(delay * random.uniform(0.9, 1.1))

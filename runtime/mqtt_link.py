@@ -1,0 +1,153 @@
+"""The robot's MQTT link (the only module that imports aiomqtt): plans and commands in, the rest out.
+
+Connects with a last will of ``offline`` on the retained availability topic, announces
+``online``, subscribes to ``plan`` and ``cmd``, and reconnects with capped exponential backoff.
+Messages to send wait in an outbox while the broker is away: events (QoS 1) are kept, up to a
+bound, and delivered once it is back; telemetry is dropped (only the newest matters).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import ssl
+from collections import deque
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from urllib.parse import unquote, urlsplit
+
+import aiomqtt
+
+from gridcourier.errors import ConfigError
+from gridcourier.protocol import topic
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BrokerAddress:
+    """Where the broker is and how to log in."""
+
+    host: str
+    port: int
+    username: str | None
+    password: str | None
+    tls: bool
+
+    @classmethod
+    def parse(cls, url: str) -> BrokerAddress:
+        """Read ``mqtt://[user:password@]host[:port]`` or ``mqtts://...``."""
+        parts = urlsplit(url)
+        if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname:
+            raise ConfigError(f"MQTT URL must look like mqtt://host:1883, got {url!r}")
+        try:
+            port = parts.port or (8883 if parts.scheme == "mqtts" else 1883)
+        except ValueError as exc:
+            raise ConfigError(f"MQTT URL has a bad port: {url!r}") from exc
+        return cls(parts.hostname, port, unquote(parts.username) if parts.username else None,
+                   unquote(parts.password) if parts.password else None, parts.scheme == "mqtts")
+
+    def __str__(self) -> str:  # never shows the password
+        user = f"{self.username}@" if self.username else ""
+        return f"{'mqtts' if self.tls else 'mqtt'}://{user}{self.host}:{self.port}"
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """A message waiting to be published."""
+
+    name: str
+    payload: str
+    qos: int = 0
+    retain: bool = False
+
+
+Handler = Callable[[str, bytes], Awaitable[None]]
+
+
+class MqttLink:
+    """Keeps one robot connected to its broker; ``run()`` until cancelled."""
+
+    def __init__(self, url: str, robot_id: str, on_message: Handler, *,
+                 tls_context: ssl.SSLContext | None = None, max_backoff_s: float = 30.0,
+                 max_kept: int = 1000) -> None:
+        self.address = BrokerAddress.parse(url)
+        self.robot_id = robot_id
+        self.on_message = on_message
+        self.tls_context = tls_context or (ssl.create_default_context() if self.address.tls else None)
+        self.max_backoff_s = max_backoff_s
+        self._kept: deque[Outgoing] = deque(maxlen=max_kept)
+        self._wake = asyncio.Event()
+        self.connected = False
+
+    def send(self, message: Outgoing) -> None:
+        """Queue ``message``; QoS 0 messages are dropped while the broker is away."""
+        if message.qos == 0 and not self.connected:
+            return
+        self._kept.append(message)
+        self._wake.set()
+
+    async def run(self) -> None:
+        """Connect, serve, and reconnect with backoff, until cancelled."""
+        backoff = 0.5
+        while True:
+            try:
+                await self._session()
+            except aiomqtt.MqttError as exc:
+                self.connected = False
+                log.warning("MQTT link to %s lost: %s; retrying in %.1fs", self.address, exc, backoff)
+                await asyncio.sleep(backoff)
+                backoff = min(self.max_backoff_s, backoff * 2)
+                continue
+            backoff = 0.5
+
+    async def _session(self) -> None:
+        will = aiomqtt.Will(topic(self.robot_id, "availability"), b"offline", qos=1, retain=True)
+        async with aiomqtt.Client(self.address.host, self.address.port, username=self.address.username,
+                                  password=self.address.password, will=will,
+                                  tls_context=self.tls_context, logger=log, keepalive=10) as client:
+            self.connected = True
+            log.info("MQTT connected to %s as %s", self.address, self.robot_id)
+            await client.publish(topic(self.robot_id, "availability"), b"online", qos=1, retain=True)
+            await client.subscribe(topic(self.robot_id, "plan"), qos=1)
+            await client.subscribe(topic(self.robot_id, "cmd"), qos=1)
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(self._receive(client))
+                    tg.create_task(self._transmit(client))
+            except BaseExceptionGroup as group:
+                errors = group.subgroup(aiomqtt.MqttError)
+                if errors is not None:
+                    raise errors.exceptions[0] from None
+                raise
+            finally:
+                self.connected = False
+
+    async def _receive(self, client: aiomqtt.Client) -> None:
+        async for msg in client.messages:
+            name = str(msg.topic).rsplit("/", 1)[-1]
+            payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
+            await self.on_message(name, payload)
+
+    async def _transmit(self, client: aiomqtt.Client) -> None:
+        while True:
+            while self._kept:
+                item = self._kept[0]
+                await client.publish(topic(self.robot_id, item.name), item.payload.encode(),
+                                     qos=item.qos, retain=item.retain)
+                self._kept.popleft()
+            self._wake.clear()
+            await self._wake.wait()
+
+    async def goodbye(self) -> None:
+        """Publish ``offline`` on a clean exit (best effort, short timeout)."""
+        try:
+            async with asyncio.timeout(2.0):
+                async with aiomqtt.Client(self.address.host, self.address.port,
+                                          username=self.address.username,
+                                          password=self.address.password,
+                                          tls_context=self.tls_context, logger=log) as client:
+                    await client.publish(topic(self.robot_id, "availability"), b"offline", qos=1,
+                                         retain=True)
+        except (aiomqtt.MqttError, TimeoutError, OSError) as exc:
+            log.info("could not announce offline: %s", exc)

@@ -1,0 +1,261 @@
+"""The robot service: one TaskGroup of plan intake, executor, encoder-PID, telemetry, state, links.
+
+::
+
+    MQTT plan / blob poll --> submit_plan --> pending --> executor --> controller.execute(move)
+    MQTT cmd -------------> command (stop, resume, estop)                    |
+    telemetry (10 Hz), state (1 Hz, retained), events (QoS 1)  <-------------+
+    encoder-PID loop (50 Hz), systemd watchdog (pinged while the loop is healthy)
+
+Safety: the motors stop on SIGTERM/SIGINT (the TaskGroup is cancelled and every loop that drives
+them stops them in ``finally``), on any task failure, on e-stop and on a stall.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Callable
+from typing import Any
+
+from gridcourier.errors import GridcourierError, PlanError
+from gridcourier.grid import Cell, Direction, step
+from gridcourier.protocol import Command, Plan, message
+from runtime.config import RuntimeConfig
+from runtime.control import DriveController, EStopError, StallError
+from runtime.decoder import Move, decode_steps, heading_after
+from runtime.hardware import Clock, Hardware, HardwareError
+from runtime.odometry import Pose
+from runtime.systemd import notify, watchdog_interval_s
+
+log = logging.getLogger(__name__)
+
+#: Signature of the sink for outgoing messages: (topic name, JSON payload, QoS, retain).
+Publish = Callable[[str, str, int, bool], None]
+
+
+class RobotService:
+    """The robot: takes plans and commands, drives, and reports."""
+
+    def __init__(self, config: RuntimeConfig, hardware: Hardware, clock: Clock, *,
+                 publish: Publish | None = None) -> None:
+        self.config = config
+        self.hw = hardware
+        self.clock = clock
+        self.cell: Cell = config.start_cell
+        self.heading = Direction(config.start_heading)
+        self.controller = DriveController(hardware, clock, config.drive,
+                                          start=Pose.at(self.cell, self.heading))
+        self.state = "idle"
+        self.plan: Plan | None = None
+        self.move_index = 0
+        self.moves_total = 0
+        self.fault: str | None = None
+        self._pending: Plan | None = None
+        self._wake = asyncio.Event()
+        self._seen: set[tuple[str, int]] = set()
+        self._stop_requested = False
+        self.publish: Publish = publish or (lambda *_: None)
+        self.events: list[dict[str, Any]] = []
+
+    # -- intake ------------------------------------------------------------------------------
+    def submit_document(self, document: Any, source: str) -> None:
+        """Take a plan document from MQTT or the blob poller; reports acceptance as an event."""
+        try:
+            plan = Plan.from_dict(document)
+        except PlanError as exc:
+            self._event("plan_rejected", reason=str(exc), source=source)
+            return
+        self.submit_plan(plan, source)
+
+    def submit_plan(self, plan: Plan, source: str) -> bool:
+        """Validate ``plan`` against the robot's position; queue it if good. Returns acceptance."""
+        key = (plan.plan_id, plan.revision)
+        if key in self._seen:
+            log.debug("plan %s revision %d already seen; ignored", *key)
+            return False
+        if plan.robot_id not in (None, self.config.robot_id):
+            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
+                        reason=f"plan is for robot {plan.robot_id!r}, this is {self.config.robot_id!r}")
+            return False
+        here = self.cell
+        start = plan.start if plan.start is not None else here
+        if start != here:
+            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
+                        reason=f"plan starts at {list(start)} but the robot is at {list(here)}")
+            return False
+        problem = plan.course.walk_error(here, plan.directions) if plan.course is not None else None
+        if problem is not None:
+            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
+                        reason=f"plan does not fit its course: {problem}")
+            return False
+        self._seen.add(key)
+        self._pending = plan
+        self._wake.set()
+        self._event("plan_accepted", plan_id=plan.plan_id, revision=plan.revision, source=source,
+                    moves=len(plan.directions))
+        return True
+
+    async def on_mqtt(self, name: str, payload: bytes) -> None:
+        """Handle a message from the robot's ``plan`` or ``cmd`` topic."""
+        if name == "plan":
+            if not payload:
+                return  # a cleared retained plan
+            try:
+                self.submit_plan(Plan.from_json(payload), "mqtt")
+            except PlanError as exc:
+                self._event("plan_rejected", reason=str(exc), source="mqtt")
+        elif name == "cmd":
+            try:
+                self.command(Command.from_json(payload).command)
+            except PlanError as exc:
+                self._event("command_rejected", reason=str(exc))
+
+    def command(self, name: str) -> None:
+        """``estop``: motors off now, latched; ``stop``: halt after dropping the plan; ``resume``."""
+        log.info("command %s", name)
+        if name == "estop":
+            self.controller.emergency_stop()
+            self._pending = None
+            self.state = "estop"
+            self._event("stopped", reason="estop")
+        elif name == "stop":
+            self._stop_requested = True
+            self._pending = None
+            self.controller.emergency_stop()
+            self.controller.resume()
+            self.state = "stopped"
+            self._event("stopped", reason="stop")
+        elif name == "resume":
+            self.controller.resume()
+            self._stop_requested = False
+            if self.state in ("estop", "stopped"):
+                self.state = "idle"
+            self._wake.set()
+
+    # -- the tasks ---------------------------------------------------------------------------
+    async def run(self, extra: list[Any] | None = None) -> None:
+        """Run every task until cancelled; the motors are stopped however it ends."""
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self.controller.run(), name="encoder-pid")
+                tg.create_task(self._executor(), name="executor")
+                tg.create_task(self._telemetry(), name="telemetry")
+                tg.create_task(self._state_loop(), name="state")
+                interval = watchdog_interval_s()
+                if interval:
+                    tg.create_task(self._watchdog(interval), name="watchdog")
+                for coro in extra or []:
+                    tg.create_task(coro)
+                notify("READY=1")
+                log.info("robot %s ready at %s facing %s", self.config.robot_id, list(self.cell),
+                         self.heading.name)
+        finally:
+            self.hw.stop()
+            notify("STOPPING=1")
+
+    async def _executor(self) -> None:
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            if self._pending is None or self.state == "estop":
+                continue
+            plan, self._pending = self._pending, None
+            await self._drive(plan)
+
+    async def _drive(self, plan: Plan) -> None:
+        self.plan, self.state, self.fault = plan, "driving", None
+        self._stop_requested = False
+        steps = decode_steps(plan.directions, self.heading)
+        self.moves_total, self.move_index = len(plan.directions), 0
+        try:
+            for s in steps:
+                if self._pending is not None or self._stop_requested:
+                    log.info("plan %s replaced or stopped at %s", plan.plan_id, list(self.cell))
+                    self._wake.set()
+                    return
+                cell, heading = self.cell, self.heading
+                if s.move is Move.FORWARD:
+                    cell = step(cell, heading)
+                else:
+                    heading = heading_after(heading, s.move)
+                await self.controller.execute(s.move, Pose.at(cell, heading))
+                self.cell, self.heading = cell, heading
+                if s.move is Move.FORWARD:
+                    self.move_index = s.index + 1
+                    self._event("move_done", plan_id=plan.plan_id, move=s.index, cell=list(cell))
+        except EStopError:
+            self.state = "estop" if not self._stop_requested else "stopped"
+            return
+        except StallError as exc:
+            self.state, self.fault = "fault", str(exc)
+            self._event("fault", reason=str(exc), plan_id=plan.plan_id)
+            return
+        self.state = "idle"
+        self._event("arrived", plan_id=plan.plan_id, revision=plan.revision, cell=list(self.cell),
+                    heading=int(self.heading))
+
+    async def _telemetry(self) -> None:
+        period = 1.0 / self.config.telemetry_hz
+        next_t = self.clock.now()
+        while True:
+            next_t += period
+            await self.clock.sleep_until(next_t)
+            self.publish("telemetry", message("telemetry", **self.telemetry()), 0, False)
+
+    async def _state_loop(self) -> None:
+        next_t = self.clock.now()
+        while True:
+            self.publish("state", message("state", **self.status()), 1, True)
+            next_t += self.config.state_interval_s
+            await self.clock.sleep_until(next_t)
+
+    async def _watchdog(self, interval_s: float) -> None:
+        period = 1.0 / self.config.drive.loop_hz
+        while True:
+            await asyncio.sleep(interval_s)
+            healthy = self.controller.healthy_at
+            if healthy is not None and self.clock.now() - healthy < 5 * period:
+                notify("WATCHDOG=1")
+            else:
+                log.warning("control loop not healthy: watchdog not pinged")
+
+    # -- reports -----------------------------------------------------------------------------
+    def telemetry(self) -> dict[str, Any]:
+        """The fast-changing numbers."""
+        c = self.controller
+        return {"robot_id": self.config.robot_id, "t": round(self.clock.now(), 3), "state": self.state,
+                "cell": list(self.cell), "heading": int(self.heading),
+                "pose": {"x": round(c.pose.x, 4), "y": round(c.pose.y, 4),
+                         "heading_deg": round(math.degrees(c.pose.heading_rad), 2)},
+                "ticks": list(c.ticks), "duty": [round(d, 3) for d in c.duty],
+                "speed_ticks_s": [round(v, 2) for v in c.speed],
+                "pid_error": [round(e, 2) for e in c.error],
+                "move": self.move_index, "moves": self.moves_total,
+                "plan_id": self.plan.plan_id if self.plan else None}
+
+    def status(self) -> dict[str, Any]:
+        """The retained state for dashboards."""
+        return {"robot_id": self.config.robot_id, "state": self.state, "cell": list(self.cell),
+                "heading": int(self.heading), "plan_id": self.plan.plan_id if self.plan else None,
+                "revision": self.plan.revision if self.plan else None, "move": self.move_index,
+                "moves": self.moves_total, "fault": self.fault, "signed_plans": False,
+                "backend": self.config.backend}
+
+    def _event(self, event: str, **fields: Any) -> None:
+        record = {"event": event, **fields}
+        self.events.append(record)
+        log.info("event %s %s", event, fields)
+        self.publish("event", message("event", robot_id=self.config.robot_id, **record), 1, False)
+
+
+def raise_on_hardware_failure(exc: BaseException) -> GridcourierError | None:
+    """The first hardware failure inside a TaskGroup error, for the CLI's one-line message."""
+    if isinstance(exc, BaseExceptionGroup):
+        for inner in exc.exceptions:
+            found = raise_on_hardware_failure(inner)
+            if found is not None:
+                return found
+        return None
+    return exc if isinstance(exc, (HardwareError, GridcourierError)) else None

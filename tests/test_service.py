@@ -1,0 +1,133 @@
+"""The robot service against a real mosquitto: plans in, events and telemetry out, commands obeyed."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import aiomqtt
+import pytest
+from mosquitto import mosquitto
+
+from gridcourier.grid import Course
+from gridcourier.protocol import Plan, topic
+from runtime.clock import MonotonicClock
+from runtime.config import RuntimeConfig
+from runtime.mqtt_link import MqttLink, Outgoing
+from runtime.service import RobotService
+from runtime.sim import SimRobot
+
+
+@pytest.fixture
+def broker(tmp_path: Path) -> Iterator[int]:
+    with mosquitto(tmp_path) as port:
+        yield port
+
+
+async def start_robot(port: int, robot: str = "r1") -> tuple[RobotService, SimRobot, asyncio.Task[None]]:
+    config = RuntimeConfig(robot_id=robot, mqtt_url=f"mqtt://127.0.0.1:{port}", telemetry_hz=10)
+    clock = MonotonicClock()
+    sim = SimRobot(clock, seed=1)
+    service = RobotService(config, sim, clock)
+    link = MqttLink(config.mqtt_url or "", robot, service.on_mqtt)
+    service.publish = lambda name, payload, qos, retain: link.send(Outgoing(name, payload, qos, retain))
+    task = asyncio.create_task(service.run([link.run()]))
+    for _ in range(200):
+        if link.connected:
+            break
+        await asyncio.sleep(0.02)
+    assert link.connected
+    return service, sim, task
+
+
+async def collect(client: aiomqtt.Client, until: Any, timeout_s: float) -> list[tuple[str, Any]]:
+    seen: list[tuple[str, Any]] = []
+    async with asyncio.timeout(timeout_s):
+        async for msg in client.messages:
+            payload = msg.payload.decode() if isinstance(msg.payload, bytes) else str(msg.payload)
+            try:
+                body: Any = json.loads(payload)
+            except json.JSONDecodeError:
+                body = payload
+            seen.append((str(msg.topic), body))
+            if until(seen):
+                return seen
+    return seen
+
+
+def test_plan_over_mqtt_is_driven_to_arrival(broker: int) -> None:
+    async def go() -> None:
+        service, sim, task = await start_robot(broker)
+        async with aiomqtt.Client("127.0.0.1", broker) as client:
+            await client.subscribe("gridcourier/r1/#", qos=1)
+            course = Course(rows=2, cols=3, source=(0, 0), destination=(0, 2))
+            plan = Plan(directions=(2, 2), course=course, start=(0, 0), robot_id="r1")  # type: ignore[arg-type]
+            await client.publish(topic("r1", "plan"), plan.to_json(), qos=1, retain=True)
+
+            def arrived(seen: list[tuple[str, Any]]) -> bool:
+                return any(t.endswith("/event") and b.get("event") == "arrived" for t, b in seen)
+
+            seen = await collect(client, arrived, 15)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        names = [b.get("event") for t, b in seen if t.endswith("/event")]
+        assert names[0] == "plan_accepted" and "arrived" in names and names.count("move_done") == 2
+        assert ("gridcourier/r1/availability", "online") in seen
+        telemetry = [b for t, b in seen if t.endswith("/telemetry")]
+        assert telemetry and {"cell", "pose", "ticks", "duty", "pid_error", "state"} <= set(telemetry[-1])
+        assert service.cell == (0, 2)
+        assert abs(sim.pose.x - 2.5) < 0.15 and sim.duty == (0.0, 0.0)
+
+    asyncio.run(go())
+
+
+def test_estop_command_stops_the_motors(broker: int) -> None:
+    async def go() -> None:
+        service, sim, task = await start_robot(broker, "r2")
+        async with aiomqtt.Client("127.0.0.1", broker) as client:
+            plan = Plan(directions=(2, 2, 2, 2), start=(0, 0))  # type: ignore[arg-type]
+            await client.publish(topic("r2", "plan"), plan.to_json(), qos=1)
+            for _ in range(200):
+                if sim.duty != (0.0, 0.0):
+                    break
+                await asyncio.sleep(0.01)
+            assert sim.duty != (0.0, 0.0)
+            loop = asyncio.get_running_loop()
+            sent = loop.time()
+            await client.publish(topic("r2", "cmd"), '{"command": "estop"}', qos=1)
+            while sim.duty != (0.0, 0.0) and loop.time() - sent < 1.0:
+                await asyncio.sleep(0.001)
+            assert sim.duty == (0.0, 0.0)
+            assert loop.time() - sent < 0.1
+            await asyncio.sleep(0.3)
+            assert service.state == "estop" and sim.duty == (0.0, 0.0)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(go())
+
+
+def test_bad_and_foreign_plans_are_rejected_with_a_reason(broker: int) -> None:
+    async def go() -> None:
+        _, _, task = await start_robot(broker, "r3")
+        async with aiomqtt.Client("127.0.0.1", broker) as client:
+            await client.subscribe("gridcourier/r3/event", qos=1)
+            await client.publish(topic("r3", "plan"), '{"array": ["7"]}', qos=1)
+            await client.publish(topic("r3", "plan"), Plan(directions=(), robot_id="other").to_json(), qos=1)
+            await client.publish(topic("r3", "plan"),
+                                 Plan(directions=(), start=(4, 4), plan_id="p9").to_json(), qos=1)
+            seen = await collect(client, lambda s: len(s) >= 3, 5)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        reasons = [b["reason"] for _, b in seen]
+        assert "not a direction code 0-3: '7'" in reasons[0]
+        assert "plan is for robot 'other'" in reasons[1]
+        assert "plan starts at [4, 4] but the robot is at [0, 0]" in reasons[2]
+
+    asyncio.run(go())
