@@ -1,0 +1,76 @@
+"""The systemd unit verifies and is hardened; sd_notify reaches a notify socket."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from runtime.systemd import notify, watchdog_interval_s
+
+UNIT = Path(__file__).resolve().parents[1] / "systemd" / "gridcourier-runtime.service"
+needs_systemd = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
+                                   reason="systemd-analyze is not installed")
+
+
+def _unit_here(tmp_path: Path) -> Path:
+    """The unit with this machine's executables, beside a stub pigpiod.service."""
+    exe = Path(sys.executable).parent / "gridcourier"
+    text = UNIT.read_text().replace("/opt/gridcourier/.venv/bin/gridcourier", str(exe))
+    text = text.replace("/usr/bin/pigs", shutil.which("true") or "/bin/true")
+    unit = tmp_path / UNIT.name
+    unit.write_text(text)
+    (tmp_path / "pigpiod.service").write_text("[Unit]\nDescription=stub\n[Service]\nExecStart=/bin/true\n")
+    return unit
+
+
+def test_unit_has_the_required_settings() -> None:
+    text = UNIT.read_text()
+    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "After=pigpiod.service",
+                 "ExecStopPost=/usr/bin/pigs w 12 0 w 13 0"):
+        assert line in text
+
+
+@needs_systemd
+def test_systemd_analyze_verify(tmp_path: Path) -> None:
+    unit = _unit_here(tmp_path)
+    done = subprocess.run(["systemd-analyze", "verify", unit.name], cwd=tmp_path, capture_output=True,
+                          text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert "gridcourier-runtime.service" not in done.stderr, done.stderr
+
+
+@needs_systemd
+def test_exposure_score_is_at_most_4(tmp_path: Path) -> None:
+    unit = _unit_here(tmp_path)
+    done = subprocess.run(["systemd-analyze", "security", "--offline=true", unit.name], cwd=tmp_path,
+                          capture_output=True, text=True, check=False)
+    found = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", done.stdout)
+    assert found, done.stdout + done.stderr
+    assert float(found.group(1)) <= 4.0
+
+
+def test_notify_sends_to_the_notify_socket(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "notify.sock"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as server:
+        server.bind(str(path))
+        monkeypatch.setenv("NOTIFY_SOCKET", str(path))
+        assert notify("READY=1")
+        assert server.recv(64) == b"READY=1"
+    monkeypatch.delenv("NOTIFY_SOCKET")
+    assert notify("READY=1") is False
+
+
+def test_watchdog_interval(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("WATCHDOG_USEC", "5000000")
+    monkeypatch.delenv("WATCHDOG_PID", raising=False)
+    assert watchdog_interval_s() == 2.5
+    monkeypatch.setenv("WATCHDOG_PID", "1")
+    assert watchdog_interval_s() is None
+    monkeypatch.delenv("WATCHDOG_USEC")
+    assert watchdog_interval_s() is None
