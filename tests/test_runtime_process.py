@@ -105,3 +105,9 @@ def test_runtime_pigpio_without_daemon_exits_nonzero(tmp_path: Path) -> None:
                           capture_output=True, text=True, check=False, timeout=60)
     assert done.returncode == 2
     assert "cannot connect to pigpiod at 127.0.0.1:1" in done.stderr
+
+
+def test_example_config_loads() -> None:
+    example = Path(__file__).resolve().parents[1] / "examples" / "runtime.toml"
+    config = load_runtime_config(str(example))
+    assert config.backend == "pigpio" and config.robot_id == "courier-1"
