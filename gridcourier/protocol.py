@@ -13,13 +13,16 @@ Directions travel as digit strings, exactly as the paper's Pi reads them. The ba
 from __future__ import annotations
 
 import json
+import os
 import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 from gridcourier.errors import CourseError, PlanError
+from gridcourier.fileio import read_limited
 from gridcourier.grid import Cell, Course, Direction
 
 #: Version of the message formats in this module.
@@ -255,3 +258,12 @@ class Command:
 def message(kind: str, **fields: Any) -> str:
     """A robot message (telemetry, state or event) as JSON with its version and kind."""
     return json.dumps({"version": PROTOCOL_VERSION, "kind": kind, **fields}, separators=(",", ":"))
+
+
+def load_plan(path: str | os.PathLike[str]) -> Plan:
+    """Read a plan file (the bare paper array or a full plan), naming the file in any error."""
+    raw = read_limited(path, "plan", MAX_PLAN_BYTES, PlanError)
+    try:
+        return Plan.from_json(raw)
+    except PlanError as exc:
+        raise PlanError(f"{Path(path).name}: {exc}") from exc

@@ -11,7 +11,7 @@ from typing import Any
 from gridcourier.errors import ModelError, PlanError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.grid import Cell, Course, directions_to_cells
-from gridcourier.protocol import MAX_PLAN_BYTES, Plan, utc_now_iso
+from gridcourier.protocol import Plan, load_plan, utc_now_iso
 from rl.course import course_json, load_course, render_map, save_course
 from rl.generate import random_course
 from rl.training import Progress, TrainResult
@@ -133,27 +133,12 @@ def cmd_course_new(args: argparse.Namespace) -> int:
     return 0
 
 
-def read_plan(path: str) -> Plan:
-    """Read a plan file, with a one-line error naming the problem."""
-    p = Path(path)
-    try:
-        if p.stat().st_size > MAX_PLAN_BYTES:
-            raise PlanError(f"plan file {path!r} is larger than {MAX_PLAN_BYTES} bytes")
-        text = p.read_bytes()
-    except FileNotFoundError as exc:
-        raise PlanError(f"plan file {path!r} does not exist") from exc
-    try:
-        return Plan.from_json(text)
-    except PlanError as exc:
-        raise PlanError(f"{p.name}: {exc}") from exc
-
-
 def cmd_course_show(args: argparse.Namespace) -> int:
     """``gridcourier course show``: draw a course, with a plan's path when one is given."""
     course = load_course(args.course)
     cells: list[Cell] = []
     if args.plan:
-        plan = read_plan(args.plan)
+        plan = load_plan(args.plan)
         start = plan.start if plan.start is not None else course.source
         problem = course.walk_error(start, plan.directions)
         if problem is not None:

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from gridcourier.errors import CourseError
-from gridcourier.fileio import atomic_write_text
+from gridcourier.fileio import atomic_write_text, read_limited
 from gridcourier.grid import MAX_SIDE, Cell, Course
 from rl.bfs import shortest_length
 
@@ -86,17 +86,7 @@ def parse_course(text: str, name: str | None = None) -> Course:
 def load_course(path: str | os.PathLike[str]) -> Course:
     """Read and check a course file (JSON or text map)."""
     p = Path(path)
-    try:
-        size = p.stat().st_size
-        if size > MAX_COURSE_BYTES:
-            raise CourseError(f"course file {str(p)!r} is {size} bytes; the most is {MAX_COURSE_BYTES}")
-        raw = p.read_bytes()
-    except FileNotFoundError as exc:
-        raise CourseError(f"course file {str(p)!r} does not exist") from exc
-    except IsADirectoryError as exc:
-        raise CourseError(f"course file {str(p)!r} is a directory") from exc
-    except OSError as exc:
-        raise CourseError(f"cannot read course file {str(p)!r}: {exc.strerror}") from exc
+    raw = read_limited(p, "course", MAX_COURSE_BYTES, CourseError)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -7,29 +7,13 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
-from gridcourier.errors import PlanError
+from gridcourier.errors import CourseError, PlanError
+from gridcourier.fileio import read_limited
 from gridcourier.grid import Cell, Course, Direction
-from gridcourier.protocol import MAX_PLAN_BYTES, Plan
+from gridcourier.protocol import MAX_PLAN_BYTES, Plan, load_plan
 from runtime.config import DriveConfig, RuntimeConfig
 from runtime.decoder import decode
 from runtime.hardware import Hardware
-
-
-def read_plan(path: str) -> Plan:
-    """Read a plan file (bare paper array or full plan), naming the file in any error."""
-    p = Path(path)
-    try:
-        if p.stat().st_size > MAX_PLAN_BYTES:
-            raise PlanError(f"plan file {path!r} is larger than {MAX_PLAN_BYTES} bytes")
-        raw = p.read_bytes()
-    except FileNotFoundError as exc:
-        raise PlanError(f"plan file {path!r} does not exist") from exc
-    except IsADirectoryError as exc:
-        raise PlanError(f"plan file {path!r} is a directory") from exc
-    try:
-        return Plan.from_json(raw)
-    except PlanError as exc:
-        raise PlanError(f"{p.name}: {exc}") from exc
 
 
 def start_heading(plan: Plan, given: Direction | None) -> Direction:
@@ -43,34 +27,28 @@ def start_heading(plan: Plan, given: Direction | None) -> Direction:
 
 def cmd_decode(args: argparse.Namespace) -> int:
     """``gridcourier decode``: print the robot moves of a plan, one per line."""
-    plan = read_plan(args.plan)
+    plan = load_plan(args.plan)
     for move in decode(plan.directions, start_heading(plan, args.heading)):
         print(move.value)
     return 0
 
 
 def _load_course(path: str) -> Course:
-    # The course format is owned by rl; the runtime reads the JSON form only, with the same checks.
-    from gridcourier.errors import CourseError
-
-    p = Path(path)
+    """Read a JSON course (the robot has no text-map reader: that lives in rl)."""
+    raw = read_limited(path, "course", MAX_PLAN_BYTES, CourseError)
     try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise CourseError(f"course file {path!r} does not exist") from exc
+        return Course.from_dict(json.loads(raw))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CourseError(f"{p.name}: course is not valid JSON") from exc
-    try:
-        return Course.from_dict(data)
+        raise CourseError(f"{Path(path).name}: course is not valid JSON") from exc
     except CourseError as exc:
-        raise CourseError(f"{p.name}: {exc}") from exc
+        raise CourseError(f"{Path(path).name}: {exc}") from exc
 
 
 def cmd_drive(args: argparse.Namespace) -> int:
     """``gridcourier drive``: drive one plan on the simulated robot, no network."""
     from runtime.drive import drive_simulated
 
-    plan = read_plan(args.plan)
+    plan = load_plan(args.plan)
     course = _load_course(args.course) if args.course else plan.course
     start: Cell
     if args.course and course is not None:

@@ -80,14 +80,6 @@ class DriveConfig:
             return 0.0
         return min(1.0, self.deadband + speed_ticks_s / self.full_duty_ticks_s * (1 - self.deadband))
 
-    @classmethod
-    def from_mapping(cls, data: dict[str, Any], where: str = "drive") -> DriveConfig:
-        """Build from a TOML table, naming unknown keys."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}")
-        return cls(**data)
 
 
 def _check_gpio(name: str, value: object) -> None:
@@ -144,14 +136,6 @@ class PinConfig:
         if not 0 <= self.glitch_filter_us <= 300_000:
             raise ConfigError(f"glitch_filter_us must be between 0 and 300000, got {self.glitch_filter_us}")
 
-    @classmethod
-    def from_mapping(cls, data: dict[str, Any], where: str = "pins") -> PinConfig:
-        """Build from a TOML table, naming unknown keys."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}")
-        return cls(**data)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -234,9 +218,7 @@ def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:
         raise ConfigError(f"config has unknown key {unknown[0]!r}")
     for table, cls in (("drive", DriveConfig), ("pins", PinConfig)):
         if table in data:
-            if not isinstance(data[table], dict):
-                raise ConfigError(f"[{table}] must be a table")
-            data[table] = cls.from_mapping(data[table], table)
+            data[table] = _from_table(cls, data[table], table)
     if isinstance(data.get("start_heading"), str):
         names = {"left": 0, "up": 1, "right": 2, "down": 3}
         heading = data["start_heading"].lower()
@@ -248,3 +230,13 @@ def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:
         return RuntimeConfig(**data)
     except TypeError as exc:
         raise ConfigError(f"config: {exc}") from exc
+
+
+def _from_table(cls: type[Any], data: object, where: str) -> Any:
+    """Build the config dataclass ``cls`` from a TOML table, naming unknown keys."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"[{where}] must be a table")
+    unknown = sorted(set(data) - {f.name for f in fields(cls)})
+    if unknown:
+        raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}")
+    return cls(**data)

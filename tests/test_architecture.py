@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import ast
-import subprocess
 import sys
 from pathlib import Path
+
+from blocking import run_without
 
 ROOT = Path(__file__).resolve().parents[1]
 STDLIB_ONLY = ["gridcourier/errors.py", "gridcourier/grid.py", "gridcourier/protocol.py",
@@ -52,21 +53,12 @@ def test_only_the_dqn_module_imports_torch() -> None:
 
 
 def test_cli_help_needs_no_third_party_package() -> None:
-    # Block numpy, torch and textual at import time, as on a bare Pi, and ask for help.
-    code = (
-        "import sys\n"
-        "class Block:\n"
-        "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in {'numpy', 'torch', 'textual'}:\n"
-        "            raise ImportError(f'blocked {name}')\n"
-        "sys.meta_path.insert(0, Block())\n"
+    done = run_without({"numpy", "torch", "textual"}, (
         "from gridcourier.cli import main\n"
         "try:\n"
         "    main(['--help'])\n"
         "except SystemExit as e:\n"
-        "    sys.exit(e.code)\n"
-    )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+        "    sys.exit(e.code)\n"))
     assert done.returncode == 0, done.stderr
     assert "train" in done.stdout
 
@@ -74,17 +66,9 @@ def test_cli_help_needs_no_third_party_package() -> None:
 def test_missing_numpy_is_a_clear_error(tmp_path: Path) -> None:
     course = tmp_path / "c.txt"
     course.write_text("S.\n.D\n")
-    code = (
-        "import sys\n"
-        "class Block:\n"
-        "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] == 'numpy':\n"
-        "            raise ModuleNotFoundError(f'No module named {name!r}', name=name)\n"
-        "sys.meta_path.insert(0, Block())\n"
+    done = run_without({"numpy"}, (
         "from gridcourier.cli import main\n"
-        f"sys.exit(main(['train', {str(course)!r}, '--algo', 'q']))\n"
-    )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+        f"sys.exit(main(['train', {str(course)!r}, '--algo', 'q']))\n"))
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1, done.stderr
     assert "needs numpy, which is not installed" in done.stderr

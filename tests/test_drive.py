@@ -5,10 +5,9 @@ from __future__ import annotations
 import asyncio
 import math
 import statistics
-import subprocess
-import sys
 
 import pytest
+from blocking import run_without
 
 from gridcourier.grid import Direction
 from runtime.clock import SimulatedClock
@@ -162,18 +161,11 @@ def test_no_glitch_filter_lets_bounces_through() -> None:
 
 
 def test_runtime_runs_without_numpy_torch_or_textual() -> None:
-    code = (
-        "import sys\n"
-        "class Block:\n"
-        "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in {'numpy', 'torch', 'textual', 'rl', 'console'}:\n"
-        "            raise ImportError(f'blocked {name}')\n"
-        "sys.meta_path.insert(0, Block())\n"
+    done = run_without({"numpy", "torch", "textual", "rl", "console"}, (
         "from gridcourier.grid import Direction\n"
         "from runtime.drive import drive_simulated\n"
-        "import runtime.cli, runtime.control, runtime.sim\n"
+        "import runtime.cli, runtime.control, runtime.sim, runtime.service, runtime.pigpio_backend\n"
+        "import runtime.mqtt_link, runtime.blob_poller\n"
         "r = drive_simulated([2, 3], (0, 0), Direction.RIGHT)\n"
-        "sys.exit(0 if r.arrived else 1)\n"
-    )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+        "sys.exit(0 if r.arrived else 1)\n"))
     assert done.returncode == 0, done.stderr
