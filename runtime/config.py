@@ -48,6 +48,9 @@ class DriveConfig:
     """Wheel speed at full duty, ticks per second (feedforward slope)."""
     stall_s: float = 0.5
     """Duty applied with no ticks for this long is a stall: motors stop and a fault is raised."""
+    stop_lead_ticks: float = 1.0
+    """Cut the duty this many ticks before the target: the wheels coast on, and between edges
+    they are already up to a tick further than counted."""
     settle_s: float = 0.1
     """Wait after a move's ticks are reached, so the coast is counted in that move."""
 

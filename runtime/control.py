@@ -212,7 +212,7 @@ class DriveController:
         goal.sign = sign
         duties = [0.0, 0.0]
         errors = [0.0, 0.0]
-        active = remaining > 0.5
+        active = remaining > self.cfg.stop_lead_ticks
         if active:
             ramp = max(self.cfg.min_speed_fraction, min(1.0, remaining / self.cfg.ramp_ticks))
             cruise = self.cfg.cruise_ticks_s if goal.move is Move.FORWARD else self.cfg.turn_ticks_s
