@@ -103,7 +103,7 @@ class DriveController:
         self.use_pid = use_pid
         self.pose = start or Pose(0.5, 0.5, 0.0)
         self.stats = LoopStats()
-        self._record = record_periods
+        self.record_periods = record_periods  # keep every measured period (benchmarks)
         self._goal: _Goal | None = None
         self._speed = (SpeedEstimator(), SpeedEstimator())
         self._gains = PIDGains(kp=config.speed_kp, ki=config.speed_ki, kd=config.speed_kd,
@@ -171,7 +171,7 @@ class DriveController:
                     start, k = now, 0
                 dt = now - last
                 last = now
-                if self._record:
+                if self.record_periods:
                     self.stats.periods_s.append(dt)
                 self._sample(now, dt)
                 self.stats.samples += 1

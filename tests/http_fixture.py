@@ -35,7 +35,7 @@ def http_server(script: Script) -> Iterator[str]:
     """Serve ``script`` on 127.0.0.1; yield the base URL."""
 
     class Handler(BaseHTTPRequestHandler):
-        def do_GET(self) -> None:  # noqa: N802 (http.server's naming)
+        def do_GET(self) -> None:  # http.server's naming
             script.requests.append((self.path, dict(self.headers)))
             if self.path in script.redirects:
                 self.send_response(301)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from typing import Any
 
 import httpx
@@ -63,10 +64,8 @@ def test_service_drives_a_plan_fetched_from_the_blob_url() -> None:
                 break
             await asyncio.sleep(0.01)
         task.cancel()
-        try:
+        with contextlib.suppress(asyncio.CancelledError):
             await task
-        except asyncio.CancelledError:
-            pass
         return service
 
     with http_server(script) as base:
