@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -17,6 +22,7 @@ from runtime.hardware import HardwareError  # noqa: E402
 from runtime.pigpio_backend import PigpioHardware  # noqa: E402
 
 PINS = PinConfig()
+EXE = str(Path(sys.executable).parent / "gridcourier")
 
 
 @pytest.fixture
@@ -201,3 +207,51 @@ def test_drive_through_pigpio_and_the_emulated_daemon(daemon: FakePigpiod) -> No
 
     x, y = asyncio.run(go())
     assert abs(x - 2.5) < 0.15 and abs(y - 0.5) < 0.15
+
+
+def test_service_on_pigpio_stops_motors_on_sigterm(daemon: FakePigpiod, tmp_path: Path) -> None:
+    """The installed runtime on the pigpio backend, driving a polled plan; SIGTERM zeroes every motor pin."""
+    from http_fixture import Reply, Script, http_server
+
+    conf = tmp_path / "pi.toml"
+    conf.write_text(f"pigpio_port = {daemon.port}\npoll_interval_s = 0.2\n[drive]\nstall_s = 30\n")
+    script = Script([Reply(200, b'{"array": ["2", "2", "2"]}', {"Content-Type": "application/json"})])
+    with http_server(script) as base:
+        proc = subprocess.Popen([EXE, "runtime", "--config", str(conf), "--backend", "pigpio",
+                                 "--jsonblob", f"{base}/api/jsonBlob/1"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 15
+            while time.monotonic() < deadline and not (daemon.pin(PINS.ena).hw_pwm or (0, 0))[1]:
+                time.sleep(0.02)
+            pwm = daemon.pin(PINS.ena).hw_pwm
+            assert pwm is not None and pwm[1] > 0 and daemon.pin(PINS.in1).level == 1  # driving
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=15)
+            assert proc.returncode == 0, err
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    for gpio in (PINS.in1, PINS.in2, PINS.in3, PINS.in4):
+        assert daemon.pin(gpio).level == 0
+    for gpio in (PINS.ena, PINS.enb):
+        assert daemon.pin(gpio).hw_pwm == (PINS.pwm_hz, 0)
+
+
+def test_service_ends_nonzero_when_pigpiod_dies(daemon: FakePigpiod, tmp_path: Path) -> None:
+    conf = tmp_path / "pi.toml"
+    conf.write_text(f"pigpio_port = {daemon.port}\n")
+    proc = subprocess.Popen([EXE, "runtime", "--config", str(conf), "--backend", "pigpio"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and daemon.pin(PINS.encoder_left).glitch_us == 0:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        daemon.kill()
+        _, err = proc.communicate(timeout=15)
+        assert proc.returncode == 2
+        assert "pigpio failed to" in err and "Traceback" not in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
