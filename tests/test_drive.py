@@ -169,3 +169,28 @@ def test_runtime_runs_without_numpy_torch_or_textual() -> None:
         "r = drive_simulated([2, 3], (0, 0), Direction.RIGHT)\n"
         "sys.exit(0 if r.arrived else 1)\n"))
     assert done.returncode == 0, done.stderr
+
+
+def test_service_reports_a_stall_as_a_fault_and_stops() -> None:
+    from gridcourier.protocol import Plan
+    from runtime.config import RuntimeConfig
+    from runtime.service import RobotService
+
+    async def go() -> tuple[RobotService, JammedRobot, float]:
+        clock = SimulatedClock()
+        robot = JammedRobot(clock, seed=0)
+        service = RobotService(RuntimeConfig(drive=DriveConfig(stall_s=0.25)), robot, clock)
+        task = asyncio.create_task(service.run())
+        service.submit_plan(Plan(directions=(Direction.RIGHT,) * 3, start=(0, 0)), "test")
+        while not any(e["event"] == "fault" for e in service.events) and clock.now() < 10:
+            await clock.sleep_until(clock.now() + 0.02)
+        faulted_at = clock.now()
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return service, robot, faulted_at
+
+    service, robot, faulted_at = asyncio.run(go())
+    assert service.state == "fault" and "left wheel stalled" in (service.fault or "")
+    assert robot.duty == (0.0, 0.0)
+    assert faulted_at - JammedRobot.jam_at_s <= 0.3 + 0.05
