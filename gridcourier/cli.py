@@ -20,7 +20,7 @@ Handler = Callable[[argparse.Namespace], int]
 
 #: Optional third-party packages, with the extra that installs each.
 OPTIONAL_PACKAGES = {"numpy": "rl", "torch": "dqn", "textual": "console", "pigpio": "all",
-                     "aiomqtt": "all", "httpx": "all"}
+                     "aiomqtt": "all", "httpx": "all", "starlette": "server", "uvicorn": "server"}
 
 #: Exit status for bad input (arguments, files, courses, plans).
 EXIT_USAGE = 2
@@ -119,6 +119,17 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     service.set_defaults(handler=_lazy("runtime.cli:cmd_runtime"))
 
 
+def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
+    blob = sub.add_parser("blob-server", help="a jsonblob.com-compatible server with SQLite storage")
+    blob.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    blob.add_argument("--port", type=int, default=8080, help="port to listen on")
+    blob.add_argument("--db", default="gridcourier-blobs.sqlite3", help="SQLite file (':memory:' for none)")
+    blob.add_argument("--token-file", metavar="PATH",
+                      help="require this write token for POST, PUT and DELETE (or $GRIDCOURIER_BLOB_TOKEN)")
+    blob.add_argument("--max-bytes", type=int, default=1_000_000, help="largest blob accepted")
+    blob.set_defaults(handler=_lazy("gridcourier.blob_server:cmd_blob_server"))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser."""
     parser = _Parser(prog="gridcourier",
@@ -130,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train_commands(sub)
     _add_course_commands(sub)
     _add_robot_commands(sub)
+    _add_server_commands(sub)
     return parser
 
 

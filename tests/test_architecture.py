@@ -34,6 +34,13 @@ def test_runtime_imports_no_laptop_package() -> None:
         assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
 
 
+def test_only_the_blob_server_imports_starlette_and_uvicorn() -> None:
+    for path in sorted(ROOT.glob("*/*.py")):
+        if path.parts[-2] in ("tests", "bench", ".venv") or path.name == "blob_server.py":
+            continue
+        assert not imported_roots(path) & {"starlette", "uvicorn"}, path
+
+
 def test_shared_modules_are_stdlib_only() -> None:
     allowed = set(sys.stdlib_module_names) | {"gridcourier"}
     for name in STDLIB_ONLY:

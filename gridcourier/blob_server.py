@@ -1,0 +1,206 @@
+"""A self-hostable server with jsonblob.com's HTTP interface, on Starlette and uvicorn.
+
+=========  =========================  ==========================================================
+method     path                       answer
+=========  =========================  ==========================================================
+POST       /api/jsonBlob              201, ``Location: <base>/api/jsonBlob/<id>``, the blob
+GET        /api/jsonBlob/<id>         200 and the blob (``ETag``; 304 for a matching
+                                      ``If-None-Match``), or 404
+PUT        /api/jsonBlob/<id>         200 and the new blob, or 404
+DELETE     /api/jsonBlob/<id>         200, or 404
+=========  =========================  ==========================================================
+
+Beyond jsonblob: blobs persist in SQLite (nothing expires), bodies over ``max_bytes`` get 413,
+bodies that are not JSON get 400, and with a write token POST, PUT and DELETE need
+``Authorization: Bearer <token>`` (401 without one, 403 with a wrong one). This module owns the
+starlette and uvicorn imports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import hmac
+import json
+import logging
+import os
+import secrets
+import sqlite3
+import threading
+import time
+from pathlib import Path
+
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import JSONResponse, Response
+from starlette.routing import Route
+
+from gridcourier.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+#: Largest blob accepted by default, in bytes.
+DEFAULT_MAX_BYTES = 1_000_000
+
+
+class BlobStore:
+    """Blobs in one SQLite file (``:memory:`` for none); safe to share between threads."""
+
+    def __init__(self, path: str | Path) -> None:
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("CREATE TABLE IF NOT EXISTS blobs (id TEXT PRIMARY KEY, body BLOB NOT NULL, "
+                         "created REAL NOT NULL, updated REAL NOT NULL)")
+
+    def get(self, blob_id: str) -> bytes | None:
+        """The body of ``blob_id``, or None."""
+        with self._lock:
+            row = self._db.execute("SELECT body FROM blobs WHERE id = ?", (blob_id,)).fetchone()
+        return None if row is None else bytes(row[0])
+
+    def create(self, body: bytes) -> str:
+        """Store a new blob; return its id."""
+        blob_id = secrets.token_hex(12)
+        now = time.time()
+        with self._lock:
+            self._db.execute("INSERT INTO blobs VALUES (?, ?, ?, ?)", (blob_id, body, now, now))
+        return blob_id
+
+    def update(self, blob_id: str, body: bytes) -> bool:
+        """Replace a blob's body; False if there is no such blob."""
+        with self._lock:
+            cur = self._db.execute("UPDATE blobs SET body = ?, updated = ? WHERE id = ?",
+                                   (body, time.time(), blob_id))
+        return cur.rowcount == 1
+
+    def delete(self, blob_id: str) -> bool:
+        """Remove a blob; False if there was none."""
+        with self._lock:
+            cur = self._db.execute("DELETE FROM blobs WHERE id = ?", (blob_id,))
+        return cur.rowcount == 1
+
+    def close(self) -> None:
+        """Close the database."""
+        with self._lock:
+            self._db.close()
+
+
+def etag(body: bytes) -> str:
+    """A strong ETag for ``body``."""
+    return '"' + hashlib.sha256(body).hexdigest()[:32] + '"'
+
+
+def _error(status: int, message: str) -> JSONResponse:
+    return JSONResponse({"message": message}, status_code=status)
+
+
+def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES,
+               write_token: str | None = None) -> Starlette:
+    """The ASGI application over ``store``."""
+
+    def blob_response(body: bytes, status: int = 200, **headers: str) -> Response:
+        return Response(body, status_code=status, media_type="application/json",
+                        headers={"ETag": etag(body), **headers})
+
+    async def read_body(request: Request) -> bytes | Response:
+        declared = request.headers.get("content-length")
+        if declared is not None and declared.isdigit() and int(declared) > max_bytes:
+            return _error(413, f"blob is larger than {max_bytes} bytes")
+        body = b""
+        async for chunk in request.stream():
+            body += chunk
+            if len(body) > max_bytes:
+                return _error(413, f"blob is larger than {max_bytes} bytes")
+        try:
+            json.loads(body)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            return _error(400, f"body is not valid JSON: {exc}")
+        return body
+
+    def authorised(request: Request) -> Response | None:
+        if write_token is None:
+            return None
+        header = request.headers.get("authorization", "")
+        if not header.startswith("Bearer "):
+            return _error(401, "a write token is required (Authorization: Bearer <token>)")
+        if not hmac.compare_digest(header[7:].encode(), write_token.encode()):
+            return _error(403, "the write token is wrong")
+        return None
+
+    async def create(request: Request) -> Response:
+        denied = authorised(request)
+        if denied is not None:
+            return denied
+        body = await read_body(request)
+        if isinstance(body, Response):
+            return body
+        blob_id = store.create(body)
+        location = str(request.url_for("blob", blob_id=blob_id))
+        log.info("blob %s created (%d bytes)", blob_id, len(body))
+        return blob_response(body, 201, Location=location, **{"X-jsonblob-id": blob_id})
+
+    async def blob(request: Request) -> Response:
+        blob_id = request.path_params["blob_id"]
+        if request.method == "GET":
+            stored = store.get(blob_id)
+            if stored is None:
+                return _error(404, f"no blob {blob_id}")
+            tag = etag(stored)
+            if tag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
+                return Response(status_code=304, headers={"ETag": tag})
+            return blob_response(stored)
+        denied = authorised(request)
+        if denied is not None:
+            return denied
+        if request.method == "DELETE":
+            if not store.delete(blob_id):
+                return _error(404, f"no blob {blob_id}")
+            return Response(status_code=200)
+        body = await read_body(request)
+        if isinstance(body, Response):
+            return body
+        if not store.update(blob_id, body):
+            return _error(404, f"no blob {blob_id}")
+        return blob_response(body)
+
+    routes = [
+        Route("/api/jsonBlob", create, methods=["POST"]),
+        Route("/api/jsonBlob/{blob_id}", blob, methods=["GET", "PUT", "DELETE"], name="blob"),
+    ]
+    return Starlette(routes=routes)
+
+
+def serve(host: str, port: int, db: str, *, max_bytes: int = DEFAULT_MAX_BYTES,
+          write_token: str | None = None) -> None:
+    """Run the server with uvicorn until interrupted."""
+    import uvicorn
+
+    store = BlobStore(db)
+    try:
+        uvicorn.run(create_app(store, max_bytes=max_bytes, write_token=write_token), host=host,
+                    port=port, log_level="warning")
+    finally:
+        store.close()
+
+
+def cmd_blob_server(args: argparse.Namespace) -> int:
+    """``gridcourier blob-server``: serve until Ctrl-C."""
+    token = os.environ.get("GRIDCOURIER_BLOB_TOKEN") or None
+    if args.token_file:
+        try:
+            token = Path(args.token_file).read_text().strip()
+        except OSError as exc:
+            raise ConfigError(f"cannot read token file {args.token_file!r}: {exc.strerror}") from exc
+        if not token:
+            raise ConfigError(f"token file {args.token_file!r} is empty")
+    if not 1 <= args.port <= 65535:
+        raise ConfigError(f"--port must be 1-65535, got {args.port}")
+    if args.max_bytes < 2:
+        raise ConfigError(f"--max-bytes must be at least 2, got {args.max_bytes}")
+    if args.db != ":memory:":
+        Path(args.db).parent.mkdir(parents=True, exist_ok=True)
+    print(f"blob server on http://{args.host}:{args.port}/api/jsonBlob (db {args.db}"
+          f"{', write token required' if token else ''})", flush=True)
+    serve(args.host, args.port, args.db, max_bytes=args.max_bytes, write_token=token)
+    return 0

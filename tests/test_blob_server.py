@@ -1,0 +1,172 @@
+"""The blob server: jsonblob's interface, persistence, ETags, limits and the write token."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import httpx
+import pytest
+
+pytest.importorskip("starlette")
+
+from blob_fixture import blob_server
+
+PLAN = {"array": ["2", "2", "3"]}
+
+
+def test_post_get_put_delete_like_jsonblob() -> None:
+    with blob_server() as base, httpx.Client(base_url=base) as http:
+        created = http.post("/api/jsonBlob", json=PLAN)
+        assert created.status_code == 201
+        location = created.headers["Location"]
+        assert location.startswith(f"{base}/api/jsonBlob/")
+        assert created.json() == PLAN
+        got = http.get(location)
+        assert got.status_code == 200 and got.json() == PLAN
+        assert got.headers["content-type"].startswith("application/json")
+        put = http.put(location, json={"array": ["1"]})
+        assert put.status_code == 200 and http.get(location).json() == {"array": ["1"]}
+        assert http.delete(location).status_code == 200
+        assert http.get(location).status_code == 404
+        assert http.put(location, json=PLAN).status_code == 404
+        assert http.delete(location).status_code == 404
+
+
+def test_etag_and_if_none_match_give_304() -> None:
+    with blob_server() as base, httpx.Client(base_url=base) as http:
+        location = http.post("/api/jsonBlob", json=PLAN).headers["Location"]
+        first = http.get(location)
+        tag = first.headers["ETag"]
+        again = http.get(location, headers={"If-None-Match": tag})
+        assert again.status_code == 304 and again.content == b""
+        http.put(location, json={"array": []})
+        changed = http.get(location, headers={"If-None-Match": tag})
+        assert changed.status_code == 200 and changed.headers["ETag"] != tag
+
+
+def test_bad_bodies_and_limits() -> None:
+    with blob_server(max_bytes=100) as base, httpx.Client(base_url=base) as http:
+        bad = http.post("/api/jsonBlob", content=b"{not json", headers={"Content-Type": "application/json"})
+        assert bad.status_code == 400 and "not valid JSON" in bad.json()["message"]
+        big = http.post("/api/jsonBlob", json={"array": ["2"] * 100})
+        assert big.status_code == 413
+
+
+def test_write_token_is_enforced() -> None:
+    with blob_server(write_token="s3cret") as base, httpx.Client(base_url=base) as http:
+        assert http.post("/api/jsonBlob", json=PLAN).status_code == 401
+        wrong = http.post("/api/jsonBlob", json=PLAN, headers={"Authorization": "Bearer nope"})
+        assert wrong.status_code == 403
+        ok = http.post("/api/jsonBlob", json=PLAN, headers={"Authorization": "Bearer s3cret"})
+        assert ok.status_code == 201
+        location = ok.headers["Location"]
+        assert http.get(location).status_code == 200  # reading needs no token
+        assert http.delete(location).status_code == 401
+
+
+def test_blobs_survive_a_restart(tmp_path: Path) -> None:
+    db = tmp_path / "blobs.sqlite3"
+    with blob_server(db) as base:
+        location = httpx.post(f"{base}/api/jsonBlob", json=PLAN).headers["Location"]
+    blob_path = location.split("/api/")[1]
+    with blob_server(db) as base:
+        assert httpx.get(f"{base}/api/{blob_path}").json() == PLAN
+
+
+@pytest.mark.skipif(shutil.which("curl") is None, reason="curl is not installed")
+def test_curl_reads_the_api_as_documented(tmp_path: Path) -> None:
+    headers, body = tmp_path / "headers.txt", tmp_path / "body.json"
+    with blob_server() as base:
+        subprocess.run(["curl", "-s", "-X", "POST", "-H", "Content-Type: application/json",
+                        "-d", json.dumps(PLAN), "-D", str(headers), "-o", str(body), f"{base}/api/jsonBlob"],
+                       check=True)
+        head = headers.read_text().splitlines()
+        assert head[0].startswith("HTTP/1.1 201")
+        location = next(line.split(": ", 1)[1].strip() for line in head
+                        if line.lower().startswith("location:"))
+        assert json.loads(body.read_text()) == PLAN
+        fetched = subprocess.run(["curl", "-s", "-f", location], capture_output=True, text=True, check=True)
+        assert json.loads(fetched.stdout) == PLAN
+
+
+def test_blob_server_command_serves_and_stops(tmp_path: Path) -> None:
+    import signal
+    import socket
+    import sys
+    import time
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    token = tmp_path / "token"
+    token.write_text("t0ken\n")
+    exe = str(Path(sys.executable).parent / "gridcourier")
+    proc = subprocess.Popen([exe, "blob-server", "--port", str(port), "--db", str(tmp_path / "b.sqlite3"),
+                             "--token-file", str(token)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        base = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            try:
+                httpx.get(f"{base}/api/jsonBlob/none", timeout=0.5)
+                break
+            except httpx.HTTPError:
+                time.sleep(0.05)
+        assert httpx.post(f"{base}/api/jsonBlob", json=PLAN).status_code == 401
+        ok = httpx.post(f"{base}/api/jsonBlob", json=PLAN, headers={"Authorization": "Bearer t0ken"})
+        assert ok.status_code == 201
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=15)
+        assert "blob server on" in out and "write token required" in out
+        assert "t0ken" not in out + err  # the secret never reaches the logs
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_train_publish_to_blob_server_and_the_robot_drives_it(tmp_path: Path) -> None:
+    """The whole loop through the blob server: train, POST the plan, the runtime polls and arrives."""
+    import asyncio
+    import contextlib
+    from typing import Any
+
+    from gridcourier.cli import main
+    from runtime.blob_poller import BlobPoller
+    from runtime.clock import MonotonicClock
+    from runtime.config import RuntimeConfig
+    from runtime.service import RobotService
+    from runtime.sim import SimRobot
+
+    course = tmp_path / "c.json"
+    course.write_text('{"rows": 2, "cols": 3, "source": [0, 0], "destination": [1, 2], '
+                      '"obstacles": [[1, 0]]}')
+    plan_file = tmp_path / "plan.json"
+    assert main(["train", str(course), "--algo", "q", "--out", str(plan_file)]) == 0
+    with blob_server() as base:
+        location = httpx.post(f"{base}/api/jsonBlob", content=plan_file.read_bytes(),
+                              headers={"Content-Type": "application/json"}).headers["Location"]
+
+        async def go() -> RobotService:
+            clock = MonotonicClock()
+            service = RobotService(RuntimeConfig(), SimRobot(clock, seed=5), clock)
+
+            async def submit(document: Any) -> None:
+                service.submit_document(document, "jsonblob")
+
+            task = asyncio.create_task(service.run([BlobPoller(location, 0.2, submit).run()]))
+            for _ in range(1000):
+                if any(e["event"] in ("arrived", "plan_rejected") for e in service.events):
+                    break
+                await asyncio.sleep(0.01)
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            return service
+
+        service = asyncio.run(go())
+    assert [e["event"] for e in service.events][-1] == "arrived", service.events
+    assert service.cell == (1, 2)
