@@ -120,6 +120,15 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
 
 
 def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
+    publish = sub.add_parser("publish", help="publish a plan to a robot over MQTT and/or a blob server")
+    publish.add_argument("plan", metavar="PLAN", help="plan file")
+    publish.add_argument("--course", metavar="COURSE", help="check the plan against this course")
+    publish.add_argument("--mqtt", metavar="URL", help="broker, mqtt://[user:pass@]host[:port]")
+    publish.add_argument("--robot", metavar="ID", help="robot id (default: the plan's, else courier-1)")
+    publish.add_argument("--jsonblob", metavar="URL",
+                         help="POST to a .../api/jsonBlob collection or PUT to a blob URL "
+                              "(write token from $GRIDCOURIER_BLOB_TOKEN)")
+    publish.set_defaults(handler=_lazy("console.cli:cmd_publish"))
     blob = sub.add_parser("blob-server", help="a jsonblob.com-compatible server with SQLite storage")
     blob.add_argument("--host", default="127.0.0.1", help="address to listen on")
     blob.add_argument("--port", type=int, default=8080, help="port to listen on")

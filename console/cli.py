@@ -1,0 +1,47 @@
+"""Handler of ``gridcourier publish``: send a plan file to a robot over MQTT and/or a blob server."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+from dataclasses import replace
+
+from gridcourier.errors import PlanError
+from gridcourier.protocol import load_plan
+
+
+def cmd_publish(args: argparse.Namespace) -> int:
+    """``gridcourier publish``: publish a plan; prints one JSON object with where it went."""
+    from console.links import publish_blob, publish_mqtt
+
+    if not args.mqtt and not args.jsonblob:
+        raise PlanError("nothing to publish to: give --mqtt URL and/or --jsonblob URL")
+    plan = load_plan(args.plan)
+    if args.course:
+        from rl.course import load_course
+
+        course = load_course(args.course)
+        start = plan.start if plan.start is not None else course.source
+        problem = course.walk_error(start, plan.directions)
+        if problem is not None:
+            raise PlanError(f"plan does not fit the course: {problem}")
+        if plan.course is None:
+            plan = replace(plan, course=course, start=start)
+    robot = args.robot or plan.robot_id or "courier-1"
+    if plan.robot_id != robot:
+        plan = replace(plan, robot_id=robot)
+    result: dict[str, object] = {"plan_id": plan.plan_id, "revision": plan.revision, "robot_id": robot}
+
+    async def go() -> None:
+        if args.mqtt:
+            await publish_mqtt(plan, args.mqtt, robot)
+            result["mqtt"] = "published"
+        if args.jsonblob:
+            token = os.environ.get("GRIDCOURIER_BLOB_TOKEN") or None
+            result["jsonblob"] = await publish_blob(plan, args.jsonblob, token=token)
+
+    asyncio.run(go())
+    print(json.dumps(result))
+    return 0

@@ -1,0 +1,127 @@
+"""The whole loop against real servers: train, publish (MQTT or blob server), robots drive and arrive."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from blob_fixture import blob_server
+from mosquitto import free_port, mosquitto
+
+from gridcourier.cli import main
+from runtime.blob_poller import BlobPoller
+from runtime.clock import MonotonicClock
+from runtime.config import RuntimeConfig
+from runtime.mqtt_link import MqttLink, Outgoing
+from runtime.service import RobotService
+from runtime.sim import SimRobot
+
+COURSE = '{"rows": 3, "cols": 3, "source": [0, 0], "destination": [2, 2], "obstacles": [[1, 1]]}'
+
+
+@pytest.fixture
+def broker(tmp_path: Path) -> Iterator[int]:
+    with mosquitto(tmp_path) as port:
+        yield port
+
+
+def trained_plan(tmp_path: Path) -> tuple[Path, Path]:
+    course = tmp_path / "course.json"
+    course.write_text(COURSE)
+    plan = tmp_path / "plan.json"
+    assert main(["train", str(course), "--algo", "q", "--out", str(plan)]) == 0
+    return course, plan
+
+
+def make_robot(robot: str, mqtt_url: str | None) -> tuple[RobotService, list[Any]]:
+    clock = MonotonicClock()
+    service = RobotService(RuntimeConfig(robot_id=robot, mqtt_url=mqtt_url), SimRobot(clock, seed=3), clock)
+    extra: list[Any] = []
+    if mqtt_url:
+        link = MqttLink(mqtt_url, robot, service.on_mqtt)
+        service.publish = lambda n, p, q, r: link.send(Outgoing(n, p, q, r))
+        extra.append(link.run())
+    return service, extra
+
+
+async def run_until_arrived(services: list[tuple[RobotService, list[Any]]], timeout_s: float = 30) -> None:
+    tasks = [asyncio.create_task(s.run(extra)) for s, extra in services]
+    try:
+        async with asyncio.timeout(timeout_s):
+            while not all(any(e["event"] == "arrived" for e in s.events) for s, _ in services):
+                await asyncio.sleep(0.02)
+    finally:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+
+
+def test_train_publish_mqtt_two_robots_drive_and_arrive(broker: int, tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    course, plan = trained_plan(tmp_path)
+    url = f"mqtt://127.0.0.1:{broker}"
+    capsys.readouterr()
+    for robot in ("left-bot", "right-bot"):
+        assert main(["publish", str(plan), "--course", str(course), "--mqtt", url, "--robot", robot]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["mqtt"] == "published" and out["robot_id"] == robot
+    # The plans are retained: robots that connect afterwards still get them.
+    async def go() -> list[tuple[RobotService, list[Any]]]:
+        robots = [make_robot("left-bot", url), make_robot("right-bot", url)]
+        await run_until_arrived(robots)
+        return robots
+
+    for service, _ in asyncio.run(go()):
+        assert service.cell == (2, 2)
+        assert [e["event"] for e in service.events].count("plan_accepted") == 1
+
+
+def test_train_publish_to_blob_server_robot_polls_and_arrives(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    course, plan = trained_plan(tmp_path)
+    with blob_server() as base:
+        capsys.readouterr()
+        assert main(["publish", str(plan), "--jsonblob", f"{base}/api/jsonBlob"]) == 0
+        blob_url = json.loads(capsys.readouterr().out)["jsonblob"]
+        assert blob_url.startswith(f"{base}/api/jsonBlob/")
+        async def go() -> RobotService:
+            service, _ = make_robot("courier-1", None)
+
+            async def submit(document: Any) -> None:
+                service.submit_document(document, "jsonblob")
+
+            await run_until_arrived([(service, [BlobPoller(blob_url, 0.2, submit).run()])])
+            return service
+
+        service = asyncio.run(go())
+        # Publishing again PUTs the same blob URL.
+        assert main(["publish", str(plan), "--jsonblob", blob_url]) == 0
+        assert json.loads(capsys.readouterr().out)["jsonblob"] == blob_url
+    assert service.cell == (2, 2)
+
+
+def run(argv: list[str]) -> int | str | None:
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+def test_publish_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _, plan = trained_plan(tmp_path)
+    capsys.readouterr()
+    assert run(["publish", str(plan)]) == 2
+    assert "nothing to publish to" in capsys.readouterr().err
+    port = free_port()
+    assert run(["publish", str(plan), "--mqtt", f"mqtt://127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot publish to mqtt://127.0.0.1:{port}" in err and err.count("\n") == 1
+    assert run(["publish", str(plan), "--jsonblob", f"http://127.0.0.1:{port}/api/jsonBlob"]) == 2
+    assert "cannot reach" in capsys.readouterr().err
