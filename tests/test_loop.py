@@ -85,7 +85,7 @@ def test_train_publish_mqtt_two_robots_drive_and_arrive(broker: int, tmp_path: P
 
 def test_train_publish_to_blob_server_robot_polls_and_arrives(tmp_path: Path,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
-    course, plan = trained_plan(tmp_path)
+    _, plan = trained_plan(tmp_path)
     with blob_server() as base:
         capsys.readouterr()
         assert main(["publish", str(plan), "--jsonblob", f"{base}/api/jsonBlob"]) == 0
