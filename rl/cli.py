@@ -10,7 +10,7 @@ from typing import Any
 
 from gridcourier.errors import ModelError, PlanError
 from gridcourier.fileio import atomic_write_text
-from gridcourier.grid import Cell, Course, directions_to_cells
+from gridcourier.grid import Cell, Course, cells_to_directions, directions_to_cells
 from gridcourier.protocol import Plan, load_plan, utc_now_iso
 from rl.course import course_json, load_course, render_map, save_course
 from rl.generate import random_course
@@ -27,8 +27,6 @@ def _emit(text: str, out: str | None) -> None:
 
 def make_plan(course: Course, path: list[Cell], algo: str, robot: str | None) -> Plan:
     """The plan for a learned path: directions plus the course, start and algorithm."""
-    from gridcourier.grid import cells_to_directions
-
     directions = tuple(cells_to_directions(path))
     heading = directions[0] if directions else None
     return Plan(directions=directions, robot_id=robot, course=course, start=course.source,

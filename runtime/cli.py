@@ -89,8 +89,9 @@ def cmd_runtime(args: argparse.Namespace) -> int:
     import asyncio
     import signal
 
+    from gridcourier.errors import GridcourierError
     from runtime.config import load_runtime_config
-    from runtime.service import raise_on_hardware_failure
+    from runtime.drive import unwrap_group
 
     start_cell = None
     if args.course:
@@ -111,8 +112,8 @@ def cmd_runtime(args: argparse.Namespace) -> int:
     except asyncio.CancelledError:
         return 0
     except BaseExceptionGroup as group:
-        failure = raise_on_hardware_failure(group)
-        if failure is None:
+        failure = unwrap_group(group)
+        if not isinstance(failure, GridcourierError):
             raise
         raise failure from None
     return 0

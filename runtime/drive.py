@@ -46,19 +46,28 @@ def unwrap_group(exc: BaseExceptionGroup[BaseException]) -> BaseException:
 
 
 async def execute_plan(controller: DriveController, directions: Sequence[int], start: Cell,
-                       heading: Direction, on_move: OnMove | None = None) -> tuple[Cell, Direction]:
-    """Run each decoded move through ``controller``; return the final cell and heading."""
+                       heading: Direction, on_move: OnMove | None = None,
+                       interrupt: Callable[[], bool] | None = None) -> tuple[Cell, Direction, bool]:
+    """Run each decoded move through ``controller``.
+
+    Returns the final cell and heading, and whether every move ran: ``interrupt`` is asked
+    before each move (at a cell boundary) and a True answer ends the plan there.
+    """
     cell, facing = start, heading
     for s in decode_steps(directions, heading):
+        if interrupt is not None and interrupt():
+            return cell, facing, False
+        nxt_cell, nxt_facing = cell, facing
         if s.move is Move.FORWARD:
-            cell = step(cell, facing)
+            nxt_cell = step(cell, facing)
         else:
-            facing = heading_after(facing, s.move)
-        await controller.execute(s.move, Pose.at(cell, facing))
+            nxt_facing = heading_after(facing, s.move)
+        await controller.execute(s.move, Pose.at(nxt_cell, nxt_facing))
+        cell, facing = nxt_cell, nxt_facing
         log.info("move %d %s done: at %s facing %s", s.index, s.move.value, list(cell), facing.name)
         if on_move is not None:
             on_move(Progress(s.index, s.move, cell, facing))
-    return cell, facing
+    return cell, facing, True
 
 
 async def drive(hardware: Hardware, clock: Clock, config: DriveConfig, directions: Sequence[int],
@@ -70,7 +79,7 @@ async def drive(hardware: Hardware, clock: Clock, config: DriveConfig, direction
         async with asyncio.TaskGroup() as tg:
             loop_task = tg.create_task(controller.run(), name="encoder-pid")
             try:
-                cell, facing = await execute_plan(controller, directions, start, heading, on_move)
+                cell, facing, _ = await execute_plan(controller, directions, start, heading, on_move)
             finally:
                 loop_task.cancel()
     except BaseExceptionGroup as group:

@@ -19,13 +19,14 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from gridcourier.errors import GridcourierError, PlanError
-from gridcourier.grid import Cell, Direction, step
+from gridcourier.errors import PlanError
+from gridcourier.grid import Cell, Direction
 from gridcourier.protocol import Command, Plan, message
 from runtime.config import RuntimeConfig
 from runtime.control import DriveController, EStopError, StallError
-from runtime.decoder import Move, decode_steps, heading_after
-from runtime.hardware import Clock, Hardware, HardwareError
+from runtime.decoder import Move
+from runtime.drive import Progress, execute_plan
+from runtime.hardware import Clock, Hardware
 from runtime.odometry import Pose
 from runtime.systemd import notify, watchdog_interval_s
 
@@ -167,30 +168,30 @@ class RobotService:
     async def _drive(self, plan: Plan) -> None:
         self.plan, self.state, self.fault = plan, "driving", None
         self._stop_requested = False
-        steps = decode_steps(plan.directions, self.heading)
         self.moves_total, self.move_index = len(plan.directions), 0
+
+        def moved(p: Progress) -> None:
+            self.cell, self.heading = p.cell, p.heading
+            if p.move is Move.FORWARD:
+                self.move_index = p.move_index + 1
+                self._event("move_done", plan_id=plan.plan_id, move=p.move_index, cell=list(p.cell))
+
+        def interrupted() -> bool:
+            return self._pending is not None or self._stop_requested
+
         try:
-            for s in steps:
-                if self._pending is not None or self._stop_requested:
-                    log.info("plan %s replaced or stopped at %s", plan.plan_id, list(self.cell))
-                    self._wake.set()
-                    return
-                cell, heading = self.cell, self.heading
-                if s.move is Move.FORWARD:
-                    cell = step(cell, heading)
-                else:
-                    heading = heading_after(heading, s.move)
-                await self.controller.execute(s.move, Pose.at(cell, heading))
-                self.cell, self.heading = cell, heading
-                if s.move is Move.FORWARD:
-                    self.move_index = s.index + 1
-                    self._event("move_done", plan_id=plan.plan_id, move=s.index, cell=list(cell))
+            _, _, completed = await execute_plan(self.controller, plan.directions, self.cell,
+                                                 self.heading, moved, interrupted)
         except EStopError:
-            self.state = "estop" if not self._stop_requested else "stopped"
+            self.state = "stopped" if self._stop_requested else "estop"
             return
         except StallError as exc:
             self.state, self.fault = "fault", str(exc)
             self._event("fault", reason=str(exc), plan_id=plan.plan_id)
+            return
+        if not completed:
+            log.info("plan %s replaced or stopped at %s", plan.plan_id, list(self.cell))
+            self._wake.set()
             return
         self.state = "idle"
         self._event("arrived", plan_id=plan.plan_id, revision=plan.revision, cell=list(self.cell),
@@ -248,14 +249,3 @@ class RobotService:
         self.events.append(record)
         log.info("event %s %s", event, fields)
         self.publish("event", message("event", robot_id=self.config.robot_id, **record), 1, False)
-
-
-def raise_on_hardware_failure(exc: BaseException) -> GridcourierError | None:
-    """The first hardware failure inside a TaskGroup error, for the CLI's one-line message."""
-    if isinstance(exc, BaseExceptionGroup):
-        for inner in exc.exceptions:
-            found = raise_on_hardware_failure(inner)
-            if found is not None:
-                return found
-        return None
-    return exc if isinstance(exc, (HardwareError, GridcourierError)) else None
