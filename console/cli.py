@@ -23,10 +23,7 @@ def cmd_publish(args: argparse.Namespace) -> int:
         from rl.course import load_course
 
         course = load_course(args.course)
-        start = plan.start if plan.start is not None else course.source
-        problem = course.walk_error(start, plan.directions)
-        if problem is not None:
-            raise PlanError(f"plan does not fit the course: {problem}")
+        start = plan.start_on(course)
         if plan.course is None:
             plan = replace(plan, course=course, start=start)
     robot = args.robot or plan.robot_id or "courier-1"

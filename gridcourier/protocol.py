@@ -72,9 +72,7 @@ class Plan:
         if self.revision < 0:
             raise PlanError(f"revision must be 0 or more, got {self.revision}")
         if self.course is not None:
-            problem = self.course.walk_error(self.start_cell, self.directions)
-            if problem is not None:
-                raise PlanError(f"plan does not fit its course: {problem}")
+            check_fits(self.course, self.start_cell, self.directions)
 
     @property
     def start_cell(self) -> Cell:
@@ -84,6 +82,12 @@ class Plan:
         if self.course is not None:
             return self.course.source
         raise PlanError("plan has neither a start cell nor a course")
+
+    def start_on(self, course: Course) -> Cell:
+        """The plan's start on ``course`` (its own start, else the source), checked to fit it."""
+        start = self.start if self.start is not None else course.source
+        check_fits(course, start, self.directions)
+        return start
 
     @property
     def array(self) -> list[str]:
@@ -158,6 +162,13 @@ class Plan:
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise PlanError(f"plan is not valid JSON: {exc}") from exc
         return cls.from_dict(data)
+
+
+def check_fits(course: Course, start: Cell, directions: Sequence[int]) -> None:
+    """Raise PlanError unless walking ``directions`` from ``start`` stays on ``course``'s free cells."""
+    problem = course.walk_error(start, directions)
+    if problem is not None:
+        raise PlanError(f"plan does not fit the course: {problem}")
 
 
 def _parse_array(value: object) -> tuple[Direction, ...]:

@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
-from gridcourier.errors import ModelError, PlanError
+from gridcourier.errors import ModelError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.grid import Cell, Course, cells_to_directions, directions_to_cells
 from gridcourier.protocol import Plan, load_plan, utc_now_iso
@@ -137,11 +136,7 @@ def cmd_course_show(args: argparse.Namespace) -> int:
     cells: list[Cell] = []
     if args.plan:
         plan = load_plan(args.plan)
-        start = plan.start if plan.start is not None else course.source
-        problem = course.walk_error(start, plan.directions)
-        if problem is not None:
-            raise PlanError(f"plan does not fit course {Path(args.course).name}: {problem}")
-        cells = directions_to_cells(start, plan.directions)
+        cells = directions_to_cells(plan.start_on(course), plan.directions)
     if args.json:
         print(json.dumps({"course": course.to_dict(), "path": [list(c) for c in cells]}))
     else:

@@ -10,7 +10,7 @@ from pathlib import Path
 from gridcourier.errors import CourseError, PlanError
 from gridcourier.fileio import read_limited
 from gridcourier.grid import Cell, Course, Direction
-from gridcourier.protocol import MAX_PLAN_BYTES, Plan, load_plan
+from gridcourier.protocol import MAX_PLAN_BYTES, Plan, check_fits, load_plan
 from runtime.config import DriveConfig, RuntimeConfig
 from runtime.decoder import decode
 from runtime.hardware import Hardware
@@ -60,9 +60,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
     else:
         start = (0, 0)
     if course is not None:
-        problem = course.walk_error(start, plan.directions)
-        if problem is not None:
-            raise PlanError(f"plan does not fit the course: {problem}")
+        check_fits(course, start, plan.directions)
     config = DriveConfig()
     if args.speed is not None:
         if not 0.1 <= args.speed <= 3.0:

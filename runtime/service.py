@@ -21,7 +21,7 @@ from typing import Any
 
 from gridcourier.errors import PlanError
 from gridcourier.grid import Cell, Direction
-from gridcourier.protocol import Command, Plan, message
+from gridcourier.protocol import Command, Plan, check_fits, message
 from runtime.config import RuntimeConfig
 from runtime.control import DriveController, EStopError, StallError
 from runtime.decoder import Move
@@ -86,11 +86,12 @@ class RobotService:
             self._event("plan_rejected", plan_id=plan.plan_id, source=source,
                         reason=f"plan starts at {list(start)} but the robot is at {list(here)}")
             return False
-        problem = plan.course.walk_error(here, plan.directions) if plan.course is not None else None
-        if problem is not None:
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"plan does not fit its course: {problem}")
-            return False
+        if plan.course is not None:
+            try:
+                check_fits(plan.course, here, plan.directions)
+            except PlanError as exc:
+                self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
+                return False
         self._seen.add(key)
         self._pending = plan
         self._wake.set()
