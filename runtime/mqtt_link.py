@@ -1,7 +1,8 @@
 """The robot's MQTT link (the only module that imports aiomqtt): plans and commands in, the rest out.
 
 Connects with a last will of ``offline`` on the retained availability topic, announces
-``online``, subscribes to ``plan`` and ``cmd``, and reconnects with capped exponential backoff.
+``online`` and the Home Assistant discovery configs (:mod:`runtime.discovery`), subscribes to
+``plan`` and ``cmd``, and reconnects with capped exponential backoff.
 Messages to send wait in an outbox while the broker is away: events (QoS 1) are kept, up to a
 bound, and delivered once it is back; telemetry is dropped (only the newest matters).
 """
@@ -19,6 +20,7 @@ import aiomqtt
 
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
+from runtime.discovery import discovery_messages
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +82,8 @@ class MqttLink:
             self.connected = True
             log.info("MQTT connected to %s as %s", self.address, self.robot_id)
             await client.publish(topic(self.robot_id, "availability"), b"online", qos=1, retain=True)
+            for config_topic, payload in discovery_messages(self.robot_id):
+                await client.publish(config_topic, payload.encode(), qos=1, retain=True)
             await client.subscribe(topic(self.robot_id, "plan"), qos=1)
             await client.subscribe(topic(self.robot_id, "cmd"), qos=1)
             try:

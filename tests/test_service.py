@@ -131,3 +131,23 @@ def test_bad_and_foreign_plans_are_rejected_with_a_reason(broker: int) -> None:
         assert "plan starts at [4, 4] but the robot is at [0, 0]" in reasons[2]
 
     asyncio.run(go())
+
+
+def test_home_assistant_discovery_configs_are_retained(broker: int) -> None:
+    async def go() -> list[tuple[str, Any]]:
+        _, _, task = await start_robot(broker, "ha-bot")
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        async with aiomqtt.Client("127.0.0.1", broker) as client:
+            await client.subscribe("homeassistant/#")
+            return await collect(client, lambda s: len(s) >= 6, 5)
+
+    configs = dict(asyncio.run(go()))
+    assert "homeassistant/sensor/gridcourier_ha_bot/state/config" in configs
+    assert "homeassistant/binary_sensor/gridcourier_ha_bot/fault/config" in configs
+    for config in configs.values():
+        assert config["state_topic"] == "gridcourier/ha-bot/state"
+        assert config["availability_topic"] == "gridcourier/ha-bot/availability"
+        assert config["unique_id"].startswith("gridcourier_ha_bot_")
+        assert config["device"]["identifiers"] == ["gridcourier_ha_bot"]
