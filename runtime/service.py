@@ -184,8 +184,7 @@ class RobotService:
             _, _, completed = await execute_plan(self.controller, plan.directions, self.cell,
                                                  self.heading, moved, interrupted)
         except EStopError:
-            self.state = "stopped" if self._stop_requested else "estop"
-            return
+            return  # the stop or e-stop command has set the state (and a resume may follow it)
         except StallError as exc:
             self.state, self.fault = "fault", str(exc)
             self._event("fault", reason=str(exc), plan_id=plan.plan_id)

@@ -194,3 +194,31 @@ def test_service_reports_a_stall_as_a_fault_and_stops() -> None:
     assert service.state == "fault" and "left wheel stalled" in (service.fault or "")
     assert robot.duty == (0.0, 0.0)
     assert faulted_at - JammedRobot.jam_at_s <= 0.3 + 0.05
+
+
+def test_estop_then_resume_at_once_lets_the_next_plan_drive() -> None:
+    """Regression: the aborted move's handler must not re-latch the e-stop after a quick resume."""
+    from gridcourier.protocol import Plan
+    from runtime.config import RuntimeConfig
+    from runtime.service import RobotService
+
+    async def go() -> RobotService:
+        clock = SimulatedClock()
+        service = RobotService(RuntimeConfig(), SimRobot(clock, seed=0), clock)
+        task = asyncio.create_task(service.run())
+        service.submit_plan(Plan(directions=(Direction.RIGHT,) * 2, start=(0, 0), plan_id="a"), "test")
+        await clock.sleep_until(0.5)
+        service.command("estop")
+        service.command("resume")
+        await clock.sleep_until(0.6)
+        service.submit_plan(Plan(directions=(Direction.RIGHT,), start=service.cell, plan_id="b"), "test")
+        while not any(e["event"] == "arrived" for e in service.events) and clock.now() < 20:
+            await clock.sleep_until(clock.now() + 0.1)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return service
+
+    service = asyncio.run(go())
+    assert service.state == "idle"
+    assert [e["event"] for e in service.events][-1] == "arrived"
