@@ -219,7 +219,8 @@ TOPICS = ("plan", "telemetry", "state", "availability", "cmd", "event")
 COMMANDS = ("stop", "resume", "estop")
 
 #: Events a robot reports on its ``event`` topic.
-EVENTS = ("plan_accepted", "plan_rejected", "move_done", "arrived", "fault", "stopped")
+EVENTS = ("plan_accepted", "plan_rejected", "move_done", "arrived", "fault", "stopped",
+          "command_rejected")
 
 MAX_MESSAGE_BYTES = 64_000
 

@@ -11,7 +11,9 @@ move is made up in the next instead of piling up. Each period (20 ms at the defa
                   v_L = v - k_s * e,  v_R = v + k_s * e                        FORWARD only
     duty          sign * (feedforward(v) + PID(v - measured speed))            per wheel
 
-A move ends when r reaches zero and the wheels have settled (their coast counts in that move).
+The duty is cut when r falls to ``stop_lead_ticks`` (the wheels coast on, and between edges
+they are already further than counted); the move ends once they have settled, so the coast
+counts in that move.
 Turns spin in place by default (each side ``ticks_per_turn`` for 90 degrees) or pivot (the
 paper's: the outer side drives twice that, the inner one halts; the robot's centre then moves by
 half a track, so pivots suit cells much larger than the robot). Without the PID
@@ -46,6 +48,8 @@ class EStopError(HardwareError):
 
 @dataclass
 class _Goal:
+    """The move being executed and what the loop tracks for it."""
+
     move: Move
     target: Pose
     start_ticks: tuple[int, int]
@@ -53,7 +57,6 @@ class _Goal:
     pid: list[PIDState] = field(default_factory=lambda: [PID_START, PID_START])
     finished_at: float | None = None
     last_progress_s: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    sign: tuple[int, int] = (0, 0)
 
 
 class SpeedEstimator:
@@ -209,7 +212,6 @@ class DriveController:
             if delta[i]:
                 goal.last_progress_s[i] = now
         remaining, sign, skew = self._plan(goal, ticks)
-        goal.sign = sign
         duties = [0.0, 0.0]
         errors = [0.0, 0.0]
         active = remaining > self.cfg.stop_lead_ticks

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -58,7 +59,8 @@ class RobotService:
         self._seen: set[tuple[str, int]] = set()
         self._stop_requested = False
         self.publish: Publish = publish or (lambda *_: None)
-        self.events: list[dict[str, Any]] = []
+        # The latest events, newest last; bounded, since the service runs for months.
+        self.events: deque[dict[str, Any]] = deque(maxlen=1000)
 
     # -- intake ------------------------------------------------------------------------------
     def submit_document(self, document: Any, source: str) -> None:
