@@ -29,22 +29,17 @@ import aiomqtt  # noqa: E402
 import httpx  # noqa: E402
 from blob_fixture import blob_server  # noqa: E402
 from common import machine  # noqa: E402
+from common import percentile as pct  # noqa: E402
 from http_fixture import Reply, Script, http_server  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
 
 from gridcourier.protocol import Plan, topic  # noqa: E402
 from runtime.clock import MonotonicClock  # noqa: E402
 from runtime.config import RuntimeConfig  # noqa: E402
-from runtime.mqtt_link import MqttLink, Outgoing  # noqa: E402
 from runtime.service import RobotService  # noqa: E402
 from runtime.sim import SimRobot  # noqa: E402
 
 PLAN = b'{"array": ["2", "2", "3"]}'
-
-
-def pct(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
 async def publish_to_motor(port: int, plans: int) -> tuple[list[float], list[float]]:
@@ -52,8 +47,7 @@ async def publish_to_motor(port: int, plans: int) -> tuple[list[float], list[flo
     clock = MonotonicClock()
     sim = SimRobot(clock, seed=0)
     service = RobotService(config, sim, clock)
-    link = MqttLink(config.mqtt_url or "", "bench", service.on_mqtt)
-    service.publish = lambda n, p, q, r: link.send(Outgoing(n, p, q, r))
+    link = service.connect_mqtt(config.mqtt_url or "")
     task = asyncio.create_task(service.run([link.run()]))
     while not link.connected:
         await asyncio.sleep(0.01)

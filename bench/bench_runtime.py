@@ -23,19 +23,15 @@ sys.path.insert(0, str(ROOT))
 
 import aiomqtt  # noqa: E402
 from common import machine  # noqa: E402
+from common import percentile as pct  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
 
 from gridcourier.protocol import Plan, topic  # noqa: E402
 from runtime.clock import MonotonicClock  # noqa: E402
 from runtime.config import RuntimeConfig  # noqa: E402
-from runtime.mqtt_link import MqttLink, Outgoing  # noqa: E402
+from runtime.mqtt_link import MqttLink  # noqa: E402
 from runtime.service import RobotService  # noqa: E402
 from runtime.sim import SimRobot  # noqa: E402
-
-
-def pct(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
 async def bare_loop(seconds: float) -> list[float]:
@@ -60,8 +56,7 @@ async def start_robot(port: int, robot: str
     sim = SimRobot(clock, seed=0)
     service = RobotService(config, sim, clock)
     service.controller.record_periods = True
-    link = MqttLink(config.mqtt_url or "", robot, service.on_mqtt)
-    service.publish = lambda n, p, q, r: link.send(Outgoing(n, p, q, r))
+    link = service.connect_mqtt(config.mqtt_url or "")
     task = asyncio.create_task(service.run([link.run()]))
     while not link.connected:
         await asyncio.sleep(0.01)

@@ -33,6 +33,12 @@ def median(values: Iterable[float]) -> float:
     return statistics.median(list(values))
 
 
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q`` quantile (0-1) of ``values``, nearest rank."""
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
 def write_csv(name: str, header: Sequence[str], rows: Iterable[Sequence[object]]) -> Path:
     """Write rows under bench/out/ and return the path."""
     OUT.mkdir(exist_ok=True)

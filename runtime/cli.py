@@ -132,23 +132,13 @@ async def run_service(config: RuntimeConfig) -> None:
         from runtime.sim import SimRobot
 
         hardware = SimRobot(clock, cell=config.start_cell, heading=Direction(config.start_heading))
-    extra = []
     link = None
-    service = RobotService(config, hardware, clock)
-    if config.mqtt_url:
-        from runtime.mqtt_link import MqttLink, Outgoing
-
-        link = MqttLink(config.mqtt_url, config.robot_id, service.on_mqtt)
-        service.publish = lambda name, payload, qos, retain: link.send(Outgoing(name, payload, qos, retain))
-        extra.append(link.run())
-    if config.jsonblob_url:
-        from runtime.blob_poller import BlobPoller
-
-        async def from_blob(document: object) -> None:
-            service.submit_document(document, "jsonblob")
-
-        extra.append(BlobPoller(config.jsonblob_url, config.poll_interval_s, from_blob).run())
     try:
+        service = RobotService(config, hardware, clock)
+        link = service.connect_mqtt(config.mqtt_url) if config.mqtt_url else None
+        extra = [link.run()] if link is not None else []
+        if config.jsonblob_url:
+            extra.append(service.poll_blob(config.jsonblob_url).run())
         await service.run(extra)
     finally:
         hardware.close()

@@ -18,7 +18,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gridcourier.errors import PlanError
 from gridcourier.grid import Cell, Direction
@@ -30,6 +30,10 @@ from runtime.drive import Progress, execute_plan
 from runtime.hardware import Clock, Hardware
 from runtime.odometry import Pose
 from runtime.systemd import notify, watchdog_interval_s
+
+if TYPE_CHECKING:
+    from runtime.blob_poller import BlobPoller
+    from runtime.mqtt_link import MqttLink
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +65,27 @@ class RobotService:
         self.publish: Publish = publish or (lambda *_: None)
         # The latest events, newest last; bounded, since the service runs for months.
         self.events: deque[dict[str, Any]] = deque(maxlen=1000)
+
+    # -- links -------------------------------------------------------------------------------
+    def connect_mqtt(self, url: str) -> MqttLink:
+        """A link to the broker at ``url`` that feeds this service and carries what it publishes.
+
+        The caller runs ``link.run()`` (for example among ``run``'s extra tasks).
+        """
+        from runtime.mqtt_link import MqttLink, Outgoing
+
+        link = MqttLink(url, self.config.robot_id, self.on_mqtt)
+        self.publish = lambda name, payload, qos, retain: link.send(Outgoing(name, payload, qos, retain))
+        return link
+
+    def poll_blob(self, url: str) -> BlobPoller:
+        """A poller of the jsonblob-style ``url`` whose documents become plans for this service."""
+        from runtime.blob_poller import BlobPoller
+
+        async def submit(document: Any) -> None:
+            self.submit_document(document, "jsonblob")
+
+        return BlobPoller(url, self.config.poll_interval_s, submit)
 
     # -- intake ------------------------------------------------------------------------------
     def submit_document(self, document: Any, source: str) -> None:

@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 from typing import Any
 
 import httpx
 from http_fixture import Reply, Script, http_server
+from robots import make_robot, run_until_arrived
 
 from runtime.blob_poller import BlobPoller
-from runtime.clock import MonotonicClock
-from runtime.config import RuntimeConfig
 from runtime.service import RobotService
-from runtime.sim import SimRobot
 
 PLAN = b'{"array": ["2"]}'
 
@@ -51,21 +48,8 @@ def test_service_drives_a_plan_fetched_from_the_blob_url() -> None:
                            {"Content-Type": "application/json"})])
 
     async def go(base: str) -> RobotService:
-        clock = MonotonicClock()
-        service = RobotService(RuntimeConfig(poll_interval_s=0.2), SimRobot(clock, seed=4), clock)
-
-        async def submit(document: Any) -> None:
-            service.submit_document(document, "jsonblob")
-
-        poller = BlobPoller(f"{base}/api/jsonBlob/1", 0.2, submit)
-        task = asyncio.create_task(service.run([poller.run()]))
-        for _ in range(600):
-            if any(e["event"] == "arrived" for e in service.events):
-                break
-            await asyncio.sleep(0.01)
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
+        service, _ = make_robot(seed=4, poll_interval_s=0.2)
+        await run_until_arrived([(service, [service.poll_blob(f"{base}/api/jsonBlob/1").run()])])
         return service
 
     with http_server(script) as base:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -12,14 +11,10 @@ from typing import Any
 import pytest
 from blob_fixture import blob_server
 from mosquitto import free_port, mosquitto
+from robots import make_robot, run_until_arrived
 
 from gridcourier.cli import main
-from runtime.blob_poller import BlobPoller
-from runtime.clock import MonotonicClock
-from runtime.config import RuntimeConfig
-from runtime.mqtt_link import MqttLink, Outgoing
 from runtime.service import RobotService
-from runtime.sim import SimRobot
 
 COURSE = '{"rows": 3, "cols": 3, "source": [0, 0], "destination": [2, 2], "obstacles": [[1, 1]]}'
 
@@ -36,31 +31,6 @@ def trained_plan(tmp_path: Path) -> tuple[Path, Path]:
     plan = tmp_path / "plan.json"
     assert main(["train", str(course), "--algo", "q", "--out", str(plan)]) == 0
     return course, plan
-
-
-def make_robot(robot: str, mqtt_url: str | None) -> tuple[RobotService, list[Any]]:
-    clock = MonotonicClock()
-    service = RobotService(RuntimeConfig(robot_id=robot, mqtt_url=mqtt_url), SimRobot(clock, seed=3), clock)
-    extra: list[Any] = []
-    if mqtt_url:
-        link = MqttLink(mqtt_url, robot, service.on_mqtt)
-        service.publish = lambda n, p, q, r: link.send(Outgoing(n, p, q, r))
-        extra.append(link.run())
-    return service, extra
-
-
-async def run_until_arrived(services: list[tuple[RobotService, list[Any]]], timeout_s: float = 30) -> None:
-    tasks = [asyncio.create_task(s.run(extra)) for s, extra in services]
-    try:
-        async with asyncio.timeout(timeout_s):
-            while not all(any(e["event"] == "arrived" for e in s.events) for s, _ in services):
-                await asyncio.sleep(0.02)
-    finally:
-        for t in tasks:
-            t.cancel()
-        for t in tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await t
 
 
 def test_train_publish_mqtt_two_robots_drive_and_arrive(broker: int, tmp_path: Path,
@@ -91,13 +61,10 @@ def test_train_publish_to_blob_server_robot_polls_and_arrives(tmp_path: Path,
         assert main(["publish", str(plan), "--jsonblob", f"{base}/api/jsonBlob"]) == 0
         blob_url = json.loads(capsys.readouterr().out)["jsonblob"]
         assert blob_url.startswith(f"{base}/api/jsonBlob/")
+
         async def go() -> RobotService:
-            service, _ = make_robot("courier-1", None)
-
-            async def submit(document: Any) -> None:
-                service.submit_document(document, "jsonblob")
-
-            await run_until_arrived([(service, [BlobPoller(blob_url, 0.2, submit).run()])])
+            service, _ = make_robot(poll_interval_s=0.2)
+            await run_until_arrived([(service, [service.poll_blob(blob_url).run()])])
             return service
 
         service = asyncio.run(go())
@@ -105,6 +72,8 @@ def test_train_publish_to_blob_server_robot_polls_and_arrives(tmp_path: Path,
         assert main(["publish", str(plan), "--jsonblob", blob_url]) == 0
         assert json.loads(capsys.readouterr().out)["jsonblob"] == blob_url
     assert service.cell == (2, 2)
+    names = [e["event"] for e in service.events]
+    assert names[-1] == "arrived" and names.count("plan_accepted") == 1  # polled often, taken once
 
 
 def run(argv: list[str]) -> int | str | None:

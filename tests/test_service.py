@@ -16,7 +16,6 @@ from gridcourier.grid import Course
 from gridcourier.protocol import Plan, topic
 from runtime.clock import MonotonicClock
 from runtime.config import RuntimeConfig
-from runtime.mqtt_link import MqttLink, Outgoing
 from runtime.service import RobotService
 from runtime.sim import SimRobot
 
@@ -32,8 +31,7 @@ async def start_robot(port: int, robot: str = "r1") -> tuple[RobotService, SimRo
     clock = MonotonicClock()
     sim = SimRobot(clock, seed=1)
     service = RobotService(config, sim, clock)
-    link = MqttLink(config.mqtt_url or "", robot, service.on_mqtt)
-    service.publish = lambda name, payload, qos, retain: link.send(Outgoing(name, payload, qos, retain))
+    link = service.connect_mqtt(config.mqtt_url or "")
     task = asyncio.create_task(service.run([link.run()]))
     for _ in range(200):
         if link.connected:

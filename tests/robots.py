@@ -1,0 +1,43 @@
+"""Simulated robot services for tests: build them, run them until they arrive."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Coroutine
+from typing import Any
+
+from runtime.clock import MonotonicClock
+from runtime.config import RuntimeConfig
+from runtime.service import RobotService
+from runtime.sim import SimRobot
+
+
+def make_robot(robot: str = "courier-1", mqtt_url: str | None = None, *, seed: int = 3,
+               **config: Any) -> tuple[RobotService, list[Coroutine[Any, Any, None]]]:
+    """A real-time service on a simulated robot, and the link tasks to run beside it."""
+    clock = MonotonicClock()
+    service = RobotService(RuntimeConfig(robot_id=robot, mqtt_url=mqtt_url, **config),
+                           SimRobot(clock, seed=seed), clock)
+    extra = [service.connect_mqtt(mqtt_url).run()] if mqtt_url else []
+    return service, extra
+
+
+def has_event(service: RobotService, *names: str) -> bool:
+    """Whether ``service`` has reported any of the events ``names``."""
+    return any(e["event"] in names for e in service.events)
+
+
+async def run_until_arrived(services: list[tuple[RobotService, list[Any]]], timeout_s: float = 30) -> None:
+    """Run each service with its extra tasks until all report ``arrived``; then stop them all."""
+    tasks = [asyncio.create_task(s.run(extra)) for s, extra in services]
+    try:
+        async with asyncio.timeout(timeout_s):
+            while not all(has_event(s, "arrived") for s, _ in services):
+                await asyncio.sleep(0.02)
+    finally:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
