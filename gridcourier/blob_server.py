@@ -25,6 +25,7 @@ import json
 import logging
 import os
 import secrets
+import socket
 import sqlite3
 import threading
 import time
@@ -198,6 +199,11 @@ def cmd_blob_server(args: argparse.Namespace) -> int:
         raise ConfigError(f"--port must be 1-65535, got {args.port}")
     if args.max_bytes < 2:
         raise ConfigError(f"--max-bytes must be at least 2, got {args.max_bytes}")
+    try:
+        with socket.create_server((args.host, args.port)):
+            pass  # the address is free (uvicorn would exit 3 with its own log line)
+    except OSError as exc:
+        raise ConfigError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}") from exc
     if args.db != ":memory:":
         Path(args.db).parent.mkdir(parents=True, exist_ok=True)
     print(f"blob server on http://{args.host}:{args.port}/api/jsonBlob (db {args.db}"

@@ -126,3 +126,16 @@ def test_blob_server_command_serves_and_stops(tmp_path: Path) -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_blob_server_on_a_busy_port_is_one_line_exit_2() -> None:
+    import socket
+    import sys
+
+    exe = str(Path(sys.executable).parent / "gridcourier")
+    with socket.create_server(("127.0.0.1", 0)) as busy:
+        port = busy.getsockname()[1]
+        done = subprocess.run([exe, "blob-server", "--port", str(port), "--db", ":memory:"],
+                              capture_output=True, text=True, check=False, timeout=30)
+    assert done.returncode == 2
+    assert f"cannot listen on 127.0.0.1:{port}" in done.stderr and done.stderr.count("\n") == 1
