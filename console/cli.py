@@ -42,3 +42,16 @@ def cmd_publish(args: argparse.Namespace) -> int:
     asyncio.run(go())
     print(json.dumps(result))
     return 0
+
+
+def cmd_console(args: argparse.Namespace) -> int:
+    """``gridcourier console``: the operator console (a Textual app in this terminal)."""
+    from console.app import ConsoleApp, default_course
+    from console.settings import load_settings
+    from rl.course import load_course
+
+    settings = load_settings(mqtt=args.mqtt, robot=args.robot, jsonblob=args.jsonblob)
+    course = load_course(args.course) if args.course else default_course()
+    app = ConsoleApp(course, settings=settings, course_path=args.course)
+    app.run()
+    return 0

@@ -1,4 +1,6 @@
-"""The operator side's network links (the console's only aiomqtt and httpx user): publish plans.
+"""The operator side's network links (the console's only aiomqtt and httpx user).
+
+Plans go out; robot telemetry, state, availability and events come in (:class:`RobotWatcher`).
 
 Over MQTT a plan goes to ``gridcourier/<robot>/plan``, retained with QoS 1, so a robot that
 connects later still gets it. To a jsonblob-style server it is POSTed to the collection URL
@@ -7,15 +9,19 @@ connects later still gets it. To a jsonblob-style server it is POSTed to the col
 
 from __future__ import annotations
 
+import asyncio
+import json
 import logging
 import ssl
+from collections.abc import Callable
+from typing import Any
 
 import aiomqtt
 import httpx
 
-from gridcourier.errors import GridcourierError
+from gridcourier.errors import GridcourierError, PlanError
 from gridcourier.mqtt_url import BrokerAddress
-from gridcourier.protocol import Plan, topic
+from gridcourier.protocol import MAX_MESSAGE_BYTES, Command, Plan, topic
 
 log = logging.getLogger(__name__)
 
@@ -61,3 +67,107 @@ async def publish_blob(plan: Plan, url: str, *, token: str | None = None,
     location = response.headers.get("Location", url) if collection else url
     log.info("plan %s published to %s", plan.plan_id, location)
     return location
+
+
+#: Robot topics the console listens to, for every robot on the broker.
+WATCHED_TOPICS = ("telemetry", "state", "availability", "event")
+
+#: Signature of the sink for robot messages: (robot id, topic name, decoded payload).
+OnRobotMessage = Callable[[str, str, Any], None]
+#: Signature of the sink for link changes: (connected, detail).
+OnLinkChange = Callable[[bool, str], None]
+
+
+def decode_robot_message(name: str, payload: bytes) -> Any:
+    """A robot message's payload: JSON for telemetry/state/event, the plain word for availability."""
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise PlanError(f"{name} message is {len(payload)} bytes; the most is {MAX_MESSAGE_BYTES}")
+    text = payload.decode("utf-8", "replace")
+    if name == "availability":
+        return text.strip()
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise PlanError(f"{name} message is not valid JSON: {exc.msg}") from exc
+    if not isinstance(data, dict):
+        raise PlanError(f"{name} message must be a JSON object")
+    return data
+
+
+class RobotWatcher:
+    """Watches every robot on a broker and sends them commands; ``run()`` until cancelled.
+
+    Reconnects with capped backoff, so the console survives the broker going away; each change
+    of the link is reported through ``on_link``.
+    """
+
+    def __init__(self, url: str, on_message: OnRobotMessage, on_link: OnLinkChange, *,
+                 max_backoff_s: float = 5.0) -> None:
+        self.address = BrokerAddress.parse(url)
+        self.on_message = on_message
+        self.on_link = on_link
+        self.max_backoff_s = max_backoff_s
+        self._client: aiomqtt.Client | None = None
+
+    @property
+    def connected(self) -> bool:
+        """Whether the broker is connected now."""
+        return self._client is not None
+
+    async def run(self) -> None:
+        """Connect, listen and reconnect, until cancelled."""
+        backoff = 0.25
+        while True:
+            try:
+                await self._session()
+            except aiomqtt.MqttError as exc:
+                self._client = None
+                self.on_link(False, f"{self.address}: {exc}")
+                await asyncio.sleep(backoff)
+                backoff = min(self.max_backoff_s, backoff * 2)
+                continue
+            backoff = 0.25
+
+    async def _session(self) -> None:
+        tls = ssl.create_default_context() if self.address.tls else None
+        async with aiomqtt.Client(self.address.host, self.address.port, username=self.address.username,
+                                  password=self.address.password, tls_context=tls, logger=log,
+                                  keepalive=10) as client:
+            for name in WATCHED_TOPICS:
+                await client.subscribe(f"gridcourier/+/{name}", qos=1 if name != "telemetry" else 0)
+            self._client = client
+            self.on_link(True, str(self.address))
+            try:
+                async for msg in client.messages:
+                    parts = str(msg.topic).split("/")
+                    if len(parts) != 3 or parts[2] not in WATCHED_TOPICS:
+                        continue
+                    payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
+                    try:
+                        data = decode_robot_message(parts[2], payload)
+                    except PlanError as exc:
+                        log.warning("robot %s: %s", parts[1], exc)
+                        continue
+                    self.on_message(parts[1], parts[2], data)
+            finally:
+                self._client = None
+
+    async def command(self, robot_id: str, name: str) -> None:
+        """Send ``name`` (stop, resume, estop) to ``robot_id``; PublishError if not connected."""
+        client = self._client
+        if client is None:
+            raise PublishError(f"cannot send {name}: not connected to {self.address}")
+        try:
+            await client.publish(topic(robot_id, "cmd"), Command(command=name).to_json(), qos=1)
+        except aiomqtt.MqttError as exc:
+            raise PublishError(f"cannot send {name} to {robot_id}: {exc}") from exc
+
+    async def publish_plan(self, plan: Plan, robot_id: str) -> None:
+        """Publish ``plan`` as ``robot_id``'s retained plan on the watcher's own connection."""
+        client = self._client
+        if client is None:
+            raise PublishError(f"cannot publish: not connected to {self.address}")
+        try:
+            await client.publish(topic(robot_id, "plan"), plan.to_json(), qos=1, retain=True)
+        except aiomqtt.MqttError as exc:
+            raise PublishError(f"cannot publish to {self.address}: {exc}") from exc

@@ -129,6 +129,13 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                          help="POST to a .../api/jsonBlob collection or PUT to a blob URL "
                               "(write token from $GRIDCOURIER_BLOB_TOKEN)")
     publish.set_defaults(handler=_lazy("console.cli:cmd_publish"))
+    console = sub.add_parser("console", help="the operator console: edit, train, publish, watch (Textual)")
+    console.add_argument("course", metavar="COURSE", nargs="?", help="course file (default: a sample)")
+    console.add_argument("--mqtt", metavar="URL", help="broker, mqtt[s]://[user:pass@]host[:port] "
+                         "(else $GRIDCOURIER_MQTT or the config file)")
+    console.add_argument("--robot", metavar="ID", help="robot to publish to and watch")
+    console.add_argument("--jsonblob", metavar="URL", help="jsonblob collection or blob URL")
+    console.set_defaults(handler=_lazy("console.cli:cmd_console"))
     blob = sub.add_parser("blob-server", help="a jsonblob.com-compatible server with SQLite storage")
     blob.add_argument("--host", default="127.0.0.1", help="address to listen on")
     blob.add_argument("--port", type=int, default=8080, help="port to listen on")

@@ -47,11 +47,14 @@ def unwrap_group(exc: BaseExceptionGroup[BaseException]) -> BaseException:
 
 async def execute_plan(controller: DriveController, directions: Sequence[int], start: Cell,
                        heading: Direction, on_move: OnMove | None = None,
-                       interrupt: Callable[[], bool] | None = None) -> tuple[Cell, Direction, bool]:
+                       interrupt: Callable[[], bool] | None = None,
+                       on_begin: Callable[[Cell, Direction], None] | None = None
+                       ) -> tuple[Cell, Direction, bool]:
     """Run each decoded move through ``controller``.
 
     Returns the final cell and heading, and whether every move ran: ``interrupt`` is asked
-    before each move (at a cell boundary) and a True answer ends the plan there.
+    before each move (at a cell boundary) and a True answer ends the plan there. ``on_begin``
+    is told, as each move starts, the cell and heading it will end on (the next boundary).
     """
     cell, facing = start, heading
     for s in decode_steps(directions, heading):
@@ -62,6 +65,8 @@ async def execute_plan(controller: DriveController, directions: Sequence[int], s
             nxt_cell = step(cell, facing)
         else:
             nxt_facing = heading_after(facing, s.move)
+        if on_begin is not None:
+            on_begin(nxt_cell, nxt_facing)
         await controller.execute(s.move, Pose.at(nxt_cell, nxt_facing))
         cell, facing = nxt_cell, nxt_facing
         log.info("move %d %s done: at %s facing %s", s.index, s.move.value, list(cell), facing.name)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -50,6 +50,8 @@ class RobotService:
         self.hw = hardware
         self.clock = clock
         self.cell: Cell = config.start_cell
+        self.next_cell: Cell = self.cell
+        """Where the robot is at its next cell boundary: a new plan must start there."""
         self.heading = Direction(config.start_heading)
         self.controller = DriveController(hardware, clock, config.drive,
                                           start=Pose.at(self.cell, self.heading))
@@ -60,7 +62,9 @@ class RobotService:
         self.fault: str | None = None
         self._pending: Plan | None = None
         self._wake = asyncio.Event()
-        self._seen: set[tuple[str, int]] = set()
+        # Highest revision taken of each recent plan id (bounded): a redelivered revision is
+        # ignored, an older one is rejected as a replay.
+        self._revisions: OrderedDict[str, int] = OrderedDict()
         self._stop_requested = False
         self.publish: Publish = publish or (lambda *_: None)
         # The latest events, newest last; bounded, since the service runs for months.
@@ -99,19 +103,26 @@ class RobotService:
 
     def submit_plan(self, plan: Plan, source: str) -> bool:
         """Validate ``plan`` against the robot's position; queue it if good. Returns acceptance."""
-        key = (plan.plan_id, plan.revision)
-        if key in self._seen:
-            log.debug("plan %s revision %d already seen; ignored", *key)
+        known = self._revisions.get(plan.plan_id)
+        if known is not None and plan.revision == known:
+            log.debug("plan %s revision %d already taken; ignored", plan.plan_id, plan.revision)
+            return False
+        if known is not None and plan.revision < known:
+            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
+                        reason=f"revision {plan.revision} is older than revision {known} already taken "
+                               "(replayed or stale plan)")
             return False
         if plan.robot_id not in (None, self.config.robot_id):
             self._event("plan_rejected", plan_id=plan.plan_id, source=source,
                         reason=f"plan is for robot {plan.robot_id!r}, this is {self.config.robot_id!r}")
             return False
-        here = self.cell
+        # While driving, a new plan takes over at the next cell boundary, so it must start there.
+        here = self.next_cell if self.state == "driving" else self.cell
         start = plan.start if plan.start is not None else here
         if start != here:
+            where = "will be at" if self.state == "driving" else "is at"
             self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"plan starts at {list(start)} but the robot is at {list(here)}")
+                        reason=f"plan starts at {list(start)} but the robot {where} {list(here)}")
             return False
         if plan.course is not None:
             try:
@@ -119,7 +130,10 @@ class RobotService:
             except PlanError as exc:
                 self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
                 return False
-        self._seen.add(key)
+        self._revisions[plan.plan_id] = plan.revision
+        self._revisions.move_to_end(plan.plan_id)
+        while len(self._revisions) > 1000:
+            self._revisions.popitem(last=False)
         self._pending = plan
         self._wake.set()
         self._event("plan_accepted", plan_id=plan.plan_id, revision=plan.revision, source=source,
@@ -207,12 +221,17 @@ class RobotService:
         def interrupted() -> bool:
             return self._pending is not None or self._stop_requested
 
+        def begin(cell: Cell, heading: Direction) -> None:
+            self.next_cell = cell
+
         try:
             _, _, completed = await execute_plan(self.controller, plan.directions, self.cell,
-                                                 self.heading, moved, interrupted)
+                                                 self.heading, moved, interrupted, begin)
         except EStopError:
+            self.next_cell = self.cell
             return  # the stop or e-stop command has set the state (and a resume may follow it)
         except StallError as exc:
+            self.next_cell = self.cell
             self.state, self.fault = "fault", str(exc)
             self._event("fault", reason=str(exc), plan_id=plan.plan_id)
             return
@@ -254,7 +273,7 @@ class RobotService:
         """The fast-changing numbers."""
         c = self.controller
         return {"robot_id": self.config.robot_id, "t": round(self.clock.now(), 3), "state": self.state,
-                "cell": list(self.cell), "heading": int(self.heading),
+                "cell": list(self.cell), "next_cell": list(self.next_cell), "heading": int(self.heading),
                 "pose": {"x": round(c.pose.x, 4), "y": round(c.pose.y, 4),
                          "heading_deg": round(math.degrees(c.pose.heading_rad), 2)},
                 "ticks": list(c.ticks), "duty": [round(d, 3) for d in c.duty],

@@ -1,0 +1,595 @@
+"""The operator console: edit a course, train Q-learning and DQN, publish the plan, watch the robot.
+
+Layout (80x24 and up)::
+
+    +- header ---------------------------------------------------------------+
+    | course grid (scrolls)           | [Q-learning][DQN][Result][Robot]     |
+    |                                 |  the selected panel                  |
+    +- status line: course, cursor, links -----------------------------------+
+    +- footer: main keys ----------------------------------------------------+
+
+Training runs in worker threads and network I/O in async workers; both only post messages
+(:mod:`console.messages`) that the handlers here turn into widget updates.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import replace
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+from textual import on, work
+from textual.app import App, ComposeResult, SystemCommand
+from textual.binding import Binding
+from textual.containers import Horizontal, VerticalScroll
+from textual.screen import Screen
+from textual.widgets import Footer, Header, Static, TabbedContent, TabPane
+
+from console.course_grid import CourseGrid
+from console.editing import CourseDraft, blank_course
+from console.export import export_svg
+from console.help_screen import HelpScreen
+from console.links import PublishError, RobotWatcher, publish_blob, publish_mqtt
+from console.messages import LinkChanged, Published, RobotMessage, TrainDone, TrainFailed, TrainProgress
+from console.new_course_dialog import NewCourse, NewCourseDialog
+from console.path_dialog import PathDialog
+from console.result_panel import ResultPanel
+from console.robots import RobotBook, RobotView
+from console.settings import ConsoleSettings, save_settings
+from console.settings_dialog import SettingsDialog
+from console.telemetry_panel import TelemetryPanel
+from console.train_panel import TrainPanel
+from gridcourier.errors import GridcourierError
+from gridcourier.grid import Cell, Course, cells_to_directions, directions_to_cells
+from gridcourier.protocol import Plan, utc_now_iso
+from rl.course import load_course, save_course
+from rl.generate import random_course
+from rl.training import Cancel, Progress, TrainResult
+
+log = logging.getLogger(__name__)
+
+#: Most progress reports a training thread posts per second (the rest are dropped, not queued).
+PROGRESS_HZ = 20.0
+TORCH_MISSING = "torch is not installed here, so DQN is unavailable (pip install 'gridcourier[dqn]')"
+
+
+class ConsoleApp(App[None]):
+    """The gridcourier operator console."""
+
+    TITLE = "gridcourier"
+    CSS = """
+    #body { height: 1fr; }
+    #grid { width: 1fr; min-width: 20; border: round $primary-darken-2; }
+    #grid:focus { border: round $accent; }
+    #side { width: 38; }
+    #side TabPane { padding: 0; }
+    #status { height: 1; background: $boost; padding: 0 1; }
+    """
+    BINDINGS = [
+        Binding("1", "train('q')", "Train Q"),
+        Binding("2", "train('dqn')", "Train DQN"),
+        Binding("p", "publish", "Publish"),
+        Binding("c", "cancel", "Cancel", show=False),
+        Binding("x", "robot('stop')", "Stop"),
+        Binding("e", "robot('estop')", "E-stop"),
+        Binding("r", "robot('resume')", "Resume", show=False),
+        Binding("t", "next_robot", "Next robot", show=False),
+        Binding("n", "new_course", "New", show=False),
+        Binding("u", "undo", "Undo", show=False),
+        Binding("y", "redo", "Redo", show=False),
+        Binding("o", "settings", "Settings", show=False),
+        Binding("ctrl+o", "open", "Open", show=False),
+        Binding("ctrl+s", "save", "Save", show=False),
+        Binding("ctrl+e", "export", "Export", show=False),
+        Binding("ctrl+r", "replan", "Replan", show=False),
+        Binding("question_mark", "help", "Help"),
+        Binding("escape", "focus_grid", "Grid", show=False),
+        Binding("ctrl+q", "quit", "Quit"),
+    ]
+
+    def __init__(self, course: Course, *, settings: ConsoleSettings | None = None,
+                 course_path: str | None = None, settings_path: Path | None = None,
+                 clock: Callable[[], float] = time.monotonic, torch_present: bool | None = None) -> None:
+        super().__init__()
+        self.draft = CourseDraft(course)
+        self.settings = settings or ConsoleSettings()
+        self.settings_path = settings_path
+        self.course_path = course_path
+        self.clock = clock
+        if torch_present is None:
+            torch_present = importlib.util.find_spec("torch") is not None
+        self.dqn_unavailable = None if torch_present else TORCH_MISSING
+        self.results: dict[str, TrainResult] = {}
+        self._trained_on: dict[str, int] = {}
+        self.current: str | None = None
+        """The learner whose result is the current plan."""
+        self._cancels: dict[str, Cancel] = {}
+        self.plan: Plan | None = None
+        """The last plan published (its id and revision carry over to replans)."""
+        self.blob_url: str | None = None
+        """The blob the plan went to (POST once, PUT after)."""
+        self.publish_status: dict[str, str] = {}
+        self.book = RobotBook()
+        self.watcher: RobotWatcher | None = None
+        self.link_text = "mqtt: not configured" if not self.settings.mqtt else "mqtt: connecting"
+        self._robot_dirty = False
+        self._replan_from: Cell | None = None
+
+    # -- layout -------------------------------------------------------------------------------
+    def compose(self) -> ComposeResult:
+        """Header, grid and panels, status line, footer."""
+        yield Header(show_clock=False, icon="")
+        with Horizontal(id="body"):
+            yield CourseGrid(self.draft, id="grid")
+            with TabbedContent(id="side", initial="tab-q"):
+                with TabPane("Q", id="tab-q"), VerticalScroll():
+                    yield TrainPanel("q", id="panel-q")
+                with TabPane("DQN", id="tab-dqn"), VerticalScroll():
+                    yield TrainPanel("dqn", available=self.dqn_unavailable, id="panel-dqn")
+                with TabPane("Result", id="tab-result"), VerticalScroll():
+                    yield ResultPanel(id="result")
+                with TabPane("Robot", id="tab-robot"), VerticalScroll():
+                    yield TelemetryPanel(id="telemetry")
+        yield Static("", id="status")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        """Focus the grid, start watching the broker, start the telemetry redraw timer."""
+        self.grid.focus()
+        self._update_status()
+        self.set_interval(0.25, self._redraw_robot)
+        if self.settings.mqtt:
+            self._start_watcher()
+
+    @property
+    def grid(self) -> CourseGrid:
+        """The course grid."""
+        return self.query_one("#grid", CourseGrid)
+
+    def panel(self, algo: str) -> TrainPanel:
+        """The training panel of ``algo``."""
+        return self.query_one(f"#panel-{algo}", TrainPanel)
+
+    def _update_status(self) -> None:
+        d = self.draft
+        name = f" {d.name!r}" if d.name else ""
+        r, c = self.grid.cursor
+        parts = [f"{d.rows}x{d.cols}{name}", f"[{r},{c}]", self.link_text, f"robot {self.settings.robot}"]
+        if self.blob_url:
+            parts.append(f"blob {self.blob_url}")
+        self.query_one("#status", Static).update("  ".join(parts))
+
+    # -- course editing -----------------------------------------------------------------------
+    def _course_replaced(self) -> None:
+        self.grid.course_changed()
+        self._show_current()
+        self._update_status()
+
+    @on(CourseGrid.Edited)
+    def _on_edited(self, event: CourseGrid.Edited) -> None:
+        self._show_current()
+        self._update_status()
+        if event.what == "obstacle" and self._plan_blocked():
+            self.notify("an obstacle is on the robot's path: replanning from its next cell")
+            self.action_replan()
+
+    @on(CourseGrid.CursorMoved)
+    def _on_cursor_moved(self) -> None:
+        self._update_status()
+
+    def action_undo(self) -> None:
+        """Undo the last course change."""
+        if self.draft.undo():
+            self._course_replaced()
+        else:
+            self.notify("nothing to undo")
+
+    def action_redo(self) -> None:
+        """Redo an undone course change."""
+        if self.draft.redo():
+            self._course_replaced()
+        else:
+            self.notify("nothing to redo")
+
+    def action_new_course(self) -> None:
+        """Ask for a size and density; make an empty or random course."""
+
+        def made(answer: NewCourse | None) -> None:
+            if answer is None:
+                return
+            try:
+                if answer.density <= 0:
+                    course = blank_course(answer.rows, answer.cols)
+                else:
+                    course = random_course(answer.rows, answer.cols, answer.density, answer.seed)
+            except GridcourierError as exc:
+                self.notify(str(exc), severity="error")
+                return
+            self.draft.replace(course)
+            self.course_path = None
+            self._course_replaced()
+
+        self.push_screen(NewCourseDialog(self.draft.rows, self.draft.cols, 0.2), made)
+
+    def action_open(self) -> None:
+        """Open a course file."""
+
+        def chosen(path: str | None) -> None:
+            if not path:
+                return
+            try:
+                course = load_course(path)
+            except (GridcourierError, OSError) as exc:
+                self.notify(f"cannot open {path}: {exc}", severity="error")
+                return
+            self.draft.replace(course)
+            self.course_path = path
+            self._course_replaced()
+            self.notify(f"opened {path}")
+
+        self.push_screen(PathDialog("Open course", self.course_path or ""), chosen)
+
+    def action_save(self) -> None:
+        """Save the course (to the file it came from, else ask)."""
+        if self.course_path:
+            self._save_to(self.course_path)
+            return
+        self.push_screen(PathDialog("Save course as", f"{self.draft.name or 'course'}.json"),
+                         lambda path: self._save_to(path) if path else None)
+
+    def _save_to(self, path: str) -> None:
+        try:
+            save_course(path, self.draft.course())
+        except (GridcourierError, OSError) as exc:
+            self.notify(f"not saved: {exc}", severity="error")
+            return
+        self.course_path = path
+        self.notify(f"saved {path}")
+
+    def action_export(self) -> None:
+        """Export the course, the plan's path and the driven trail as SVG."""
+        default = f"{self.draft.name or 'course'}-run.svg"
+
+        def chosen(path: str | None) -> None:
+            if not path:
+                return
+            try:
+                course = self.draft.course()
+                result = self.results.get(self.current or "")
+                view = self.watched()
+                export_svg(path, course, result.path or [] if result else [], view.trail if view else [])
+            except (GridcourierError, OSError) as exc:
+                self.notify(f"not exported: {exc}", severity="error")
+                return
+            self.notify(f"exported {path}")
+
+        self.push_screen(PathDialog("Export SVG to", default), chosen)
+
+    def action_focus_grid(self) -> None:
+        """Back to the grid."""
+        self.grid.focus()
+
+    # -- training -----------------------------------------------------------------------------
+    def action_train(self, algo: str, purpose: str = "train", course: Course | None = None) -> None:
+        """Train ``algo`` on the current course in a worker thread."""
+        panel = self.panel(algo)
+        if purpose == "train":
+            self.query_one("#side", TabbedContent).active = f"tab-{algo}"
+        if panel.running:
+            self.notify(f"{algo} is already training (c cancels)", severity="warning")
+            return
+        try:
+            course = course or self.draft.course()
+            config = panel.config()
+        except GridcourierError as exc:
+            panel.failed(str(exc))
+            self.notify(str(exc), severity="error")
+            return
+        cancel = self._cancels[algo] = Cancel()
+        panel.started()
+        self._trained_on[algo] = self.draft.revision
+        self.run_worker(partial(self._train_thread, algo, course, config, cancel, purpose), thread=True,
+                        group=f"train-{algo}", name=f"train-{algo}", exit_on_error=False)
+
+    def _train_thread(self, algo: str, course: Course, config: Any, cancel: Cancel, purpose: str) -> None:
+        last = [0.0]
+
+        def report(p: Progress) -> None:
+            now = time.perf_counter()
+            if now - last[0] >= 1.0 / PROGRESS_HZ:
+                last[0] = now
+                self.post_message(TrainProgress(p))
+
+        try:
+            if algo == "q":
+                from rl import qlearning
+
+                result, _ = qlearning.train(course, config, on_progress=report, cancel=cancel)
+            else:
+                from rl import dqn
+
+                result, _ = dqn.train(course, config, on_progress=report, cancel=cancel)
+        except GridcourierError as exc:
+            self.post_message(TrainFailed(algo, str(exc)))
+            return
+        except Exception as exc:  # a training thread must report, not vanish
+            log.exception("training %s failed", algo)
+            self.post_message(TrainFailed(algo, f"{type(exc).__name__}: {exc}"))
+            return
+        self.post_message(TrainDone(result, purpose))
+
+    def action_cancel(self) -> None:
+        """Cancel any training run."""
+        running = [a for a, c in self._cancels.items() if self.panel(a).running and not c.is_set()]
+        for algo in running:
+            self._cancels[algo].set()
+        self.notify("cancelling " + ", ".join(running) if running else "nothing is training")
+
+    @on(TrainProgress)
+    def _on_progress(self, event: TrainProgress) -> None:
+        self.panel(event.progress.algo).progress(event.progress)
+
+    @on(TrainFailed)
+    def _on_failed(self, event: TrainFailed) -> None:
+        self.panel(event.algo).failed(event.reason)
+        self.notify(event.reason, severity="error")
+
+    @on(TrainDone)
+    def _on_done(self, event: TrainDone) -> None:
+        result = event.result
+        self.panel(result.algo).finished(result)
+        if event.purpose == "replan":
+            self._replanned(result)
+            return
+        self.results[result.algo] = result
+        self.current = result.algo
+        self._show_current()
+        self.query_one("#result", ResultPanel).compare(self.results)
+        if result.path is None:
+            self.notify(f"{result.algo}: no path found", severity="warning")
+
+    def _stale(self, algo: str) -> bool:
+        return self._trained_on.get(algo) != self.draft.revision
+
+    def _show_current(self) -> None:
+        result = self.results.get(self.current or "")
+        if result is None:
+            self.grid.set_path(None)
+            return
+        stale = self._stale(result.algo)
+        self.grid.set_path(None if stale else result.path)
+        self.query_one("#result", ResultPanel).show(result, stale=stale)
+
+    # -- publishing ---------------------------------------------------------------------------
+    def action_publish(self) -> None:
+        """Publish the current plan to the broker and the blob server."""
+        result = self.results.get(self.current or "")
+        if result is None or result.path is None:
+            self.notify("no plan to publish: train first (1 or 2)", severity="warning")
+            return
+        if self._stale(result.algo):
+            self.notify("the course changed since training: retrain before publishing", severity="warning")
+            return
+        if not (self.settings.mqtt or self.settings.jsonblob):
+            self.notify("nowhere to publish: set a broker or jsonblob URL (o)", severity="warning")
+            return
+        course = self.draft.course()
+        directions = tuple(cells_to_directions(result.path))
+        self.plan = Plan(directions=directions, robot_id=self.settings.robot, course=course,
+                         start=course.source, heading=directions[0] if directions else None,
+                         algo=result.algo, created_at=utc_now_iso())
+        self._publish(self.plan)
+
+    @work(group="publish", exit_on_error=False)
+    async def _publish(self, plan: Plan) -> None:
+        self.query_one("#side", TabbedContent).active = "tab-result"
+        if self.settings.mqtt:
+            try:
+                if self.watcher is not None and self.watcher.connected:
+                    await self.watcher.publish_plan(plan, self.settings.robot)
+                else:
+                    await publish_mqtt(plan, self.settings.mqtt, self.settings.robot)
+                self.post_message(Published("mqtt", True, f"plan {plan.plan_id[:8]} r{plan.revision} "
+                                                          f"retained for {self.settings.robot}"))
+            except (PublishError, GridcourierError) as exc:
+                self.post_message(Published("mqtt", False, str(exc)))
+        if self.settings.jsonblob:
+            try:
+                url = await publish_blob(plan, self.blob_url or self.settings.jsonblob,
+                                         token=os.environ.get("GRIDCOURIER_BLOB_TOKEN") or None)
+                self.blob_url = url
+                self.post_message(Published("jsonblob", True, url))
+            except (PublishError, GridcourierError) as exc:
+                self.post_message(Published("jsonblob", False, str(exc)))
+
+    @on(Published)
+    def _on_published(self, event: Published) -> None:
+        self.publish_status[event.target] = ("ok " if event.ok else "FAILED ") + event.detail
+        self.query_one("#result", ResultPanel).published(self.publish_status)
+        self._update_status()
+        if event.ok:
+            self.notify(f"published to {event.target}")
+        else:
+            self.notify(f"{event.target}: {event.detail} (the plan is kept; p retries)", severity="error")
+
+    # -- replanning ---------------------------------------------------------------------------
+    def _plan_blocked(self) -> bool:
+        """Whether the watched robot is driving our plan and the course now blocks it."""
+        view, plan = self.watched(), self.plan
+        if view is None or plan is None or view.state != "driving" or view.plan_id != plan.plan_id:
+            return False
+        cells = directions_to_cells(plan.start_cell, plan.directions)
+        return any(cell in self.draft.obstacles for cell in cells)
+
+    def action_replan(self) -> None:
+        """Retrain (Q-learning) from the robot's next cell and publish a new revision of the plan."""
+        view = self.watched()
+        if self.plan is None or view is None or view.cell is None:
+            self.notify("nothing to replan: publish a plan to a robot first", severity="warning")
+            return
+        start = view.next_cell or view.cell
+        try:
+            course = self.draft.course().with_changes(source=start)
+        except GridcourierError as exc:
+            self.notify(f"cannot replan from {list(start)}: {exc}", severity="error")
+            return
+        self._replan_from = start
+        self.action_train("q", purpose="replan", course=course)
+
+    def _replanned(self, result: TrainResult) -> None:
+        if result.path is None or self.plan is None:
+            self.notify("replanning found no path", severity="error")
+            return
+        directions = tuple(cells_to_directions(result.path))
+        self.plan = replace(self.plan, directions=directions, revision=self.plan.revision + 1,
+                            course=self.draft.course(), start=self._replan_from,
+                            heading=None, algo=result.algo, created_at=utc_now_iso())
+        self.grid.set_path(result.path)
+        self._publish(self.plan)
+
+    # -- robots -------------------------------------------------------------------------------
+    def _start_watcher(self) -> None:
+        def on_message(robot: str, name: str, data: Any) -> None:
+            self.post_message(RobotMessage(robot, name, data))
+
+        def on_link(connected: bool, detail: str) -> None:
+            self.post_message(LinkChanged(connected, detail))
+
+        try:
+            self.watcher = RobotWatcher(self.settings.mqtt, on_message, on_link)
+        except GridcourierError as exc:
+            self.link_text = f"mqtt: {exc}"
+            return
+        self.run_worker(self.watcher.run(), group="watch", name="watch", exclusive=True, exit_on_error=False)
+
+    @on(LinkChanged)
+    def _on_link(self, event: LinkChanged) -> None:
+        was = self.link_text
+        self.link_text = "mqtt: connected" if event.connected else "mqtt: OFFLINE (retrying)"
+        if was != self.link_text and not event.connected:
+            self.notify(f"broker lost: {event.detail}", severity="warning")
+        self._update_status()
+
+    @on(RobotMessage)
+    def _on_robot_message(self, event: RobotMessage) -> None:
+        view = self.book.apply(event.robot_id, event.name, event.data, self.clock())
+        if event.robot_id == self.settings.robot:
+            if event.name == "event" and event.data.get("event") in ("plan_rejected", "fault"):
+                self.notify(f"{event.robot_id}: {event.data.get('event')}: {event.data.get('reason')}",
+                            severity="error")
+            if event.name == "event" and event.data.get("event") == "arrived":
+                self.notify(f"{event.robot_id} arrived at {event.data.get('cell')}")
+            self._robot_dirty = True
+            del view
+
+    def watched(self) -> RobotView | None:
+        """The robot being watched, if it has been seen."""
+        return self.book.robots.get(self.settings.robot)
+
+    def _redraw_robot(self) -> None:
+        view = self.watched()
+        panels = self.query("#telemetry").results(TelemetryPanel)
+        panel = next(iter(panels), None)
+        if panel is None or not panel.children:
+            return  # not composed yet, or shutting down
+        panel.show(view, self.clock(), len(self.book.robots) - 1
+                                                           if view else len(self.book.robots))
+        if self._robot_dirty:
+            self._robot_dirty = False
+            robot = (view.cell, view.heading) if view and view.cell is not None and view.heading is not None \
+                else None
+            self.grid.set_robot(robot, view.trail if view else [])
+
+    def action_next_robot(self) -> None:
+        """Watch the next robot seen on the broker."""
+        ids = self.book.ids()
+        if not ids:
+            self.notify("no robots seen yet")
+            return
+        i = ids.index(self.settings.robot) + 1 if self.settings.robot in ids else 0
+        self.settings = replace(self.settings, robot=ids[i % len(ids)])
+        self._robot_dirty = True
+        self._redraw_robot()
+        self._update_status()
+        self.query_one("#side", TabbedContent).active = "tab-robot"
+
+    def action_robot(self, command: str) -> None:
+        """Send ``stop``, ``estop`` or ``resume`` to the watched robot."""
+        self._command(command)
+
+    @work(group="command", exit_on_error=False)
+    async def _command(self, command: str) -> None:
+        if self.watcher is None:
+            self.notify(f"cannot send {command}: no broker configured (o)", severity="error")
+            return
+        try:
+            await self.watcher.command(self.settings.robot, command)
+        except (PublishError, GridcourierError) as exc:
+            self.notify(str(exc), severity="error")
+            return
+        self.notify(f"{command} sent to {self.settings.robot}")
+
+    # -- settings, help, palette --------------------------------------------------------------
+    def action_settings(self) -> None:
+        """Edit the connection settings."""
+
+        def done(new: ConsoleSettings | None) -> None:
+            if new is None:
+                return
+            old, self.settings = self.settings, new
+            try:
+                where = save_settings(new, self.settings_path)
+                self.notify(f"settings saved to {where}")
+            except OSError as exc:
+                self.notify(f"settings applied but not saved: {exc}", severity="warning")
+            if new.jsonblob != old.jsonblob:
+                self.blob_url = None
+            if new.mqtt != old.mqtt:
+                self.workers.cancel_group(self, "watch")
+                self.watcher = None
+                self.link_text = "mqtt: connecting" if new.mqtt else "mqtt: not configured"
+                if new.mqtt:
+                    self._start_watcher()
+            self._update_status()
+
+        self.push_screen(SettingsDialog(self.settings), done)
+
+    def action_help(self) -> None:
+        """Show every key."""
+        self.push_screen(HelpScreen())
+
+    def get_system_commands(self, screen: Screen[Any]) -> Iterable[SystemCommand]:
+        """Every console action in the command palette."""
+        yield from super().get_system_commands(screen)
+        actions: list[tuple[str, str, Callable[[], Any]]] = [
+            ("Train Q-learning", "learn a path with tabular Q-learning (1)", lambda: self.action_train("q")),
+            ("Train DQN", "learn a path with DQN (2)", lambda: self.action_train("dqn")),
+            ("Cancel training", "stop any training run (c)", self.action_cancel),
+            ("Publish plan", "to the broker and the blob server (p)", self.action_publish),
+            ("Stop robot", "x", lambda: self.action_robot("stop")),
+            ("E-stop robot", "e", lambda: self.action_robot("estop")),
+            ("Resume robot", "r", lambda: self.action_robot("resume")),
+            ("Next robot", "watch the next robot on the broker (t)", self.action_next_robot),
+            ("Replan", "from the robot's next cell (ctrl+r)", self.action_replan),
+            ("New course", "rows, columns, density (n)", self.action_new_course),
+            ("Open course", "ctrl+o", self.action_open),
+            ("Save course", "ctrl+s", self.action_save),
+            ("Undo", "u", self.action_undo),
+            ("Redo", "y", self.action_redo),
+            ("Export SVG", "course, path and trail (ctrl+e)", self.action_export),
+            ("Settings", "broker, robot, jsonblob, key (o)", self.action_settings),
+            ("Help", "every key (?)", self.action_help),
+        ]
+        for title, help_text, callback in actions:
+            yield SystemCommand(title, help_text, callback)
+
+
+def default_course() -> Course:
+    """The course the console opens with when none is given."""
+    return random_course(10, 14, 0.2, seed=1, name="sample")

@@ -1,0 +1,88 @@
+"""The result: the learned path's directions and robot moves, its length against BFS, a comparison of
+the two learners on this course, and where the plan was published."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+from textual.app import ComposeResult
+from textual.containers import Vertical
+from textual.widgets import DataTable, Static
+
+from gridcourier.grid import Direction
+from rl.training import TrainResult
+from runtime.decoder import decode
+
+NAMES = {"q": "Q-learning", "dqn": "DQN"}
+
+
+def moves_text(directions: list[Direction], heading: Direction | None = None) -> str:
+    """The robot moves of ``directions`` as the runtime decodes them, run-length compressed."""
+    if not directions:
+        return "(none: already at the destination)"
+    moves = [m.value for m in decode(directions, heading if heading is not None else directions[0])]
+    runs: list[str] = []
+    i = 0
+    while i < len(moves):
+        j = i
+        while j < len(moves) and moves[j] == moves[i]:
+            j += 1
+        runs.append(moves[i] if j - i == 1 else f"{moves[i]}x{j - i}")
+        i = j
+    counts = Counter(moves)
+    tally = ", ".join(f"{counts[k]} {k}" for k in ("FORWARD", "RIGHT", "LEFT", "U-TURN") if counts[k])
+    return f"{' '.join(runs)}\n({tally})"
+
+
+class ResultPanel(Vertical):
+    """The current plan and the learners' comparison."""
+
+    DEFAULT_CSS = """
+    ResultPanel { height: auto; padding: 0 1; }
+    ResultPanel #summary { height: auto; }
+    ResultPanel DataTable { height: auto; max-height: 5; margin-top: 1; }
+    ResultPanel #published { height: auto; margin-top: 1; }
+    """
+
+    def compose(self) -> ComposeResult:
+        """Summary, comparison table, publish status."""
+        yield Static("no plan yet: press 1 (Q-learning) or 2 (DQN)", id="summary")
+        table: DataTable[str] = DataTable(id="compare", cursor_type="none", zebra_stripes=False)
+        yield table
+        yield Static("", id="published")
+
+    def on_mount(self) -> None:
+        """Set the comparison's columns."""
+        table = self.query_one("#compare", DataTable)
+        table.add_columns("learner", "time", "episodes", "steps", "moves")
+
+    def show(self, result: TrainResult, stale: bool = False) -> None:
+        """Show ``result`` as the current plan."""
+        if result.path is None:
+            text = f"{NAMES[result.algo]}: no path found in {result.steps:,} steps"
+        else:
+            extra = (result.path_length or 0) - (result.bfs_length or 0)
+            verdict = "optimal" if result.optimal else f"NOT optimal (+{extra})"
+            array = ",".join(str(int(d)) for d in result.directions)
+            if len(array) > 120:
+                array = array[:117] + "..."
+            text = (f"{NAMES[result.algo]} plan: {result.path_length} moves, shortest "
+                    f"{result.bfs_length}: {verdict}\narray [{array}]\n{moves_text(result.directions)}")
+        if stale:
+            text += "\n(the course changed since: retrain before publishing)"
+        self.query_one("#summary", Static).update(text)
+
+    def compare(self, results: dict[str, TrainResult]) -> None:
+        """Fill the comparison table from the latest result of each learner."""
+        table = self.query_one("#compare", DataTable)
+        table.clear()
+        for algo in ("q", "dqn"):
+            r = results.get(algo)
+            if r is None:
+                continue
+            moves = "-" if r.path_length is None else f"{r.path_length}/{r.bfs_length}"
+            table.add_row(NAMES[algo], f"{r.seconds:.2f}s", f"{r.episodes:,}", f"{r.steps:,}", moves)
+
+    def published(self, lines: dict[str, str]) -> None:
+        """Show each publish target's status."""
+        self.query_one("#published", Static).update("\n".join(f"{k}: {v}" for k, v in lines.items()))

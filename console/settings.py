@@ -1,0 +1,97 @@
+"""The console's connection settings: broker URL, robot id, jsonblob URL, signing key.
+
+Each comes from, last one winning: the built-in default, the config file
+(``$GRIDCOURIER_CONSOLE_CONFIG``, else ``~/.config/gridcourier/console.toml``), the environment
+(``GRIDCOURIER_MQTT``, ``GRIDCOURIER_ROBOT``, ``GRIDCOURIER_JSONBLOB``, ``GRIDCOURIER_KEY_FILE``),
+then the command-line flags. The settings screen edits them and saves the file atomically.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from gridcourier.errors import ConfigError
+from gridcourier.fileio import atomic_write_text
+from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.protocol import topic
+
+ENV = {"mqtt": "GRIDCOURIER_MQTT", "robot": "GRIDCOURIER_ROBOT", "jsonblob": "GRIDCOURIER_JSONBLOB",
+       "key_file": "GRIDCOURIER_KEY_FILE"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class ConsoleSettings:
+    """Where the console publishes and whom it watches."""
+
+    mqtt: str = ""
+    """Broker URL, ``mqtt://[user:pass@]host[:port]`` or ``mqtts://...``; empty for none."""
+    robot: str = "courier-1"
+    """The robot plans go to and whose telemetry is shown."""
+    jsonblob: str = ""
+    """A jsonblob-style collection (``.../api/jsonBlob``) or blob URL; empty for none."""
+    key_file: str = ""
+    """File holding the plan-signing key; empty to publish unsigned plans."""
+
+    def __post_init__(self) -> None:
+        if self.mqtt:
+            BrokerAddress.parse(self.mqtt)
+        topic(self.robot, "plan")  # validates the id
+        if self.jsonblob and not self.jsonblob.startswith(("http://", "https://")):
+            raise ConfigError(f"jsonblob URL must start with http:// or https://, got {self.jsonblob!r}")
+
+    def to_toml(self) -> str:
+        """The settings as a TOML file."""
+        return "".join(f'{f.name} = "{_escape(getattr(self, f.name))}"\n' for f in fields(self))
+
+
+def _escape(text: str) -> str:
+    return text.replace("\\", "\\\\").replace('"', '\\"')
+
+
+def config_path() -> Path:
+    """Where the console's settings file lives."""
+    given = os.environ.get("GRIDCOURIER_CONSOLE_CONFIG")
+    if given:
+        return Path(given)
+    base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+    return Path(base) / "gridcourier" / "console.toml"
+
+
+def load_settings(path: Path | None = None, **flags: str | None) -> ConsoleSettings:
+    """Settings from the file, the environment and ``flags`` (None flags are ignored)."""
+    path = path or config_path()
+    data: dict[str, Any] = {}
+    if path.exists():
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"console config {str(path)!r} is not valid TOML: {exc}") from exc
+    known = {f.name for f in fields(ConsoleSettings)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(f"console config {str(path)!r} has unknown key {unknown[0]!r}")
+    for name, value in data.items():
+        if not isinstance(value, str):
+            raise ConfigError(f"console config {name} must be a string, got {value!r}")
+    for name, var in ENV.items():
+        if os.environ.get(var) is not None:
+            data[name] = os.environ[var]
+    data.update({k: v for k, v in flags.items() if v is not None})
+    return ConsoleSettings(**data)
+
+
+def save_settings(settings: ConsoleSettings, path: Path | None = None) -> Path:
+    """Write ``settings`` atomically; returns the file written."""
+    path = path or config_path()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, settings.to_toml())
+    return path
+
+
+def updated(settings: ConsoleSettings, **changes: str) -> ConsoleSettings:
+    """A validated copy of ``settings`` with ``changes``."""
+    return replace(settings, **changes)
