@@ -67,13 +67,13 @@ class ConsoleApp(App[None]):
     #body { height: 1fr; }
     #grid { width: 1fr; min-width: 20; border: round $primary-darken-2; }
     #grid:focus { border: round $accent; }
-    #side { width: 38; }
+    #side { width: 42; }
     #side TabPane { padding: 0; }
     #status { height: 1; background: $boost; padding: 0 1; }
     """
     BINDINGS = [
-        Binding("1", "train('q')", "Train Q"),
-        Binding("2", "train('dqn')", "Train DQN"),
+        Binding("1", "train('q')", "Q-learn"),
+        Binding("2", "train('dqn')", "DQN"),
         Binding("p", "publish", "Publish"),
         Binding("c", "cancel", "Cancel", show=False),
         Binding("x", "robot('stop')", "Stop"),
@@ -347,12 +347,19 @@ class ConsoleApp(App[None]):
         if event.purpose == "replan":
             self._replanned(result)
             return
+        self.show_result(result, trained_on=None)
+        if result.path is None:
+            self.notify(f"{result.algo}: no path found", severity="warning")
+
+    def show_result(self, result: TrainResult, trained_on: int | None = None) -> None:
+        """Make ``result`` the current plan (``trained_on``: the course revision it was trained on,
+        default the revision its run started on, else the current one)."""
+        if trained_on is not None or result.algo not in self._trained_on:
+            self._trained_on[result.algo] = self.draft.revision if trained_on is None else trained_on
         self.results[result.algo] = result
         self.current = result.algo
         self._show_current()
         self.query_one("#result", ResultPanel).compare(self.results)
-        if result.path is None:
-            self.notify(f"{result.algo}: no path found", severity="warning")
 
     def _stale(self, algo: str) -> bool:
         return self._trained_on.get(algo) != self.draft.revision

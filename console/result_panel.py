@@ -7,13 +7,16 @@ from collections import Counter
 
 from textual.app import ComposeResult
 from textual.containers import Vertical
-from textual.widgets import DataTable, Static
+from rich import box
+from rich.table import Table
+from textual.widgets import Static
 
 from gridcourier.grid import Direction
 from rl.training import TrainResult
 from runtime.decoder import decode
 
 NAMES = {"q": "Q-learning", "dqn": "DQN"}
+SHORT = {"q": "Q", "dqn": "DQN"}
 
 
 def moves_text(directions: list[Direction], heading: Direction | None = None) -> str:
@@ -34,27 +37,31 @@ def moves_text(directions: list[Direction], heading: Direction | None = None) ->
     return f"{' '.join(runs)}\n({tally})"
 
 
+def seconds_text(seconds: float) -> str:
+    """A duration for people: milliseconds under a second."""
+    return f"{seconds * 1000:.1f} ms" if seconds < 1 else f"{seconds:.2f} s"
+
+
 class ResultPanel(Vertical):
     """The current plan and the learners' comparison."""
 
     DEFAULT_CSS = """
     ResultPanel { height: auto; padding: 0 1; }
     ResultPanel #summary { height: auto; }
-    ResultPanel DataTable { height: auto; max-height: 5; margin-top: 1; }
+    ResultPanel #compare { height: auto; margin-top: 1; }
     ResultPanel #published { height: auto; margin-top: 1; }
     """
+
+    def __init__(self, *, id: str | None = None) -> None:
+        super().__init__(id=id)
+        self.compared: dict[str, TrainResult] = {}
+        """The results in the comparison table."""
 
     def compose(self) -> ComposeResult:
         """Summary, comparison table, publish status."""
         yield Static("no plan yet: press 1 (Q-learning) or 2 (DQN)", id="summary")
-        table: DataTable[str] = DataTable(id="compare", cursor_type="none", zebra_stripes=False)
-        yield table
+        yield Static("", id="compare")
         yield Static("", id="published")
-
-    def on_mount(self) -> None:
-        """Set the comparison's columns."""
-        table = self.query_one("#compare", DataTable)
-        table.add_columns("learner", "time", "episodes", "steps", "moves")
 
     def show(self, result: TrainResult, stale: bool = False) -> None:
         """Show ``result`` as the current plan."""
@@ -74,14 +81,17 @@ class ResultPanel(Vertical):
 
     def compare(self, results: dict[str, TrainResult]) -> None:
         """Fill the comparison table from the latest result of each learner."""
-        table = self.query_one("#compare", DataTable)
-        table.clear()
+        table = Table(box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False, show_edge=False)
+        for name in ("", "time", "episodes", "steps", "moves"):
+            table.add_column(name, justify="left" if not name else "right", no_wrap=True)
         for algo in ("q", "dqn"):
             r = results.get(algo)
             if r is None:
                 continue
             moves = "-" if r.path_length is None else f"{r.path_length}/{r.bfs_length}"
-            table.add_row(NAMES[algo], f"{r.seconds:.2f}s", f"{r.episodes:,}", f"{r.steps:,}", moves)
+            table.add_row(SHORT[algo], seconds_text(r.seconds), f"{r.episodes:,}", f"{r.steps:,}", moves)
+        self.compared = {a: results[a] for a in results}
+        self.query_one("#compare", Static).update(table)
 
     def published(self, lines: dict[str, str]) -> None:
         """Show each publish target's status."""

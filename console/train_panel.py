@@ -10,6 +10,7 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import Input, Label, Sparkline, Static
 
 from gridcourier.errors import ConfigError
+from console.result_panel import seconds_text
 from rl.training import Progress, TrainResult
 
 #: The hyperparameters each panel shows, in order (the rest keep their defaults).
@@ -111,7 +112,7 @@ class TrainPanel(Vertical):
         else:
             verdict = f"path {result.path_length} (shortest {result.bfs_length})"
             verdict += " optimal" if result.optimal else " NOT optimal"
-        self._show(f"{how} in {result.seconds:.2f}s\n{result.episodes:,} episodes, "
+        self._show(f"{how} in {seconds_text(result.seconds)}\n{result.episodes:,} episodes, "
                    f"{result.steps:,} steps\n{verdict}")
 
     def failed(self, reason: str) -> None:

@@ -12,6 +12,7 @@ from textual.widgets import Input, TabbedContent
 from console.app import ConsoleApp
 from console.editing import CourseDraft
 from console.help_screen import KEYS
+from console.result_panel import ResultPanel
 from console.settings import ConsoleSettings, load_settings
 from gridcourier.errors import ConfigError, CourseError
 from gridcourier.grid import Course
@@ -112,8 +113,7 @@ async def test_train_both_learners_to_the_optimal_path_and_compare() -> None:
         dqn = app.results["dqn"]
         assert dqn.optimal
         assert app.query_one("#panel-dqn").curve      # the learning curve was drawn as it trained
-        table = app.query_one("#compare")
-        assert table.row_count == 2
+        assert set(app.query_one("#result", ResultPanel).compared) == {"q", "dqn"}
         summary = text_of(app, "#summary")
         assert f"{dqn.path_length} moves, shortest {q.bfs_length}: optimal" in summary
         assert "FORWARD" in summary and "array [" in summary

@@ -1,0 +1,193 @@
+"""The console against real servers: mosquitto, the blob server, simulated robots on the broker."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import Any
+
+import aiomqtt
+import httpx
+import pytest
+from blob_fixture import blob_server
+from console_helpers import text_of, train, wait_for
+from mosquitto import free_port, mosquitto
+from robots import has_event, make_robot
+
+from console.app import ConsoleApp
+from console.settings import ConsoleSettings
+from gridcourier.grid import Course, directions_to_cells
+from runtime.service import RobotService
+
+# The straight plan is RIGHT x3; blocking [0, 2] forces a detour through row 1.
+OPEN = Course(rows=3, cols=4, source=(0, 0), destination=(0, 3), name="open")
+
+
+@pytest.fixture
+def broker(tmp_path: Path) -> Iterator[int]:
+    with mosquitto(tmp_path) as port:
+        yield port
+
+
+@contextlib.asynccontextmanager
+async def robots(url: str, *names: str) -> AsyncIterator[list[RobotService]]:
+    """Simulated robot services on the broker, running beside the console in its loop."""
+    built = [make_robot(name, url) for name in names]
+    tasks = [asyncio.create_task(service.run(extra)) for service, extra in built]
+    try:
+        yield [service for service, _ in built]
+    finally:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+
+
+async def retained_plan(url_port: int, robot: str) -> dict[str, Any]:
+    async with aiomqtt.Client("127.0.0.1", url_port) as client:
+        await client.subscribe(f"gridcourier/{robot}/plan", qos=1)
+        async with asyncio.timeout(5):
+            async for msg in client.messages:
+                return json.loads(bytes(msg.payload))  # type: ignore[arg-type]
+    raise AssertionError("no retained plan")
+
+
+async def test_publish_to_mosquitto_and_blob_server_post_then_put(broker: int) -> None:
+    with blob_server() as base:
+        settings = ConsoleSettings(mqtt=f"mqtt://127.0.0.1:{broker}", robot="courier-9",
+                                   jsonblob=f"{base}/api/jsonBlob")
+        app = ConsoleApp(OPEN, settings=settings, torch_present=True)
+        async with app.run_test(size=(100, 30)) as pilot:
+            await wait_for(pilot, lambda: "mqtt: connected" in text_of(app, "#status"), 10, "broker")
+            await train(pilot, app, "q")
+            await pilot.press("p")
+            await wait_for(pilot, lambda: len(app.publish_status) == 2, 10, "publish")
+            assert app.publish_status["mqtt"].startswith("ok")
+            assert app.blob_url is not None and app.blob_url.startswith(f"{base}/api/jsonBlob/")
+            first_blob = app.blob_url
+            plan = await retained_plan(broker, "courier-9")
+            assert plan["array"] == ["2", "2", "2"] and plan["robot_id"] == "courier-9"
+            async with httpx.AsyncClient() as http:
+                stored = (await http.get(first_blob)).json()
+            assert stored["plan_id"] == plan["plan_id"]
+            # publishing again PUTs to the same blob
+            await train(pilot, app, "q")
+            app.publish_status.clear()
+            await pilot.press("p")
+            await wait_for(pilot, lambda: len(app.publish_status) == 2, 10, "second publish")
+            assert app.blob_url == first_blob
+            async with httpx.AsyncClient() as http:
+                again = (await http.get(first_blob)).json()
+            assert again["plan_id"] != plan["plan_id"] and again["plan_id"] == app.plan.plan_id  # type: ignore[union-attr]
+            assert f"blob {first_blob}" in text_of(app, "#status")
+
+
+async def test_publish_failures_are_notices_and_the_plan_is_kept() -> None:
+    dead = free_port()
+    settings = ConsoleSettings(mqtt=f"mqtt://127.0.0.1:{dead}", jsonblob=f"http://127.0.0.1:{dead}/api/jsonBlob")
+    app = ConsoleApp(OPEN, settings=settings, torch_present=True)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await wait_for(pilot, lambda: "OFFLINE" in text_of(app, "#status"), 10, "offline status")
+        await train(pilot, app, "q")
+        await pilot.press("p")
+        await wait_for(pilot, lambda: len(app.publish_status) == 2, 20, "publish attempts")
+        assert app.publish_status["mqtt"].startswith("FAILED")
+        assert app.publish_status["jsonblob"].startswith("FAILED cannot reach")
+        assert app.plan is not None and app.results["q"].optimal
+        assert "p retries" in " ".join(n.message for n in app._notifications)
+
+
+async def test_console_publishes_then_shows_the_robot_driving_and_arriving(broker: int) -> None:
+    url = f"mqtt://127.0.0.1:{broker}"
+    app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url, robot="courier-1"), torch_present=True)
+    async with robots(url, "courier-1") as (robot,), app.run_test(size=(100, 30)) as pilot:
+        await wait_for(pilot, lambda: app.watched() is not None and app.watched().online, 10, "online")
+        await train(pilot, app, "q")
+        await pilot.press("p")
+        await wait_for(pilot, lambda: robot.state == "driving", 10, "driving")
+        app.query_one("#side").active = "tab-robot"  # type: ignore[attr-defined]
+        await wait_for(pilot, lambda: "state driving" in text_of(app, "#robot-status"), 5, "telemetry")
+        assert "ONLINE" in text_of(app, "#robot-status") and "of 3" in text_of(app, "#robot-status")
+        await wait_for(pilot, lambda: has_event(robot, "arrived"), 30, "arrival")
+        await wait_for(pilot, lambda: app.grid.overlay.robot is not None
+                       and app.grid.overlay.robot[0] == (0, 3), 5, "robot drawn at the destination")
+        view = app.watched()
+        assert view is not None and view.trail == [(0, 0), (0, 1), (0, 2), (0, 3)]
+        assert len(view.duty_left) > 5 and max(view.duty_left) > 0.1   # PWM sparkline data
+        assert any(e.get("event") == "arrived" for e in view.events)
+
+
+async def test_stop_estop_and_resume_keys_reach_the_robot(broker: int) -> None:
+    url = f"mqtt://127.0.0.1:{broker}"
+    app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
+    async with robots(url, "courier-1") as (robot,), app.run_test(size=(100, 30)) as pilot:
+        await wait_for(pilot, lambda: app.watcher is not None and app.watcher.connected, 10, "broker")
+        await train(pilot, app, "q")
+        await pilot.press("p")
+        await wait_for(pilot, lambda: robot.state == "driving", 10, "driving")
+        await pilot.press("e")
+        await wait_for(pilot, lambda: robot.state == "estop", 5, "e-stop")
+        assert robot.hw.duty == (0.0, 0.0)  # type: ignore[attr-defined]
+        await pilot.press("r")
+        await wait_for(pilot, lambda: robot.state == "idle", 5, "resume")
+        await pilot.press("x")
+        await wait_for(pilot, lambda: robot.state == "stopped", 5, "stop")
+        assert [e["reason"] for e in robot.events if e["event"] == "stopped"] == ["estop", "stop"]
+
+
+async def test_live_replanning_switches_at_the_next_cell_and_arrives(broker: int) -> None:
+    url = f"mqtt://127.0.0.1:{broker}"
+    app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
+    async with robots(url, "courier-1") as (robot,), app.run_test(size=(100, 30)) as pilot:
+        await wait_for(pilot, lambda: app.watcher is not None and app.watcher.connected, 10, "broker")
+        await train(pilot, app, "q")
+        await pilot.press("p")
+        await wait_for(pilot, lambda: app.watched() is not None and app.watched().state == "driving"
+                       and app.watched().next_cell == (0, 1), 10, "first move under way")
+        await pilot.press("l", "l", "space")          # an obstacle on [0, 2], ahead of the robot
+        await wait_for(pilot, lambda: has_event(robot, "arrived"), 40, "arrival after the replan")
+        arrived = [e for e in robot.events if e["event"] == "arrived"][-1]
+        assert arrived["cell"] == [0, 3] and arrived["revision"] == 2
+        driven = [tuple(e["cell"]) for e in robot.events if e["event"] == "move_done"]
+        assert (0, 2) not in driven and driven[0] == (0, 1)
+        assert app.plan is not None and app.plan.revision == 2 and app.plan.start == (0, 1)
+        assert len(directions_to_cells((0, 1), app.plan.directions)) - 1 == 4  # the 4-move detour
+        assert not has_event(robot, "plan_rejected")
+
+
+async def test_two_robots_on_one_broker_the_console_picks_which(broker: int) -> None:
+    url = f"mqtt://127.0.0.1:{broker}"
+    app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url, robot="alpha"), torch_present=True)
+    async with robots(url, "alpha", "beta") as (alpha, beta), app.run_test(size=(100, 30)) as pilot:
+        await wait_for(pilot, lambda: set(app.book.ids()) >= {"alpha", "beta"}, 10, "both robots")
+        await pilot.press("t")
+        assert app.settings.robot == "beta"
+        await train(pilot, app, "q")
+        await pilot.press("p")
+        await wait_for(pilot, lambda: has_event(beta, "arrived"), 30, "beta arrives")
+        assert not has_event(alpha, "plan_accepted")
+        assert "beta" in text_of(app, "#robot-status") and "1 other robot" in text_of(app, "#robot-status")
+
+
+async def test_robot_offline_then_online_without_restarting_the_console(broker: int) -> None:
+    url = f"mqtt://127.0.0.1:{broker}"
+    app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
+    async with app.run_test(size=(100, 30)) as pilot:
+        service, _ = make_robot("courier-1")
+        link = service.connect_mqtt(url)
+        task = asyncio.create_task(service.run([link.run()]))
+        await wait_for(pilot, lambda: app.watched() is not None and app.watched().online, 10, "online")
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        await link.goodbye()
+        await wait_for(pilot, lambda: app.watched().online is False, 10, "offline")  # type: ignore[union-attr]
+        app.query_one("#side").active = "tab-robot"  # type: ignore[attr-defined]
+        await pilot.pause(0.3)
+        assert "OFFLINE" in text_of(app, "#robot-status")
+        async with robots(url, "courier-1"):
+            await wait_for(pilot, lambda: app.watched().online is True, 10, "online again")  # type: ignore[union-attr]
