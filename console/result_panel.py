@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from collections import Counter
 
-from textual.app import ComposeResult
-from textual.containers import Vertical
 from rich import box
 from rich.table import Table
+from textual.app import ComposeResult
+from textual.containers import Vertical
 from textual.widgets import Static
 
 from gridcourier.grid import Direction

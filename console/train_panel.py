@@ -9,8 +9,8 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Input, Label, Sparkline, Static
 
-from gridcourier.errors import ConfigError
 from console.result_panel import seconds_text
+from gridcourier.errors import ConfigError
 from rl.training import Progress, TrainResult
 
 #: The hyperparameters each panel shows, in order (the rest keep their defaults).

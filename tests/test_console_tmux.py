@@ -84,7 +84,8 @@ def test_console_in_tmux_edit_train_help_quit(terminal: Terminal) -> None:
     screen = terminal.wait_for("optimal")
     assert "path 13 (shortest 13) optimal" in screen
     drawn = "\n".join(grid_rows(screen))
-    assert drawn.count("→") + drawn.count("↓") + drawn.count("↑") + drawn.count("←") == 12  # 13 moves, S hides one
+    arrows = sum(drawn.count(a) for a in "→↓↑←")
+    assert arrows == 12  # 13 moves; the source hides the first arrow
     terminal.keys("?")
     terminal.wait_for("gridcourier console keys")
     terminal.keys("Escape")
