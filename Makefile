@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 TORCH  ?= torch==2.13.0
 
-.PHONY: setup test lint demo bench clean
+.PHONY: setup test lint demo demo-headless bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,16 +23,13 @@ lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 
-# Until `gridcourier demo` (console + broker + blob server + runtime) exists, the demo runs the
-# pipeline from the command line: make a course, train both learners, draw the path, drive it.
+# The console with an embedded MQTT broker, the blob server and a simulated robot.
 demo: setup
-	@mkdir -p demo-out
-	$(VENV)/bin/gridcourier course show examples/warehouse.txt
-	$(VENV)/bin/gridcourier train examples/warehouse.txt --algo q --out demo-out/plan-q.json --json
-	$(VENV)/bin/gridcourier train examples/warehouse.txt --algo dqn --out demo-out/plan-dqn.json --json
-	$(VENV)/bin/gridcourier course show examples/warehouse.txt demo-out/plan-q.json
-	$(VENV)/bin/gridcourier decode demo-out/plan-q.json
-	$(VENV)/bin/gridcourier drive demo-out/plan-q.json --json
+	$(VENV)/bin/gridcourier demo examples/warehouse.txt
+
+# The same loop without a screen: train, publish, wait for the robot to arrive; one JSON line.
+demo-headless: setup
+	$(VENV)/bin/gridcourier demo examples/warehouse.txt --headless
 
 bench: setup
 	$(PY) bench/run_all.py

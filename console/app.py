@@ -14,6 +14,7 @@ Training runs in worker threads and network I/O in async workers; both only post
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import logging
 import os
@@ -28,6 +29,7 @@ from textual import on, work
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding
 from textual.containers import Horizontal, VerticalScroll
+from textual.css.query import NoMatches
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Static, TabbedContent, TabPane
 
@@ -146,6 +148,9 @@ class ConsoleApp(App[None]):
         self.set_interval(0.25, self._redraw_robot)
         if self.settings.mqtt:
             self._start_watcher()
+        if not self.dqn_unavailable:
+            # Loading torch's libraries holds the GIL for a while: do it now, not when 2 is pressed.
+            self.run_worker(_import_torch, thread=True, group="warm-up", exit_on_error=False)
 
     @property
     def grid(self) -> CourseGrid:
@@ -371,7 +376,9 @@ class ConsoleApp(App[None]):
             return
         stale = self._stale(result.algo)
         self.grid.set_path(None if stale else result.path)
-        self.query_one("#result", ResultPanel).show(result, stale=stale)
+        view = self.watched()
+        heading = view.heading if view is not None and view.cell == self.draft.source else None
+        self.query_one("#result", ResultPanel).show(result, stale=stale, heading=heading)
 
     # -- publishing ---------------------------------------------------------------------------
     def action_publish(self) -> None:
@@ -500,12 +507,13 @@ class ConsoleApp(App[None]):
         return self.book.robots.get(self.settings.robot)
 
     def _redraw_robot(self) -> None:
+        # NoMatches: the panels are not composed yet, or are being torn down at exit
+        with contextlib.suppress(NoMatches):
+            self._redraw_robot_now()
+
+    def _redraw_robot_now(self) -> None:
         view = self.watched()
-        panels = self.query("#telemetry").results(TelemetryPanel)
-        panel = next(iter(panels), None)
-        if panel is None or not panel.children:
-            return  # not composed yet, or shutting down
-        panel.show(view, self.clock(), len(self.book.robots) - 1
+        self.query_one("#telemetry", TelemetryPanel).show(view, self.clock(), len(self.book.robots) - 1
                                                            if view else len(self.book.robots))
         if self._robot_dirty:
             self._robot_dirty = False
@@ -522,7 +530,7 @@ class ConsoleApp(App[None]):
         i = ids.index(self.settings.robot) + 1 if self.settings.robot in ids else 0
         self.settings = replace(self.settings, robot=ids[i % len(ids)])
         self._robot_dirty = True
-        self._redraw_robot()
+        self._redraw_robot_now()
         self._update_status()
         self.query_one("#side", TabbedContent).active = "tab-robot"
 
@@ -595,6 +603,12 @@ class ConsoleApp(App[None]):
         ]
         for title, help_text, callback in actions:
             yield SystemCommand(title, help_text, callback)
+
+
+def _import_torch() -> None:
+    from rl.dqn import torch_available
+
+    torch_available()
 
 
 def default_course() -> Course:

@@ -63,8 +63,9 @@ class ResultPanel(Vertical):
         yield Static("", id="compare")
         yield Static("", id="published")
 
-    def show(self, result: TrainResult, stale: bool = False) -> None:
-        """Show ``result`` as the current plan."""
+    def show(self, result: TrainResult, stale: bool = False, heading: Direction | None = None) -> None:
+        """Show ``result`` as the current plan; its moves decoded from the robot's ``heading``
+        (when known, else facing the first move)."""
         if result.path is None:
             text = f"{NAMES[result.algo]}: no path found in {result.steps:,} steps"
         else:
@@ -73,8 +74,9 @@ class ResultPanel(Vertical):
             array = ",".join(str(int(d)) for d in result.directions)
             if len(array) > 120:
                 array = array[:117] + "..."
+            moves = moves_text(result.directions, heading)
             text = (f"{NAMES[result.algo]} plan: {result.path_length} moves, shortest "
-                    f"{result.bfs_length}: {verdict}\narray [{array}]\n{moves_text(result.directions)}")
+                    f"{result.bfs_length}: {verdict}\narray [{array}]\n{moves}")
         if stale:
             text += "\n(the course changed since: retrain before publishing)"
         self.query_one("#summary", Static).update(text)

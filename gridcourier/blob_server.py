@@ -29,7 +29,10 @@ import socket
 import sqlite3
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from starlette.applications import Starlette
 from starlette.requests import Request
@@ -182,6 +185,38 @@ def serve(host: str, port: int, db: str, *, max_bytes: int = DEFAULT_MAX_BYTES,
         uvicorn.run(create_app(store, max_bytes=max_bytes, write_token=write_token), host=host,
                     port=port, log_level="warning")
     finally:
+        store.close()
+
+
+@contextmanager
+def running(db: str | Path = ":memory:", *, host: str = "127.0.0.1", port: int = 0,
+            **options: Any) -> Iterator[str]:
+    """Serve a blob store from a background thread; yield its base URL (``http://host:port``).
+
+    Port 0 picks a free one. Used by ``gridcourier demo`` and the tests.
+    """
+    import uvicorn
+
+    if port == 0:
+        with socket.socket() as s:
+            s.bind((host, 0))
+            port = int(s.getsockname()[1])
+    store = BlobStore(db)
+    config = uvicorn.Config(create_app(store, **options), host=host, port=port, log_level="warning",
+                            lifespan="off")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name="blob-server", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10
+    while not server.started and thread.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    try:
+        if not server.started:
+            raise ConfigError(f"blob server did not start on {host}:{port}")
+        yield f"http://{host}:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
         store.close()
 
 

@@ -20,7 +20,8 @@ Handler = Callable[[argparse.Namespace], int]
 
 #: Optional third-party packages, with the extra that installs each.
 OPTIONAL_PACKAGES = {"numpy": "rl", "torch": "dqn", "textual": "console", "pigpio": "all",
-                     "aiomqtt": "all", "httpx": "all", "starlette": "server", "uvicorn": "server"}
+                     "aiomqtt": "all", "httpx": "all", "starlette": "server", "uvicorn": "server",
+                     "amqtt": "demo"}
 
 #: Exit status for bad input (arguments, files, courses, plans).
 EXIT_USAGE = 2
@@ -136,6 +137,15 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     console.add_argument("--robot", metavar="ID", help="robot to publish to and watch")
     console.add_argument("--jsonblob", metavar="URL", help="jsonblob collection or blob URL")
     console.set_defaults(handler=_lazy("console.cli:cmd_console"))
+    demo = sub.add_parser("demo", help="all on this machine: broker, blob server, simulated robot, console")
+    demo.add_argument("course", metavar="COURSE", nargs="?", help="course (default: examples/warehouse.txt)")
+    demo.add_argument("--mqtt", metavar="URL", help="use this broker instead of the embedded one")
+    demo.add_argument("--robots", type=int, default=1, help="simulated robots, courier-1..N (1-8)")
+    demo.add_argument("--headless", action="store_true",
+                      help="no console: train, publish, wait for arrival, print one JSON object")
+    demo.add_argument("--algo", choices=("q", "dqn"), default="q", help="learner for --headless")
+    demo.add_argument("--timeout", type=float, default=120.0, help="seconds --headless waits for arrival")
+    demo.set_defaults(handler=_lazy("gridcourier.demo:cmd_demo"))
     blob = sub.add_parser("blob-server", help="a jsonblob.com-compatible server with SQLite storage")
     blob.add_argument("--host", default="127.0.0.1", help="address to listen on")
     blob.add_argument("--port", type=int, default=8080, help="port to listen on")

@@ -279,3 +279,14 @@ async def test_tabs_switch_to_the_learner_being_trained() -> None:
         await train(pilot, app, "dqn", timeout_s=60)
         assert app.query_one("#side", TabbedContent).active == "tab-dqn"
         assert json.loads(json.dumps(app.results["dqn"].summary()))["optimal"]
+
+
+def test_moves_are_decoded_from_the_robot_heading() -> None:
+    from console.result_panel import moves_text
+    from gridcourier.grid import Direction
+
+    down_right = [Direction.DOWN, Direction.RIGHT]
+    assert moves_text(down_right).splitlines()[0] == "FORWARD LEFT FORWARD"
+    assert moves_text(down_right, Direction.RIGHT).splitlines()[0] == "RIGHT FORWARD LEFT FORWARD"
+    assert moves_text(down_right, Direction.UP).startswith("U-TURN FORWARD")
+    assert moves_text([]).startswith("(none")

@@ -1,0 +1,210 @@
+"""``gridcourier demo``: the whole system on one laptop.
+
+::
+
+    +-------------------- background thread (its own event loop) ---------------------+
+    | embedded MQTT broker (amqtt)  <-->  simulated robot runtime(s) (RobotService)     |
+    +-----------------------------------------------------------------------------------+
+    | blob server (uvicorn thread, jsonblob API, in-memory SQLite)                      |
+    +-----------------------------------------------------------------------------------+
+    main thread: the console (Textual), publishing to the broker and the blob server
+
+The operator trains, presses ``p``, and watches the simulated robot drive. ``--headless`` does
+the same without a screen (train, publish, wait for ``arrived``) and prints one JSON object.
+Everything is stopped on exit: robots announce ``offline``, the servers close.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import threading
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from gridcourier.errors import ConfigError, GridcourierError
+from gridcourier.grid import Course
+from gridcourier.protocol import topic
+
+log = logging.getLogger(__name__)
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "warehouse.txt"
+
+
+class DemoBackend:
+    """Broker (unless one is given), blob server and simulated robots, run in the background."""
+
+    def __init__(self, course: Course, robots: list[str], mqtt_url: str | None = None) -> None:
+        self.course = course
+        self.robots = robots
+        self.mqtt_url = mqtt_url or ""
+        self._given_mqtt = mqtt_url
+        self.blob_url = ""
+        self._stack = ExitStack()
+        self._ready = threading.Event()
+        self._failure: BaseException | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._thread = threading.Thread(target=self._run, name="demo-backend", daemon=True)
+
+    def __enter__(self) -> DemoBackend:
+        from gridcourier.blob_server import running
+
+        self.blob_url = self._stack.enter_context(running(":memory:")) + "/api/jsonBlob"
+        self._thread.start()
+        if not self._ready.wait(timeout=20) or self._failure is not None:
+            self.__exit__(None, None, None)
+            if isinstance(self._failure, GridcourierError):
+                raise self._failure
+            raise ConfigError(f"demo backend did not start: {self._failure or 'timed out'}")
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._loop is not None and self._stop is not None:
+            self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(timeout=15) if self._thread.is_alive() else None
+        self._stack.close()
+
+    def _run(self) -> None:
+        try:
+            asyncio.run(self._main())
+        except BaseException as exc:  # reported to the starting thread
+            self._failure = exc
+            self._ready.set()
+
+    async def _main(self) -> None:
+        from gridcourier.broker import embedded_broker
+        from runtime.cli import run_service
+        from runtime.config import RuntimeConfig
+
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        async with contextlib.AsyncExitStack() as stack:
+            if not self._given_mqtt:
+                self.mqtt_url = await stack.enter_async_context(embedded_broker())
+            heading = 2
+            tasks = [asyncio.create_task(run_service(RuntimeConfig(
+                robot_id=robot, mqtt_url=self.mqtt_url, start_cell=self.course.source,
+                start_heading=heading)), name=f"robot-{robot}") for robot in self.robots]
+            await self._wait_online()
+            self._ready.set()
+            await self._stop.wait()
+            for task in tasks:
+                task.cancel()
+            for task in tasks:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+
+    async def _wait_online(self) -> None:
+        """Until every robot has announced itself online on the broker."""
+        import aiomqtt
+
+        from gridcourier.mqtt_url import BrokerAddress
+
+        address = BrokerAddress.parse(self.mqtt_url)
+        waiting = set(self.robots)
+        async with asyncio.timeout(15), aiomqtt.Client(
+                address.host, address.port, username=address.username, password=address.password) as client:
+            for robot in self.robots:
+                await client.subscribe(topic(robot, "availability"), qos=1)
+            async for msg in client.messages:
+                if msg.payload == b"online":
+                    waiting.discard(str(msg.topic).split("/")[1])
+                if not waiting:
+                    return
+
+
+async def _publish_and_wait(plan: Any, backend: DemoBackend, robot: str, timeout_s: float) -> dict[str, Any]:
+    import aiomqtt
+
+    from console.links import publish_blob, publish_mqtt
+    from gridcourier.mqtt_url import BrokerAddress
+
+    address = BrokerAddress.parse(backend.mqtt_url)
+    t0 = time.perf_counter()
+    async with aiomqtt.Client(address.host, address.port, username=address.username,
+                              password=address.password) as client:
+        await client.subscribe(topic(robot, "event"), qos=1)
+        await publish_mqtt(plan, backend.mqtt_url, robot)
+        blob = await publish_blob(plan, backend.blob_url)
+        async with asyncio.timeout(timeout_s):
+            async for msg in client.messages:
+                if str(msg.topic) != topic(robot, "event") or not isinstance(msg.payload, bytes):
+                    continue  # the embedded broker can deliver retained messages of other topics
+                event = json.loads(msg.payload)
+                if event.get("event") == "plan_rejected":
+                    raise ConfigError(f"the robot rejected the plan: {event.get('reason')}")
+                if event.get("event") == "arrived" and event.get("plan_id") == plan.plan_id:
+                    return {"arrived": True, "cell": event["cell"], "blob_url": blob,
+                            "drive_s": round(time.perf_counter() - t0, 2)}
+    raise ConfigError("no arrival")  # pragma: no cover - the timeout raises first
+
+
+def run_headless(course: Course, backend: DemoBackend, algo: str, robot: str,
+                 timeout_s: float) -> dict[str, Any]:
+    """Train, publish to the broker and the blob server, wait for the robot to arrive."""
+    from rl.cli import make_plan, run_training
+
+    result, _ = run_training(course, algo, 0, None, False)
+    if result.path is None:
+        raise ConfigError(f"{algo} found no path")
+    plan = make_plan(course, result.path, algo, robot)
+    summary: dict[str, Any] = {"course": course.name, "algo": algo, "moves": result.path_length,
+                               "shortest": result.bfs_length, "optimal": result.optimal,
+                               "train_s": round(result.seconds, 4), "plan_id": plan.plan_id,
+                               "mqtt": backend.mqtt_url, "robot": robot}
+    try:
+        summary |= asyncio.run(_publish_and_wait(plan, backend, robot, timeout_s))
+    except TimeoutError:
+        summary |= {"arrived": False}
+    return summary
+
+
+def console_logging() -> Path:
+    """Send logs to a file while the console owns the screen; returns the file."""
+    import os
+
+    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state") / "gridcourier"
+    base.mkdir(parents=True, exist_ok=True)
+    path = base / "console.log"
+    root = logging.getLogger()
+    for handler in list(root.handlers):
+        root.removeHandler(handler)
+    handler = logging.FileHandler(path, encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root.addHandler(handler)
+    root.setLevel(min(root.level or logging.WARNING, logging.INFO))
+    return path
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """``gridcourier demo``: broker, blob server, simulated robot(s) and the console, together."""
+    from rl.course import load_course
+
+    course = load_course(args.course or EXAMPLE)
+    if not 1 <= args.robots <= 8:
+        raise ConfigError(f"--robots must be 1-8, got {args.robots}")
+    robots = [f"courier-{i + 1}" for i in range(args.robots)]
+    if args.headless:
+        with DemoBackend(course, robots, args.mqtt) as backend:
+            summary = run_headless(course, backend, args.algo, robots[0], args.timeout)
+        print(json.dumps(summary))
+        return 0 if summary.get("arrived") else 1
+
+    from console.app import ConsoleApp
+    from console.settings import ConsoleSettings
+
+    log_file = console_logging()
+    with DemoBackend(course, robots, args.mqtt) as backend:
+        settings = ConsoleSettings(mqtt=backend.mqtt_url, robot=robots[0], jsonblob=backend.blob_url)
+        app = ConsoleApp(course, settings=settings, course_path=args.course)
+        app.run()
+    print(f"demo stopped (log: {log_file})")
+    return 0

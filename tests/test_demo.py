@@ -1,0 +1,75 @@
+"""``gridcourier demo`` and the embedded broker it runs: the console-to-robot loop on amqtt."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from console_helpers import text_of, train, wait_for
+from robots import has_event, make_robot
+
+from console.app import ConsoleApp
+from console.settings import ConsoleSettings
+from gridcourier.broker import embedded_broker
+from gridcourier.cli import main
+from gridcourier.grid import Course
+
+SHORT = '{"rows": 2, "cols": 3, "source": [0, 0], "destination": [0, 2], "name": "short"}'
+
+
+async def test_console_to_robot_through_the_embedded_broker() -> None:
+    course = Course(rows=2, cols=3, source=(0, 0), destination=(1, 2))
+    async with embedded_broker() as url:
+        service, extra = make_robot("courier-1", url)
+        robot_task = asyncio.create_task(service.run(extra))
+        app = ConsoleApp(course, settings=ConsoleSettings(mqtt=url), torch_present=True)
+        try:
+            async with app.run_test(size=(100, 30)) as pilot:
+                await wait_for(pilot, lambda: app.watched() is not None and app.watched().online, 10,
+                               "online")
+                await train(pilot, app, "q")
+                await pilot.press("p")
+                await wait_for(pilot, lambda: has_event(service, "arrived"), 30, "arrival")
+                await wait_for(pilot, lambda: app.watched().cell == (1, 2), 5, "console sees it")  # type: ignore[union-attr]
+                assert "mqtt: connected" in text_of(app, "#status")
+        finally:
+            robot_task.cancel()
+            await asyncio.gather(robot_task, return_exceptions=True)
+
+
+def test_demo_headless_trains_publishes_and_the_robot_arrives(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    course = tmp_path / "short.json"
+    course.write_text(SHORT)
+    assert main(["demo", str(course), "--headless", "--timeout", "60"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["arrived"] is True and summary["cell"] == [0, 2]
+    assert summary["optimal"] and summary["moves"] == 2
+    assert summary["mqtt"].startswith("mqtt://127.0.0.1:")
+    assert "/api/jsonBlob/" in summary["blob_url"]
+
+
+def test_demo_against_a_given_broker_with_two_robots(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    from mosquitto import mosquitto
+
+    course = tmp_path / "short.json"
+    course.write_text(SHORT)
+    with mosquitto(tmp_path) as port:
+        url = f"mqtt://127.0.0.1:{port}"
+        assert main(["demo", str(course), "--headless", "--mqtt", url, "--robots", "2"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mqtt"] == url and summary["arrived"]
+
+
+def test_demo_bad_arguments_are_one_line_errors(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "gridcourier", "demo", "--robots", "0", "--headless"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and done.stderr.strip() == "gridcourier: error: --robots must be 1-8, got 0"
+    done = subprocess.run([sys.executable, "-m", "gridcourier", "demo", str(tmp_path / "none.json")],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "none.json" in done.stderr and done.stderr.count("\n") == 1
