@@ -50,6 +50,7 @@ from console.train_panel import TrainPanel
 from gridcourier.errors import GridcourierError
 from gridcourier.grid import Cell, Course, cells_to_directions, directions_to_cells
 from gridcourier.protocol import Plan, utc_now_iso
+from gridcourier.signing import load_key, sign
 from rl.course import load_course, save_course
 from rl.generate import random_course
 from rl.training import Cancel, Progress, TrainResult
@@ -403,12 +404,19 @@ class ConsoleApp(App[None]):
     @work(group="publish", exit_on_error=False)
     async def _publish(self, plan: Plan) -> None:
         self.query_one("#side", TabbedContent).active = "tab-result"
+        if self.settings.key_file:
+            try:
+                plan = sign(plan, load_key(self.settings.key_file))
+            except GridcourierError as exc:
+                self.post_message(Published("signing", False, str(exc)))
+                return
         if self.settings.mqtt:
             try:
                 if self.watcher is not None and self.watcher.connected:
                     await self.watcher.publish_plan(plan, self.settings.robot)
                 else:
-                    await publish_mqtt(plan, self.settings.mqtt, self.settings.robot)
+                    await publish_mqtt(plan, self.settings.mqtt, self.settings.robot,
+                                       ca_file=self.settings.ca_file or None)
                 self.post_message(Published("mqtt", True, f"plan {plan.plan_id[:8]} r{plan.revision} "
                                                           f"retained for {self.settings.robot}"))
             except (PublishError, GridcourierError) as exc:
@@ -476,7 +484,8 @@ class ConsoleApp(App[None]):
             self.post_message(LinkChanged(connected, detail))
 
         try:
-            self.watcher = RobotWatcher(self.settings.mqtt, on_message, on_link)
+            self.watcher = RobotWatcher(self.settings.mqtt, on_message, on_link,
+                                        ca_file=self.settings.ca_file or None)
         except GridcourierError as exc:
             self.link_text = f"mqtt: {exc}"
             return
@@ -486,6 +495,11 @@ class ConsoleApp(App[None]):
     def _on_link(self, event: LinkChanged) -> None:
         was = self.link_text
         self.link_text = "mqtt: connected" if event.connected else "mqtt: OFFLINE (retrying)"
+        if not event.connected:
+            # nothing can be heard from the robots now; each announces itself again on reconnect
+            for view in self.book.robots.values():
+                view.online = False
+            self._robot_dirty = True
         if was != self.link_text and not event.connected:
             self.notify(f"broker lost: {event.detail}", severity="warning")
         self._update_status()

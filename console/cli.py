@@ -29,7 +29,12 @@ def cmd_publish(args: argparse.Namespace) -> int:
     robot = args.robot or plan.robot_id or "courier-1"
     if plan.robot_id != robot:
         plan = replace(plan, robot_id=robot)
-    result: dict[str, object] = {"plan_id": plan.plan_id, "revision": plan.revision, "robot_id": robot}
+    if args.key_file:
+        from gridcourier.signing import load_key, sign
+
+        plan = sign(plan, load_key(args.key_file))
+    result: dict[str, object] = {"plan_id": plan.plan_id, "revision": plan.revision, "robot_id": robot,
+                                 "signed": plan.signature is not None}
 
     async def go() -> None:
         if args.mqtt:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import ssl
 from collections.abc import Callable
 from typing import Any
 
@@ -30,10 +29,11 @@ class PublishError(GridcourierError, ConnectionError):
     """A plan could not be published; the message says where and why."""
 
 
-async def publish_mqtt(plan: Plan, url: str, robot_id: str, *, timeout_s: float = 5.0) -> None:
-    """Publish ``plan`` as the robot's retained plan."""
+async def publish_mqtt(plan: Plan, url: str, robot_id: str, *, timeout_s: float = 5.0,
+                       ca_file: str | None = None) -> None:
+    """Publish ``plan`` as the robot's retained plan (``ca_file``: the broker's CA for mqtts)."""
     address = BrokerAddress.parse(url)
-    tls = ssl.create_default_context() if address.tls else None
+    tls = address.tls_context(ca_file)
     try:
         async with aiomqtt.Client(address.host, address.port, username=address.username,
                                   password=address.password, tls_context=tls, timeout=timeout_s,
@@ -102,8 +102,9 @@ class RobotWatcher:
     """
 
     def __init__(self, url: str, on_message: OnRobotMessage, on_link: OnLinkChange, *,
-                 max_backoff_s: float = 5.0) -> None:
+                 max_backoff_s: float = 5.0, ca_file: str | None = None) -> None:
         self.address = BrokerAddress.parse(url)
+        self.tls = self.address.tls_context(ca_file)
         self.on_message = on_message
         self.on_link = on_link
         self.max_backoff_s = max_backoff_s
@@ -129,9 +130,8 @@ class RobotWatcher:
             backoff = 0.25
 
     async def _session(self) -> None:
-        tls = ssl.create_default_context() if self.address.tls else None
         async with aiomqtt.Client(self.address.host, self.address.port, username=self.address.username,
-                                  password=self.address.password, tls_context=tls, logger=log,
+                                  password=self.address.password, tls_context=self.tls, logger=log,
                                   keepalive=10) as client:
             for name in WATCHED_TOPICS:
                 await client.subscribe(f"gridcourier/+/{name}", qos=1 if name != "telemetry" else 0)

@@ -2,7 +2,8 @@
 
 Each comes from, last one winning: the built-in default, the config file
 (``$GRIDCOURIER_CONSOLE_CONFIG``, else ``~/.config/gridcourier/console.toml``), the environment
-(``GRIDCOURIER_MQTT``, ``GRIDCOURIER_ROBOT``, ``GRIDCOURIER_JSONBLOB``, ``GRIDCOURIER_KEY_FILE``),
+(``GRIDCOURIER_MQTT``, ``GRIDCOURIER_ROBOT``, ``GRIDCOURIER_JSONBLOB``, ``GRIDCOURIER_KEY_FILE``,
+``GRIDCOURIER_MQTT_CA``),
 then the command-line flags. The settings screen edits them and saves the file atomically.
 """
 
@@ -20,7 +21,7 @@ from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
 
 ENV = {"mqtt": "GRIDCOURIER_MQTT", "robot": "GRIDCOURIER_ROBOT", "jsonblob": "GRIDCOURIER_JSONBLOB",
-       "key_file": "GRIDCOURIER_KEY_FILE"}
+       "key_file": "GRIDCOURIER_KEY_FILE", "ca_file": "GRIDCOURIER_MQTT_CA"}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -35,6 +36,8 @@ class ConsoleSettings:
     """A jsonblob-style collection (``.../api/jsonBlob``) or blob URL; empty for none."""
     key_file: str = ""
     """File holding the plan-signing key; empty to publish unsigned plans."""
+    ca_file: str = ""
+    """CA certificate of an ``mqtts://`` broker with a private CA; empty for the system's CAs."""
 
     def __post_init__(self) -> None:
         if self.mqtt:

@@ -117,6 +117,9 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     service.add_argument("--robot", metavar="ID", help="robot id")
     service.add_argument("--course", metavar="COURSE", help="place the simulated robot on its source")
     service.add_argument("--jsonblob", metavar="URL", help="poll this jsonblob-style URL for plans")
+    service.add_argument("--state-file", metavar="PATH",
+                         help="crash-safe state: last cell, heading, progress")
+    service.add_argument("--key-file", metavar="PATH", help="accept only plans signed with this key")
     service.set_defaults(handler=_lazy("runtime.cli:cmd_runtime"))
 
 
@@ -129,6 +132,7 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     publish.add_argument("--jsonblob", metavar="URL",
                          help="POST to a .../api/jsonBlob collection or PUT to a blob URL "
                               "(write token from $GRIDCOURIER_BLOB_TOKEN)")
+    publish.add_argument("--key-file", metavar="PATH", help="sign the plan with this key (HMAC-SHA256)")
     publish.set_defaults(handler=_lazy("console.cli:cmd_publish"))
     console = sub.add_parser("console", help="the operator console: edit, train, publish, watch (Textual)")
     console.add_argument("course", metavar="COURSE", nargs="?", help="course file (default: a sample)")

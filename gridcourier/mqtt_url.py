@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ssl
 from dataclasses import dataclass
 from urllib.parse import unquote, urlsplit
 
@@ -30,6 +31,15 @@ class BrokerAddress:
             raise ConfigError(f"MQTT URL has a bad port: {url!r}") from exc
         return cls(parts.hostname, port, unquote(parts.username) if parts.username else None,
                    unquote(parts.password) if parts.password else None, parts.scheme == "mqtts")
+
+    def tls_context(self, ca_file: str | None = None) -> ssl.SSLContext | None:
+        """The TLS context for ``mqtts://`` (None for plain ``mqtt://``), trusting ``ca_file`` if given."""
+        if not self.tls:
+            return None
+        try:
+            return ssl.create_default_context(cafile=ca_file)
+        except (OSError, ssl.SSLError) as exc:
+            raise ConfigError(f"cannot load the CA certificate {ca_file!r}: {exc}") from exc
 
     def __str__(self) -> str:  # never shows the password
         user = f"{self.username}@" if self.username else ""

@@ -4,7 +4,7 @@ A plan is the paper's direction array plus metadata::
 
     {"array": ["2", "2", "3"], "version": 1, "plan_id": "9f1c…", "revision": 1,
      "robot_id": "courier-1", "course": {...}, "start": [0, 0], "heading": 2,
-     "algo": "q", "created_at": "2026-12-13T01:00:00Z"}
+     "algo": "q", "created_at": "2026-12-13T01:00:00.000Z", "signature": "hmac-sha256:…"}
 
 Directions travel as digit strings, exactly as the paper's Pi reads them. The bare paper form
 ``{"array": ["1", "2"]}`` (strings or integers) is a valid plan too: every other field is optional.
@@ -35,12 +35,23 @@ MAX_PLAN_MOVES = 65_536
 MAX_PLAN_BYTES = 4_000_000
 
 _PLAN_FIELDS = {"array", "version", "plan_id", "revision", "robot_id", "course", "start",
-                "heading", "algo", "created_at"}
+                "heading", "algo", "created_at", "signature"}
 
 
 def utc_now_iso() -> str:
-    """The current UTC time as an ISO 8601 string with a ``Z`` suffix, to the second."""
-    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    """The current UTC time as an ISO 8601 string with a ``Z`` suffix, to the millisecond."""
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+
+
+def parse_time(text: str | None) -> datetime | None:
+    """Read an ISO 8601 time (``Z`` or an offset; naive means UTC), None if absent or unreadable."""
+    if not text:
+        return None
+    try:
+        moment = datetime.fromisoformat(text)
+    except ValueError:
+        return None
+    return moment if moment.tzinfo else moment.replace(tzinfo=UTC)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,6 +76,8 @@ class Plan:
     """The learner that made the plan (``q`` or ``dqn``)."""
     created_at: str | None = None
     """When the plan was made, ISO 8601 UTC."""
+    signature: str | None = None
+    """``hmac-sha256:<hex>`` over the rest of the plan (:mod:`gridcourier.signing`), or None."""
 
     def __post_init__(self) -> None:
         if len(self.directions) > MAX_PLAN_MOVES:
@@ -110,6 +123,8 @@ class Plan:
             data["algo"] = self.algo
         if self.created_at is not None:
             data["created_at"] = self.created_at
+        if self.signature is not None:
+            data["signature"] = self.signature
         return data
 
     def to_json(self) -> str:
@@ -150,6 +165,7 @@ class Plan:
             heading=parsed_heading,
             algo=_text(data.get("algo"), "algo"),
             created_at=_text(data.get("created_at"), "created_at"),
+            signature=_text(data.get("signature"), "signature"),
         )
 
     @classmethod

@@ -95,7 +95,8 @@ def cmd_runtime(args: argparse.Namespace) -> int:
     if args.course:
         start_cell = _load_course(args.course).source
     config = load_runtime_config(args.config, backend=args.backend, mqtt_url=args.mqtt,
-                                 robot_id=args.robot, jsonblob_url=args.jsonblob, start_cell=start_cell)
+                                 robot_id=args.robot, jsonblob_url=args.jsonblob, start_cell=start_cell,
+                                 state_file=args.state_file, plan_key_file=args.key_file)
 
     async def serve() -> None:
         main_task = asyncio.current_task()
@@ -121,8 +122,11 @@ async def run_service(config: RuntimeConfig) -> None:
     """Build the hardware and links that ``config`` names and run the service."""
     from runtime.clock import MonotonicClock
     from runtime.service import RobotService
+    from runtime.state_store import StateStore
 
     clock = MonotonicClock()
+    store = StateStore(config.state_file) if config.state_file else None
+    saved = store.load() if store is not None else None
     hardware: Hardware
     if config.backend == "pigpio":
         from runtime.pigpio_backend import PigpioHardware
@@ -131,10 +135,12 @@ async def run_service(config: RuntimeConfig) -> None:
     else:
         from runtime.sim import SimRobot
 
-        hardware = SimRobot(clock, cell=config.start_cell, heading=Direction(config.start_heading))
+        # the simulated robot stands where the last run left it
+        cell, heading = (saved.cell, saved.heading) if saved else (config.start_cell, config.start_heading)
+        hardware = SimRobot(clock, cell=cell, heading=Direction(heading))
     link = None
     try:
-        service = RobotService(config, hardware, clock)
+        service = RobotService(config, hardware, clock, store=store, saved=saved)
         link = service.connect_mqtt(config.mqtt_url) if config.mqtt_url else None
         extra = [link.run()] if link is not None else []
         if config.jsonblob_url:

@@ -151,6 +151,13 @@ class RuntimeConfig:
     """``pigpio`` for the real robot, ``sim`` for the simulated one."""
     mqtt_url: str | None = None
     """Broker, ``mqtt://[user:password@]host[:port]`` or ``mqtts://...``; None: no MQTT."""
+    mqtt_ca_file: str | None = None
+    """CA certificate (PEM) that signed the broker's certificate, for ``mqtts://`` with a private
+    CA; None uses the system's CAs."""
+    plan_key_file: str | None = None
+    """File holding the plan-signing key; with it only correctly signed plans are accepted."""
+    state_file: str | None = None
+    """Where the crash-safe state lives (last cell, heading, plan progress); None keeps none."""
     jsonblob_url: str | None = None
     """A jsonblob-style URL to poll for plans; None: no polling."""
     poll_interval_s: float = 2.0

@@ -47,7 +47,7 @@ class MqttLink:
         self.address = BrokerAddress.parse(url)
         self.robot_id = robot_id
         self.on_message = on_message
-        self.tls_context = tls_context or (ssl.create_default_context() if self.address.tls else None)
+        self.tls_context = tls_context or self.address.tls_context()
         self.max_backoff_s = max_backoff_s
         self._kept: deque[Outgoing] = deque(maxlen=max_kept)
         self._wake = asyncio.Event()

@@ -18,17 +18,21 @@ import logging
 import math
 from collections import OrderedDict, deque
 from collections.abc import Callable
+from dataclasses import replace
+from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
 from gridcourier.errors import PlanError
 from gridcourier.grid import Cell, Direction
-from gridcourier.protocol import Command, Plan, check_fits, message
+from gridcourier.protocol import Command, Plan, check_fits, message, parse_time
+from gridcourier.signing import load_key, verify
 from runtime.config import RuntimeConfig
 from runtime.control import DriveController, EStopError, StallError
 from runtime.decoder import Move
 from runtime.drive import Progress, execute_plan
 from runtime.hardware import Clock, Hardware
 from runtime.odometry import Pose
+from runtime.state_store import SavedState, StateStore
 from runtime.systemd import notify, watchdog_interval_s
 
 if TYPE_CHECKING:
@@ -45,7 +49,9 @@ class RobotService:
     """The robot: takes plans and commands, drives, and reports."""
 
     def __init__(self, config: RuntimeConfig, hardware: Hardware, clock: Clock, *,
-                 publish: Publish | None = None) -> None:
+                 publish: Publish | None = None, store: StateStore | None = None,
+                 saved: SavedState | None = None) -> None:
+        """``store`` and ``saved``: the state file, already read (else read here when configured)."""
         self.config = config
         self.hw = hardware
         self.clock = clock
@@ -61,6 +67,7 @@ class RobotService:
         self.moves_total = 0
         self.fault: str | None = None
         self._pending: Plan | None = None
+        self._pending_offset = 0
         self._wake = asyncio.Event()
         # Highest revision taken of each recent plan id (bounded): a redelivered revision is
         # ignored, an older one is rejected as a replay.
@@ -69,6 +76,45 @@ class RobotService:
         self.publish: Publish = publish or (lambda *_: None)
         # The latest events, newest last; bounded, since the service runs for months.
         self.events: deque[dict[str, Any]] = deque(maxlen=1000)
+        self._key = load_key(config.plan_key_file) if config.plan_key_file else None
+        self._latest_created: datetime | None = None
+        """``created_at`` of the newest plan taken: an older plan with another id is a replay."""
+        self._offset = 0
+        """Directions of the current plan finished before a restart (its moves count on from here)."""
+        self._resume: SavedState | None = None
+        self.store = store
+        if self.store is None and config.state_file:
+            self.store = StateStore(config.state_file)
+            saved = self.store.load()
+        self._restore(saved)
+
+    def _restore(self, saved: SavedState | None) -> None:
+        """Take the cell, heading and plan progress of the last run."""
+        if saved is None:
+            return
+        self.cell = self.next_cell = saved.cell
+        self.heading = Direction(saved.heading)
+        self.controller = DriveController(self.hw, self.clock, self.config.drive,
+                                          start=Pose.at(self.cell, self.heading))
+        if saved.plan_id is not None and saved.revision is not None:
+            self._revisions[saved.plan_id] = saved.revision
+            if not saved.finished:
+                self._resume = saved
+        self._latest_created = parse_time(saved.created_at)
+        log.info("restored state: at %s facing %s, plan %s %d/%d directions done", list(self.cell),
+                 self.heading.name, saved.plan_id, saved.done, saved.moves)
+
+    def _save(self, plan: Plan | None, done: int, finished: bool) -> None:
+        if self.store is None:
+            return
+        state = SavedState(cell=self.cell, heading=int(self.heading),
+                           plan_id=plan.plan_id if plan else None, revision=plan.revision if plan else None,
+                           done=done, moves=self._offset + len(plan.directions) if plan else 0,
+                           created_at=plan.created_at if plan else None, finished=finished)
+        try:
+            self.store.save(state)
+        except OSError as exc:  # a full or read-only disk must not stop the robot mid-move
+            log.error("cannot save the runtime state to %s: %s", self.store.path, exc)
 
     # -- links -------------------------------------------------------------------------------
     def connect_mqtt(self, url: str) -> MqttLink:
@@ -76,9 +122,11 @@ class RobotService:
 
         The caller runs ``link.run()`` (for example among ``run``'s extra tasks).
         """
+        from gridcourier.mqtt_url import BrokerAddress
         from runtime.mqtt_link import MqttLink, Outgoing
 
-        link = MqttLink(url, self.config.robot_id, self.on_mqtt)
+        tls = BrokerAddress.parse(url).tls_context(self.config.mqtt_ca_file)
+        link = MqttLink(url, self.config.robot_id, self.on_mqtt, tls_context=tls)
         self.publish = lambda name, payload, qos, retain: link.send(Outgoing(name, payload, qos, retain))
         return link
 
@@ -103,9 +151,25 @@ class RobotService:
 
     def submit_plan(self, plan: Plan, source: str) -> bool:
         """Validate ``plan`` against the robot's position; queue it if good. Returns acceptance."""
+        if self._key is not None:
+            try:
+                verify(plan, self._key)
+            except PlanError as exc:
+                self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
+                return False
         known = self._revisions.get(plan.plan_id)
+        resume = self._resume
+        if resume is not None and (plan.plan_id, plan.revision) == (resume.plan_id, resume.revision):
+            return self._resume_plan(plan, resume, source)
         if known is not None and plan.revision == known:
             log.debug("plan %s revision %d already taken; ignored", plan.plan_id, plan.revision)
+            return False
+        created = parse_time(plan.created_at)
+        if (known is None and created is not None and self._latest_created is not None
+                and created < self._latest_created):
+            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
+                        reason=f"plan was made at {plan.created_at}, before the current plan "
+                               "(replayed or stale plan)")
             return False
         if known is not None and plan.revision < known:
             self._event("plan_rejected", plan_id=plan.plan_id, source=source,
@@ -130,14 +194,40 @@ class RobotService:
             except PlanError as exc:
                 self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
                 return False
+        self._take(plan, 0)
+        self._event("plan_accepted", plan_id=plan.plan_id, revision=plan.revision, source=source,
+                    moves=len(plan.directions))
+        return True
+
+    def _take(self, plan: Plan, offset: int) -> None:
+        self._resume = None
         self._revisions[plan.plan_id] = plan.revision
         self._revisions.move_to_end(plan.plan_id)
         while len(self._revisions) > 1000:
             self._revisions.popitem(last=False)
-        self._pending = plan
+        created = parse_time(plan.created_at)
+        if created is not None and (self._latest_created is None or created > self._latest_created):
+            self._latest_created = created
+        self._pending, self._pending_offset = plan, offset
         self._wake.set()
+
+    def _resume_plan(self, plan: Plan, saved: SavedState, source: str) -> bool:
+        """The plan a restart interrupted: drive only the directions not yet done, from here."""
+        if saved.done >= len(plan.directions) or saved.moves != len(plan.directions):
+            self._resume = None
+            return False
+        rest = replace(plan, directions=plan.directions[saved.done:], start=self.cell, course=None)
+        if plan.course is not None:
+            try:
+                check_fits(plan.course, self.cell, rest.directions)
+            except PlanError as exc:
+                self._resume = None
+                self._event("plan_rejected", plan_id=plan.plan_id, source=source,
+                            reason=f"cannot resume after the restart: {exc}")
+                return False
+        self._take(rest, saved.done)
         self._event("plan_accepted", plan_id=plan.plan_id, revision=plan.revision, source=source,
-                    moves=len(plan.directions))
+                    moves=len(plan.directions), resumed_from=saved.done)
         return True
 
     async def on_mqtt(self, name: str, payload: bytes) -> None:
@@ -205,18 +295,23 @@ class RobotService:
             if self._pending is None or self.state == "estop":
                 continue
             plan, self._pending = self._pending, None
+            self._offset = self._pending_offset
             await self._drive(plan)
 
     async def _drive(self, plan: Plan) -> None:
+        offset = self._offset
         self.plan, self.state, self.fault = plan, "driving", None
         self._stop_requested = False
-        self.moves_total, self.move_index = len(plan.directions), 0
+        self.moves_total, self.move_index = offset + len(plan.directions), offset
+        self._save(plan, offset, finished=False)
 
         def moved(p: Progress) -> None:
             self.cell, self.heading = p.cell, p.heading
+            done = offset + p.move_index + (1 if p.move is Move.FORWARD else 0)
+            self._save(plan, done, finished=False)
             if p.move is Move.FORWARD:
-                self.move_index = p.move_index + 1
-                self._event("move_done", plan_id=plan.plan_id, move=p.move_index, cell=list(p.cell))
+                self.move_index = done
+                self._event("move_done", plan_id=plan.plan_id, move=done - 1, cell=list(p.cell))
 
         def interrupted() -> bool:
             return self._pending is not None or self._stop_requested
@@ -229,9 +324,11 @@ class RobotService:
                                                  self.heading, moved, interrupted, begin)
         except EStopError:
             self.next_cell = self.cell
+            self._save(plan, self.move_index, finished=True)
             return  # the stop or e-stop command has set the state (and a resume may follow it)
         except StallError as exc:
             self.next_cell = self.cell
+            self._save(plan, self.move_index, finished=True)
             self.state, self.fault = "fault", str(exc)
             self._event("fault", reason=str(exc), plan_id=plan.plan_id)
             return
@@ -240,6 +337,7 @@ class RobotService:
             self._wake.set()
             return
         self.state = "idle"
+        self._save(plan, self.moves_total, finished=True)
         self._event("arrived", plan_id=plan.plan_id, revision=plan.revision, cell=list(self.cell),
                     heading=int(self.heading))
 
@@ -287,8 +385,9 @@ class RobotService:
         return {"robot_id": self.config.robot_id, "state": self.state, "cell": list(self.cell),
                 "heading": int(self.heading), "plan_id": self.plan.plan_id if self.plan else None,
                 "revision": self.plan.revision if self.plan else None, "move": self.move_index,
-                "moves": self.moves_total, "fault": self.fault, "signed_plans": False,
-                "backend": self.config.backend}
+                "moves": self.moves_total, "fault": self.fault, "signed_plans": self._key is not None,
+                "backend": self.config.backend,
+                **({"state_problem": self.store.problem} if self.store and self.store.problem else {})}
 
     def _event(self, event: str, **fields: Any) -> None:
         record = {"event": event, **fields}

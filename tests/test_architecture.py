@@ -10,7 +10,8 @@ from blocking import run_without
 
 ROOT = Path(__file__).resolve().parents[1]
 STDLIB_ONLY = ["gridcourier/errors.py", "gridcourier/grid.py", "gridcourier/protocol.py",
-               "gridcourier/fileio.py", "gridcourier/cli.py", "gridcourier/mqtt_url.py"]
+               "gridcourier/fileio.py", "gridcourier/cli.py", "gridcourier/mqtt_url.py",
+               "gridcourier/signing.py"]
 LAPTOP_ONLY = {"rl", "console", "torch", "numpy", "textual"}
 
 

@@ -209,8 +209,12 @@ def test_drive_through_pigpio_and_the_emulated_daemon(daemon: FakePigpiod) -> No
     assert abs(x - 2.5) < 0.15 and abs(y - 0.5) < 0.15
 
 
-def test_service_on_pigpio_stops_motors_on_sigterm(daemon: FakePigpiod, tmp_path: Path) -> None:
-    """The installed runtime on the pigpio backend, driving a polled plan; SIGTERM zeroes every motor pin."""
+@pytest.mark.reliability
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_service_on_pigpio_stops_motors_on_a_signal(daemon: FakePigpiod, tmp_path: Path,
+                                                    sig: signal.Signals) -> None:
+    """The installed runtime on the pigpio backend, driving a polled plan; SIGTERM or SIGINT zeroes
+    every motor pin before the process exits."""
     from http_fixture import Reply, Script, http_server
 
     conf = tmp_path / "pi.toml"
@@ -226,7 +230,7 @@ def test_service_on_pigpio_stops_motors_on_sigterm(daemon: FakePigpiod, tmp_path
                 time.sleep(0.02)
             pwm = daemon.pin(PINS.ena).hw_pwm
             assert pwm is not None and pwm[1] > 0 and daemon.pin(PINS.in1).level == 1  # driving
-            proc.send_signal(signal.SIGTERM)
+            proc.send_signal(sig)
             _, err = proc.communicate(timeout=15)
             assert proc.returncode == 0, err
         finally:
