@@ -130,27 +130,39 @@ class RobotWatcher:
             backoff = 0.25
 
     async def _session(self) -> None:
-        async with aiomqtt.Client(self.address.host, self.address.port, username=self.address.username,
-                                  password=self.address.password, tls_context=self.tls, logger=log,
-                                  keepalive=10) as client:
-            for name in WATCHED_TOPICS:
-                await client.subscribe(f"gridcourier/+/{name}", qos=1 if name != "telemetry" else 0)
-            self._client = client
-            self.on_link(True, str(self.address))
+        cancelled = False
+        try:
+            async with aiomqtt.Client(self.address.host, self.address.port, username=self.address.username,
+                                      password=self.address.password, tls_context=self.tls, logger=log,
+                                      keepalive=10) as client:
+                try:
+                    await self._listen(client)
+                except asyncio.CancelledError:
+                    cancelled = True
+                    raise
+                finally:
+                    self._client = None
+        except aiomqtt.MqttError:
+            if cancelled:  # a cancel that aiomqtt turned into an error while disconnecting
+                raise asyncio.CancelledError from None
+            raise
+
+    async def _listen(self, client: aiomqtt.Client) -> None:
+        for name in WATCHED_TOPICS:
+            await client.subscribe(f"gridcourier/+/{name}", qos=1 if name != "telemetry" else 0)
+        self._client = client
+        self.on_link(True, str(self.address))
+        async for msg in client.messages:
+            parts = str(msg.topic).split("/")
+            if len(parts) != 3 or parts[2] not in WATCHED_TOPICS:
+                continue
+            payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
             try:
-                async for msg in client.messages:
-                    parts = str(msg.topic).split("/")
-                    if len(parts) != 3 or parts[2] not in WATCHED_TOPICS:
-                        continue
-                    payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
-                    try:
-                        data = decode_robot_message(parts[2], payload)
-                    except PlanError as exc:
-                        log.warning("robot %s: %s", parts[1], exc)
-                        continue
-                    self.on_message(parts[1], parts[2], data)
-            finally:
-                self._client = None
+                data = decode_robot_message(parts[2], payload)
+            except PlanError as exc:
+                log.warning("robot %s: %s", parts[1], exc)
+                continue
+            self.on_message(parts[1], parts[2], data)
 
     async def command(self, robot_id: str, name: str) -> None:
         """Send ``name`` (stop, resume, estop) to ``robot_id``; PublishError if not connected."""

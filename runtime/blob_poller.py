@@ -25,12 +25,14 @@ class BlobPoller:
     """GET ``url`` every ``interval_s`` (with backoff and jitter after failures) until cancelled."""
 
     def __init__(self, url: str, interval_s: float, on_document: OnDocument, *,
-                 transport: httpx.AsyncBaseTransport | None = None, max_backoff_s: float = 60.0) -> None:
+                 transport: httpx.AsyncBaseTransport | None = None, max_backoff_s: float = 60.0,
+                 sleep: Callable[[float], Awaitable[None]] = asyncio.sleep) -> None:
         self.url = url
         self.interval_s = interval_s
         self.on_document = on_document
         self.transport = transport
         self.max_backoff_s = max_backoff_s
+        self._sleep = sleep
         self._etag: str | None = None
         self._last_body: bytes | None = None
 
@@ -69,4 +71,5 @@ class BlobPoller:
             while True:
                 ok = await self.poll_once(client)
                 delay = self.interval_s if ok else min(self.max_backoff_s, delay * 2)
-                await asyncio.sleep(delay * random.uniform(0.9, 1.1))
+                # jitter, so a fleet of robots restarted together does not poll in lockstep
+                await self._sleep(delay * random.uniform(0.9, 1.1))

@@ -76,27 +76,43 @@ class MqttLink:
 
     async def _session(self) -> None:
         will = aiomqtt.Will(topic(self.robot_id, "availability"), b"offline", qos=1, retain=True)
-        async with aiomqtt.Client(self.address.host, self.address.port, username=self.address.username,
-                                  password=self.address.password, will=will,
-                                  tls_context=self.tls_context, logger=log, keepalive=10) as client:
-            self.connected = True
-            log.info("MQTT connected to %s as %s", self.address, self.robot_id)
-            await client.publish(topic(self.robot_id, "availability"), b"online", qos=1, retain=True)
-            for config_topic, payload in discovery_messages(self.robot_id):
-                await client.publish(config_topic, payload.encode(), qos=1, retain=True)
-            await client.subscribe(topic(self.robot_id, "plan"), qos=1)
-            await client.subscribe(topic(self.robot_id, "cmd"), qos=1)
-            try:
-                async with asyncio.TaskGroup() as tg:
-                    tg.create_task(self._receive(client))
-                    tg.create_task(self._transmit(client))
-            except BaseExceptionGroup as group:
-                errors = group.subgroup(aiomqtt.MqttError)
-                if errors is not None:
-                    raise errors.exceptions[0] from None
-                raise
-            finally:
-                self.connected = False
+        cancelled = False
+        try:
+            async with aiomqtt.Client(self.address.host, self.address.port, username=self.address.username,
+                                      password=self.address.password, will=will,
+                                      tls_context=self.tls_context, logger=log, keepalive=10) as client:
+                try:
+                    await self._serve(client)
+                except asyncio.CancelledError:
+                    cancelled = True
+                    raise
+        except aiomqtt.MqttError:
+            # aiomqtt can turn a cancel that lands mid-disconnect into an MqttError; retrying on
+            # it would swallow the cancel and keep a stopped service's link alive
+            if cancelled:
+                raise asyncio.CancelledError from None
+            raise
+
+    async def _serve(self, client: aiomqtt.Client) -> None:
+        """Announce, subscribe, then receive and transmit until the connection fails."""
+        self.connected = True
+        log.info("MQTT connected to %s as %s", self.address, self.robot_id)
+        await client.publish(topic(self.robot_id, "availability"), b"online", qos=1, retain=True)
+        for config_topic, payload in discovery_messages(self.robot_id):
+            await client.publish(config_topic, payload.encode(), qos=1, retain=True)
+        await client.subscribe(topic(self.robot_id, "plan"), qos=1)
+        await client.subscribe(topic(self.robot_id, "cmd"), qos=1)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._receive(client))
+                tg.create_task(self._transmit(client))
+        except BaseExceptionGroup as group:
+            errors = group.subgroup(aiomqtt.MqttError)
+            if errors is not None:
+                raise errors.exceptions[0] from None
+            raise
+        finally:
+            self.connected = False
 
     async def _receive(self, client: aiomqtt.Client) -> None:
         async for msg in client.messages:
@@ -110,6 +126,11 @@ class MqttLink:
                 item = self._kept[0]
                 await client.publish(topic(self.robot_id, item.name), item.payload.encode(),
                                      qos=item.qos, retain=item.retain)
+                task = asyncio.current_task()
+                if task is not None and task.cancelling():
+                    # a cancel that lands as the PUBACK arrives can be lost inside the publish
+                    # (Python 3.11's wait_for); without this the link would never stop
+                    raise asyncio.CancelledError
                 self._kept.popleft()
             self._wake.clear()
             await self._wake.wait()

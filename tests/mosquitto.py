@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import socket
 import subprocess
@@ -60,6 +61,8 @@ class Broker:
         self.port = free_port()
         self.conf = folder / f"mosquitto-{self.port}.conf"
         lines = [f"listener {self.port} 127.0.0.1", "allow_anonymous true", "log_dest stderr"]
+        if os.geteuid() == 0:
+            lines.append("user root")  # else it drops to 'mosquitto', who cannot use the test's folder
         if persistent:
             lines += ["persistence true", f"persistence_location {folder}/", "autosave_interval 1"]
         else:

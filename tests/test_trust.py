@@ -92,7 +92,8 @@ async def test_unkeyed_robot_takes_the_papers_bare_array_and_says_so() -> None:
     assert has_event(robot, "plan_accepted")
 
 
-def test_signed_plan_published_with_the_cli_is_driven(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_signed_plan_published_with_the_cli_is_driven(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
     from gridcourier.cli import main
 
     key = tmp_path / "plan.key"
@@ -131,7 +132,7 @@ def tls_broker(tmp_path: Path) -> Iterator[tuple[Broker, Path]]:
     run("mosquitto_passwd", "-b", "-c", "passwd", "courier", "s3cret-pw")
     broker = Broker(tmp_path, persistent=False, extra=(
         f"cafile {tmp_path}/ca.crt\ncertfile {tmp_path}/server.crt\nkeyfile {tmp_path}/server.key\n"
-        f"password_file {tmp_path}/passwd\nuser root\n"))
+        f"password_file {tmp_path}/passwd\n"))
     broker.conf.write_text(broker.conf.read_text().replace("allow_anonymous true", "allow_anonymous false"))
     broker.start()
     try:
@@ -178,7 +179,8 @@ def test_tls_and_password_login_and_secrets_stay_out_of_logs(
     assert "not authori" in seen.lower()        # why the intruder was kept out
 
 
-async def test_key_never_appears_in_logs_status_or_events(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+async def test_key_never_appears_in_logs_status_or_events(tmp_path: Path,
+                                                          caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.DEBUG)
     robot = keyed_robot(tmp_path)
     robot.submit_plan(sign(plan(), KEY), "mqtt")
