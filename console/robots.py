@@ -21,6 +21,15 @@ def _cell(value: Any) -> Cell | None:
     return None
 
 
+def _numbers(value: Any) -> list[float] | None:
+    """A short list of finite numbers, else None (a robot's message is not trusted to be well formed)."""
+    if not isinstance(value, list) or len(value) > 8:
+        return None
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e12 for v in value):
+        return None
+    return [float(v) for v in value]
+
+
 @dataclass
 class RobotView:
     """One robot as the console sees it."""
@@ -83,15 +92,16 @@ class RobotView:
         if name == "telemetry":
             self._place(data)
             self.next_cell = _cell(data.get("next_cell")) or self.cell
-            ticks, duty, error = data.get("ticks"), data.get("duty"), data.get("pid_error")
-            if isinstance(ticks, list) and len(ticks) == 2:
+            ticks, duty, error = _numbers(data.get("ticks")), _numbers(data.get("duty")), \
+                _numbers(data.get("pid_error"))
+            if ticks is not None and len(ticks) == 2:
                 self.ticks = (int(ticks[0]), int(ticks[1]))
-            if isinstance(duty, list) and len(duty) == 2:
-                self.duty = (float(duty[0]), float(duty[1]))
-                self.duty_left.append(abs(self.duty[0]))
-                self.duty_right.append(abs(self.duty[1]))
-            if isinstance(error, list) and error:
-                self.pid_error.append(max(abs(float(e)) for e in error))
+            if duty is not None and len(duty) == 2:
+                self.duty = (duty[0], duty[1])
+                self.duty_left.append(abs(duty[0]))
+                self.duty_right.append(abs(duty[1]))
+            if error:
+                self.pid_error.append(max(abs(e) for e in error))
         elif name == "state":
             self._place(data)
             if isinstance(data.get("revision"), int):

@@ -95,6 +95,7 @@ class DemoBackend:
                 start_heading=heading)), name=f"robot-{robot}") for robot in self.robots]
             await self._wait_online()
             self._ready.set()
+            log.info("demo backend ready: broker %s, blobs %s", self.mqtt_url, self.blob_url)
             await self._stop.wait()
             for task in tasks:
                 task.cancel()
@@ -104,6 +105,18 @@ class DemoBackend:
 
     async def _wait_online(self) -> None:
         """Until every robot has announced itself online on the broker."""
+        import aiomqtt
+
+        for attempt in range(5):
+            try:
+                await self._wait_online_once()
+                return
+            except aiomqtt.MqttError as exc:  # the embedded broker can drop a connection as it opens
+                if attempt == 4:
+                    raise ConfigError(f"the demo's robots did not come online: {exc}") from exc
+                await asyncio.sleep(0.3)
+
+    async def _wait_online_once(self) -> None:
         import aiomqtt
 
         from gridcourier.mqtt_url import BrokerAddress
@@ -160,10 +173,20 @@ def run_headless(course: Course, backend: DemoBackend, algo: str, robot: str,
                                "shortest": result.bfs_length, "optimal": result.optimal,
                                "train_s": round(result.seconds, 4), "plan_id": plan.plan_id,
                                "mqtt": backend.mqtt_url, "robot": robot}
-    try:
-        summary |= asyncio.run(_publish_and_wait(plan, backend, robot, timeout_s))
-    except TimeoutError:
-        summary |= {"arrived": False}
+    import aiomqtt
+
+    for attempt in range(3):
+        try:
+            summary |= asyncio.run(_publish_and_wait(plan, backend, robot, timeout_s))
+            break
+        except TimeoutError:
+            summary |= {"arrived": False}
+            break
+        except aiomqtt.MqttError as exc:  # the embedded broker can drop a connection as it opens
+            log.warning("MQTT problem (%s); trying again", exc)
+            if attempt == 2:
+                raise ConfigError(f"cannot talk to the broker at {backend.mqtt_url}: {exc}") from exc
+            time.sleep(0.5)
     return summary
 
 

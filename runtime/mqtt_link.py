@@ -115,8 +115,14 @@ class MqttLink:
             self.connected = False
 
     async def _receive(self, client: aiomqtt.Client) -> None:
+        mine = {topic(self.robot_id, "plan"): "plan", topic(self.robot_id, "cmd"): "cmd"}
         async for msg in client.messages:
-            name = str(msg.topic).rsplit("/", 1)[-1]
+            # only this robot's own topics: some brokers (amqtt 0.12) also hand a new session the
+            # retained messages of topics it never subscribed to, such as other robots' plans
+            name = mine.get(str(msg.topic))
+            if name is None:
+                log.debug("ignored a message on %s", msg.topic)
+                continue
             payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
             await self.on_message(name, payload)
 

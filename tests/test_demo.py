@@ -73,3 +73,31 @@ def test_demo_bad_arguments_are_one_line_errors(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-m", "gridcourier", "demo", str(tmp_path / "none.json")],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "none.json" in done.stderr and done.stderr.count("\n") == 1
+
+
+async def test_a_robot_ignores_other_robots_plans_even_when_the_broker_hands_them_out() -> None:
+    from console.links import publish_mqtt
+    from gridcourier.grid import Direction
+    from gridcourier.protocol import Plan
+
+    async with embedded_broker() as url:
+        alpha, extra = make_robot("alpha", url)
+        alpha_task = asyncio.create_task(alpha.run(extra))
+        try:
+            await asyncio.sleep(1.0)
+            await publish_mqtt(Plan(directions=(Direction.RIGHT,), plan_id="for-alpha"), url, "alpha")
+            deadline = asyncio.get_running_loop().time() + 20
+            while not has_event(alpha, "arrived"):
+                assert asyncio.get_running_loop().time() < deadline, "alpha did not arrive"
+                await asyncio.sleep(0.05)
+            # amqtt gives a new session the retained messages of every subscribed topic, alpha's
+            # plan included; beta must not take it (it carries no robot id to reject it by)
+            beta, extra_b = make_robot("beta", url)
+            beta_task = asyncio.create_task(beta.run(extra_b))
+            await asyncio.sleep(1.5)
+            beta_task.cancel()
+            await asyncio.gather(beta_task, return_exceptions=True)
+            assert not has_event(beta, "plan_accepted", "plan_rejected") and beta.cell == (0, 0)
+        finally:
+            alpha_task.cancel()
+            await asyncio.gather(alpha_task, return_exceptions=True)

@@ -1,0 +1,211 @@
+"""Hypothesis fuzzing of every parser: each input is accepted or gets its own clear error; none
+raises anything else, and none moves a motor.
+
+``FUZZ_EXAMPLES`` inputs per test (the README's reliability table counts them).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import string
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from console.links import decode_robot_message
+from console.robots import RobotView
+from console.settings import load_settings
+from gridcourier.blob_server import BlobStore, create_app
+from gridcourier.errors import ConfigError, CourseError, GridcourierError, ModelError, PlanError
+from gridcourier.protocol import Command, Plan
+from rl.course import parse_course
+from rl.qlearning import QModel
+from runtime.clock import SimulatedClock
+from runtime.config import RuntimeConfig, load_runtime_config
+from runtime.service import RobotService
+from runtime.sim import SimRobot
+from runtime.state_store import SavedState
+
+pytestmark = pytest.mark.reliability
+
+FUZZ_EXAMPLES = 300
+fuzz = settings(max_examples=FUZZ_EXAMPLES, deadline=None,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=False)
+    | st.text(max_size=20),
+    lambda inner: st.lists(inner, max_size=6) | st.dictionaries(st.text(max_size=10), inner, max_size=6),
+    max_leaves=30)
+
+VALID_PLAN = {"array": ["2", "2", "3"], "plan_id": "p", "revision": 1, "robot_id": "courier-1",
+              "course": {"rows": 3, "cols": 3, "source": [0, 0], "destination": [1, 2]}, "start": [0, 0],
+              "heading": 2, "algo": "q", "created_at": "2026-12-13T00:00:00Z"}
+VALID_COURSE = {"rows": 3, "cols": 4, "source": [0, 0], "destination": [2, 3], "obstacles": [[1, 1]]}
+
+
+def mutated(document: dict[str, Any]) -> st.SearchStrategy[dict[str, Any]]:
+    """A valid document with some fields replaced by arbitrary values, or dropped."""
+    return st.fixed_dictionaries({}, optional={k: st.just(v) | json_values for k, v in document.items()}) | \
+        st.dictionaries(st.sampled_from(sorted(document)), json_values, max_size=4).map(
+            lambda changes: {**document, **changes})
+
+
+def as_bytes(value: Any) -> bytes:
+    return json.dumps(value).encode()
+
+
+payloads = (st.binary(max_size=300) | json_values.map(as_bytes) | mutated(VALID_PLAN).map(as_bytes)
+            | st.text(alphabet=string.printable, max_size=200).map(str.encode))
+
+
+@fuzz
+@given(text=st.text(max_size=400) | json_values.map(json.dumps) | mutated(VALID_COURSE).map(json.dumps)
+       | st.text(alphabet="SD.#\n; ", max_size=200))
+def test_course_files(text: str) -> None:
+    try:
+        parse_course(text)
+    except CourseError as exc:
+        assert str(exc) and "\n" not in str(exc)
+
+
+@fuzz
+@given(payload=payloads)
+def test_plan_documents(payload: bytes) -> None:
+    try:
+        plan = Plan.from_json(payload)
+    except PlanError as exc:
+        assert str(exc) and "\n" not in str(exc)
+        return
+    assert Plan.from_json(plan.to_json()) == plan  # what is accepted round-trips
+
+
+@fuzz
+@given(payload=payloads | st.sampled_from([b"estop", b'{"command": "stop"}', b'{"command": 3}']))
+def test_command_payloads(payload: bytes) -> None:
+    try:
+        assert Command.from_json(payload).command in ("stop", "resume", "estop")
+    except PlanError as exc:
+        assert str(exc)
+
+
+@fuzz
+@given(name=st.sampled_from(["plan", "cmd", "telemetry", "other"]), payload=payloads)
+def test_robot_mqtt_payloads_never_move_a_motor_unless_the_plan_is_good(name: str, payload: bytes) -> None:
+    async def go() -> None:
+        clock = SimulatedClock()
+        sim = SimRobot(clock, cell=(0, 0))
+        service = RobotService(RuntimeConfig(), sim, clock)
+        await service.on_mqtt(name, payload)
+        accepted = [e for e in service.events if e["event"] == "plan_accepted"]
+        if accepted:
+            plan = Plan.from_json(payload)   # only a real plan, from this cell, is queued
+            assert plan.start_cell == (0, 0) if plan.start or plan.course else True
+        else:
+            assert service._pending is None
+        assert sim.duty == (0.0, 0.0)        # nothing drives before the executor runs a plan
+
+    asyncio.run(go())
+
+
+@fuzz
+@given(name=st.sampled_from(["telemetry", "state", "event", "availability"]),
+       payload=payloads | mutated({"state": "driving", "cell": [1, 2], "next_cell": [1, 3], "heading": 2,
+                                   "ticks": [1, 2], "duty": [0.1, 0.2], "pid_error": [0.5, 1.0],
+                                   "move": 1, "moves": 3, "plan_id": "p", "revision": 2,
+                                   "fault": None, "signed_plans": True}).map(as_bytes))
+def test_console_robot_messages(name: str, payload: bytes) -> None:
+    view = RobotView("courier-1")
+    try:
+        data = decode_robot_message(name, payload)
+    except PlanError:
+        return
+    view.apply(name, data, 1.0)
+    assert view.last_seen == 1.0
+
+
+def _blob_app(max_bytes: int = 2000) -> Any:
+    return create_app(BlobStore(":memory:"), max_bytes=max_bytes, write_token="secret-token-123")
+
+
+@fuzz
+@given(method=st.sampled_from(["POST", "PUT", "GET", "DELETE", "PATCH"]),
+       body=st.binary(max_size=3000) | json_values.map(as_bytes),
+       headers=st.dictionaries(st.sampled_from(["Content-Type", "Authorization", "If-None-Match",
+                                                "Content-Length", "X-Junk"]),
+                               st.text(alphabet=string.printable.strip(), max_size=40), max_size=4),
+       blob=st.sampled_from(["", "/abc", "/" + "f" * 24, "/../x", "/%00"]))
+def test_blob_server_requests(method: str, body: bytes, headers: dict[str, str], blob: str) -> None:
+    headers.pop("Content-Length", None)  # httpx sets the real one
+
+    async def go() -> int:
+        transport = httpx.ASGITransport(app=_blob_app())
+        async with httpx.AsyncClient(transport=transport, base_url="http://blob") as client:
+            response = await client.request(method, f"/api/jsonBlob{blob}", content=body, headers=headers)
+            return response.status_code
+
+    assert asyncio.run(go()) in (200, 201, 304, 400, 401, 403, 404, 405, 413)
+
+
+@fuzz
+@given(text=st.text(max_size=300) | st.builds(
+    lambda k, v: f"{k} = {v}\n", st.sampled_from(["robot_id", "backend", "mqtt_url", "telemetry_hz",
+                                                  "start_cell", "start_heading", "state_file", "drive",
+                                                  "[drive]\nloop_hz", "[pins]\nena", "colour"]),
+    st.sampled_from(['"x"', "0", "-1", "1e9", "[1, 2]", '"mqtt://h:1"', "true", "{}", '"left"'])))
+def test_runtime_config_files(tmp_path: Path, text: str) -> None:
+    path = tmp_path / "runtime.toml"
+    path.write_text(text)
+    try:
+        load_runtime_config(str(path))
+    except ConfigError as exc:
+        assert str(exc) and "\n" not in str(exc).strip()
+
+
+@fuzz
+@given(text=st.text(max_size=200) | st.builds(lambda k, v: f"{k} = {v}\n",
+                                               st.sampled_from(["mqtt", "robot", "jsonblob", "x"]),
+                                               st.sampled_from(['"mqtt://h"', '"a/b"', "1", '"http://x"'])))
+def test_console_config_files(tmp_path: Path, text: str) -> None:
+    path = tmp_path / "console.toml"
+    path.write_text(text)
+    try:
+        load_settings(path)
+    except (ConfigError, PlanError) as exc:
+        assert str(exc)
+
+
+@fuzz
+@given(payload=st.binary(max_size=300) | json_values.map(as_bytes)
+       | mutated({"version": 1, "cell": [1, 2], "heading": 2, "plan_id": "p", "revision": 1, "done": 1,
+                  "moves": 3, "created_at": None, "finished": False}).map(as_bytes))
+def test_runtime_state_files(payload: bytes) -> None:
+    try:
+        state = SavedState.from_json(payload)
+    except (ValueError, UnicodeDecodeError):
+        return
+    assert SavedState.from_json(state.to_json()) == state
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cut=st.integers(0, 2000), junk=st.binary(max_size=50))
+def test_model_files(tmp_path: Path, cut: int, junk: bytes) -> None:
+    from rl import qlearning
+    from rl.course import parse_course as parse
+
+    good = tmp_path / "good.npz"
+    if not good.exists():
+        qlearning.train(parse("S..\n.#D\n"))[1].save(good)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(good.read_bytes()[:cut] + junk)
+    try:
+        QModel.load(bad)
+    except ModelError as exc:
+        assert "bad.npz" in str(exc)
+    except GridcourierError as exc:  # a model whose course no longer validates
+        assert str(exc)
