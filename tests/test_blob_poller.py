@@ -6,6 +6,7 @@ import asyncio
 from typing import Any
 
 import httpx
+import pytest
 from http_fixture import Reply, Script, http_server
 from robots import make_robot, run_until_arrived
 
@@ -15,6 +16,7 @@ from runtime.service import RobotService
 PLAN = b'{"array": ["2"]}'
 
 
+@pytest.mark.reliability
 def test_poller_tolerates_errors_follows_redirects_and_uses_etags() -> None:
     script = Script([
         Reply(500, b"oops"),

@@ -86,6 +86,7 @@ async def test_publish_to_mosquitto_and_blob_server_post_then_put(broker: int) -
             assert f"blob {first_blob}" in text_of(app, "#status")
 
 
+@pytest.mark.reliability
 async def test_publish_failures_are_notices_and_the_plan_is_kept() -> None:
     dead = free_port()
     settings = ConsoleSettings(mqtt=f"mqtt://127.0.0.1:{dead}", jsonblob=f"http://127.0.0.1:{dead}/api/jsonBlob")
@@ -173,6 +174,7 @@ async def test_two_robots_on_one_broker_the_console_picks_which(broker: int) -> 
         assert "beta" in text_of(app, "#robot-status") and "1 other robot" in text_of(app, "#robot-status")
 
 
+@pytest.mark.reliability
 async def test_robot_offline_then_online_without_restarting_the_console(broker: int) -> None:
     url = f"mqtt://127.0.0.1:{broker}"
     app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
@@ -191,3 +193,32 @@ async def test_robot_offline_then_online_without_restarting_the_console(broker: 
         assert "OFFLINE" in text_of(app, "#robot-status")
         async with robots(url, "courier-1"):
             await wait_for(pilot, lambda: app.watched().online is True, 10, "online again")  # type: ignore[union-attr]
+
+
+@pytest.mark.reliability
+async def test_console_survives_both_links_dropping_and_coming_back(tmp_path: Path) -> None:
+    from mosquitto import Broker
+
+    from gridcourier.blob_server import running
+
+    broker = Broker(tmp_path, persistent=False)
+    blob_port = free_port()
+    settings = ConsoleSettings(mqtt=broker.url, jsonblob=f"http://127.0.0.1:{blob_port}/api/jsonBlob")
+    app = ConsoleApp(OPEN, settings=settings, torch_present=True)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await train(pilot, app, "q")
+        await pilot.press("p")                                   # both links down
+        await wait_for(pilot, lambda: len(app.publish_status) == 2, 20, "failed publish")
+        assert all(v.startswith("FAILED") for v in app.publish_status.values())
+        broker.start()
+        try:
+            with running(":memory:", port=blob_port):
+                await wait_for(pilot, lambda: "mqtt: connected" in text_of(app, "#status"), 15, "broker back")
+                app.publish_status.clear()
+                await pilot.press("p")                           # both links back: the plan goes out
+                await wait_for(pilot, lambda: len(app.publish_status) == 2, 20, "publish")
+                assert all(v.startswith("ok") for v in app.publish_status.values()), app.publish_status
+                plan = await retained_plan(broker.port, "courier-1")
+                assert plan["plan_id"] == app.plan.plan_id  # type: ignore[union-attr]
+        finally:
+            broker.stop()

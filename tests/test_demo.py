@@ -75,6 +75,7 @@ def test_demo_bad_arguments_are_one_line_errors(tmp_path: Path) -> None:
     assert done.returncode == 2 and "none.json" in done.stderr and done.stderr.count("\n") == 1
 
 
+@pytest.mark.reliability
 async def test_a_robot_ignores_other_robots_plans_even_when_the_broker_hands_them_out() -> None:
     from console.links import publish_mqtt
     from gridcourier.grid import Direction

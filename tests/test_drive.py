@@ -65,6 +65,7 @@ class JammedRobot(SimRobot):
         return super()._target_omega(side)
 
 
+@pytest.mark.reliability
 def test_stall_stops_the_motors_within_300_ms() -> None:
     async def go() -> tuple[float, SimRobot]:
         clock = SimulatedClock()
@@ -171,6 +172,7 @@ def test_runtime_runs_without_numpy_torch_or_textual() -> None:
     assert done.returncode == 0, done.stderr
 
 
+@pytest.mark.reliability
 def test_service_reports_a_stall_as_a_fault_and_stops() -> None:
     from gridcourier.protocol import Plan
     from runtime.config import RuntimeConfig

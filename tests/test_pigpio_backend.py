@@ -109,6 +109,7 @@ def test_encoder_edges_are_counted_with_times_across_tick_wraparound(daemon: Fak
     asyncio.run(go())
 
 
+@pytest.mark.reliability
 def test_daemon_death_raises_hardware_error(daemon: FakePigpiod) -> None:
     async def go() -> None:
         hw = open_backend(daemon)
@@ -242,6 +243,7 @@ def test_service_on_pigpio_stops_motors_on_a_signal(daemon: FakePigpiod, tmp_pat
         assert daemon.pin(gpio).hw_pwm == (PINS.pwm_hz, 0)
 
 
+@pytest.mark.reliability
 def test_service_ends_nonzero_when_pigpiod_dies(daemon: FakePigpiod, tmp_path: Path) -> None:
     conf = tmp_path / "pi.toml"
     conf.write_text(f"pigpio_port = {daemon.port}\n")

@@ -83,6 +83,7 @@ def test_plan_over_mqtt_is_driven_to_arrival(broker: int) -> None:
     asyncio.run(go())
 
 
+@pytest.mark.reliability
 def test_estop_command_stops_the_motors(broker: int) -> None:
     async def go() -> None:
         service, sim, task = await start_robot(broker, "r2")
@@ -110,6 +111,7 @@ def test_estop_command_stops_the_motors(broker: int) -> None:
     asyncio.run(go())
 
 
+@pytest.mark.reliability
 def test_bad_and_foreign_plans_are_rejected_with_a_reason(broker: int) -> None:
     async def go() -> None:
         _, _, task = await start_robot(broker, "r3")

@@ -29,6 +29,14 @@ def _unit_here(tmp_path: Path) -> Path:
     return unit
 
 
+def test_the_example_config_keeps_its_state_where_the_unit_lets_it_write() -> None:
+    from runtime.config import load_runtime_config
+
+    config = load_runtime_config(str(UNIT.parents[1] / "examples" / "runtime.toml"))
+    assert config.state_file == "/var/lib/gridcourier/state.json"   # StateDirectory=gridcourier
+    assert "StateDirectory=gridcourier" in UNIT.read_text()
+
+
 def test_unit_has_the_required_settings() -> None:
     text = UNIT.read_text()
     for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "After=pigpiod.service",
