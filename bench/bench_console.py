@@ -47,6 +47,9 @@ async def keypress_to_repaint(side: int, presses: int) -> list[float]:
 
     async with app.run_test(size=(120, 40)) as pilot:
         await pilot.pause()
+        home = (side // 2, side // 2)  # away from the source, so every toggle is taken
+        app.grid.move_cursor(home)
+        await pilot.pause()
         app._display = display  # type: ignore[method-assign]
         keys = ["l", "j", "space", "h", "k", "space"]
         for i in range(presses):
@@ -60,8 +63,10 @@ async def keypress_to_repaint(side: int, presses: int) -> list[float]:
             if painted:
                 times.append((painted[0] - t0) * 1000)
             await pilot.pause(0.02)
-        # the keys really edited: each round toggles [1, 1] (the second space hits the source: refused)
-        if app.grid.cursor != (0, 0) or app.draft.revision != presses // len(keys) + (presses % 6 > 2):
+        # the keys really edited: each round of six toggles two cells
+        r, c = home
+        after = [(r, c), (r, c + 1), (r + 1, c + 1), (r + 1, c + 1), (r + 1, c), (r, c)][presses % len(keys)]
+        if app.grid.cursor != after or app.draft.revision != 2 * (presses // len(keys)) + (presses % 6 > 2):
             raise SystemExit(f"keys were not applied: cursor {app.grid.cursor}, "
                              f"revision {app.draft.revision}")
     return times

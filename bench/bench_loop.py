@@ -14,6 +14,7 @@ import argparse
 import asyncio
 import contextlib
 import logging
+import random
 import statistics
 import sys
 import time
@@ -69,7 +70,8 @@ async def publish_to_motor(port: int, plans: int) -> tuple[list[float], list[flo
             async for _ in client.messages:
                 break
             rtt.append(loop.time() - t1)
-            await asyncio.sleep(0.05)
+            # a random phase against the 50 Hz control loop, so its period shows in the spread
+            await asyncio.sleep(0.05 + random.uniform(0.0, 0.02))
     task.cancel()
     with contextlib.suppress(asyncio.CancelledError):
         await task

@@ -155,6 +155,7 @@ async def soak(minutes: float, restart_every_s: float) -> dict[str, Any]:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
         broker.stop()
+    top = tracemalloc.take_snapshot().statistics("lineno")[:5]
     lost = sum((sent - received).values())
     heap_end = tracemalloc.get_traced_memory()[0] / 2**20
     return {"minutes": minutes, "restarts": restarts, "plans_completed": completed,
@@ -162,7 +163,9 @@ async def soak(minutes: float, restart_every_s: float) -> dict[str, Any]:
             "events_sent": sum(sent.values()), "events_lost": lost,
             "rss_mib_after_first_restart": round(rss0, 1), "rss_mib_end": round(rss_mib(), 1),
             "python_heap_mib_after_first_restart": round(heap0, 2), "python_heap_mib_end": round(heap_end, 2),
-            "marks": [(round(t), round(r, 1), round(h, 2)) for t, r, h in marks]}
+            "marks (s, rss MiB, heap MiB)": [(round(t), round(r, 1), round(h, 2)) for t, r, h in marks],
+            "largest allocation sites": [f"{s.traceback[0].filename.rsplit('/', 2)[-1]}:"
+                                         f"{s.traceback[0].lineno} {s.size / 1024:.0f} KiB" for s in top]}
 
 
 def main() -> int:

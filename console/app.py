@@ -31,7 +31,7 @@ from textual.binding import Binding
 from textual.containers import Horizontal, VerticalScroll
 from textual.css.query import NoMatches
 from textual.screen import Screen
-from textual.widgets import Footer, Header, Static, TabbedContent, TabPane
+from textual.widgets import Footer, Header, TabbedContent, TabPane
 
 from console.course_grid import CourseGrid
 from console.editing import CourseDraft, blank_course
@@ -45,6 +45,7 @@ from console.result_panel import ResultPanel
 from console.robots import RobotBook, RobotView
 from console.settings import ConsoleSettings, save_settings
 from console.settings_dialog import SettingsDialog
+from console.status_line import StatusLine
 from console.telemetry_panel import TelemetryPanel
 from console.train_panel import TrainPanel
 from gridcourier.errors import GridcourierError
@@ -72,7 +73,6 @@ class ConsoleApp(App[None]):
     #grid:focus { border: round $accent; }
     #side { width: 42; }
     #side TabPane { padding: 0; }
-    #status { height: 1; background: $boost; padding: 0 1; }
     """
     BINDINGS = [
         Binding("1", "train('q')", "Q-learn"),
@@ -139,7 +139,7 @@ class ConsoleApp(App[None]):
                     yield ResultPanel(id="result")
                 with TabPane("Robot", id="tab-robot"), VerticalScroll():
                     yield TelemetryPanel(id="telemetry")
-        yield Static("", id="status")
+        yield StatusLine(id="status")
         yield Footer()
 
     def on_mount(self) -> None:
@@ -169,7 +169,7 @@ class ConsoleApp(App[None]):
         parts = [f"{d.rows}x{d.cols}{name}", f"[{r},{c}]", self.link_text, f"robot {self.settings.robot}"]
         if self.blob_url:
             parts.append(f"blob {self.blob_url}")
-        self.query_one("#status", Static).update("  ".join(parts))
+        self.query_one("#status", StatusLine).show("  ".join(parts))
 
     # -- course editing -----------------------------------------------------------------------
     def _course_replaced(self) -> None:

@@ -110,8 +110,9 @@ class CourseGrid(ScrollView, can_focus=True):
         path: dict[Cell, Direction] = {}
         if cells and len(cells) > 1:
             path = dict(zip(cells[:-1], cells_to_directions(cells), strict=True))
-        self.overlay = Overlay(path, self.overlay.robot, self.overlay.trail)
-        self.refresh()
+        if path != self.overlay.path:
+            self.overlay = Overlay(path, self.overlay.robot, self.overlay.trail)
+            self.refresh()
 
     def set_robot(self, robot: tuple[Cell, Direction] | None, trail: list[Cell]) -> None:
         """Overlay the robot and its driven trail."""
@@ -207,7 +208,10 @@ class CourseGrid(ScrollView, can_focus=True):
         except CourseError as exc:
             self.notify(str(exc), severity="warning")
             return
-        self.refresh()
+        if what == "obstacle":
+            self._refresh_rows(self.cursor[0])   # one cell changed: repaint its row only
+        else:
+            self.refresh()
         self.post_message(self.Edited(self.cursor, what))
 
     def action_toggle_obstacle(self) -> None:

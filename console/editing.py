@@ -6,6 +6,7 @@ learners and the publisher take :meth:`CourseDraft.course`, which validates and 
 
 from __future__ import annotations
 
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 
 from gridcourier.errors import CourseError
@@ -17,124 +18,118 @@ MAX_UNDO = 500
 
 
 @dataclass(frozen=True)
-class Snapshot:
-    """One undoable state of the draft."""
+class Change:
+    """One undoable edit, stored as what it changed (not a copy of the course: a 200x200 course
+    has thousands of obstacles, and the undo history keeps hundreds of edits)."""
 
-    rows: int
-    cols: int
-    source: Cell
-    destination: Cell
-    obstacles: frozenset[Cell]
-    name: str | None
+    added: frozenset[Cell] = frozenset()
+    """Obstacles the edit put down."""
+    removed: frozenset[Cell] = frozenset()
+    """Obstacles the edit took away."""
+    source: tuple[Cell, Cell] | None = None
+    """(before, after) of the source, if it moved."""
+    destination: tuple[Cell, Cell] | None = None
+    """(before, after) of the destination, if it moved."""
+    whole: tuple[Course, Course] | None = None
+    """(before, after) for a replaced course (new, random, opened)."""
 
 
 class CourseDraft:
     """Edits of one course, with undo and redo."""
 
     def __init__(self, course: Course) -> None:
-        self._state = self._snap(course)
-        self._undo: list[Snapshot] = []
-        self._redo: list[Snapshot] = []
+        self._load(course)
+        self._undo: list[Change] = []
+        self._redo: list[Change] = []
         self.revision = 0
         """Bumped on every change, so views know to redraw and results know they are stale."""
 
-    @staticmethod
-    def _snap(course: Course) -> Snapshot:
-        return Snapshot(course.rows, course.cols, course.source, course.destination,
-                        frozenset(course.obstacles), course.name)
+    def _load(self, course: Course) -> None:
+        self.rows, self.cols = course.rows, course.cols
+        self.source, self.destination = course.source, course.destination
+        self._obstacles: set[Cell] = set(course.obstacles)
+        self.name = course.name
 
     # -- reading -------------------------------------------------------------------------------
     @property
-    def rows(self) -> int:
-        """Number of rows."""
-        return self._state.rows
+    def obstacles(self) -> AbstractSet[Cell]:
+        """The blocked cells (a live view: read it, change it through the edit methods)."""
+        return self._obstacles
 
-    @property
-    def cols(self) -> int:
-        """Number of columns."""
-        return self._state.cols
-
-    @property
-    def source(self) -> Cell:
-        """The source cell."""
-        return self._state.source
-
-    @property
-    def destination(self) -> Cell:
-        """The destination cell."""
-        return self._state.destination
-
-    @property
-    def obstacles(self) -> frozenset[Cell]:
-        """The blocked cells."""
-        return self._state.obstacles
-
-    @property
-    def name(self) -> str | None:
-        """The course's name."""
-        return self._state.name
+    def snapshot(self) -> Course:
+        """The draft as a course, checked for structure only (it may be unsolvable)."""
+        return Course(rows=self.rows, cols=self.cols, source=self.source, destination=self.destination,
+                      obstacles=frozenset(self._obstacles), name=self.name)
 
     def course(self) -> Course:
         """The draft as a validated, solvable course (CourseError naming the problem otherwise)."""
-        s = self._state
-        return require_solvable(Course(rows=s.rows, cols=s.cols, source=s.source,
-                                       destination=s.destination, obstacles=s.obstacles, name=s.name))
+        return require_solvable(self.snapshot())
 
     # -- editing -------------------------------------------------------------------------------
-    def _apply(self, new: Snapshot) -> None:
-        if new == self._state:
-            return
-        self._undo.append(self._state)
+    def _apply(self, change: Change, forward: bool = True) -> None:
+        added, removed = (change.added, change.removed) if forward else (change.removed, change.added)
+        pick = 1 if forward else 0
+        if change.whole is not None:
+            self._load(change.whole[pick])
+        self._obstacles.difference_update(removed)
+        self._obstacles.update(added)
+        if change.source is not None:
+            self.source = change.source[pick]
+        if change.destination is not None:
+            self.destination = change.destination[pick]
+        self.revision += 1
+
+    def _do(self, change: Change) -> None:
+        self._apply(change)
+        self._undo.append(change)
         del self._undo[:-MAX_UNDO]
         self._redo.clear()
-        self._state = new
-        self.revision += 1
 
     def toggle_obstacle(self, cell: Cell) -> bool:
         """Block or free ``cell``; the source and destination cannot be blocked. True if it is now blocked."""
-        s = self._state
-        if cell in (s.source, s.destination):
-            what = "source" if cell == s.source else "destination"
+        if cell in (self.source, self.destination):
+            what = "source" if cell == self.source else "destination"
             raise CourseError(f"cell {list(cell)} is the {what}; move it before blocking the cell")
-        blocked = cell not in s.obstacles
-        obstacles = s.obstacles | {cell} if blocked else s.obstacles - {cell}
-        self._apply(Snapshot(s.rows, s.cols, s.source, s.destination, obstacles, s.name))
+        blocked = cell not in self._obstacles
+        self._do(Change(added=frozenset({cell})) if blocked else Change(removed=frozenset({cell})))
         return blocked
 
     def set_source(self, cell: Cell) -> None:
         """Put the source on ``cell`` (freeing it if blocked)."""
-        s = self._state
-        if cell == s.destination:
+        if cell == self.destination:
             raise CourseError(f"cell {list(cell)} is the destination")
-        self._apply(Snapshot(s.rows, s.cols, cell, s.destination, s.obstacles - {cell}, s.name))
+        if cell != self.source:
+            freed = frozenset({cell} & self._obstacles)
+            self._do(Change(removed=freed, source=(self.source, cell)))
 
     def set_destination(self, cell: Cell) -> None:
         """Put the destination on ``cell`` (freeing it if blocked)."""
-        s = self._state
-        if cell == s.source:
+        if cell == self.source:
             raise CourseError(f"cell {list(cell)} is the source")
-        self._apply(Snapshot(s.rows, s.cols, s.source, cell, s.obstacles - {cell}, s.name))
+        if cell != self.destination:
+            freed = frozenset({cell} & self._obstacles)
+            self._do(Change(removed=freed, destination=(self.destination, cell)))
 
     def replace(self, course: Course) -> None:
         """Replace the whole course (new, random or opened); undoable."""
-        self._apply(self._snap(course))
+        self._do(Change(whole=(self.snapshot(), course)))
 
     def undo(self) -> bool:
         """Go back one change; False when there is nothing to undo."""
         if not self._undo:
             return False
-        self._redo.append(self._state)
-        self._state = self._undo.pop()
-        self.revision += 1
+        change = self._undo.pop()
+        self._apply(change, forward=False)
+        self._redo.append(change)
         return True
 
     def redo(self) -> bool:
         """Redo an undone change; False when there is nothing to redo."""
         if not self._redo:
             return False
-        self._undo.append(self._state)
-        self._state = self._redo.pop()
-        self.revision += 1
+        change = self._redo.pop()
+        self._apply(change)
+        self._undo.append(change)
         return True
 
 

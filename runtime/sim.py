@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections import deque
 from dataclasses import dataclass, field
 
 from gridcourier.grid import Cell, Direction
@@ -26,6 +27,10 @@ from runtime.odometry import HEADING_RAD
 
 #: How soon after an edge a contact bounce repeats it.
 _BOUNCE_S = 20e-6
+
+
+#: Points of the true trail kept (one every 0.02 cell: about 400 cells).
+TRAIL_POINTS = 20_000
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -71,7 +76,8 @@ class TruePose:
     x: float
     y: float
     heading_rad: float
-    trail: list[tuple[float, float]] = field(default_factory=list)
+    trail: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=TRAIL_POINTS))
+    """The most recent points driven (bounded: a demo robot may drive for days)."""
 
 
 class SimRobot:
@@ -94,7 +100,6 @@ class SimRobot:
         self._t = clock.now()
         self.pose = TruePose(cell[1] + 0.5, cell[0] + 0.5, HEADING_RAD[heading])
         self.pose.trail.append((self.pose.x, self.pose.y))
-        self.duty_log: list[tuple[float, float, float]] = []
         self.closed = False
 
     # -- Hardware ----------------------------------------------------------------------------
@@ -102,7 +107,6 @@ class SimRobot:
         """Drive each side at a signed duty in [-1, 1]."""
         self._advance(self.clock.now())
         self._duty = [max(-1.0, min(1.0, left)), max(-1.0, min(1.0, right))]
-        self.duty_log.append((self._t, self._duty[0], self._duty[1]))
 
     def stop(self) -> None:
         """Zero both duties."""

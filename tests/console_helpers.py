@@ -11,6 +11,7 @@ from textual.pilot import Pilot
 from textual.widgets import Static
 
 from console.app import ConsoleApp
+from console.status_line import StatusLine
 
 
 async def wait_for(pilot: Pilot[Any], check: Callable[[], object], timeout_s: float = 20.0,
@@ -25,8 +26,12 @@ async def wait_for(pilot: Pilot[Any], check: Callable[[], object], timeout_s: fl
 
 
 def text_of(app: ConsoleApp, selector: str) -> str:
-    """The text a Static shows."""
-    return str(app.screen.query_one(selector, Static).render())
+    """The text a Static (or the status line) shows."""
+    widget = app.screen.query_one(selector)
+    if isinstance(widget, StatusLine):
+        return widget.text
+    assert isinstance(widget, Static)
+    return str(widget.render())
 
 
 async def train(pilot: Pilot[Any], app: ConsoleApp, algo: str, timeout_s: float = 60.0) -> None:

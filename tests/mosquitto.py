@@ -27,7 +27,9 @@ def mosquitto(folder: Path) -> Iterator[int]:
         raise RuntimeError("mosquitto is not installed (apt-get install mosquitto)")
     port = free_port()
     conf = folder / "mosquitto.conf"
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+    # set_tcp_nodelay: without it Nagle holds a small PUBLISH behind the peer's delayed ACK (~40 ms)
+    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+                    "set_tcp_nodelay true\n")
     proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 10
@@ -60,7 +62,8 @@ class Broker:
         self.folder = folder
         self.port = free_port()
         self.conf = folder / f"mosquitto-{self.port}.conf"
-        lines = [f"listener {self.port} 127.0.0.1", "allow_anonymous true", "log_dest stderr"]
+        lines = [f"listener {self.port} 127.0.0.1", "allow_anonymous true", "log_dest stderr",
+                 "set_tcp_nodelay true"]
         if os.geteuid() == 0:
             lines.append("user root")  # else it drops to 'mosquitto', who cannot use the test's folder
         if persistent:
