@@ -19,7 +19,7 @@ import aiomqtt
 import httpx
 
 from gridcourier.errors import GridcourierError, PlanError
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
 from gridcourier.protocol import MAX_MESSAGE_BYTES, Command, Plan, topic
 
 log = logging.getLogger(__name__)
@@ -35,7 +35,8 @@ async def publish_mqtt(plan: Plan, url: str, robot_id: str, *, timeout_s: float 
     address = BrokerAddress.parse(url)
     tls = address.tls_context(ca_file)
     try:
-        async with aiomqtt.Client(address.host, address.port, username=address.username,
+        async with aiomqtt.Client(address.host, address.port,
+                                  socket_options=SOCKET_OPTIONS, username=address.username,
                                   password=address.password, tls_context=tls, timeout=timeout_s,
                                   logger=log) as client:
             await client.publish(topic(robot_id, "plan"), plan.to_json(), qos=1, retain=True,
@@ -132,7 +133,8 @@ class RobotWatcher:
     async def _session(self) -> None:
         cancelled = False
         try:
-            async with aiomqtt.Client(self.address.host, self.address.port, username=self.address.username,
+            async with aiomqtt.Client(self.address.host, self.address.port,
+                                      socket_options=SOCKET_OPTIONS, username=self.address.username,
                                       password=self.address.password, tls_context=self.tls, logger=log,
                                       keepalive=10) as client:
                 try:

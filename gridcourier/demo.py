@@ -119,12 +119,13 @@ class DemoBackend:
     async def _wait_online_once(self) -> None:
         import aiomqtt
 
-        from gridcourier.mqtt_url import BrokerAddress
+        from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
 
         address = BrokerAddress.parse(self.mqtt_url)
         waiting = set(self.robots)
         async with asyncio.timeout(15), aiomqtt.Client(
-                address.host, address.port, username=address.username, password=address.password) as client:
+                address.host, address.port, socket_options=SOCKET_OPTIONS, username=address.username,
+                password=address.password) as client:
             for robot in self.robots:
                 await client.subscribe(topic(robot, "availability"), qos=1)
             async for msg in client.messages:
@@ -138,12 +139,12 @@ async def _publish_and_wait(plan: Any, backend: DemoBackend, robot: str, timeout
     import aiomqtt
 
     from console.links import publish_blob, publish_mqtt
-    from gridcourier.mqtt_url import BrokerAddress
+    from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
 
     address = BrokerAddress.parse(backend.mqtt_url)
     t0 = time.perf_counter()
-    async with aiomqtt.Client(address.host, address.port, username=address.username,
-                              password=address.password) as client:
+    async with aiomqtt.Client(address.host, address.port, socket_options=SOCKET_OPTIONS,
+                              username=address.username, password=address.password) as client:
         await client.subscribe(topic(robot, "event"), qos=1)
         await publish_mqtt(plan, backend.mqtt_url, robot)
         blob = await publish_blob(plan, backend.blob_url)

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import socket
 import ssl
 from dataclasses import dataclass
 from urllib.parse import unquote, urlsplit
 
 from gridcourier.errors import ConfigError
+
+#: Socket options for every MQTT client here: paho leaves Nagle's algorithm on, which holds a small
+#: command (an e-stop) behind the previous unacknowledged packet for a delayed-ACK time (~40 ms).
+SOCKET_OPTIONS = ((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),)
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import aiomqtt
 
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
 from gridcourier.protocol import topic
 from runtime.discovery import discovery_messages
 
@@ -78,7 +78,8 @@ class MqttLink:
         will = aiomqtt.Will(topic(self.robot_id, "availability"), b"offline", qos=1, retain=True)
         cancelled = False
         try:
-            async with aiomqtt.Client(self.address.host, self.address.port, username=self.address.username,
+            async with aiomqtt.Client(self.address.host, self.address.port,
+                                      socket_options=SOCKET_OPTIONS, username=self.address.username,
                                       password=self.address.password, will=will,
                                       tls_context=self.tls_context, logger=log, keepalive=10) as client:
                 try:
@@ -146,7 +147,7 @@ class MqttLink:
         try:
             async with asyncio.timeout(2.0):
                 async with aiomqtt.Client(self.address.host, self.address.port,
-                                          username=self.address.username,
+                                          socket_options=SOCKET_OPTIONS, username=self.address.username,
                                           password=self.address.password,
                                           tls_context=self.tls_context, logger=log) as client:
                     await client.publish(topic(self.robot_id, "availability"), b"offline", qos=1,

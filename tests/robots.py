@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Coroutine
+from collections.abc import AsyncIterator, Coroutine
 from typing import Any
 
 from runtime.clock import MonotonicClock
@@ -28,16 +28,22 @@ def has_event(service: RobotService, *names: str) -> bool:
     return any(e["event"] in names for e in service.events)
 
 
-async def run_until_arrived(services: list[tuple[RobotService, list[Any]]], timeout_s: float = 30) -> None:
-    """Run each service with its extra tasks until all report ``arrived``; then stop them all."""
+@contextlib.asynccontextmanager
+async def running(services: list[tuple[RobotService, list[Any]]]) -> AsyncIterator[list[RobotService]]:
+    """Run each service with its extra tasks inside the block; stop them all after it."""
     tasks = [asyncio.create_task(s.run(extra)) for s, extra in services]
     try:
-        async with asyncio.timeout(timeout_s):
-            while not all(has_event(s, "arrived") for s, _ in services):
-                await asyncio.sleep(0.02)
+        yield [s for s, _ in services]
     finally:
         for t in tasks:
             t.cancel()
         for t in tasks:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
+
+
+async def run_until_arrived(services: list[tuple[RobotService, list[Any]]], timeout_s: float = 30) -> None:
+    """Run each service with its extra tasks until all report ``arrived``; then stop them all."""
+    async with running(services), asyncio.timeout(timeout_s):
+        while not all(has_event(s, "arrived") for s, _ in services):
+            await asyncio.sleep(0.02)

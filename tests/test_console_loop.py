@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +15,7 @@ import pytest
 from blob_fixture import blob_server
 from console_helpers import text_of, train, wait_for
 from mosquitto import free_port, mosquitto
-from robots import has_event, make_robot
+from robots import has_event, make_robot, running
 
 from console.app import ConsoleApp
 from console.settings import ConsoleSettings
@@ -32,19 +32,9 @@ def broker(tmp_path: Path) -> Iterator[int]:
         yield port
 
 
-@contextlib.asynccontextmanager
-async def robots(url: str, *names: str) -> AsyncIterator[list[RobotService]]:
+def robots(url: str, *names: str) -> contextlib.AbstractAsyncContextManager[list[RobotService]]:
     """Simulated robot services on the broker, running beside the console in its loop."""
-    built = [make_robot(name, url) for name in names]
-    tasks = [asyncio.create_task(service.run(extra)) for service, extra in built]
-    try:
-        yield [service for service, _ in built]
-    finally:
-        for t in tasks:
-            t.cancel()
-        for t in tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await t
+    return running([make_robot(name, url) for name in names])
 
 
 async def retained_plan(url_port: int, robot: str) -> dict[str, Any]:
@@ -56,6 +46,13 @@ async def retained_plan(url_port: int, robot: str) -> dict[str, Any]:
     raise AssertionError("no retained plan")
 
 
+async def publish_and_wait(pilot: Any, app: ConsoleApp, what: str) -> None:
+    """Press p and wait until both targets have answered."""
+    app.publish_status.clear()
+    await pilot.press("p")
+    await wait_for(pilot, lambda: len(app.publish_status) == 2, 20, what)
+
+
 async def test_publish_to_mosquitto_and_blob_server_post_then_put(broker: int) -> None:
     with blob_server() as base:
         settings = ConsoleSettings(mqtt=f"mqtt://127.0.0.1:{broker}", robot="courier-9",
@@ -64,8 +61,7 @@ async def test_publish_to_mosquitto_and_blob_server_post_then_put(broker: int) -
         async with app.run_test(size=(100, 30)) as pilot:
             await wait_for(pilot, lambda: "mqtt: connected" in text_of(app, "#status"), 10, "broker")
             await train(pilot, app, "q")
-            await pilot.press("p")
-            await wait_for(pilot, lambda: len(app.publish_status) == 2, 10, "publish")
+            await publish_and_wait(pilot, app, "publish")
             assert app.publish_status["mqtt"].startswith("ok")
             assert app.blob_url is not None and app.blob_url.startswith(f"{base}/api/jsonBlob/")
             first_blob = app.blob_url
@@ -76,9 +72,7 @@ async def test_publish_to_mosquitto_and_blob_server_post_then_put(broker: int) -
             assert stored["plan_id"] == plan["plan_id"]
             # publishing again PUTs to the same blob
             await train(pilot, app, "q")
-            app.publish_status.clear()
-            await pilot.press("p")
-            await wait_for(pilot, lambda: len(app.publish_status) == 2, 10, "second publish")
+            await publish_and_wait(pilot, app, "second publish")
             assert app.blob_url == first_blob
             async with httpx.AsyncClient() as http:
                 again = (await http.get(first_blob)).json()
@@ -94,8 +88,7 @@ async def test_publish_failures_are_notices_and_the_plan_is_kept() -> None:
     async with app.run_test(size=(100, 30)) as pilot:
         await wait_for(pilot, lambda: "OFFLINE" in text_of(app, "#status"), 10, "offline status")
         await train(pilot, app, "q")
-        await pilot.press("p")
-        await wait_for(pilot, lambda: len(app.publish_status) == 2, 20, "publish attempts")
+        await publish_and_wait(pilot, app, "publish attempts")
         assert app.publish_status["mqtt"].startswith("FAILED")
         assert app.publish_status["jsonblob"].startswith("FAILED cannot reach")
         assert app.plan is not None and app.results["q"].optimal
@@ -207,16 +200,13 @@ async def test_console_survives_both_links_dropping_and_coming_back(tmp_path: Pa
     app = ConsoleApp(OPEN, settings=settings, torch_present=True)
     async with app.run_test(size=(100, 30)) as pilot:
         await train(pilot, app, "q")
-        await pilot.press("p")                                   # both links down
-        await wait_for(pilot, lambda: len(app.publish_status) == 2, 20, "failed publish")
+        await publish_and_wait(pilot, app, "failed publish")     # both links down
         assert all(v.startswith("FAILED") for v in app.publish_status.values())
         broker.start()
         try:
             with running(":memory:", port=blob_port):
                 await wait_for(pilot, lambda: "mqtt: connected" in text_of(app, "#status"), 15, "broker back")
-                app.publish_status.clear()
-                await pilot.press("p")                           # both links back: the plan goes out
-                await wait_for(pilot, lambda: len(app.publish_status) == 2, 20, "publish")
+                await publish_and_wait(pilot, app, "publish")    # both links back: the plan goes out
                 assert all(v.startswith("ok") for v in app.publish_status.values()), app.publish_status
                 plan = await retained_plan(broker.port, "courier-1")
                 assert plan["plan_id"] == app.plan.plan_id  # type: ignore[union-attr]
