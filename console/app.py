@@ -26,21 +26,19 @@ from pathlib import Path
 from typing import Any
 
 from textual import on, work
-from textual.app import App, ComposeResult, SystemCommand
+from textual.app import ComposeResult, SystemCommand
 from textual.binding import Binding
 from textual.containers import Horizontal, VerticalScroll
 from textual.css.query import NoMatches
 from textual.screen import Screen
 from textual.widgets import Footer, Header, TabbedContent, TabPane
 
+from console.course_files import CourseFilesApp
 from console.course_grid import CourseGrid
-from console.editing import CourseDraft, blank_course
-from console.export import export_svg
 from console.help_screen import HelpScreen
 from console.links import PublishError, RobotWatcher, publish_blob, publish_mqtt
 from console.messages import LinkChanged, Published, RobotMessage, TrainDone, TrainFailed, TrainProgress
-from console.new_course_dialog import NewCourse, NewCourseDialog
-from console.path_dialog import PathDialog
+from console.palette import palette_actions
 from console.result_panel import ResultPanel
 from console.robots import RobotBook, RobotView
 from console.settings import ConsoleSettings, save_settings
@@ -52,7 +50,6 @@ from gridcourier.errors import GridcourierError
 from gridcourier.grid import Cell, Course, cells_to_directions, directions_to_cells
 from gridcourier.protocol import Plan, utc_now_iso
 from gridcourier.signing import load_key, sign
-from rl.course import load_course, save_course
 from rl.generate import random_course
 from rl.training import Cancel, Progress, TrainResult
 
@@ -63,7 +60,7 @@ PROGRESS_HZ = 20.0
 TORCH_MISSING = "torch is not installed here, so DQN is unavailable (pip install 'gridcourier[dqn]')"
 
 
-class ConsoleApp(App[None]):
+class ConsoleApp(CourseFilesApp):
     """The gridcourier operator console."""
 
     TITLE = "gridcourier"
@@ -99,11 +96,9 @@ class ConsoleApp(App[None]):
     def __init__(self, course: Course, *, settings: ConsoleSettings | None = None,
                  course_path: str | None = None, settings_path: Path | None = None,
                  clock: Callable[[], float] = time.monotonic, torch_present: bool | None = None) -> None:
-        super().__init__()
-        self.draft = CourseDraft(course)
+        super().__init__(course, course_path)
         self.settings = settings or ConsoleSettings()
         self.settings_path = settings_path
-        self.course_path = course_path
         self.clock = clock
         if torch_present is None:
             torch_present = importlib.util.find_spec("torch") is not None
@@ -153,11 +148,6 @@ class ConsoleApp(App[None]):
             # Loading torch's libraries holds the GIL for a while: do it now, not when 2 is pressed.
             self.run_worker(_import_torch, thread=True, group="warm-up", exit_on_error=False)
 
-    @property
-    def grid(self) -> CourseGrid:
-        """The course grid."""
-        return self.query_one("#grid", CourseGrid)
-
     def panel(self, algo: str) -> TrainPanel:
         """The training panel of ``algo``."""
         return self.query_one(f"#panel-{algo}", TrainPanel)
@@ -172,10 +162,17 @@ class ConsoleApp(App[None]):
         self.query_one("#status", StatusLine).show("  ".join(parts))
 
     # -- course editing -----------------------------------------------------------------------
-    def _course_replaced(self) -> None:
-        self.grid.course_changed()
+    def course_replaced(self) -> None:
+        """Redraw the grid, the result (now stale) and the status after a whole-course change."""
+        super().course_replaced()
         self._show_current()
         self._update_status()
+
+    def export_layers(self) -> tuple[list[Cell], list[Cell]]:
+        """The current plan's path and the watched robot's trail."""
+        result = self.results.get(self.current or "")
+        view = self.watched()
+        return (result.path or []) if result else [], view.trail if view else []
 
     @on(CourseGrid.Edited)
     def _on_edited(self, event: CourseGrid.Edited) -> None:
@@ -188,94 +185,6 @@ class ConsoleApp(App[None]):
     @on(CourseGrid.CursorMoved)
     def _on_cursor_moved(self) -> None:
         self._update_status()
-
-    def action_undo(self) -> None:
-        """Undo the last course change."""
-        if self.draft.undo():
-            self._course_replaced()
-        else:
-            self.notify("nothing to undo")
-
-    def action_redo(self) -> None:
-        """Redo an undone course change."""
-        if self.draft.redo():
-            self._course_replaced()
-        else:
-            self.notify("nothing to redo")
-
-    def action_new_course(self) -> None:
-        """Ask for a size and density; make an empty or random course."""
-
-        def made(answer: NewCourse | None) -> None:
-            if answer is None:
-                return
-            try:
-                if answer.density <= 0:
-                    course = blank_course(answer.rows, answer.cols)
-                else:
-                    course = random_course(answer.rows, answer.cols, answer.density, answer.seed)
-            except GridcourierError as exc:
-                self.notify(str(exc), severity="error")
-                return
-            self.draft.replace(course)
-            self.course_path = None
-            self._course_replaced()
-
-        self.push_screen(NewCourseDialog(self.draft.rows, self.draft.cols, 0.2), made)
-
-    def action_open(self) -> None:
-        """Open a course file."""
-
-        def chosen(path: str | None) -> None:
-            if not path:
-                return
-            try:
-                course = load_course(path)
-            except (GridcourierError, OSError) as exc:
-                self.notify(f"cannot open {path}: {exc}", severity="error")
-                return
-            self.draft.replace(course)
-            self.course_path = path
-            self._course_replaced()
-            self.notify(f"opened {path}")
-
-        self.push_screen(PathDialog("Open course", self.course_path or ""), chosen)
-
-    def action_save(self) -> None:
-        """Save the course (to the file it came from, else ask)."""
-        if self.course_path:
-            self._save_to(self.course_path)
-            return
-        self.push_screen(PathDialog("Save course as", f"{self.draft.name or 'course'}.json"),
-                         lambda path: self._save_to(path) if path else None)
-
-    def _save_to(self, path: str) -> None:
-        try:
-            save_course(path, self.draft.course())
-        except (GridcourierError, OSError) as exc:
-            self.notify(f"not saved: {exc}", severity="error")
-            return
-        self.course_path = path
-        self.notify(f"saved {path}")
-
-    def action_export(self) -> None:
-        """Export the course, the plan's path and the driven trail as SVG."""
-        default = f"{self.draft.name or 'course'}-run.svg"
-
-        def chosen(path: str | None) -> None:
-            if not path:
-                return
-            try:
-                course = self.draft.course()
-                result = self.results.get(self.current or "")
-                view = self.watched()
-                export_svg(path, course, result.path or [] if result else [], view.trail if view else [])
-            except (GridcourierError, OSError) as exc:
-                self.notify(f"not exported: {exc}", severity="error")
-                return
-            self.notify(f"exported {path}")
-
-        self.push_screen(PathDialog("Export SVG to", default), chosen)
 
     def action_focus_grid(self) -> None:
         """Back to the grid."""
@@ -506,7 +415,7 @@ class ConsoleApp(App[None]):
 
     @on(RobotMessage)
     def _on_robot_message(self, event: RobotMessage) -> None:
-        view = self.book.apply(event.robot_id, event.name, event.data, self.clock())
+        self.book.apply(event.robot_id, event.name, event.data, self.clock())
         if event.robot_id == self.settings.robot:
             if event.name == "event" and event.data.get("event") in ("plan_rejected", "fault"):
                 self.notify(f"{event.robot_id}: {event.data.get('event')}: {event.data.get('reason')}",
@@ -514,7 +423,6 @@ class ConsoleApp(App[None]):
             if event.name == "event" and event.data.get("event") == "arrived":
                 self.notify(f"{event.robot_id} arrived at {event.data.get('cell')}")
             self._robot_dirty = True
-            del view
 
     def watched(self) -> RobotView | None:
         """The robot being watched, if it has been seen."""
@@ -596,26 +504,7 @@ class ConsoleApp(App[None]):
     def get_system_commands(self, screen: Screen[Any]) -> Iterable[SystemCommand]:
         """Every console action in the command palette."""
         yield from super().get_system_commands(screen)
-        actions: list[tuple[str, str, Callable[[], Any]]] = [
-            ("Train Q-learning", "learn a path with tabular Q-learning (1)", lambda: self.action_train("q")),
-            ("Train DQN", "learn a path with DQN (2)", lambda: self.action_train("dqn")),
-            ("Cancel training", "stop any training run (c)", self.action_cancel),
-            ("Publish plan", "to the broker and the blob server (p)", self.action_publish),
-            ("Stop robot", "x", lambda: self.action_robot("stop")),
-            ("E-stop robot", "e", lambda: self.action_robot("estop")),
-            ("Resume robot", "r", lambda: self.action_robot("resume")),
-            ("Next robot", "watch the next robot on the broker (t)", self.action_next_robot),
-            ("Replan", "from the robot's next cell (ctrl+r)", self.action_replan),
-            ("New course", "rows, columns, density (n)", self.action_new_course),
-            ("Open course", "ctrl+o", self.action_open),
-            ("Save course", "ctrl+s", self.action_save),
-            ("Undo", "u", self.action_undo),
-            ("Redo", "y", self.action_redo),
-            ("Export SVG", "course, path and trail (ctrl+e)", self.action_export),
-            ("Settings", "broker, robot, jsonblob, key (o)", self.action_settings),
-            ("Help", "every key (?)", self.action_help),
-        ]
-        for title, help_text, callback in actions:
+        for title, help_text, callback in palette_actions(self):
             yield SystemCommand(title, help_text, callback)
 
 

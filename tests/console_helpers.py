@@ -15,12 +15,13 @@ from console.status_line import StatusLine
 
 
 async def wait_for(pilot: Pilot[Any], check: Callable[[], object], timeout_s: float = 20.0,
-                   what: str = "condition") -> None:
-    """Let the app run until ``check()`` is true; fail after ``timeout_s``."""
+                   what: str = "condition", detail: Callable[[], object] | None = None) -> None:
+    """Let the app run until ``check()`` is true; fail after ``timeout_s`` (showing ``detail()``)."""
     deadline = time.monotonic() + timeout_s
     while not check():
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s}s waiting for {what}")
+            shown = f"; {detail()}" if detail is not None else ""
+            raise AssertionError(f"timed out after {timeout_s}s waiting for {what}{shown}")
         await pilot.pause(0.02)
         await asyncio.sleep(0)
 

@@ -162,7 +162,8 @@ async def test_two_robots_on_one_broker_the_console_picks_which(broker: int) -> 
         assert app.settings.robot == "beta"
         await train(pilot, app, "q")
         await pilot.press("p")
-        await wait_for(pilot, lambda: has_event(beta, "arrived"), 30, "beta arrives")
+        await wait_for(pilot, lambda: has_event(beta, "arrived"), 30, "beta arrives",
+                       detail=lambda: (app.publish_status, beta.state, list(beta.events)[-5:]))
         assert not has_event(alpha, "plan_accepted")
         assert "beta" in text_of(app, "#robot-status") and "1 other robot" in text_of(app, "#robot-status")
 
