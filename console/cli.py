@@ -60,3 +60,12 @@ def cmd_console(args: argparse.Namespace) -> int:
     app = ConsoleApp(course, settings=settings, course_path=args.course)
     app.run()
     return 0
+
+
+def cmd_robot_command(args: argparse.Namespace) -> int:
+    """``gridcourier cmd``: send stop, estop or resume to a robot; prints one JSON object."""
+    from console.links import send_command
+
+    asyncio.run(send_command(args.mqtt, args.robot, args.command))
+    print(json.dumps({"robot_id": args.robot, "command": args.command, "sent": True}))
+    return 0

@@ -46,6 +46,21 @@ async def publish_mqtt(plan: Plan, url: str, robot_id: str, *, timeout_s: float 
     log.info("plan %s published to %s for %s", plan.plan_id, address, robot_id)
 
 
+async def send_command(url: str, robot_id: str, name: str, *, timeout_s: float = 5.0,
+                       ca_file: str | None = None) -> None:
+    """Send ``name`` (stop, resume, estop) to ``robot_id`` on its own connection (QoS 1)."""
+    address = BrokerAddress.parse(url)
+    payload = Command(command=name).to_json()
+    try:
+        async with aiomqtt.Client(address.host, address.port, socket_options=SOCKET_OPTIONS,
+                                  username=address.username, password=address.password,
+                                  tls_context=address.tls_context(ca_file), timeout=timeout_s,
+                                  logger=log) as client:
+            await client.publish(topic(robot_id, "cmd"), payload, qos=1, timeout=timeout_s)
+    except aiomqtt.MqttError as exc:
+        raise PublishError(f"cannot send {name} through {address}: {exc}") from exc
+
+
 async def publish_blob(plan: Plan, url: str, *, token: str | None = None,
                        timeout_s: float = 10.0) -> str:
     """POST (to a collection URL) or PUT (to a blob URL) ``plan``; return the blob's URL."""

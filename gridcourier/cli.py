@@ -134,6 +134,11 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                               "(write token from $GRIDCOURIER_BLOB_TOKEN)")
     publish.add_argument("--key-file", metavar="PATH", help="sign the plan with this key (HMAC-SHA256)")
     publish.set_defaults(handler=_lazy("console.cli:cmd_publish"))
+    cmd = sub.add_parser("cmd", help="send a robot stop, estop or resume over MQTT")
+    cmd.add_argument("command", choices=("stop", "estop", "resume"), help="what the robot should do")
+    cmd.add_argument("--mqtt", metavar="URL", required=True, help="broker, mqtt[s]://[user:pass@]host[:port]")
+    cmd.add_argument("--robot", metavar="ID", default="courier-1", help="robot id (default courier-1)")
+    cmd.set_defaults(handler=_lazy("console.cli:cmd_robot_command"))
     console = sub.add_parser("console", help="the operator console: edit, train, publish, watch (Textual)")
     console.add_argument("course", metavar="COURSE", nargs="?", help="course file (default: a sample)")
     console.add_argument("--mqtt", metavar="URL", help="broker, mqtt[s]://[user:pass@]host[:port] "

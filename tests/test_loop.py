@@ -94,3 +94,38 @@ def test_publish_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert f"cannot publish to mqtt://127.0.0.1:{port}" in err and err.count("\n") == 1
     assert run(["publish", str(plan), "--jsonblob", f"http://127.0.0.1:{port}/api/jsonBlob"]) == 2
     assert "cannot reach" in capsys.readouterr().err
+
+
+def test_cmd_stops_a_driving_robot_and_is_one_line_when_the_broker_is_away(
+        broker: int, capsys: pytest.CaptureFixture[str]) -> None:
+    from gridcourier.grid import Direction
+    from gridcourier.protocol import Plan
+
+    url = f"mqtt://127.0.0.1:{broker}"
+
+    async def go() -> RobotService:
+        service, extra = make_robot("cmd-bot", url)
+        task = asyncio.create_task(service.run(extra))
+        try:
+            await asyncio.sleep(0.8)
+            service.submit_plan(Plan(directions=(Direction.RIGHT,) * 2, plan_id="c1"), "test")
+            while service.state != "driving":
+                await asyncio.sleep(0.02)
+            code = await asyncio.to_thread(main, ["cmd", "estop", "--mqtt", url, "--robot", "cmd-bot"])
+            assert code == 0
+            for _ in range(100):
+                if service.state == "estop":
+                    break
+                await asyncio.sleep(0.02)
+            return service
+        finally:
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+
+    service = asyncio.run(go())
+    assert service.state == "estop"
+    assert json.loads(capsys.readouterr().out.splitlines()[-1]) == {
+        "robot_id": "cmd-bot", "command": "estop", "sent": True}
+    assert main(["cmd", "stop", "--mqtt", f"mqtt://127.0.0.1:{free_port()}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gridcourier: error: cannot send stop") and err.count("\n") == 1
