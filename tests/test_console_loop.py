@@ -115,13 +115,18 @@ async def test_console_publishes_then_shows_the_robot_driving_and_arriving(broke
         assert any(e.get("event") == "arrived" for e in view.events)
 
 
+async def connect_train_publish(pilot: Any, app: ConsoleApp) -> None:
+    """Wait for the broker, train Q-learning and press p."""
+    await wait_for(pilot, lambda: app.watcher is not None and app.watcher.connected, 10, "broker")
+    await train(pilot, app, "q")
+    await pilot.press("p")
+
+
 async def test_stop_estop_and_resume_keys_reach_the_robot(broker: int) -> None:
     url = f"mqtt://127.0.0.1:{broker}"
     app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
     async with robots(url, "courier-1") as (robot,), app.run_test(size=(100, 30)) as pilot:
-        await wait_for(pilot, lambda: app.watcher is not None and app.watcher.connected, 10, "broker")
-        await train(pilot, app, "q")
-        await pilot.press("p")
+        await connect_train_publish(pilot, app)
         await wait_for(pilot, lambda: robot.state == "driving", 10, "driving")
         await pilot.press("e")
         await wait_for(pilot, lambda: robot.state == "estop", 5, "e-stop")
@@ -137,9 +142,7 @@ async def test_live_replanning_switches_at_the_next_cell_and_arrives(broker: int
     url = f"mqtt://127.0.0.1:{broker}"
     app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
     async with robots(url, "courier-1") as (robot,), app.run_test(size=(100, 30)) as pilot:
-        await wait_for(pilot, lambda: app.watcher is not None and app.watcher.connected, 10, "broker")
-        await train(pilot, app, "q")
-        await pilot.press("p")
+        await connect_train_publish(pilot, app)
         await wait_for(pilot, lambda: app.watched() is not None and app.watched().state == "driving"
                        and app.watched().next_cell == (0, 1), 10, "first move under way")
         await pilot.press("l", "l", "space")          # an obstacle on [0, 2], ahead of the robot
