@@ -34,6 +34,7 @@ from common import percentile as pct  # noqa: E402
 from http_fixture import Reply, Script, http_server  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
 
+from gridcourier.mqtt_url import SOCKET_OPTIONS  # noqa: E402
 from gridcourier.protocol import Plan, topic  # noqa: E402
 from runtime.clock import MonotonicClock  # noqa: E402
 from runtime.config import RuntimeConfig  # noqa: E402
@@ -54,7 +55,7 @@ async def publish_to_motor(port: int, plans: int) -> tuple[list[float], list[flo
         await asyncio.sleep(0.01)
     loop = asyncio.get_running_loop()
     lat, rtt = [], []
-    async with aiomqtt.Client("127.0.0.1", port) as client:
+    async with aiomqtt.Client("127.0.0.1", port, socket_options=SOCKET_OPTIONS) as client:
         await client.subscribe("bench/echo", qos=1)
         for i in range(plans):
             plan = Plan(directions=(2,), start=service.cell, plan_id=f"p{i}")  # type: ignore[arg-type]

@@ -26,6 +26,7 @@ from common import machine  # noqa: E402
 from common import percentile as pct  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
 
+from gridcourier.mqtt_url import SOCKET_OPTIONS  # noqa: E402
 from gridcourier.protocol import Plan, topic  # noqa: E402
 from runtime.clock import MonotonicClock  # noqa: E402
 from runtime.config import RuntimeConfig  # noqa: E402
@@ -66,7 +67,7 @@ async def start_robot(port: int, robot: str
 async def pid_timing(port: int, seconds: float) -> list[float]:
     service, _, _, task = await start_robot(port, "bench-pid")
     serpentine = (["2"] * 8 + ["3"] + ["0"] * 8 + ["3"]) * 10
-    async with aiomqtt.Client("127.0.0.1", port) as client:
+    async with aiomqtt.Client("127.0.0.1", port, socket_options=SOCKET_OPTIONS) as client:
         await client.subscribe(topic("bench-pid", "telemetry"))
         plan = Plan.from_dict({"array": serpentine}).to_json()
         await client.publish(topic("bench-pid", "plan"), plan, qos=1)
@@ -87,7 +88,7 @@ async def estop_latency(port: int, trials: int) -> tuple[list[float], list[float
     service, sim, _, task = await start_robot(port, "bench-estop")
     loop = asyncio.get_running_loop()
     lat, rtt = [], []
-    async with aiomqtt.Client("127.0.0.1", port) as client:
+    async with aiomqtt.Client("127.0.0.1", port, socket_options=SOCKET_OPTIONS) as client:
         await client.subscribe("bench/echo", qos=1)
         for i in range(trials):
             service.command("resume")
