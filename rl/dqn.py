@@ -10,8 +10,11 @@ Read it top to bottom:
    Half the episodes start on a random free cell (exploring starts), so the buffer covers the grid.
 2. Every transition goes into a ring buffer of ``buffer_size``.
 3. After each batch of env steps, ``updates_per_step`` gradient steps each sample ``batch_size``
-   transitions, regress the main network towards ``r + gamma * max_a' Q_target(s', a')`` (no
-   bootstrap at the destination) with the Huber loss and Adam.
+   transitions, regress the main network towards ``r + gamma * Q_target(s', argmax_a' Q(s', a'))``
+   (double DQN; no bootstrap at the destination) with the Huber loss and Adam. The reward the
+   network sees is shaped by the potential ``-(Manhattan distance to the destination)``
+   (Ng, Harada and Russell 1999): shaping by a potential difference cannot change which policy is
+   optimal, and it leaves the network only the detours around obstacles to learn.
 4. Every ``target_sync_every`` updates the target network is copied from the main one (the
    paper's design). Each sync lets the destination's value travel about one move further back.
 5. Every ``check_every`` updates the greedy path from the source is rolled out; the stop rule of
@@ -79,8 +82,9 @@ class DQNConfig:
     """Number of hidden layers (the first is the one-hot cell's embedding)."""
     lr: float = 1e-2
     """Adam learning rate."""
-    gamma: float = 0.99
-    """Discount factor."""
+    gamma: float = 1.0
+    """Discount factor. 1 is exact for this episodic task (every step costs, the destination ends
+    it, episodes are cut at ``max_episode_steps``) and keeps the shaping below exact."""
     batch_size: int = 512
     """Transitions per gradient step."""
     buffer_size: int = 100_000
@@ -91,7 +95,7 @@ class DQNConfig:
     """Gradient steps after each batch of ``n_envs`` env steps."""
     learning_starts: int = 1_000
     """Env steps collected before the first gradient step."""
-    target_sync_every: int = 10
+    target_sync_every: int = 50
     """Gradient steps between copies of the main network into the target network."""
     epsilon_start: float = 1.0
     """Probability of a random action at the start."""
@@ -106,7 +110,7 @@ class DQNConfig:
     policy that bumps a wall would otherwise flood the buffer with one transition."""
     check_every: int = 50
     """Gradient steps between stop-rule checks."""
-    patience: int = 5
+    patience: int = 20
     """Checks in a row the greedy path length must hold to stop."""
     max_steps: int = 3_000_000
     """Budget of env steps (all envs together)."""
@@ -117,8 +121,12 @@ class DQNConfig:
     n_step: int = 1
     """Steps summed into each target (n-step returns): the destination's value travels n moves
     back per target sync instead of one."""
-    double: bool = False
+    double: bool = True
     """Double DQN: the main network picks the next action, the target network values it."""
+    shaping: bool = True
+    """Potential-based reward shaping with the Manhattan distance to the destination (never BFS):
+    the optimal policy is unchanged, and the values left to fit are nearly flat in open areas, so
+    the network needs far fewer updates (20x20: 14 s -> about 1.5 s; 40x40 learns at all)."""
     threads: int = 1
     """Torch CPU threads during training (restored afterwards); 1 is fastest for these small
     networks on few cores, 0 keeps torch's default."""
@@ -300,6 +308,15 @@ def _train(torch: Any, course: Course, cfg: DQNConfig, on_progress: ProgressCall
     next_flat = mdp.next_state.ravel()
     scale = cfg.value_scale or float(course.rows + course.cols)
     reward_flat = mdp.reward.ravel() / scale
+    if cfg.shaping:
+        # Potential-based shaping (Ng, Harada and Russell 1999) with phi = -(Manhattan distance to
+        # the destination): r + gamma * phi(s') - phi(s). It leaves the optimal policy unchanged
+        # and makes the values to fit nearly flat in open areas. phi(destination) = 0.
+        rows_i, cols_i = np.divmod(np.arange(n_states), course.cols)
+        dr, dc = course.destination
+        phi = -(np.abs(rows_i - dr) + np.abs(cols_i - dc)).astype(np.float32)
+        shaped = cfg.gamma * phi[mdp.next_state] - phi[:, None]
+        reward_flat = reward_flat + shaped.ravel().astype(np.float32) / scale
     terminal_flat = mdp.terminal.ravel()
     all_states = torch.arange(n_states, device=device)
 
