@@ -138,7 +138,7 @@ async def test_hyperparameters_are_editable_and_validated() -> None:
 async def test_cancel_stops_a_long_dqn_run() -> None:
     from rl.generate import random_course
 
-    app = ConsoleApp(random_course(30, 30, 0.2, seed=2), settings=ConsoleSettings(), torch_present=True)
+    app = ConsoleApp(random_course(80, 80, 0.2, seed=2), settings=ConsoleSettings(), torch_present=True)
     async with app.run_test(size=(80, 24)) as pilot:
         await pilot.press("2")
         await wait_for(pilot, lambda: "episode" in text_of(app, "#dqn-progress"), 60, "progress")
