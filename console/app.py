@@ -117,7 +117,6 @@ class ConsoleApp(CourseFilesApp):
         self.watcher: RobotWatcher | None = None
         self.link_text = "mqtt: not configured" if not self.settings.mqtt else "mqtt: connecting"
         self._robot_dirty = False
-        self._replan_from: Cell | None = None
 
     # -- layout -------------------------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -208,11 +207,11 @@ class ConsoleApp(CourseFilesApp):
             return
         cancel = self._cancels[algo] = Cancel()
         panel.started()
-        self._trained_on[algo] = self.draft.revision
-        self.run_worker(partial(self._train_thread, algo, course, config, cancel, purpose), thread=True,
-                        group=f"train-{algo}", name=f"train-{algo}", exit_on_error=False)
+        job = partial(self._train_thread, algo, course, config, cancel, purpose, self.draft.revision)
+        self.run_worker(job, thread=True, group=f"train-{algo}", name=f"train-{algo}", exit_on_error=False)
 
-    def _train_thread(self, algo: str, course: Course, config: Any, cancel: Cancel, purpose: str) -> None:
+    def _train_thread(self, algo: str, course: Course, config: Any, cancel: Cancel, purpose: str,
+                      revision: int) -> None:
         last = [0.0]
 
         def report(p: Progress) -> None:
@@ -237,7 +236,7 @@ class ConsoleApp(CourseFilesApp):
             log.exception("training %s failed", algo)
             self.post_message(TrainFailed(algo, f"{type(exc).__name__}: {exc}"))
             return
-        self.post_message(TrainDone(result, purpose))
+        self.post_message(TrainDone(result, purpose, revision))
 
     def action_cancel(self) -> None:
         """Cancel any training run."""
@@ -262,15 +261,14 @@ class ConsoleApp(CourseFilesApp):
         if event.purpose == "replan":
             self._replanned(result)
             return
-        self.show_result(result, trained_on=None)
+        self.show_result(result, trained_on=event.revision)
         if result.path is None:
             self.notify(f"{result.algo}: no path found", severity="warning")
 
     def show_result(self, result: TrainResult, trained_on: int | None = None) -> None:
-        """Make ``result`` the current plan (``trained_on``: the course revision it was trained on,
-        default the revision its run started on, else the current one)."""
-        if trained_on is not None or result.algo not in self._trained_on:
-            self._trained_on[result.algo] = self.draft.revision if trained_on is None else trained_on
+        """Make ``result`` the current plan; ``trained_on`` is the course revision it was trained
+        on (default: the current one)."""
+        self._trained_on[result.algo] = self.draft.revision if trained_on is None else trained_on
         self.results[result.algo] = result
         self.current = result.algo
         self._show_current()
@@ -303,7 +301,7 @@ class ConsoleApp(CourseFilesApp):
         if not (self.settings.mqtt or self.settings.jsonblob):
             self.notify("nowhere to publish: set a broker or jsonblob URL (o)", severity="warning")
             return
-        course = self.draft.course()
+        course = result.course  # not stale: the course as it is now, validated when training began
         directions = tuple(cells_to_directions(result.path))
         self.plan = Plan(directions=directions, robot_id=self.settings.robot, course=course,
                          start=course.source, heading=directions[0] if directions else None,
@@ -370,7 +368,6 @@ class ConsoleApp(CourseFilesApp):
         except GridcourierError as exc:
             self.notify(f"cannot replan from {list(start)}: {exc}", severity="error")
             return
-        self._replan_from = start
         self.action_train("q", purpose="replan", course=course)
 
     def _replanned(self, result: TrainResult) -> None:
@@ -378,8 +375,10 @@ class ConsoleApp(CourseFilesApp):
             self.notify("replanning found no path", severity="error")
             return
         directions = tuple(cells_to_directions(result.path))
+        # result.course is the edited course with the source moved to the robot's next cell: the
+        # course the path was learned on, so it fits it even if the draft changed meanwhile
         self.plan = replace(self.plan, directions=directions, revision=self.plan.revision + 1,
-                            course=self.draft.course(), start=self._replan_from,
+                            course=result.course, start=result.course.source,
                             heading=None, algo=result.algo, created_at=utc_now_iso())
         self.grid.set_path(result.path)
         self._publish(self.plan)

@@ -151,9 +151,10 @@ class CourseGrid(ScrollView, can_focus=True):
         segments: list[Segment] = []
         run_text: list[str] = []
         run_style: Style | None = None
+        cursor_col = self.cursor[1] if row == self.cursor[0] and self.has_focus else -1
         for col in range(first, last):
             text, style = self._glyph((row, col))
-            if (row, col) == self.cursor and self.has_focus:
+            if col == cursor_col:
                 style = style + CURSOR
             if style is run_style:
                 run_text.append(text)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import ssl
 from collections.abc import Callable
 from typing import Any
 
@@ -29,36 +30,38 @@ class PublishError(GridcourierError, ConnectionError):
     """A plan could not be published; the message says where and why."""
 
 
+def _client(address: BrokerAddress, tls: ssl.SSLContext | None, **options: Any) -> aiomqtt.Client:
+    """An MQTT client for ``address`` (Nagle off: see ``SOCKET_OPTIONS``)."""
+    return aiomqtt.Client(address.host, address.port, socket_options=SOCKET_OPTIONS,
+                          username=address.username, password=address.password, tls_context=tls,
+                          logger=log, **options)
+
+
+async def _publish_once(url: str, robot_id: str, name: str, payload: str, *, retain: bool,
+                        what: str, timeout_s: float, ca_file: str | None) -> BrokerAddress:
+    """Connect, publish one QoS 1 message on the robot's topic ``name``, disconnect."""
+    address = BrokerAddress.parse(url)
+    try:
+        async with _client(address, address.tls_context(ca_file), timeout=timeout_s) as client:
+            await client.publish(topic(robot_id, name), payload, qos=1, retain=retain, timeout=timeout_s)
+    except aiomqtt.MqttError as exc:
+        raise PublishError(f"cannot {what} {address}: {exc}") from exc
+    return address
+
+
 async def publish_mqtt(plan: Plan, url: str, robot_id: str, *, timeout_s: float = 5.0,
                        ca_file: str | None = None) -> None:
     """Publish ``plan`` as the robot's retained plan (``ca_file``: the broker's CA for mqtts)."""
-    address = BrokerAddress.parse(url)
-    tls = address.tls_context(ca_file)
-    try:
-        async with aiomqtt.Client(address.host, address.port,
-                                  socket_options=SOCKET_OPTIONS, username=address.username,
-                                  password=address.password, tls_context=tls, timeout=timeout_s,
-                                  logger=log) as client:
-            await client.publish(topic(robot_id, "plan"), plan.to_json(), qos=1, retain=True,
-                                 timeout=timeout_s)
-    except aiomqtt.MqttError as exc:
-        raise PublishError(f"cannot publish to {address}: {exc}") from exc
+    address = await _publish_once(url, robot_id, "plan", plan.to_json(), retain=True, what="publish to",
+                                  timeout_s=timeout_s, ca_file=ca_file)
     log.info("plan %s published to %s for %s", plan.plan_id, address, robot_id)
 
 
 async def send_command(url: str, robot_id: str, name: str, *, timeout_s: float = 5.0,
                        ca_file: str | None = None) -> None:
     """Send ``name`` (stop, resume, estop) to ``robot_id`` on its own connection (QoS 1)."""
-    address = BrokerAddress.parse(url)
-    payload = Command(command=name).to_json()
-    try:
-        async with aiomqtt.Client(address.host, address.port, socket_options=SOCKET_OPTIONS,
-                                  username=address.username, password=address.password,
-                                  tls_context=address.tls_context(ca_file), timeout=timeout_s,
-                                  logger=log) as client:
-            await client.publish(topic(robot_id, "cmd"), payload, qos=1, timeout=timeout_s)
-    except aiomqtt.MqttError as exc:
-        raise PublishError(f"cannot send {name} through {address}: {exc}") from exc
+    await _publish_once(url, robot_id, "cmd", Command(command=name).to_json(), retain=False,
+                        what=f"send {name} through", timeout_s=timeout_s, ca_file=ca_file)
 
 
 async def publish_blob(plan: Plan, url: str, *, token: str | None = None,
@@ -148,10 +151,7 @@ class RobotWatcher:
     async def _session(self) -> None:
         cancelled = False
         try:
-            async with aiomqtt.Client(self.address.host, self.address.port,
-                                      socket_options=SOCKET_OPTIONS, username=self.address.username,
-                                      password=self.address.password, tls_context=self.tls, logger=log,
-                                      keepalive=10) as client:
+            async with _client(self.address, self.tls, keepalive=10) as client:
                 try:
                     await self._listen(client)
                 except asyncio.CancelledError:

@@ -20,11 +20,13 @@ class TrainProgress(Message):
 class TrainDone(Message):
     """A learner finished (converged, ran out of budget or was cancelled)."""
 
-    def __init__(self, result: TrainResult, purpose: str) -> None:
+    def __init__(self, result: TrainResult, purpose: str, revision: int) -> None:
         super().__init__()
         self.result = result
         self.purpose = purpose
         """``train`` (the operator asked) or ``replan`` (the course changed under a driving robot)."""
+        self.revision = revision
+        """The course draft's revision when the run started: the result is stale after any edit."""
 
 
 class TrainFailed(Message):

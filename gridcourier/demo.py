@@ -69,7 +69,8 @@ class DemoBackend:
                  tb: TracebackType | None) -> None:
         if self._loop is not None and self._stop is not None:
             self._loop.call_soon_threadsafe(self._stop.set)
-        self._thread.join(timeout=15) if self._thread.is_alive() else None
+        if self._thread.is_alive():
+            self._thread.join(timeout=15)
         self._stack.close()
 
     def _run(self) -> None:
@@ -89,10 +90,9 @@ class DemoBackend:
         async with contextlib.AsyncExitStack() as stack:
             if not self._given_mqtt:
                 self.mqtt_url = await stack.enter_async_context(embedded_broker())
-            heading = 2
             tasks = [asyncio.create_task(run_service(RuntimeConfig(
-                robot_id=robot, mqtt_url=self.mqtt_url, start_cell=self.course.source,
-                start_heading=heading)), name=f"robot-{robot}") for robot in self.robots]
+                robot_id=robot, mqtt_url=self.mqtt_url, start_cell=self.course.source)),
+                name=f"robot-{robot}") for robot in self.robots]
             await self._wait_online()
             self._ready.set()
             log.info("demo backend ready: broker %s, blobs %s", self.mqtt_url, self.blob_url)

@@ -18,6 +18,7 @@ import logging
 import math
 from collections import OrderedDict, deque
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from datetime import datetime
 from typing import TYPE_CHECKING, Any
@@ -79,13 +80,14 @@ class RobotService:
         self._key = load_key(config.plan_key_file) if config.plan_key_file else None
         self._latest_created: datetime | None = None
         """``created_at`` of the newest plan taken: an older plan with another id is a replay."""
-        self._offset = 0
-        """Directions of the current plan finished before a restart (its moves count on from here)."""
         self._resume: SavedState | None = None
         self.store = store
         if self.store is None and config.state_file:
             self.store = StateStore(config.state_file)
             saved = self.store.load()
+        # Saves fsync, which can take tens of ms on an SD card: they run on one thread of their own
+        # (in order), never on the event loop that also runs the 50 Hz encoder-PID task.
+        self._writer = ThreadPoolExecutor(1, thread_name_prefix="state") if self.store else None
         self._restore(saved)
 
     def _restore(self, saved: SavedState | None) -> None:
@@ -104,17 +106,14 @@ class RobotService:
         log.info("restored state: at %s facing %s, plan %s %d/%d directions done", list(self.cell),
                  self.heading.name, saved.plan_id, saved.done, saved.moves)
 
-    def _save(self, plan: Plan | None, done: int, finished: bool) -> None:
-        if self.store is None:
+    def _save(self, plan: Plan, done: int, finished: bool) -> None:
+        """Queue the state after ``done`` directions of ``plan`` for writing."""
+        if self._writer is None or self.store is None:
             return
-        state = SavedState(cell=self.cell, heading=int(self.heading),
-                           plan_id=plan.plan_id if plan else None, revision=plan.revision if plan else None,
-                           done=done, moves=self._offset + len(plan.directions) if plan else 0,
-                           created_at=plan.created_at if plan else None, finished=finished)
-        try:
-            self.store.save(state)
-        except OSError as exc:  # a full or read-only disk must not stop the robot mid-move
-            log.error("cannot save the runtime state to %s: %s", self.store.path, exc)
+        state = SavedState(cell=self.cell, heading=int(self.heading), plan_id=plan.plan_id,
+                           revision=plan.revision, done=done, moves=self.moves_total,
+                           created_at=plan.created_at, finished=finished)
+        self._writer.submit(_write_state, self.store, state)
 
     # -- links -------------------------------------------------------------------------------
     def connect_mqtt(self, url: str) -> MqttLink:
@@ -287,6 +286,8 @@ class RobotService:
         finally:
             self.hw.stop()
             notify("STOPPING=1")
+            if self._writer is not None:
+                self._writer.shutdown(wait=True)  # the last state reaches the disk before exit
 
     async def _executor(self) -> None:
         while True:
@@ -295,11 +296,10 @@ class RobotService:
             if self._pending is None or self.state == "estop":
                 continue
             plan, self._pending = self._pending, None
-            self._offset = self._pending_offset
-            await self._drive(plan)
+            await self._drive(plan, self._pending_offset)
 
-    async def _drive(self, plan: Plan) -> None:
-        offset = self._offset
+    async def _drive(self, plan: Plan, offset: int) -> None:
+        """Drive ``plan``, whose first ``offset`` directions were done before a restart."""
         self.plan, self.state, self.fault = plan, "driving", None
         self._stop_requested = False
         self.moves_total, self.move_index = offset + len(plan.directions), offset
@@ -394,3 +394,11 @@ class RobotService:
         self.events.append(record)
         log.info("event %s %s", event, fields)
         self.publish("event", message("event", robot_id=self.config.robot_id, **record), 1, False)
+
+
+def _write_state(store: StateStore, state: SavedState) -> None:
+    """Write one state (on the writer thread); a failing disk is logged, never raised."""
+    try:
+        store.save(state)
+    except OSError as exc:  # a full or read-only disk must not stop the robot mid-move
+        log.error("cannot save the runtime state to %s: %s", store.path, exc)

@@ -16,6 +16,7 @@ import contextlib
 import json
 import logging
 import os
+import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -102,7 +103,7 @@ class StateStore:
             state = self._read(self.path)
             if state is not None or not self.prev.exists():
                 return state
-            # a crash between keeping the previous copy and writing the new one: use the copy
+            # the state file was removed (by hand, or by a run of an older version): use the copy
         except (ValueError, UnicodeDecodeError, OSError) as exc:
             self.problem = f"state file {str(self.path)!r} is corrupt ({exc}); using the previous copy"
             log.error("%s", self.problem)
@@ -119,5 +120,14 @@ class StateStore:
         """Write ``state`` atomically, keeping the current file as the previous copy."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists():
-            os.replace(self.path, self.prev)
+            # A second name for the current file, renamed over .prev: the state file itself is
+            # never missing, so a reader (or a crash) always finds the old state or the new one.
+            link = self.prev.with_name(self.prev.name + ".link")
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(link)
+            try:
+                os.link(self.path, link)
+            except OSError:  # a filesystem without hard links: a copy does the same, a little slower
+                shutil.copyfile(self.path, link)
+            os.replace(link, self.prev)
         atomic_write_text(self.path, state.to_json())

@@ -154,6 +154,11 @@ async def test_live_replanning_switches_at_the_next_cell_and_arrives(broker: int
         assert app.plan is not None and app.plan.revision == 2 and app.plan.start == (0, 1)
         assert len(directions_to_cells((0, 1), app.plan.directions)) - 1 == 4  # the 4-move detour
         assert not has_event(robot, "plan_rejected")
+        # the first plan was learned before the obstacle: p refuses it rather than resend it
+        await pilot.press("p")
+        await pilot.pause()
+        assert any("retrain before publishing" in n.message for n in app._notifications)
+        assert app.plan.revision == 2
 
 
 async def test_two_robots_on_one_broker_the_console_picks_which(broker: int) -> None:

@@ -10,6 +10,7 @@ import os
 import signal
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,6 @@ from gridcourier.errors import CourseError, ModelError
 from gridcourier.grid import Course, Direction
 from gridcourier.protocol import Plan, topic
 from runtime.blob_poller import BlobPoller
-from runtime.service import RobotService
 from runtime.state_store import SavedState, StateStore
 
 pytestmark = pytest.mark.reliability
@@ -169,7 +169,7 @@ async def test_restart_after_a_signal_mid_move_resumes_without_redriving(tmp_pat
     proc = await start_runtime(broker, state, course)
     try:
         await asyncio.sleep(0.5)
-        await publish(broker.url, "bot9", replace_robot(RIGHT4, "bot9"))
+        await publish(broker.url, "bot9", replace(RIGHT4, robot_id="bot9"))
         await until(lambda: (s := saved(state)) is not None and s.done >= 2, 30, "two moves done")
         proc.send_signal(sig)
         code = await asyncio.wait_for(proc.wait(), 15)
@@ -190,6 +190,8 @@ async def test_restart_after_a_signal_mid_move_resumes_without_redriving(tmp_pat
         moves = [e["move"] for e in events if e["event"] == "move_done"]
         assert moves == list(range(before.done, 4))                 # only the moves not yet done
         assert events[-1]["cell"] == [0, 4]
+        # the state is written on its own thread: give the last write a moment to land
+        await until(lambda: (s := saved(state)) is not None and s.finished, 5, "the final state")
         after = saved(state)
         assert after is not None and after.finished and after.cell == (0, 4)
     finally:
@@ -199,19 +201,13 @@ async def test_restart_after_a_signal_mid_move_resumes_without_redriving(tmp_pat
         broker.stop()
 
 
-def replace_robot(plan: Plan, robot: str) -> Plan:
-    from dataclasses import replace
-
-    return replace(plan, robot_id=robot)
-
-
 async def test_estop_wins_within_100ms_while_plans_and_commands_flood_in(tmp_path: Path) -> None:
     broker = Broker(tmp_path, persistent=False)
     broker.start()
     service, extra = make_robot(mqtt_url=broker.url)
     task = asyncio.create_task(service.run(extra))
     try:
-        await publish(broker.url, "courier-1", replace_robot(RIGHT4, "courier-1"))
+        await publish(broker.url, "courier-1", replace(RIGHT4, robot_id="courier-1"))
         await until(lambda: service.state == "driving" and max(map(abs, service.hw.duty)) > 0.05,  # type: ignore[attr-defined]
                     20, "driving")
         latencies: list[float] = []
@@ -223,7 +219,7 @@ async def test_estop_wins_within_100ms_while_plans_and_commands_flood_in(tmp_pat
             await client.publish(topic("courier-1", "cmd"), b'{"command": "estop"}', qos=1)
             await until(lambda: service.hw.duty == (0.0, 0.0), 2, "motors off")  # type: ignore[attr-defined]
             latencies.append(time.perf_counter() - t0)
-            await client.publish(topic("courier-1", "plan"), replace_robot(RIGHT4, "courier-1").to_json(),
+            await client.publish(topic("courier-1", "plan"), replace(RIGHT4, robot_id="courier-1").to_json(),
                                  qos=1)
             await asyncio.sleep(0.5)
         assert latencies[0] < 0.1, latencies
@@ -313,4 +309,3 @@ async def test_service_keeps_driving_when_the_state_disk_fails(tmp_path: Path,
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)
     assert service.cell == (0, 1)
-    _ = RobotService  # the service type under test
