@@ -73,8 +73,11 @@ async def keypress_to_repaint(side: int, presses: int) -> list[float]:
 
 
 async def loop_lag(seconds: float, train_dqn: bool) -> tuple[list[float], dict[str, Any]]:
-    """Oversleep of a 10 ms timer in the app's loop (ms), optionally while DQN trains on 20x20."""
-    app = ConsoleApp(random_course(20, 20, 0.2, seed=1), settings=ConsoleSettings(), torch_present=True)
+    """Oversleep of a 10 ms timer in the app's loop (ms), optionally while DQN trains.
+
+    80x80, because DQN now finishes 20x20 in about a second: the run must outlast the window.
+    """
+    app = ConsoleApp(random_course(80, 80, 0.2, seed=1), settings=ConsoleSettings(), torch_present=True)
     lags: list[float] = []
     info: dict[str, Any] = {}
     async with app.run_test(size=(120, 40)) as pilot:
@@ -89,6 +92,8 @@ async def loop_lag(seconds: float, train_dqn: bool) -> tuple[list[float], dict[s
             lags.append((time.perf_counter() - t0 - 0.01) * 1000)
         if train_dqn:
             info["training"] = app.panel("dqn").running
+            if not info["training"]:
+                raise SystemExit("DQN finished inside the window: the lag was not measured under load")
             info["progress_reports"] = len(app.panel("dqn").curve)
             await pilot.press("c")
             while app.panel("dqn").running:
@@ -114,7 +119,7 @@ def main() -> int:
     idle, _ = asyncio.run(loop_lag(args.dqn_seconds, False))
     busy, info = asyncio.run(loop_lag(args.dqn_seconds, True))
     print("\nUI loop lag, 10 ms timer (ms)  median    p99    max")
-    for name, values in (("idle (baseline)", idle), ("DQN training 20x20", busy)):
+    for name, values in (("idle (baseline)", idle), ("DQN training 80x80", busy)):
         print(f"  {name:<28} {statistics.median(values):6.2f} {pct(values, 0.99):6.2f} {max(values):6.2f}")
     verdict = "met" if pct(busy, 0.99) < 50 else "NOT met"
     print(f"  still training at the end: {info.get('training')}; curve points drawn: "
