@@ -4,8 +4,9 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 TORCH  ?= torch==2.13.0
+FLOORS := rl runtime console hub launch examples
 
-.PHONY: setup test lint demo demo-headless bench clean
+.PHONY: setup test test-tools lint typecheck-tree demo demo-headless bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,10 +17,22 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
-test: setup
+# The suite drives mosquitto, tmux, openssl and systemd-analyze for real. Without root to install
+# them, stop before anything else with one line naming what is missing (never half a suite).
+test-tools:
+	$(if $(shell sh scripts/test-tools.sh --check),$(error $(shell sh scripts/test-tools.sh --check)))
+	@sh scripts/test-tools.sh
+
+test: test-tools setup
 	$(PY) -m pytest -q
 
-lint: setup
+# mypy checks the installed layout: each floor under its package name, as the wheel has it.
+typecheck-tree:
+	@rm -rf .typecheck && mkdir -p .typecheck/gridcourier
+	@for f in gridcourier/*; do ln -s "../../$$f" .typecheck/gridcourier/; done
+	@for d in $(FLOORS); do ln -s "../../$$d" ".typecheck/gridcourier/$$d"; done
+
+lint: setup typecheck-tree
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 
@@ -35,4 +48,4 @@ bench: setup
 	$(PY) bench/run_all.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache demo-out
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache .typecheck demo-out build dist

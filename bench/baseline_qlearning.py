@@ -1,8 +1,15 @@
 """The baseline: tabular Q-learning as a tutorial writes it, in plain Python, one step at a time.
 
-Same course, same rewards (see rl/env.py) and the same stop rule as rl.qlearning, so the ratio
-measures the implementation and the update schedule, not a different problem. Tutorial choices:
-a dict of lists for Q, fixed epsilon 0.1, alpha 0.1, gamma 0.99, every episode from the source.
+The same as ``rl.qlearning``: the course, the rewards (-1 a move, -2 a bump that stays put, the
+destination ends the episode; see rl/env.py), the discount (gamma 0.99, ours' default) and the
+stop rule (``rl.training.StopRule``: the greedy path's length holds for 3 checks in a row).
+
+What differs, on purpose, since these are the tutorial's choices the benchmark measures against:
+a dict of lists for Q updated one step at a time in plain Python, alpha 0.1 (ours 1, exact on a
+deterministic course), a fixed epsilon 0.1 (ours decays from 0.1 to 0.01), every episode from
+the source (ours starts half of them on a random free cell), no replay of stored transitions
+(ours replays every one each sweep), episodes cut at 2 x rows x cols moves, and a check every 10
+episodes (ours checks per sweep and also asks that the length held as many sweeps as it has moves).
 """
 
 from __future__ import annotations
@@ -11,7 +18,7 @@ import random
 import time
 
 from gridcourier.grid import Cell, Course, step
-from rl.training import StopRule
+from gridcourier.rl.training import StopRule
 
 
 def train_baseline(course: Course, seed: int, *, alpha: float = 0.1, gamma: float = 0.99,

@@ -25,9 +25,9 @@ from common import machine  # noqa: E402
 from common import percentile as pct  # noqa: E402
 from textual import events  # noqa: E402
 
-from console.app import ConsoleApp  # noqa: E402
-from console.settings import ConsoleSettings  # noqa: E402
-from rl.generate import random_course  # noqa: E402
+from gridcourier.console.app import ConsoleApp  # noqa: E402
+from gridcourier.console.settings import ConsoleSettings  # noqa: E402
+from gridcourier.rl.generate import random_course  # noqa: E402
 
 
 async def keypress_to_repaint(side: int, presses: int) -> list[float]:

@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import machine, write_csv
 
 from gridcourier.grid import Direction
-from runtime.drive import drive_simulated
+from gridcourier.runtime.sim_drive import drive_simulated
 
 ROUTE = [2, 2, 3, 3, 2, 2, 1, 2, 3, 3]
 

@@ -34,12 +34,12 @@ from common import percentile as pct  # noqa: E402
 from http_fixture import Reply, Script, http_server  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
 
+from gridcourier.launch.robot import assemble  # noqa: E402
 from gridcourier.mqtt_url import SOCKET_OPTIONS  # noqa: E402
 from gridcourier.protocol import Plan, topic  # noqa: E402
-from runtime.clock import MonotonicClock  # noqa: E402
-from runtime.config import RuntimeConfig  # noqa: E402
-from runtime.service import RobotService  # noqa: E402
-from runtime.sim import SimRobot  # noqa: E402
+from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
+from gridcourier.runtime.config import RuntimeConfig  # noqa: E402
+from gridcourier.runtime.sim import SimRobot  # noqa: E402
 
 PLAN = b'{"array": ["2", "2", "3"]}'
 
@@ -48,9 +48,10 @@ async def publish_to_motor(port: int, plans: int) -> tuple[list[float], list[flo
     config = RuntimeConfig(robot_id="bench", mqtt_url=f"mqtt://127.0.0.1:{port}")
     clock = MonotonicClock()
     sim = SimRobot(clock, seed=0)
-    service = RobotService(config, sim, clock)
-    link = service.connect_mqtt(config.mqtt_url or "")
-    task = asyncio.create_task(service.run([link.run()]))
+    robot_ = assemble(config, sim, clock)
+    service, link = robot_.service, robot_.link
+    assert link is not None
+    task = asyncio.create_task(service.run(robot_.tasks))
     while not link.connected:
         await asyncio.sleep(0.01)
     loop = asyncio.get_running_loop()

@@ -17,8 +17,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common import OUT, machine, median, write_csv
 
-from rl import dqn, qlearning
-from rl.generate import random_course
+from gridcourier.rl import dqn, qlearning
+from gridcourier.rl.generate import random_course
 
 DENSITIES = [0.0, 0.1, 0.2, 0.3, 0.4]
 

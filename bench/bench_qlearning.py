@@ -15,9 +15,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from baseline_qlearning import train_baseline
 from common import machine, median, write_csv
 
-from rl.bfs import shortest_length
-from rl.generate import random_course
-from rl.qlearning import QConfig, train
+from gridcourier.rl.bfs import shortest_length
+from gridcourier.rl.generate import random_course
+from gridcourier.rl.qlearning import QConfig, train
 
 CASES = [  # (size, density, run the baseline too)
     (20, 0.30, True),

@@ -26,13 +26,14 @@ from common import machine  # noqa: E402
 from common import percentile as pct  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
 
+from gridcourier.launch.robot import assemble  # noqa: E402
 from gridcourier.mqtt_url import SOCKET_OPTIONS  # noqa: E402
 from gridcourier.protocol import Plan, topic  # noqa: E402
-from runtime.clock import MonotonicClock  # noqa: E402
-from runtime.config import RuntimeConfig  # noqa: E402
-from runtime.mqtt_link import MqttLink  # noqa: E402
-from runtime.service import RobotService  # noqa: E402
-from runtime.sim import SimRobot  # noqa: E402
+from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
+from gridcourier.runtime.config import RuntimeConfig  # noqa: E402
+from gridcourier.runtime.mqtt_link import MqttLink  # noqa: E402
+from gridcourier.runtime.service import RobotService  # noqa: E402
+from gridcourier.runtime.sim import SimRobot  # noqa: E402
 
 
 async def bare_loop(seconds: float) -> list[float]:
@@ -55,10 +56,11 @@ async def start_robot(port: int, robot: str
     config = RuntimeConfig(robot_id=robot, mqtt_url=f"mqtt://127.0.0.1:{port}", telemetry_hz=20)
     clock = MonotonicClock()
     sim = SimRobot(clock, seed=0)
-    service = RobotService(config, sim, clock)
+    robot_ = assemble(config, sim, clock)
+    service, link = robot_.service, robot_.link
+    assert link is not None
     service.controller.record_periods = True
-    link = service.connect_mqtt(config.mqtt_url or "")
-    task = asyncio.create_task(service.run([link.run()]))
+    task = asyncio.create_task(service.run(robot_.tasks))
     while not link.connected:
         await asyncio.sleep(0.01)
     return service, sim, link, task

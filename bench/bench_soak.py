@@ -33,13 +33,14 @@ from common import machine  # noqa: E402
 from mosquitto import Broker  # noqa: E402
 
 from gridcourier.grid import Course, cells_to_directions  # noqa: E402
+from gridcourier.launch.robot import assemble  # noqa: E402
+from gridcourier.mqtt import Backoff  # noqa: E402
 from gridcourier.protocol import Plan, topic  # noqa: E402
-from rl import qlearning  # noqa: E402
-from rl.bfs import shortest_length  # noqa: E402
-from runtime.clock import MonotonicClock  # noqa: E402
-from runtime.config import RuntimeConfig  # noqa: E402
-from runtime.service import RobotService  # noqa: E402
-from runtime.sim import SimRobot  # noqa: E402
+from gridcourier.rl import qlearning  # noqa: E402
+from gridcourier.rl.bfs import shortest_length  # noqa: E402
+from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
+from gridcourier.runtime.config import RuntimeConfig  # noqa: E402
+from gridcourier.runtime.sim import SimRobot  # noqa: E402
 
 SIDE = 6
 ROBOT = "soak-1"
@@ -99,7 +100,10 @@ async def soak(minutes: float, restart_every_s: float) -> dict[str, Any]:
     broker = Broker(folder)
     broker.start()
     clock = MonotonicClock()
-    service = RobotService(RuntimeConfig(robot_id=ROBOT, mqtt_url=broker.url), SimRobot(clock, seed=5), clock)
+    robot_ = assemble(RuntimeConfig(robot_id=ROBOT, mqtt_url=broker.url), SimRobot(clock, seed=5), clock,
+                      backoff=Backoff(initial_s=0.5, max_s=2.0))
+    service, link = robot_.service, robot_.link
+    assert link is not None
     sent: Counter[str] = Counter()
     original = service._event
 
@@ -109,12 +113,10 @@ async def soak(minutes: float, restart_every_s: float) -> dict[str, Any]:
         original(event, **fields)
 
     service._event = counting  # type: ignore[method-assign]
-    link = service.connect_mqtt(broker.url)
-    link.max_backoff_s = 2.0
     received: Counter[str] = Counter()
     stop = asyncio.Event()
     rng = random.Random(11)
-    tasks = [asyncio.create_task(service.run([link.run()])),
+    tasks = [asyncio.create_task(service.run(robot_.tasks)),
              asyncio.create_task(dashboard(broker, received, stop))]
     tracemalloc.start()
     rss0, heap0 = rss_mib(), 0.0

@@ -34,9 +34,22 @@ def median(values: Iterable[float]) -> float:
 
 
 def percentile(values: Sequence[float], q: float) -> float:
-    """The ``q`` quantile (0-1) of ``values``, nearest rank."""
+    """The ``q`` quantile (0-1) of ``values``, the standard library's definition.
+
+    That is ``statistics.quantiles(values, method="inclusive")``: linear interpolation between
+    the closest ranks (numpy's default, R's type 7), at position ``q * (n - 1)`` of the sorted
+    values. For 100 samples the p50 is the mean of the 50th and 51st values and the p99 lies
+    between the 99th and the 100th (the maximum only when q is 1).
+    """
     ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+    if not ordered:
+        raise ValueError("percentile of no values")
+    if not 0.0 <= q <= 1.0:
+        raise ValueError(f"quantile must be in [0, 1], got {q}")
+    position = q * (len(ordered) - 1)
+    low = int(position)
+    high = min(low + 1, len(ordered) - 1)
+    return ordered[low] + (ordered[high] - ordered[low]) * (position - low)
 
 
 def write_csv(name: str, header: Sequence[str], rows: Iterable[Sequence[object]]) -> Path:

@@ -1,20 +1,61 @@
-"""Run every benchmark in turn (about 10 minutes on 2 cores with stable-baselines3 installed)."""
+"""Run every benchmark in ``bench/`` in turn, or say which is skipped and why.
+
+About 15 minutes on 2 cores with stable-baselines3 installed, without the soak (10 minutes more
+with ``--soak``). Each benchmark prints its own table with its baseline from the same run.
+
+Run: python bench/run_all.py [--soak] [--quick]
+"""
 
 from __future__ import annotations
 
+import argparse
+import importlib.util
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SCRIPTS = ["bench_qlearning.py", "bench_paper.py", "bench_dqn.py", "bench_drive.py"]
+
+#: (script, arguments for --quick, what it needs beyond the project: a tool or a module)
+BENCHMARKS: list[tuple[str, list[str], str | None]] = [
+    ("bench_qlearning.py", ["--seeds", "3"], None),
+    ("bench_paper.py", ["--seeds", "3"], "torch"),
+    ("bench_dqn.py", ["--seeds", "3"], "torch"),
+    ("bench_drive.py", ["--seeds", "5"], None),
+    ("bench_loop.py", ["--plans", "20", "--requests", "500"], "mosquitto"),
+    ("bench_runtime.py", ["--seconds", "10", "--estops", "20"], "mosquitto"),
+    ("bench_console.py", ["--presses", "50", "--dqn-seconds", "5"], "textual"),
+    ("bench_soak.py", ["--minutes", "2", "--restart-every", "30"], "mosquitto"),
+]
 
 
-def main() -> int:
+def missing(need: str | None) -> str | None:
+    """Why a benchmark cannot run here, or None."""
+    if need is None:
+        return None
+    if need == "mosquitto":
+        found = shutil.which("mosquitto") or Path("/usr/sbin/mosquitto").exists()
+        return None if found else "mosquitto is not installed (apt-get install mosquitto)"
+    return None if importlib.util.find_spec(need) else f"{need} is not installed"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--soak", action="store_true", help="also run the 10-minute soak")
+    parser.add_argument("--quick", action="store_true", help="fewer seeds and samples (a smoke run)")
+    args = parser.parse_args(argv)
     status = 0
-    for script in SCRIPTS:
+    for script, quick_args, need in BENCHMARKS:
         print(f"\n## {script}", flush=True)
-        status |= subprocess.run([sys.executable, str(HERE / script)], check=False).returncode
+        why = missing(need)
+        if script == "bench_soak.py" and not args.soak:
+            why = "the soak runs 10 minutes; --soak runs it"
+        if why:
+            print(f"skipped: {why}", flush=True)
+            continue
+        extra = quick_args if args.quick else []
+        status |= subprocess.run([sys.executable, str(HERE / script), *extra], check=False).returncode
     return status
 
 

@@ -1,7 +1,22 @@
-"""stable-baselines3's DQN on the same grid MDP, with the same stop rule (benchmark baseline only).
+"""stable-baselines3's DQN on the same grid MDP (benchmark baseline only).
 
-Observation: one-hot of the cell (the same encoding as rl.dqn). Rewards, bumps, exploring starts
-and the episode cut-off are those of rl.dqn, so the comparison is between implementations.
+Two settings, both reported by ``bench_dqn.py``:
+
+``matched`` (the headline): exactly what ``rl.dqn`` learns from. The same MDP (rewards, bumps,
+exploring starts from a random free cell half the time, episodes cut at 2 x (rows + cols)), the
+same potential-based shaping (``r + phi(s') - phi(s)``, ``phi = -Manhattan distance to the
+destination``), the same discount (gamma 1) and the same stop rule (the greedy path's length holds
+for 20 checks in a row, one check every 1,600 env steps: ours checks every 50 gradient steps of
+32 env steps each).
+
+``plain`` (labelled as such): the first session's setting, SB3 tuned as its documentation
+suggests on the unshaped reward, gamma 0.99, a check every 1,000 env steps with patience 5.
+
+What differs from ours in both, on purpose: the implementation. SB3 steps one environment and
+takes a gradient step every 4 env steps (64 transitions); ours steps 32 environments together and
+takes one gradient step of 512 transitions per batch; SB3 syncs its target every 500 env steps,
+ours every 50 gradient steps; SB3's MLP has two hidden layers of 64 on a one-hot input, ours an
+embedding (the same thing as a one-hot first layer) and one hidden layer of 64.
 """
 
 from __future__ import annotations
@@ -16,15 +31,20 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 
 from gridcourier.grid import Course
-from rl.env import GridMDP
-from rl.training import StopRule
+from gridcourier.rl.env import GridMDP
+from gridcourier.rl.training import StopRule
 
 
 class GridEnv(gym.Env[np.ndarray, int]):
     """The course as a gymnasium environment with one-hot observations."""
 
-    def __init__(self, course: Course, seed: int, random_start_fraction: float = 0.5) -> None:
+    def __init__(self, course: Course, seed: int, random_start_fraction: float = 0.5, *,
+                 shaping: bool = False) -> None:
         self.mdp = GridMDP.from_course(course)
+        rows_i, cols_i = np.divmod(np.arange(self.mdp.n_states), course.cols)
+        dr, dc = course.destination
+        # rl.dqn's potential: phi = -(Manhattan distance to the destination), never BFS
+        self.phi = -(np.abs(rows_i - dr) + np.abs(cols_i - dc)).astype(np.float64) if shaping else None
         self.n = self.mdp.n_states
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(self.n,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(4)
@@ -53,7 +73,10 @@ class GridEnv(gym.Env[np.ndarray, int]):
         self.state = int(self.mdp.next_state[s, action])
         self.t += 1
         terminated = bool(self.mdp.terminal[s, action])
-        return self._obs(), float(self.mdp.reward[s, action]), terminated, self.t >= self.max_len, {}
+        reward = float(self.mdp.reward[s, action])
+        if self.phi is not None:  # gamma 1: r + phi(s') - phi(s), as rl.dqn shapes it
+            reward += float(self.phi[self.state] - self.phi[s])
+        return self._obs(), reward, terminated, self.t >= self.max_len, {}
 
 
 class StopOnStablePath(BaseCallback):
@@ -77,14 +100,20 @@ class StopOnStablePath(BaseCallback):
         return not self.rule.update(self.length)
 
 
-def train_sb3(course: Course, seed: int, max_steps: int = 300_000) -> tuple[int | None, int, float]:
-    """Train SB3's DQN; return (greedy path length or None, env steps, seconds)."""
-    env = GridEnv(course, seed)
+#: setting -> (shaping, gamma, env steps between stop-rule checks, patience)
+SETTINGS = {"matched": (True, 1.0, 1_600, 20), "plain": (False, 0.99, 1_000, 5)}
+
+
+def train_sb3(course: Course, seed: int, setting: str = "matched",
+              max_steps: int = 300_000) -> tuple[int | None, int, float]:
+    """Train SB3's DQN in ``setting``; return (greedy path length or None, env steps, seconds)."""
+    shaping, gamma, every, patience = SETTINGS[setting]
+    env = GridEnv(course, seed, shaping=shaping)
     model = DQN("MlpPolicy", env, learning_rate=1e-3, buffer_size=50_000, learning_starts=1000,
-                batch_size=64, gamma=0.99, train_freq=4, target_update_interval=500,
+                batch_size=64, gamma=gamma, train_freq=4, target_update_interval=500,
                 exploration_fraction=0.3, exploration_final_eps=0.05,
                 policy_kwargs={"net_arch": [64, 64]}, seed=seed, device="cpu", verbose=0)
-    callback = StopOnStablePath(env.mdp)
+    callback = StopOnStablePath(env.mdp, every=every, patience=patience)
     t0 = time.perf_counter()
     model.learn(total_timesteps=max_steps, callback=callback)
     return callback.length, model.num_timesteps, time.perf_counter() - t0

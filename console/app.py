@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import logging
-import os
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import replace
@@ -33,30 +32,35 @@ from textual.css.query import NoMatches
 from textual.screen import Screen
 from textual.widgets import Footer, Header, TabbedContent, TabPane
 
-from console.course_files import CourseFilesApp
-from console.course_grid import CourseGrid
-from console.help_screen import HelpScreen
-from console.links import PublishError, RobotWatcher, publish_blob, publish_mqtt
-from console.messages import LinkChanged, Published, RobotMessage, TrainDone, TrainFailed, TrainProgress
-from console.palette import palette_actions
-from console.result_panel import ResultPanel
-from console.robots import RobotBook, RobotView
-from console.settings import ConsoleSettings, save_settings
-from console.settings_dialog import SettingsDialog
-from console.status_line import StatusLine
-from console.telemetry_panel import TelemetryPanel
-from console.train_panel import TrainPanel
+from gridcourier.console.course_files import CourseFilesApp
+from gridcourier.console.course_grid import CourseGrid
+from gridcourier.console.help_screen import HelpScreen
+from gridcourier.console.links import PublishError, RobotWatcher
+from gridcourier.console.messages import (
+    LinkChanged,
+    Published,
+    RobotMessage,
+    TrainDone,
+    TrainFailed,
+    TrainProgress,
+)
+from gridcourier.console.operator import NotNow, Operator, run_training
+from gridcourier.console.palette import palette_actions
+from gridcourier.console.result_panel import ResultPanel
+from gridcourier.console.robots import RobotBook, RobotView
+from gridcourier.console.settings import ConsoleSettings, save_settings
+from gridcourier.console.settings_dialog import SettingsDialog
+from gridcourier.console.status_line import StatusLine
+from gridcourier.console.telemetry_panel import TelemetryPanel
+from gridcourier.console.train_panel import TrainPanel
 from gridcourier.errors import GridcourierError
-from gridcourier.grid import Cell, Course, cells_to_directions, directions_to_cells
-from gridcourier.protocol import Plan, utc_now_iso
-from gridcourier.signing import load_key, sign
-from rl.generate import random_course
-from rl.training import Cancel, Progress, TrainResult
+from gridcourier.grid import Cell, Course
+from gridcourier.protocol import Plan, RobotEvent, RobotReport
+from gridcourier.rl.generate import random_course
+from gridcourier.rl.training import Cancel, Progress, TrainResult
 
 log = logging.getLogger(__name__)
 
-#: Most progress reports a training thread posts per second (the rest are dropped, not queued).
-PROGRESS_HZ = 20.0
 TORCH_MISSING = "torch is not installed here, so DQN is unavailable (pip install 'gridcourier[dqn]')"
 
 
@@ -103,20 +107,33 @@ class ConsoleApp(CourseFilesApp):
         if torch_present is None:
             torch_present = importlib.util.find_spec("torch") is not None
         self.dqn_unavailable = None if torch_present else TORCH_MISSING
-        self.results: dict[str, TrainResult] = {}
-        self._trained_on: dict[str, int] = {}
-        self.current: str | None = None
-        """The learner whose result is the current plan."""
+        self.operator = Operator()
+        """Results, plans and publishing: the work behind the keys."""
         self._cancels: dict[str, Cancel] = {}
-        self.plan: Plan | None = None
-        """The last plan published (its id and revision carry over to replans)."""
-        self.blob_url: str | None = None
-        """The blob the plan went to (POST once, PUT after)."""
-        self.publish_status: dict[str, str] = {}
         self.book = RobotBook()
         self.watcher: RobotWatcher | None = None
         self.link_text = "mqtt: not configured" if not self.settings.mqtt else "mqtt: connecting"
         self._robot_dirty = False
+
+    @property
+    def results(self) -> dict[str, TrainResult]:
+        """The latest result of each learner."""
+        return self.operator.results
+
+    @property
+    def plan(self) -> Plan | None:
+        """The last plan published."""
+        return self.operator.plan
+
+    @property
+    def blob_url(self) -> str | None:
+        """The blob the plan went to."""
+        return self.operator.blob_url
+
+    @property
+    def publish_status(self) -> dict[str, str]:
+        """Each publish target's last outcome."""
+        return self.operator.publish_status
 
     # -- layout -------------------------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -169,7 +186,7 @@ class ConsoleApp(CourseFilesApp):
 
     def export_layers(self) -> tuple[list[Cell], list[Cell]]:
         """The current plan's path and the watched robot's trail."""
-        result = self.results.get(self.current or "")
+        result = self.operator.current_result()
         view = self.watched()
         return (result.path or []) if result else [], view.trail if view else []
 
@@ -177,7 +194,7 @@ class ConsoleApp(CourseFilesApp):
     def _on_edited(self, event: CourseGrid.Edited) -> None:
         self._show_current()
         self._update_status()
-        if event.what == "obstacle" and self._plan_blocked():
+        if event.what == "obstacle" and self.operator.blocked(self.watched(), self.draft.obstacles):
             self.notify("an obstacle is on the robot's path: replanning from its next cell")
             self.action_replan()
 
@@ -212,23 +229,11 @@ class ConsoleApp(CourseFilesApp):
 
     def _train_thread(self, algo: str, course: Course, config: Any, cancel: Cancel, purpose: str,
                       revision: int) -> None:
-        last = [0.0]
-
-        def report(p: Progress) -> None:
-            now = time.perf_counter()
-            if now - last[0] >= 1.0 / PROGRESS_HZ:
-                last[0] = now
+        try:
+            def report(p: Progress) -> None:
                 self.post_message(TrainProgress(p))
 
-        try:
-            if algo == "q":
-                from rl import qlearning
-
-                result, _ = qlearning.train(course, config, on_progress=report, cancel=cancel)
-            else:
-                from rl import dqn
-
-                result, _ = dqn.train(course, config, on_progress=report, cancel=cancel)
+            result = run_training(algo, course, config, cancel, report)
         except GridcourierError as exc:
             self.post_message(TrainFailed(algo, str(exc)))
             return
@@ -268,21 +273,16 @@ class ConsoleApp(CourseFilesApp):
     def show_result(self, result: TrainResult, trained_on: int | None = None) -> None:
         """Make ``result`` the current plan; ``trained_on`` is the course revision it was trained
         on (default: the current one)."""
-        self._trained_on[result.algo] = self.draft.revision if trained_on is None else trained_on
-        self.results[result.algo] = result
-        self.current = result.algo
+        self.operator.record(result, self.draft.revision if trained_on is None else trained_on)
         self._show_current()
         self.query_one("#result", ResultPanel).compare(self.results)
 
-    def _stale(self, algo: str) -> bool:
-        return self._trained_on.get(algo) != self.draft.revision
-
     def _show_current(self) -> None:
-        result = self.results.get(self.current or "")
+        result = self.operator.current_result()
         if result is None:
             self.grid.set_path(None)
             return
-        stale = self._stale(result.algo)
+        stale = self.operator.stale(result.algo, self.draft.revision)
         self.grid.set_path(None if stale else result.path)
         view = self.watched()
         heading = view.heading if view is not None and view.cell == self.draft.source else None
@@ -291,55 +291,21 @@ class ConsoleApp(CourseFilesApp):
     # -- publishing ---------------------------------------------------------------------------
     def action_publish(self) -> None:
         """Publish the current plan to the broker and the blob server."""
-        result = self.results.get(self.current or "")
-        if result is None or result.path is None:
-            self.notify("no plan to publish: train first (1 or 2)", severity="warning")
+        try:
+            plan = self.operator.plan_to_publish(self.draft.revision, self.settings)
+        except NotNow as exc:
+            self.notify(str(exc), severity="warning")
             return
-        if self._stale(result.algo):
-            self.notify("the course changed since training: retrain before publishing", severity="warning")
-            return
-        if not (self.settings.mqtt or self.settings.jsonblob):
-            self.notify("nowhere to publish: set a broker or jsonblob URL (o)", severity="warning")
-            return
-        course = result.course  # not stale: the course as it is now, validated when training began
-        directions = tuple(cells_to_directions(result.path))
-        self.plan = Plan(directions=directions, robot_id=self.settings.robot, course=course,
-                         start=course.source, heading=directions[0] if directions else None,
-                         algo=result.algo, created_at=utc_now_iso())
-        self._publish(self.plan)
+        self._publish(plan)
 
     @work(group="publish", exit_on_error=False)
     async def _publish(self, plan: Plan) -> None:
         self.query_one("#side", TabbedContent).active = "tab-result"
-        if self.settings.key_file:
-            try:
-                plan = sign(plan, load_key(self.settings.key_file))
-            except GridcourierError as exc:
-                self.post_message(Published("signing", False, str(exc)))
-                return
-        if self.settings.mqtt:
-            try:
-                if self.watcher is not None and self.watcher.connected:
-                    await self.watcher.publish_plan(plan, self.settings.robot)
-                else:
-                    await publish_mqtt(plan, self.settings.mqtt, self.settings.robot,
-                                       ca_file=self.settings.ca_file or None)
-                self.post_message(Published("mqtt", True, f"plan {plan.plan_id[:8]} r{plan.revision} "
-                                                          f"retained for {self.settings.robot}"))
-            except (PublishError, GridcourierError) as exc:
-                self.post_message(Published("mqtt", False, str(exc)))
-        if self.settings.jsonblob:
-            try:
-                url = await publish_blob(plan, self.blob_url or self.settings.jsonblob,
-                                         token=os.environ.get("GRIDCOURIER_BLOB_TOKEN") or None)
-                self.blob_url = url
-                self.post_message(Published("jsonblob", True, url))
-            except (PublishError, GridcourierError) as exc:
-                self.post_message(Published("jsonblob", False, str(exc)))
+        async for outcome in self.operator.publish(plan, self.settings, self.watcher):
+            self.post_message(Published(outcome.target, outcome.ok, outcome.detail))
 
     @on(Published)
     def _on_published(self, event: Published) -> None:
-        self.publish_status[event.target] = ("ok " if event.ok else "FAILED ") + event.detail
         self.query_one("#result", ResultPanel).published(self.publish_status)
         self._update_status()
         if event.ok:
@@ -348,44 +314,27 @@ class ConsoleApp(CourseFilesApp):
             self.notify(f"{event.target}: {event.detail} (the plan is kept; p retries)", severity="error")
 
     # -- replanning ---------------------------------------------------------------------------
-    def _plan_blocked(self) -> bool:
-        """Whether the watched robot is driving our plan and the course now blocks it."""
-        view, plan = self.watched(), self.plan
-        if view is None or plan is None or view.state != "driving" or view.plan_id != plan.plan_id:
-            return False
-        cells = directions_to_cells(plan.start_cell, plan.directions)
-        return any(cell in self.draft.obstacles for cell in cells)
-
     def action_replan(self) -> None:
         """Retrain (Q-learning) from the robot's next cell and publish a new revision of the plan."""
-        view = self.watched()
-        if self.plan is None or view is None or view.cell is None:
-            self.notify("nothing to replan: publish a plan to a robot first", severity="warning")
-            return
-        start = view.next_cell or view.cell
         try:
-            course = self.draft.course().with_changes(source=start)
+            course = self.operator.replan_course(self.draft.course(), self.watched())
         except GridcourierError as exc:
-            self.notify(f"cannot replan from {list(start)}: {exc}", severity="error")
+            self.notify(str(exc), severity="error" if self.plan is not None else "warning")
             return
         self.action_train("q", purpose="replan", course=course)
 
     def _replanned(self, result: TrainResult) -> None:
-        if result.path is None or self.plan is None:
-            self.notify("replanning found no path", severity="error")
+        try:
+            plan = self.operator.replanned(result)
+        except NotNow as exc:
+            self.notify(str(exc), severity="error")
             return
-        directions = tuple(cells_to_directions(result.path))
-        # result.course is the edited course with the source moved to the robot's next cell: the
-        # course the path was learned on, so it fits it even if the draft changed meanwhile
-        self.plan = replace(self.plan, directions=directions, revision=self.plan.revision + 1,
-                            course=result.course, start=result.course.source,
-                            heading=None, algo=result.algo, created_at=utc_now_iso())
         self.grid.set_path(result.path)
-        self._publish(self.plan)
+        self._publish(plan)
 
     # -- robots -------------------------------------------------------------------------------
     def _start_watcher(self) -> None:
-        def on_message(robot: str, name: str, data: Any) -> None:
+        def on_message(robot: str, name: str, data: RobotReport) -> None:
             self.post_message(RobotMessage(robot, name, data))
 
         def on_link(connected: bool, detail: str) -> None:
@@ -414,13 +363,13 @@ class ConsoleApp(CourseFilesApp):
 
     @on(RobotMessage)
     def _on_robot_message(self, event: RobotMessage) -> None:
-        self.book.apply(event.robot_id, event.name, event.data, self.clock())
+        msg = event.data
+        self.book.apply(event.robot_id, msg, self.clock())
         if event.robot_id == self.settings.robot:
-            if event.name == "event" and event.data.get("event") in ("plan_rejected", "fault"):
-                self.notify(f"{event.robot_id}: {event.data.get('event')}: {event.data.get('reason')}",
-                            severity="error")
-            if event.name == "event" and event.data.get("event") == "arrived":
-                self.notify(f"{event.robot_id} arrived at {event.data.get('cell')}")
+            if isinstance(msg, RobotEvent) and msg.event in ("plan_rejected", "fault"):
+                self.notify(f"{event.robot_id}: {msg.event}: {msg.reason}", severity="error")
+            if isinstance(msg, RobotEvent) and msg.event == "arrived":
+                self.notify(f"{event.robot_id} arrived at {list(msg.cell) if msg.cell else '?'}")
             self._robot_dirty = True
 
     def watched(self) -> RobotView | None:
@@ -484,8 +433,7 @@ class ConsoleApp(CourseFilesApp):
                 self.notify(f"settings saved to {where}")
             except OSError as exc:
                 self.notify(f"settings applied but not saved: {exc}", severity="warning")
-            if new.jsonblob != old.jsonblob:
-                self.blob_url = None
+            self.operator.settings_changed(old, new)
             if new.mqtt != old.mqtt:
                 self.workers.cancel_group(self, "watch")
                 self.watcher = None
@@ -508,7 +456,7 @@ class ConsoleApp(CourseFilesApp):
 
 
 def _import_torch() -> None:
-    from rl.dqn import torch_available
+    from gridcourier.rl.dqn import torch_available
 
     torch_available()
 

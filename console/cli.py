@@ -14,13 +14,13 @@ from gridcourier.protocol import load_plan
 
 def cmd_publish(args: argparse.Namespace) -> int:
     """``gridcourier publish``: publish a plan; prints one JSON object with where it went."""
-    from console.links import publish_blob, publish_mqtt
+    from gridcourier.console.links import publish_blob, publish_mqtt
 
     if not args.mqtt and not args.jsonblob:
         raise PlanError("nothing to publish to: give --mqtt URL and/or --jsonblob URL")
     plan = load_plan(args.plan)
     if args.course:
-        from rl.course import load_course
+        from gridcourier.rl.course import load_course
 
         course = load_course(args.course)
         start = plan.start_on(course)
@@ -51,9 +51,9 @@ def cmd_publish(args: argparse.Namespace) -> int:
 
 def cmd_console(args: argparse.Namespace) -> int:
     """``gridcourier console``: the operator console (a Textual app in this terminal)."""
-    from console.app import ConsoleApp, default_course
-    from console.settings import load_settings
-    from rl.course import load_course
+    from gridcourier.console.app import ConsoleApp, default_course
+    from gridcourier.console.settings import load_settings
+    from gridcourier.rl.course import load_course
 
     settings = load_settings(mqtt=args.mqtt, robot=args.robot, jsonblob=args.jsonblob)
     course = load_course(args.course) if args.course else default_course()
@@ -64,7 +64,7 @@ def cmd_console(args: argparse.Namespace) -> int:
 
 def cmd_robot_command(args: argparse.Namespace) -> int:
     """``gridcourier cmd``: send stop, estop or resume to a robot; prints one JSON object."""
-    from console.links import send_command
+    from gridcourier.console.links import send_command
 
     asyncio.run(send_command(args.mqtt, args.robot, args.command))
     print(json.dumps({"robot_id": args.robot, "command": args.command, "sent": True}))

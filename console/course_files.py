@@ -9,15 +9,15 @@ from __future__ import annotations
 
 from textual.app import App
 
-from console.course_grid import CourseGrid
-from console.editing import CourseDraft, blank_course
-from console.export import export_svg
-from console.new_course_dialog import NewCourse, NewCourseDialog
-from console.path_dialog import PathDialog
+from gridcourier.console.course_grid import CourseGrid
+from gridcourier.console.editing import CourseDraft, blank_course
+from gridcourier.console.export import export_svg
+from gridcourier.console.new_course_dialog import NewCourse, NewCourseDialog
+from gridcourier.console.path_dialog import PathDialog
 from gridcourier.errors import GridcourierError
 from gridcourier.grid import Cell, Course
-from rl.course import load_course, save_course
-from rl.generate import random_course
+from gridcourier.rl.course import load_course, save_course
+from gridcourier.rl.generate import random_course
 
 
 class CourseFilesApp(App[None]):

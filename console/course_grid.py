@@ -20,7 +20,7 @@ from textual.message import Message
 from textual.scroll_view import ScrollView
 from textual.strip import Strip
 
-from console.editing import CourseDraft
+from gridcourier.console.editing import CourseDraft
 from gridcourier.errors import CourseError
 from gridcourier.grid import Cell, Direction, cells_to_directions
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from gridcourier.errors import CourseError
 from gridcourier.grid import MAX_SIDE, Cell, Course
-from rl.course import require_solvable
+from gridcourier.rl.course import require_solvable
 
 #: Undo steps kept.
 MAX_UNDO = 500

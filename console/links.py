@@ -9,19 +9,16 @@ connects later still gets it. To a jsonblob-style server it is POSTed to the col
 
 from __future__ import annotations
 
-import asyncio
-import json
 import logging
-import ssl
 from collections.abc import Callable
-from typing import Any
 
 import aiomqtt
 import httpx
 
 from gridcourier.errors import GridcourierError, PlanError
-from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
-from gridcourier.protocol import MAX_MESSAGE_BYTES, Command, Plan, topic
+from gridcourier.mqtt import Backoff, connection, keep_connected
+from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.protocol import Command, Plan, RobotReport, parse_robot_message, topic
 
 log = logging.getLogger(__name__)
 
@@ -30,19 +27,12 @@ class PublishError(GridcourierError, ConnectionError):
     """A plan could not be published; the message says where and why."""
 
 
-def _client(address: BrokerAddress, tls: ssl.SSLContext | None, **options: Any) -> aiomqtt.Client:
-    """An MQTT client for ``address`` (Nagle off: see ``SOCKET_OPTIONS``)."""
-    return aiomqtt.Client(address.host, address.port, socket_options=SOCKET_OPTIONS,
-                          username=address.username, password=address.password, tls_context=tls,
-                          logger=log, **options)
-
-
 async def _publish_once(url: str, robot_id: str, name: str, payload: str, *, retain: bool,
                         what: str, timeout_s: float, ca_file: str | None) -> BrokerAddress:
     """Connect, publish one QoS 1 message on the robot's topic ``name``, disconnect."""
     address = BrokerAddress.parse(url)
     try:
-        async with _client(address, address.tls_context(ca_file), timeout=timeout_s) as client:
+        async with connection(address, address.tls_context(ca_file), logger=log, timeout=timeout_s) as client:
             await client.publish(topic(robot_id, name), payload, qos=1, retain=retain, timeout=timeout_s)
     except aiomqtt.MqttError as exc:
         raise PublishError(f"cannot {what} {address}: {exc}") from exc
@@ -91,26 +81,10 @@ async def publish_blob(plan: Plan, url: str, *, token: str | None = None,
 #: Robot topics the console listens to, for every robot on the broker.
 WATCHED_TOPICS = ("telemetry", "state", "availability", "event")
 
-#: Signature of the sink for robot messages: (robot id, topic name, decoded payload).
-OnRobotMessage = Callable[[str, str, Any], None]
+#: Signature of the sink for robot messages: (robot id, topic name, typed message).
+OnRobotMessage = Callable[[str, str, RobotReport], None]
 #: Signature of the sink for link changes: (connected, detail).
 OnLinkChange = Callable[[bool, str], None]
-
-
-def decode_robot_message(name: str, payload: bytes) -> Any:
-    """A robot message's payload: JSON for telemetry/state/event, the plain word for availability."""
-    if len(payload) > MAX_MESSAGE_BYTES:
-        raise PlanError(f"{name} message is {len(payload)} bytes; the most is {MAX_MESSAGE_BYTES}")
-    text = payload.decode("utf-8", "replace")
-    if name == "availability":
-        return text.strip()
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise PlanError(f"{name} message is not valid JSON: {exc.msg}") from exc
-    if not isinstance(data, dict):
-        raise PlanError(f"{name} message must be a JSON object")
-    return data
 
 
 class RobotWatcher:
@@ -121,12 +95,12 @@ class RobotWatcher:
     """
 
     def __init__(self, url: str, on_message: OnRobotMessage, on_link: OnLinkChange, *,
-                 max_backoff_s: float = 5.0, ca_file: str | None = None) -> None:
+                 backoff: Backoff | None = None, ca_file: str | None = None) -> None:
         self.address = BrokerAddress.parse(url)
         self.tls = self.address.tls_context(ca_file)
         self.on_message = on_message
         self.on_link = on_link
-        self.max_backoff_s = max_backoff_s
+        self.backoff = backoff or Backoff(initial_s=0.25, max_s=5.0)
         self._client: aiomqtt.Client | None = None
 
     @property
@@ -135,34 +109,20 @@ class RobotWatcher:
         return self._client is not None
 
     async def run(self) -> None:
-        """Connect, listen and reconnect, until cancelled."""
-        backoff = 0.25
-        while True:
-            try:
-                await self._session()
-            except aiomqtt.MqttError as exc:
-                self._client = None
-                self.on_link(False, f"{self.address}: {exc}")
-                await asyncio.sleep(backoff)
-                backoff = min(self.max_backoff_s, backoff * 2)
-                continue
-            backoff = 0.25
+        """Connect, listen and reconnect with backoff and jitter, until cancelled."""
+
+        def lost(exc: Exception, wait_s: float) -> None:
+            self._client = None
+            self.on_link(False, f"{self.address}: {exc}")
+
+        await keep_connected(self._session, backoff=self.backoff, on_lost=lost)
 
     async def _session(self) -> None:
-        cancelled = False
-        try:
-            async with _client(self.address, self.tls, keepalive=10) as client:
-                try:
-                    await self._listen(client)
-                except asyncio.CancelledError:
-                    cancelled = True
-                    raise
-                finally:
-                    self._client = None
-        except aiomqtt.MqttError:
-            if cancelled:  # a cancel that aiomqtt turned into an error while disconnecting
-                raise asyncio.CancelledError from None
-            raise
+        async with connection(self.address, self.tls, logger=log, keepalive=10) as client:
+            try:
+                await self._listen(client)
+            finally:
+                self._client = None
 
     async def _listen(self, client: aiomqtt.Client) -> None:
         for name in WATCHED_TOPICS:
@@ -175,7 +135,7 @@ class RobotWatcher:
                 continue
             payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
             try:
-                data = decode_robot_message(parts[2], payload)
+                data = parse_robot_message(parts[2], payload)
             except PlanError as exc:
                 log.warning("robot %s: %s", parts[1], exc)
                 continue

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from textual.message import Message
 
-from rl.training import Progress, TrainResult
+from gridcourier.protocol import RobotReport
+from gridcourier.rl.training import Progress, TrainResult
 
 
 class TrainProgress(Message):
@@ -41,11 +40,12 @@ class TrainFailed(Message):
 class RobotMessage(Message):
     """A message from a robot's telemetry, state, availability or event topic."""
 
-    def __init__(self, robot_id: str, name: str, data: Any) -> None:
+    def __init__(self, robot_id: str, name: str, data: RobotReport) -> None:
         super().__init__()
         self.robot_id = robot_id
         self.name = name
         self.data = data
+        """Typed: Telemetry, RobotState, RobotEvent, or ``online``/``offline``."""
 
 
 class LinkChanged(Message):

@@ -12,7 +12,7 @@ from textual.widgets import Input, Label, Static
 
 from gridcourier.errors import CourseError
 from gridcourier.grid import MAX_SIDE
-from rl.generate import MAX_DENSITY
+from gridcourier.rl.generate import MAX_DENSITY
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from console.app import ConsoleApp
+    from gridcourier.console.app import ConsoleApp
 
 
 def palette_actions(app: ConsoleApp) -> list[tuple[str, str, Callable[[], Any]]]:

@@ -11,9 +11,9 @@ from textual.app import ComposeResult
 from textual.containers import Vertical
 from textual.widgets import Static
 
+from gridcourier.decoder import decode
 from gridcourier.grid import Direction
-from rl.training import TrainResult
-from runtime.decoder import decode
+from gridcourier.rl.training import TrainResult
 
 NAMES = {"q": "Q-learning", "dqn": "DQN"}
 SHORT = {"q": "Q", "dqn": "DQN"}

@@ -4,30 +4,14 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
 
 from gridcourier.grid import Cell, Direction
+from gridcourier.protocol import RobotEvent, RobotReport, RobotState, Telemetry
 
 #: Samples kept per sparkline.
 SERIES_LEN = 120
 #: Cells kept in a robot's trail.
 TRAIL_LEN = 2000
-
-
-def _cell(value: Any) -> Cell | None:
-    if (isinstance(value, list) and len(value) == 2
-            and all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
-        return (value[0], value[1])
-    return None
-
-
-def _numbers(value: Any) -> list[float] | None:
-    """A short list of finite numbers, else None (a robot's message is not trusted to be well formed)."""
-    if not isinstance(value, list) or len(value) > 8:
-        return None
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e12 for v in value):
-        return None
-    return [float(v) for v in value]
 
 
 @dataclass
@@ -56,61 +40,56 @@ class RobotView:
     duty_left: deque[float] = field(default_factory=lambda: deque(maxlen=SERIES_LEN))
     duty_right: deque[float] = field(default_factory=lambda: deque(maxlen=SERIES_LEN))
     pid_error: deque[float] = field(default_factory=lambda: deque(maxlen=SERIES_LEN))
-    events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=50))
+    events: deque[RobotEvent] = field(default_factory=lambda: deque(maxlen=50))
 
     def age_s(self, now: float) -> float | None:
         """Seconds since the last message, None if none came."""
         return None if self.last_seen is None else max(0.0, now - self.last_seen)
 
-    def _place(self, data: dict[str, Any]) -> None:
-        cell = _cell(data.get("cell"))
-        if cell is not None:
-            if cell != self.cell and (not self.trail or self.trail[-1] != cell):
-                self.trail.append(cell)
+    def _place(self, msg: Telemetry | RobotState) -> None:
+        if msg.cell is not None:
+            if msg.cell != self.cell and (not self.trail or self.trail[-1] != msg.cell):
+                self.trail.append(msg.cell)
                 del self.trail[:-TRAIL_LEN]
-            self.cell = cell
-        heading = data.get("heading")
-        if isinstance(heading, int) and 0 <= heading <= 3:
-            self.heading = Direction(heading)
-        if isinstance(data.get("state"), str):
-            self.state = data["state"]
-        for name in ("move", "moves"):
-            if isinstance(data.get(name), int):
-                setattr(self, name, data[name])
-        if "plan_id" in data and (data["plan_id"] is None or isinstance(data["plan_id"], str)):
-            self.plan_id = data["plan_id"]
+            self.cell = msg.cell
+        if msg.heading is not None:
+            self.heading = msg.heading
+        if msg.state is not None:
+            self.state = msg.state
+        if msg.move is not None:
+            self.move = msg.move
+        if msg.moves is not None:
+            self.moves = msg.moves
+        if msg.plan_id is not None or isinstance(msg, RobotState):
+            self.plan_id = msg.plan_id
 
-    def apply(self, name: str, data: Any, now: float) -> None:
-        """Take one message of topic ``name``."""
+    def apply(self, msg: RobotReport, now: float) -> None:
+        """Take one message (parsed by :func:`gridcourier.protocol.parse_robot_message`)."""
         self.last_seen = now
-        if name == "availability":
-            self.online = data == "online"
-            return
-        if not isinstance(data, dict):
+        if isinstance(msg, str):
+            self.online = msg == "online"
             return
         self.online = True if self.online is None else self.online
-        if name == "telemetry":
-            self._place(data)
-            self.next_cell = _cell(data.get("next_cell")) or self.cell
-            ticks, duty, error = _numbers(data.get("ticks")), _numbers(data.get("duty")), \
-                _numbers(data.get("pid_error"))
-            if ticks is not None and len(ticks) == 2:
-                self.ticks = (int(ticks[0]), int(ticks[1]))
-            if duty is not None and len(duty) == 2:
-                self.duty = (duty[0], duty[1])
-                self.duty_left.append(abs(duty[0]))
-                self.duty_right.append(abs(duty[1]))
-            if error:
-                self.pid_error.append(max(abs(e) for e in error))
-        elif name == "state":
-            self._place(data)
-            if isinstance(data.get("revision"), int):
-                self.revision = data["revision"]
-            self.fault = data.get("fault") if isinstance(data.get("fault"), str) else None
-            if isinstance(data.get("signed_plans"), bool):
-                self.signed_plans = data["signed_plans"]
-        elif name == "event":
-            self.events.append(data)
+        if isinstance(msg, Telemetry):
+            self._place(msg)
+            self.next_cell = msg.next_cell or self.cell
+            if msg.ticks is not None:
+                self.ticks = msg.ticks
+            if msg.duty is not None:
+                self.duty = msg.duty
+                self.duty_left.append(abs(msg.duty[0]))
+                self.duty_right.append(abs(msg.duty[1]))
+            if msg.pid_error is not None:
+                self.pid_error.append(max(abs(e) for e in msg.pid_error))
+        elif isinstance(msg, RobotState):
+            self._place(msg)
+            if msg.revision is not None:
+                self.revision = msg.revision
+            self.fault = msg.fault
+            if msg.signed_plans is not None:
+                self.signed_plans = msg.signed_plans
+        else:
+            self.events.append(msg)
 
     def reset_trail(self) -> None:
         """Forget the trail (a new plan starts a new one)."""
@@ -130,10 +109,10 @@ class RobotBook:
             view = self.robots[robot_id] = RobotView(robot_id)
         return view
 
-    def apply(self, robot_id: str, name: str, data: Any, now: float) -> RobotView:
+    def apply(self, robot_id: str, msg: RobotReport, now: float) -> RobotView:
         """Take one message from ``robot_id``; returns its view."""
         view = self.get(robot_id)
-        view.apply(name, data, now)
+        view.apply(msg, now)
         return view
 
     def ids(self) -> list[str]:

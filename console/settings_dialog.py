@@ -10,7 +10,7 @@ from textual.containers import Grid, Vertical
 from textual.screen import ModalScreen
 from textual.widgets import Input, Label, Static
 
-from console.settings import ConsoleSettings, updated
+from gridcourier.console.settings import ConsoleSettings, updated
 from gridcourier.errors import GridcourierError
 
 

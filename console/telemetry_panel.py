@@ -6,7 +6,7 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Label, Sparkline, Static
 
-from console.robots import RobotView
+from gridcourier.console.robots import RobotView
 
 
 def describe(view: RobotView | None, now: float, others: int = 0) -> str:
@@ -29,8 +29,8 @@ def describe(view: RobotView | None, now: float, others: int = 0) -> str:
         lines.append("accepts unsigned plans")
     if view.events:
         last = view.events[-1]
-        detail = last.get("reason") or last.get("cell") or ""
-        lines.append(f"event {last.get('event')} {detail}"[:60])
+        detail = last.reason or (list(last.cell) if last.cell else "")
+        lines.append(f"event {last.event} {detail}"[:60])
     if others:
         lines.append(f"({others} other robot{'s' if others > 1 else ''}: t switches)")
     return "\n".join(lines)

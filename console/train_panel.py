@@ -9,9 +9,9 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Input, Label, Sparkline, Static
 
-from console.result_panel import seconds_text
+from gridcourier.console.result_panel import seconds_text
 from gridcourier.errors import ConfigError
-from rl.training import Progress, TrainResult
+from gridcourier.rl.training import Progress, TrainResult
 
 #: The hyperparameters each panel shows, in order (the rest keep their defaults).
 FIELDS = {
@@ -24,10 +24,10 @@ TITLES = {"q": "Q-learning (tabular)", "dqn": "DQN (torch)"}
 def config_class(algo: str) -> Any:
     """QConfig or DQNConfig (the DQN module imports torch only when it trains)."""
     if algo == "q":
-        from rl.qlearning import QConfig
+        from gridcourier.rl.qlearning import QConfig
 
         return QConfig
-    from rl.dqn import DQNConfig
+    from gridcourier.rl.dqn import DQNConfig
 
     return DQNConfig
 

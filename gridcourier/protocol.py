@@ -13,17 +13,18 @@ Directions travel as digit strings, exactly as the paper's Pi reads them. The ba
 from __future__ import annotations
 
 import json
+import math
 import os
 import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from gridcourier.errors import CourseError, PlanError
 from gridcourier.fileio import read_limited
-from gridcourier.grid import Cell, Course, Direction
+from gridcourier.grid import Cell, Course, Direction, cells_to_directions
 
 #: Version of the message formats in this module.
 PROTOCOL_VERSION = 1
@@ -86,6 +87,18 @@ class Plan:
             raise PlanError(f"revision must be 0 or more, got {self.revision}")
         if self.course is not None:
             check_fits(self.course, self.start_cell, self.directions)
+
+    @classmethod
+    def for_path(cls, course: Course, path: Sequence[Cell], *, algo: str | None,
+                 robot_id: str | None) -> Plan:
+        """The plan that walks ``path`` (cells from the course's source) on ``course``, made now.
+
+        The heading is the first move's (the robot is taken to face its way); the console, the
+        ``train``/``path`` commands and the demo all make their plans here.
+        """
+        directions = tuple(cells_to_directions(path))
+        return cls(directions=directions, robot_id=robot_id, course=course, start=course.source,
+                   heading=directions[0] if directions else None, algo=algo, created_at=utc_now_iso())
 
     @property
     def start_cell(self) -> Cell:
@@ -283,9 +296,207 @@ class Command:
         return json.dumps(data)
 
 
-def message(kind: str, **fields: Any) -> str:
-    """A robot message (telemetry, state or event) as JSON with its version and kind."""
-    return json.dumps({"version": PROTOCOL_VERSION, "kind": kind, **fields}, separators=(",", ":"))
+# -- robot to console: telemetry, state, events, availability -------------------------------
+#: What a robot can be doing, as its telemetry and state report it.
+STATES = ("idle", "driving", "stopped", "estop", "fault")
+
+#: The two words of the retained ``availability`` topic (``offline`` is also the last will).
+AVAILABILITY = ("online", "offline")
+
+
+def _robot_field(data: Mapping[str, Any], name: str, kind: str) -> Any:
+    """Field ``name`` of a robot message read as ``kind``, None when absent; PlanError if malformed."""
+    value = data.get(name)
+    if value is None:
+        return None
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind == "int" and isinstance(value, int) and not isinstance(value, bool) and abs(value) < 2**53:
+        return value
+    if kind == "float" and number and math.isfinite(value) and abs(value) < 1e12:
+        return float(value)
+    if kind == "bool" and isinstance(value, bool):
+        return value
+    if kind == "text" and isinstance(value, str) and len(value) <= 500:
+        return value
+    if kind == "state" and value in STATES:
+        return value
+    if kind == "heading" and isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 3:
+        return Direction(value)
+    if kind in ("cell", "ints", "floats") and isinstance(value, list) and len(value) == 2:
+        items = [_robot_field({"v": v}, "v", "float" if kind == "floats" else "int") for v in value]
+        if None not in items:
+            return (items[0], items[1])
+    if kind == "pose" and isinstance(value, Mapping):
+        pose = tuple(_robot_field(value, k, "float") for k in ("x", "y", "heading_deg"))
+        if None not in pose:
+            return pose
+    raise PlanError(f"field {name!r} is not {_KIND_NAMES[kind]}: {value!r:.60}")
+
+
+_KIND_NAMES = {"int": "an integer", "float": "a finite number", "bool": "true or false",
+               "text": "a string of at most 500 characters", "state": "one of " + ", ".join(STATES),
+               "heading": "a heading 0-3", "cell": "a [row, col] pair", "ints": "two integers",
+               "floats": "two numbers", "pose": "an {x, y, heading_deg} object"}
+
+
+def _wire(value: Any) -> Any:
+    """A field value in its JSON form (cells and pairs as lists, headings as codes)."""
+    if isinstance(value, Direction):
+        return int(value)
+    if isinstance(value, tuple):
+        return [_wire(v) for v in value]
+    return value
+
+
+class _RobotMessage:
+    """What telemetry, state and events share: a kind, typed optional fields, one parser."""
+
+    KIND: ClassVar[str]
+    #: field name -> kind, as :func:`_robot_field` reads it
+    FIELDS: ClassVar[dict[str, str]]
+
+    def fields(self) -> dict[str, Any]:
+        """The fields that are set, in their JSON form."""
+        return {k: _wire(getattr(self, k)) for k in self.FIELDS if getattr(self, k) is not None}
+
+    def to_json(self) -> str:
+        """The message as compact JSON, with its version and kind."""
+        if self.KIND == "telemetry" and getattr(self, "pose", None) is not None:
+            x, y, deg = self.pose  # type: ignore[attr-defined]
+            body = self.fields() | {"pose": {"x": x, "y": y, "heading_deg": deg}}
+        else:
+            body = self.fields()
+        return json.dumps({"version": PROTOCOL_VERSION, "kind": self.KIND, **body}, separators=(",", ":"))
+
+    @classmethod
+    def from_dict(cls, data: object) -> Any:
+        """Read the message from its JSON object; PlanError names the first malformed field."""
+        if not isinstance(data, Mapping):
+            raise PlanError(f"{cls.KIND} message must be a JSON object, got {type(data).__name__}")
+        if data.get("version", PROTOCOL_VERSION) != PROTOCOL_VERSION:
+            raise PlanError(f"{cls.KIND} message version {data.get('version')!r:.20} is not supported")
+        if data.get("kind", cls.KIND) != cls.KIND:
+            raise PlanError(f"a {data.get('kind')!r:.40} message on the {cls.KIND} topic")
+        return cls(**{name: _robot_field(data, name, kind) for name, kind in cls.FIELDS.items()})
+
+
+@dataclass(frozen=True, kw_only=True)
+class Telemetry(_RobotMessage):
+    """The robot's fast-changing numbers (``telemetry``, QoS 0, 10 Hz); every field optional."""
+
+    KIND: ClassVar[str] = "telemetry"
+    FIELDS: ClassVar[dict[str, str]] = {
+        "robot_id": "text", "t": "float", "state": "state", "cell": "cell", "next_cell": "cell",
+        "heading": "heading", "pose": "pose", "ticks": "ints", "duty": "floats",
+        "speed_ticks_s": "floats", "pid_error": "floats", "move": "int", "moves": "int",
+        "plan_id": "text"}
+
+    robot_id: str | None = None
+    t: float | None = None
+    """The robot's monotonic clock, seconds."""
+    state: str | None = None
+    cell: Cell | None = None
+    next_cell: Cell | None = None
+    """Where the robot is at its next cell boundary: a new plan must start there."""
+    heading: Direction | None = None
+    pose: tuple[float, float, float] | None = None
+    """Odometry ``(x, y, heading_deg)``, in cells from the grid's top-left corner."""
+    ticks: tuple[int, int] | None = None
+    duty: tuple[float, float] | None = None
+    speed_ticks_s: tuple[float, float] | None = None
+    pid_error: tuple[float, float] | None = None
+    move: int | None = None
+    """Directions of the plan done."""
+    moves: int | None = None
+    """Directions in the plan."""
+    plan_id: str | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotState(_RobotMessage):
+    """The robot's retained state for dashboards (``state``, QoS 1, retained)."""
+
+    KIND: ClassVar[str] = "state"
+    FIELDS: ClassVar[dict[str, str]] = {
+        "robot_id": "text", "state": "state", "cell": "cell", "heading": "heading", "plan_id": "text",
+        "revision": "int", "move": "int", "moves": "int", "fault": "text", "signed_plans": "bool",
+        "backend": "text", "state_problem": "text"}
+
+    robot_id: str | None = None
+    state: str | None = None
+    cell: Cell | None = None
+    heading: Direction | None = None
+    plan_id: str | None = None
+    revision: int | None = None
+    move: int | None = None
+    moves: int | None = None
+    fault: str | None = None
+    signed_plans: bool | None = None
+    """Whether the robot takes only signed plans."""
+    backend: str | None = None
+    state_problem: str | None = None
+    """Why the crash-safe state file could not be used, when it could not."""
+
+    def fields(self) -> dict[str, Any]:
+        """As the base, but ``plan_id``, ``revision`` and ``fault`` are sent even when null."""
+        return {"plan_id": None, "revision": None, "fault": None} | super().fields()
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotEvent(_RobotMessage):
+    """Something that happened (``event``, QoS 1): ``event`` names it, the rest say more."""
+
+    KIND: ClassVar[str] = "event"
+    FIELDS: ClassVar[dict[str, str]] = {
+        "robot_id": "text", "event": "text", "plan_id": "text", "revision": "int", "source": "text",
+        "reason": "text", "moves": "int", "move": "int", "cell": "cell", "heading": "heading",
+        "resumed_from": "int"}
+
+    event: str
+    robot_id: str | None = None
+    plan_id: str | None = None
+    revision: int | None = None
+    source: str | None = None
+    """Where the plan came from: ``mqtt`` or ``jsonblob``."""
+    reason: str | None = None
+    moves: int | None = None
+    move: int | None = None
+    cell: Cell | None = None
+    heading: Direction | None = None
+    resumed_from: int | None = None
+    """Directions already done when a restart took the plan up again."""
+
+    def __post_init__(self) -> None:
+        if self.event not in EVENTS:
+            raise PlanError(f"event must be one of {', '.join(EVENTS)}, got {self.event!r:.60}")
+
+
+RobotReport = Telemetry | RobotState | RobotEvent | str
+
+_MESSAGE_TYPES: dict[str, type[_RobotMessage]] = {"telemetry": Telemetry, "state": RobotState,
+                                                  "event": RobotEvent}
+
+
+def parse_robot_message(name: str, payload: bytes) -> RobotReport:
+    """A robot's message on topic ``name``: typed, or ``online``/``offline`` for availability."""
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise PlanError(f"{name} message is {len(payload)} bytes; the most is {MAX_MESSAGE_BYTES}")
+    if name == "availability":
+        word = payload.decode("utf-8", "replace").strip()
+        if word not in AVAILABILITY:
+            raise PlanError(f"availability must be online or offline, got {word!r:.60}")
+        return word
+    kind = _MESSAGE_TYPES.get(name)
+    if kind is None:
+        raise PlanError(f"{name!r:.40} is not a robot topic")
+    try:
+        data = json.loads(payload)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PlanError(f"{name} message is not valid JSON: {exc}") from exc
+    if isinstance(data, Mapping) and name == "event" and not isinstance(data.get("event"), str):
+        raise PlanError("event message has no 'event' name")
+    result: RobotReport = kind.from_dict(data)
+    return result
 
 
 def load_plan(path: str | os.PathLike[str]) -> Plan:

@@ -9,11 +9,11 @@ from typing import Any
 
 from gridcourier.errors import ModelError
 from gridcourier.fileio import atomic_write_text
-from gridcourier.grid import Cell, Course, cells_to_directions, directions_to_cells
-from gridcourier.protocol import Plan, load_plan, utc_now_iso
-from rl.course import course_json, load_course, render_map, save_course
-from rl.generate import random_course
-from rl.training import Progress, TrainResult
+from gridcourier.grid import Cell, Course, directions_to_cells
+from gridcourier.protocol import Plan, load_plan
+from gridcourier.rl.course import course_json, load_course, render_map, save_course
+from gridcourier.rl.generate import random_course
+from gridcourier.rl.training import Progress, TrainResult
 
 
 def _emit(text: str, out: str | None) -> None:
@@ -22,14 +22,6 @@ def _emit(text: str, out: str | None) -> None:
         atomic_write_text(out, text)
     else:
         sys.stdout.write(text)
-
-
-def make_plan(course: Course, path: list[Cell], algo: str, robot: str | None) -> Plan:
-    """The plan for a learned path: directions plus the course, start and algorithm."""
-    directions = tuple(cells_to_directions(path))
-    heading = directions[0] if directions else None
-    return Plan(directions=directions, robot_id=robot, course=course, start=course.source,
-                heading=heading, algo=algo, created_at=utc_now_iso())
 
 
 def _print_progress(p: Progress) -> None:
@@ -46,10 +38,10 @@ def run_training(course: Course, algo: str, seed: int, max_steps: int | None,
     if max_steps is not None:
         extra["max_steps"] = max_steps
     if algo == "q":
-        from rl import qlearning
+        from gridcourier.rl import qlearning
 
         return qlearning.train(course, qlearning.QConfig(**extra), on_progress=callback)
-    from rl import dqn
+    from gridcourier.rl import dqn
 
     return dqn.train(course, dqn.DQNConfig(**extra), on_progress=callback)
 
@@ -66,7 +58,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps(result.summary()))
         return 1
-    plan = make_plan(course, result.path, args.algo, args.robot)
+    plan = Plan.for_path(course, result.path, algo=args.algo, robot_id=args.robot)
     if args.json:
         if args.out:
             _emit(json.dumps(plan.to_dict()) + "\n", args.out)
@@ -92,10 +84,10 @@ def load_model(path: str) -> Any:
     except (zipfile.BadZipFile, OSError) as exc:
         raise ModelError(f"model file {path!r} is not a gridcourier model") from exc
     if "q.npy" in names:
-        from rl.qlearning import QModel
+        from gridcourier.rl.qlearning import QModel
 
         return QModel.load(path)
-    from rl.dqn import DQNModel
+    from gridcourier.rl.dqn import DQNModel
 
     return DQNModel.load(path)
 
@@ -109,7 +101,7 @@ def cmd_path(args: argparse.Namespace) -> int:
         print(f"gridcourier: error: the model in {args.model!r} does not reach the destination",
               file=sys.stderr)
         return 1
-    plan = make_plan(model.course, path, algo, args.robot)
+    plan = Plan.for_path(model.course, path, algo=algo, robot_id=args.robot)
     if args.json:
         if args.out:
             _emit(json.dumps(plan.to_dict()) + "\n", args.out)

@@ -18,7 +18,7 @@ from pathlib import Path
 from gridcourier.errors import CourseError
 from gridcourier.fileio import atomic_write_text, read_limited
 from gridcourier.grid import MAX_SIDE, Cell, Course
-from rl.bfs import shortest_length
+from gridcourier.rl.bfs import shortest_length
 
 #: Largest course file read, in bytes (a full 256x256 JSON course is well under this).
 MAX_COURSE_BYTES = 4_000_000

@@ -7,7 +7,7 @@ from collections import deque
 
 from gridcourier.errors import CourseError
 from gridcourier.grid import MAX_SIDE, Cell, Course, step
-from rl.bfs import shortest_length
+from gridcourier.rl.bfs import shortest_length
 
 #: Highest obstacle density the generator accepts.
 MAX_DENSITY = 0.9

@@ -29,8 +29,16 @@ import numpy as np
 from gridcourier.errors import ConfigError, ModelError
 from gridcourier.fileio import atomic_write_bytes
 from gridcourier.grid import Cell, Course
-from rl.env import GridMDP
-from rl.training import Cancel, CurvePoint, Progress, ProgressCallback, StopRule, TrainResult, finish
+from gridcourier.rl.env import GridMDP
+from gridcourier.rl.training import (
+    Cancel,
+    CurvePoint,
+    Progress,
+    ProgressCallback,
+    StopRule,
+    TrainResult,
+    finish,
+)
 
 ALGO = "q"
 

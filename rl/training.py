@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gridcourier.grid import Cell, Course, Direction, cells_to_directions
-from rl.bfs import shortest_length
+from gridcourier.rl.bfs import shortest_length
 
 
 @dataclass(frozen=True)

@@ -29,11 +29,11 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from runtime.config import DriveConfig
-from runtime.decoder import Move
-from runtime.hardware import Clock, Hardware, HardwareError
-from runtime.odometry import Pose, integrate
-from runtime.pid import PID_START, PIDGains, PIDState, pid_update
+from gridcourier.decoder import Move
+from gridcourier.runtime.config import DriveConfig
+from gridcourier.runtime.hardware import Clock, Hardware, HardwareError
+from gridcourier.runtime.odometry import Pose, integrate
+from gridcourier.runtime.pid import PID_START, PIDGains, PIDState, pid_update
 
 log = logging.getLogger(__name__)
 

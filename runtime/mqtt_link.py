@@ -1,8 +1,9 @@
-"""The robot's MQTT link (the only module that imports aiomqtt): plans and commands in, the rest out.
+"""The robot's MQTT link (the runtime's only aiomqtt user): plans and commands in, the rest out.
 
 Connects with a last will of ``offline`` on the retained availability topic, announces
 ``online`` and the Home Assistant discovery configs (:mod:`runtime.discovery`), subscribes to
-``plan`` and ``cmd``, and reconnects with capped exponential backoff.
+``plan`` and ``cmd``, and reconnects with capped exponential backoff and jitter
+(:func:`gridcourier.mqtt.keep_connected`).
 Messages to send wait in an outbox while the broker is away: events (QoS 1) are kept, up to a
 bound, and delivered once it is back; telemetry is dropped (only the newest matters).
 """
@@ -18,9 +19,10 @@ from dataclasses import dataclass
 
 import aiomqtt
 
-from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
+from gridcourier.mqtt import Backoff, connection, keep_connected
+from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
-from runtime.discovery import discovery_messages
+from gridcourier.runtime.discovery import discovery_messages
 
 log = logging.getLogger(__name__)
 
@@ -39,19 +41,27 @@ Handler = Callable[[str, bytes], Awaitable[None]]
 
 
 class MqttLink:
-    """Keeps one robot connected to its broker; ``run()`` until cancelled."""
+    """Keeps one robot connected to its broker; ``run()`` until cancelled.
+
+    ``on_message(name, payload)`` gets each message of the robot's ``plan`` and ``cmd`` topics;
+    :meth:`publish` is the sink for what the robot reports (the service's ``publish``).
+    """
 
     def __init__(self, url: str, robot_id: str, on_message: Handler, *,
-                 tls_context: ssl.SSLContext | None = None, max_backoff_s: float = 30.0,
+                 tls_context: ssl.SSLContext | None = None, backoff: Backoff | None = None,
                  max_kept: int = 1000) -> None:
         self.address = BrokerAddress.parse(url)
         self.robot_id = robot_id
         self.on_message = on_message
         self.tls_context = tls_context or self.address.tls_context()
-        self.max_backoff_s = max_backoff_s
+        self.backoff = backoff or Backoff(initial_s=0.5, max_s=30.0)
         self._kept: deque[Outgoing] = deque(maxlen=max_kept)
         self._wake = asyncio.Event()
         self.connected = False
+        self.subscribed = asyncio.Event()
+        """Set once the robot's topics are subscribed (cleared when the connection is lost)."""
+        self.failures = 0
+        """Connections lost or refused so far."""
 
     def send(self, message: Outgoing) -> None:
         """Queue ``message``; QoS 0 messages are dropped while the broker is away."""
@@ -60,39 +70,26 @@ class MqttLink:
         self._kept.append(message)
         self._wake.set()
 
+    def publish(self, name: str, payload: str, qos: int, retain: bool) -> None:
+        """Queue ``payload`` for the robot's topic ``name`` (the service's publish sink)."""
+        self.send(Outgoing(name, payload, qos, retain))
+
     async def run(self) -> None:
-        """Connect, serve, and reconnect with backoff, until cancelled."""
-        backoff = 0.5
-        while True:
-            try:
-                await self._session()
-            except aiomqtt.MqttError as exc:
-                self.connected = False
-                log.warning("MQTT link to %s lost: %s; retrying in %.1fs", self.address, exc, backoff)
-                await asyncio.sleep(backoff)
-                backoff = min(self.max_backoff_s, backoff * 2)
-                continue
-            backoff = 0.5
+        """Connect, serve, and reconnect with backoff and jitter, until cancelled."""
+
+        def lost(exc: Exception, wait_s: float) -> None:
+            self.connected = False
+            self.subscribed.clear()
+            self.failures += 1
+            log.warning("MQTT link to %s lost: %s; retrying in %.1fs", self.address, exc, wait_s)
+
+        await keep_connected(self._session, backoff=self.backoff, on_lost=lost)
 
     async def _session(self) -> None:
         will = aiomqtt.Will(topic(self.robot_id, "availability"), b"offline", qos=1, retain=True)
-        cancelled = False
-        try:
-            async with aiomqtt.Client(self.address.host, self.address.port,
-                                      socket_options=SOCKET_OPTIONS, username=self.address.username,
-                                      password=self.address.password, will=will,
-                                      tls_context=self.tls_context, logger=log, keepalive=10) as client:
-                try:
-                    await self._serve(client)
-                except asyncio.CancelledError:
-                    cancelled = True
-                    raise
-        except aiomqtt.MqttError:
-            # aiomqtt can turn a cancel that lands mid-disconnect into an MqttError; retrying on
-            # it would swallow the cancel and keep a stopped service's link alive
-            if cancelled:
-                raise asyncio.CancelledError from None
-            raise
+        async with connection(self.address, self.tls_context, logger=log, will=will,
+                              keepalive=10) as client:
+            await self._serve(client)
 
     async def _serve(self, client: aiomqtt.Client) -> None:
         """Announce, subscribe, then receive and transmit until the connection fails."""
@@ -103,6 +100,7 @@ class MqttLink:
             await client.publish(config_topic, payload.encode(), qos=1, retain=True)
         await client.subscribe(topic(self.robot_id, "plan"), qos=1)
         await client.subscribe(topic(self.robot_id, "cmd"), qos=1)
+        self.subscribed.set()
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._receive(client))
@@ -145,12 +143,9 @@ class MqttLink:
     async def goodbye(self) -> None:
         """Publish ``offline`` on a clean exit (best effort, short timeout)."""
         try:
-            async with asyncio.timeout(2.0):
-                async with aiomqtt.Client(self.address.host, self.address.port,
-                                          socket_options=SOCKET_OPTIONS, username=self.address.username,
-                                          password=self.address.password,
-                                          tls_context=self.tls_context, logger=log) as client:
-                    await client.publish(topic(self.robot_id, "availability"), b"offline", qos=1,
-                                         retain=True)
+            async with asyncio.timeout(2.0), connection(self.address, self.tls_context,
+                                                        logger=log) as client:
+                await client.publish(topic(self.robot_id, "availability"), b"offline", qos=1,
+                                     retain=True)
         except (aiomqtt.MqttError, TimeoutError, OSError) as exc:
             log.info("could not announce offline: %s", exc)

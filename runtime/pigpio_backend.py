@@ -31,8 +31,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from runtime.config import PinConfig
-from runtime.hardware import Clock, EncoderReading, HardwareError
+from gridcourier.runtime.config import PinConfig
+from gridcourier.runtime.hardware import Clock, EncoderReading, HardwareError
 
 log = logging.getLogger(__name__)
 

@@ -21,24 +21,28 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from datetime import datetime
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from gridcourier.decoder import Move
 from gridcourier.errors import PlanError
 from gridcourier.grid import Cell, Direction
-from gridcourier.protocol import Command, Plan, check_fits, message, parse_time
+from gridcourier.protocol import (
+    Command,
+    Plan,
+    RobotEvent,
+    RobotState,
+    Telemetry,
+    check_fits,
+    parse_time,
+)
+from gridcourier.runtime.config import RuntimeConfig
+from gridcourier.runtime.control import DriveController, EStopError, StallError
+from gridcourier.runtime.drive import Progress, execute_plan
+from gridcourier.runtime.hardware import Clock, Hardware
+from gridcourier.runtime.odometry import Pose
+from gridcourier.runtime.state_store import SavedState, StateStore
+from gridcourier.runtime.systemd import notify, watchdog_interval_s
 from gridcourier.signing import load_key, verify
-from runtime.config import RuntimeConfig
-from runtime.control import DriveController, EStopError, StallError
-from runtime.decoder import Move
-from runtime.drive import Progress, execute_plan
-from runtime.hardware import Clock, Hardware
-from runtime.odometry import Pose
-from runtime.state_store import SavedState, StateStore
-from runtime.systemd import notify, watchdog_interval_s
-
-if TYPE_CHECKING:
-    from runtime.blob_poller import BlobPoller
-    from runtime.mqtt_link import MqttLink
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +51,12 @@ Publish = Callable[[str, str, int, bool], None]
 
 
 class RobotService:
-    """The robot: takes plans and commands, drives, and reports."""
+    """The robot: takes plans and commands, drives, and reports.
+
+    It builds no link: the composition root (:mod:`gridcourier.launch.robot`) hands it ``publish``
+    (the sink for everything it reports) and feeds it through :meth:`on_mqtt` and
+    :meth:`submit_document`.
+    """
 
     def __init__(self, config: RuntimeConfig, hardware: Hardware, clock: Clock, *,
                  publish: Publish | None = None, store: StateStore | None = None,
@@ -114,29 +123,6 @@ class RobotService:
                            revision=plan.revision, done=done, moves=self.moves_total,
                            created_at=plan.created_at, finished=finished)
         self._writer.submit(_write_state, self.store, state)
-
-    # -- links -------------------------------------------------------------------------------
-    def connect_mqtt(self, url: str) -> MqttLink:
-        """A link to the broker at ``url`` that feeds this service and carries what it publishes.
-
-        The caller runs ``link.run()`` (for example among ``run``'s extra tasks).
-        """
-        from gridcourier.mqtt_url import BrokerAddress
-        from runtime.mqtt_link import MqttLink, Outgoing
-
-        tls = BrokerAddress.parse(url).tls_context(self.config.mqtt_ca_file)
-        link = MqttLink(url, self.config.robot_id, self.on_mqtt, tls_context=tls)
-        self.publish = lambda name, payload, qos, retain: link.send(Outgoing(name, payload, qos, retain))
-        return link
-
-    def poll_blob(self, url: str) -> BlobPoller:
-        """A poller of the jsonblob-style ``url`` whose documents become plans for this service."""
-        from runtime.blob_poller import BlobPoller
-
-        async def submit(document: Any) -> None:
-            self.submit_document(document, "jsonblob")
-
-        return BlobPoller(url, self.config.poll_interval_s, submit)
 
     # -- intake ------------------------------------------------------------------------------
     def submit_document(self, document: Any, source: str) -> None:
@@ -311,7 +297,7 @@ class RobotService:
             self._save(plan, done, finished=False)
             if p.move is Move.FORWARD:
                 self.move_index = done
-                self._event("move_done", plan_id=plan.plan_id, move=done - 1, cell=list(p.cell))
+                self._event("move_done", plan_id=plan.plan_id, move=done - 1, cell=p.cell)
 
         def interrupted() -> bool:
             return self._pending is not None or self._stop_requested
@@ -338,8 +324,8 @@ class RobotService:
             return
         self.state = "idle"
         self._save(plan, self.moves_total, finished=True)
-        self._event("arrived", plan_id=plan.plan_id, revision=plan.revision, cell=list(self.cell),
-                    heading=int(self.heading))
+        self._event("arrived", plan_id=plan.plan_id, revision=plan.revision, cell=self.cell,
+                    heading=self.heading)
 
     async def _telemetry(self) -> None:
         period = 1.0 / self.config.telemetry_hz
@@ -347,12 +333,12 @@ class RobotService:
         while True:
             next_t += period
             await self.clock.sleep_until(next_t)
-            self.publish("telemetry", message("telemetry", **self.telemetry()), 0, False)
+            self.publish("telemetry", self.telemetry().to_json(), 0, False)
 
     async def _state_loop(self) -> None:
         next_t = self.clock.now()
         while True:
-            self.publish("state", message("state", **self.status()), 1, True)
+            self.publish("state", self.status().to_json(), 1, True)
             next_t += self.config.state_interval_s
             await self.clock.sleep_until(next_t)
 
@@ -367,33 +353,35 @@ class RobotService:
                 log.warning("control loop not healthy: watchdog not pinged")
 
     # -- reports -----------------------------------------------------------------------------
-    def telemetry(self) -> dict[str, Any]:
+    def telemetry(self) -> Telemetry:
         """The fast-changing numbers."""
         c = self.controller
-        return {"robot_id": self.config.robot_id, "t": round(self.clock.now(), 3), "state": self.state,
-                "cell": list(self.cell), "next_cell": list(self.next_cell), "heading": int(self.heading),
-                "pose": {"x": round(c.pose.x, 4), "y": round(c.pose.y, 4),
-                         "heading_deg": round(math.degrees(c.pose.heading_rad), 2)},
-                "ticks": list(c.ticks), "duty": [round(d, 3) for d in c.duty],
-                "speed_ticks_s": [round(v, 2) for v in c.speed],
-                "pid_error": [round(e, 2) for e in c.error],
-                "move": self.move_index, "moves": self.moves_total,
-                "plan_id": self.plan.plan_id if self.plan else None}
+        return Telemetry(robot_id=self.config.robot_id, t=round(self.clock.now(), 3), state=self.state,
+                         cell=self.cell, next_cell=self.next_cell, heading=self.heading,
+                         pose=(round(c.pose.x, 4), round(c.pose.y, 4),
+                               round(math.degrees(c.pose.heading_rad), 2)),
+                         ticks=(c.ticks[0], c.ticks[1]), duty=(round(c.duty[0], 3), round(c.duty[1], 3)),
+                         speed_ticks_s=(round(c.speed[0], 2), round(c.speed[1], 2)),
+                         pid_error=(round(c.error[0], 2), round(c.error[1], 2)),
+                         move=self.move_index, moves=self.moves_total,
+                         plan_id=self.plan.plan_id if self.plan else None)
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> RobotState:
         """The retained state for dashboards."""
-        return {"robot_id": self.config.robot_id, "state": self.state, "cell": list(self.cell),
-                "heading": int(self.heading), "plan_id": self.plan.plan_id if self.plan else None,
-                "revision": self.plan.revision if self.plan else None, "move": self.move_index,
-                "moves": self.moves_total, "fault": self.fault, "signed_plans": self._key is not None,
-                "backend": self.config.backend,
-                **({"state_problem": self.store.problem} if self.store and self.store.problem else {})}
+        return RobotState(robot_id=self.config.robot_id, state=self.state, cell=self.cell,
+                          heading=self.heading, plan_id=self.plan.plan_id if self.plan else None,
+                          revision=self.plan.revision if self.plan else None, move=self.move_index,
+                          moves=self.moves_total, fault=self.fault, signed_plans=self._key is not None,
+                          backend=self.config.backend,
+                          state_problem=self.store.problem if self.store else None)
 
     def _event(self, event: str, **fields: Any) -> None:
-        record = {"event": event, **fields}
+        report = RobotEvent(event=event, robot_id=self.config.robot_id, **fields)
+        record = {"event": event, **report.fields()}
+        del record["robot_id"]
         self.events.append(record)
         log.info("event %s %s", event, fields)
-        self.publish("event", message("event", robot_id=self.config.robot_id, **record), 1, False)
+        self.publish("event", report.to_json(), 1, False)
 
 
 def _write_state(store: StateStore, state: SavedState) -> None:

@@ -22,8 +22,8 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from gridcourier.grid import Cell, Direction
-from runtime.hardware import Clock, EncoderReading
-from runtime.odometry import HEADING_RAD
+from gridcourier.runtime.hardware import Clock, EncoderReading
+from gridcourier.runtime.odometry import HEADING_RAD
 
 #: How soon after an edge a contact bounce repeats it.
 _BOUNCE_S = 20e-6

@@ -6,7 +6,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from gridcourier.blob_server import running
+from gridcourier.hub.blob_server import running
 
 
 @contextmanager

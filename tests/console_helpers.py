@@ -10,8 +10,8 @@ from typing import Any
 from textual.pilot import Pilot
 from textual.widgets import Static
 
-from console.app import ConsoleApp
-from console.status_line import StatusLine
+from gridcourier.console.app import ConsoleApp
+from gridcourier.console.status_line import StatusLine
 
 
 async def wait_for(pilot: Pilot[Any], check: Callable[[], object], timeout_s: float = 20.0,

@@ -7,20 +7,27 @@ import contextlib
 from collections.abc import AsyncIterator, Coroutine
 from typing import Any
 
-from runtime.clock import MonotonicClock
-from runtime.config import RuntimeConfig
-from runtime.service import RobotService
-from runtime.sim import SimRobot
+from gridcourier.launch.robot import Robot, assemble
+from gridcourier.mqtt import Backoff
+from gridcourier.runtime.clock import MonotonicClock
+from gridcourier.runtime.config import RuntimeConfig
+from gridcourier.runtime.service import RobotService
+from gridcourier.runtime.sim import SimRobot
+
+
+def make_linked(robot: str = "courier-1", mqtt_url: str | None = None, *, seed: int = 3,
+                backoff: Backoff | None = None, **config: Any) -> Robot:
+    """A real-time service on a simulated robot, wired to its links as ``gridcourier runtime`` wires it."""
+    clock = MonotonicClock()
+    return assemble(RuntimeConfig(robot_id=robot, mqtt_url=mqtt_url, **config), SimRobot(clock, seed=seed),
+                    clock, backoff=backoff)
 
 
 def make_robot(robot: str = "courier-1", mqtt_url: str | None = None, *, seed: int = 3,
                **config: Any) -> tuple[RobotService, list[Coroutine[Any, Any, None]]]:
     """A real-time service on a simulated robot, and the link tasks to run beside it."""
-    clock = MonotonicClock()
-    service = RobotService(RuntimeConfig(robot_id=robot, mqtt_url=mqtt_url, **config),
-                           SimRobot(clock, seed=seed), clock)
-    extra = [service.connect_mqtt(mqtt_url).run()] if mqtt_url else []
-    return service, extra
+    linked = make_linked(robot, mqtt_url, seed=seed, **config)
+    return linked.service, linked.tasks
 
 
 def has_event(service: RobotService, *names: str) -> bool:

@@ -1,68 +1,169 @@
-"""The import rules of the house style, checked rather than hoped for."""
+"""The house's floors, checked rather than hoped for.
+
+::
+
+    top floor      launch/ (composition roots)   hub/ (blob server, embedded broker)
+                       |  imports everything         |  ground only
+    middle         console/ --> rl/              runtime/
+                       |          |                  |
+    ground floor   gridcourier/ (the contract: course, wire messages, signing, files, errors,
+                                 the move table, the MQTT client and reconnect loop)
+
+Each repository folder installs as ``gridcourier.<folder>`` (the ground floor is ``gridcourier``
+itself). A string that names a module (``"gridcourier.rl.cli:cmd_train"``) counts as an import.
+"""
 
 from __future__ import annotations
 
 import ast
+import re
 import sys
 from pathlib import Path
 
+import pytest
 from blocking import run_without
 
 ROOT = Path(__file__).resolve().parents[1]
-STDLIB_ONLY = ["gridcourier/errors.py", "gridcourier/grid.py", "gridcourier/protocol.py",
-               "gridcourier/fileio.py", "gridcourier/cli.py", "gridcourier/mqtt_url.py",
-               "gridcourier/signing.py"]
-LAPTOP_ONLY = {"rl", "console", "torch", "numpy", "textual"}
+GROUND = "gridcourier"
+FLOORS = ("rl", "runtime", "console", "hub", "launch")
+
+#: floor -> the project floors it may import (the ground floor always).
+MAY_IMPORT: dict[str, set[str]] = {
+    GROUND: set(),
+    "rl": set(),
+    "runtime": set(),
+    "console": {"rl"},
+    "hub": set(),
+    "launch": {"rl", "runtime", "console", "hub"},
+}
+
+#: floor -> third-party packages it may import anywhere in it.
+THIRD_PARTY: dict[str, set[str]] = {
+    GROUND: {"aiomqtt"},
+    "rl": {"numpy", "torch"},
+    "runtime": {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio"},
+    "console": {"textual", "rich", "aiomqtt", "httpx"},
+    "hub": {"starlette", "uvicorn", "amqtt"},
+    "launch": set(),
+}
+
+#: I/O libraries with one owning module per floor, so swapping one touches one file.
+OWNED = {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio", "starlette", "uvicorn", "amqtt", "torch"}
+
+_MODULE_STRING = re.compile(r"^gridcourier(\.\w+)+(:\w+)?$")
 
 
-def imported_roots(path: Path) -> set[str]:
-    """Top-level names of every module ``path`` imports (at any depth, lazily or not)."""
+def floor_files(floor: str) -> list[Path]:
+    """Every module of ``floor``'s folder."""
+    files = sorted((ROOT / floor).rglob("*.py"))
+    assert files, f"{floor}/ has no modules"
+    return files
+
+
+def floor_of(module: str) -> str | None:
+    """The floor a dotted module name belongs to; None outside the project."""
+    parts = module.split(".")
+    if parts[0] != GROUND:
+        return None
+    return parts[1] if len(parts) > 1 and parts[1] in FLOORS else GROUND
+
+
+def imports_of(path: Path) -> set[str]:
+    """Every module ``path`` imports, lazily or not, and every module a string in it names."""
     tree = ast.parse(path.read_text(), filename=str(path))
-    roots: set[str] = set()
+    names: set[str] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            roots.update(alias.name.split(".")[0] for alias in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            roots.add(node.module.split(".")[0])
-    return roots
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, f"{path.relative_to(ROOT)}: relative import"
+            names.add(node.module or "")
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) \
+                and _MODULE_STRING.match(node.value):
+            names.add(node.value.split(":")[0])
+    return names
 
 
-def test_runtime_imports_no_laptop_package() -> None:
-    files = sorted((ROOT / "runtime").rglob("*.py"))
-    assert files, "runtime/ has no modules"
-    for path in files:
-        bad = imported_roots(path) & LAPTOP_ONLY
-        assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+@pytest.mark.parametrize("floor", [GROUND, *FLOORS])
+def test_each_floor_imports_only_the_floors_below_it(floor: str) -> None:
+    allowed = MAY_IMPORT[floor] | {GROUND, floor}
+    for path in floor_files(floor):
+        for name in imports_of(path):
+            target = floor_of(name)
+            assert target is None or target in allowed, f"{path.relative_to(ROOT)} imports {name}"
 
 
-def test_only_the_blob_server_imports_starlette_and_uvicorn() -> None:
-    for path in sorted(ROOT.glob("*/*.py")):
-        if path.parts[-2] in ("tests", "bench", ".venv") or path.name == "blob_server.py":
-            continue
-        assert not imported_roots(path) & {"starlette", "uvicorn"}, path
+@pytest.mark.parametrize("floor", [GROUND, *FLOORS])
+def test_each_floor_uses_only_its_own_third_party_packages(floor: str) -> None:
+    stdlib = set(sys.stdlib_module_names)
+    allowed = THIRD_PARTY[floor] | (set().union(*THIRD_PARTY.values()) if floor == "launch" else set())
+    for path in floor_files(floor):
+        roots = {name.split(".")[0] for name in imports_of(path)} - stdlib - {GROUND}
+        assert roots <= allowed, f"{path.relative_to(ROOT)} imports {sorted(roots - allowed)}"
 
 
-def test_shared_modules_are_stdlib_only() -> None:
-    allowed = set(sys.stdlib_module_names) | {"gridcourier"}
-    for name in STDLIB_ONLY:
-        extra = imported_roots(ROOT / name) - allowed
-        assert not extra, f"{name} imports {sorted(extra)}"
+@pytest.mark.parametrize("floor", [GROUND, *FLOORS])
+def test_each_io_library_has_one_owning_module_per_floor(floor: str) -> None:
+    owners: dict[str, list[str]] = {}
+    for path in floor_files(floor):
+        for lib in {name.split(".")[0] for name in imports_of(path)} & OWNED:
+            owners.setdefault(lib, []).append(path.name)
+    shared = {lib: names for lib, names in owners.items() if len(names) > 1}
+    assert not shared, f"{floor}/: {shared}"
 
 
-def test_rl_never_imports_console_or_runtime() -> None:
-    for path in sorted((ROOT / "rl").rglob("*.py")):
-        bad = imported_roots(path) & {"console", "runtime", "textual"}
-        assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+def test_nothing_imports_the_top_floor() -> None:
+    for floor in (GROUND, "rl", "runtime", "console", "hub"):
+        for path in floor_files(floor):
+            bad = {n for n in imports_of(path) if floor_of(n) == "launch"}
+            assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+    for floor in (GROUND, "rl", "runtime", "console"):
+        for path in floor_files(floor):
+            bad = {n for n in imports_of(path) if floor_of(n) == "hub"}
+            assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_the_ground_floor_imports_nothing_by_name() -> None:
+    # a module named in a string is caught above; importlib or __import__ would hide the name
+    for path in floor_files(GROUND):
+        tree = ast.parse(path.read_text())
+        names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} | imports_of(path)
+        assert not names & {"importlib", "__import__"}, f"{path.relative_to(ROOT)} imports by name"
 
 
 def test_only_the_dqn_module_imports_torch() -> None:
-    users = {p.name for p in (ROOT / "rl").rglob("*.py") if "torch" in imported_roots(p)}
+    users = {p.name for p in floor_files("rl") if "torch" in {n.split(".")[0] for n in imports_of(p)}}
     assert users <= {"dqn.py"}
+    init = (ROOT / "rl" / "__init__.py").read_text()
+    assert "import" not in init.split('"""')[-1]
+
+
+def test_the_executor_and_the_service_know_no_simulator_and_no_transport() -> None:
+    drive = imports_of(ROOT / "runtime" / "drive.py")
+    assert not any(n.startswith("gridcourier.runtime.sim") for n in drive), sorted(drive)
+    service = imports_of(ROOT / "runtime" / "service.py")
+    links = {"gridcourier.runtime.mqtt_link", "gridcourier.runtime.blob_poller", "gridcourier.mqtt",
+             "gridcourier.runtime.sim", "aiomqtt", "httpx"}
+    assert not {n for n in service if any(n == m or n.startswith(m + ".") for m in links)}
+    assert "def connect_mqtt" not in (ROOT / "runtime" / "service.py").read_text()
+
+
+def test_every_folder_is_a_package_the_wheel_installs() -> None:
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    for floor in FLOORS:
+        assert (ROOT / floor / "__init__.py").exists()
+        assert config["package-dir"][f"gridcourier.{floor}"] == floor
+        assert f"gridcourier.{floor}" in config["packages"]
+    # no top-level name that a distribution on the package index already has
+    assert all(p == GROUND or p.startswith(GROUND + ".") for p in config["packages"])
 
 
 def test_cli_help_needs_no_third_party_package() -> None:
-    done = run_without({"numpy", "torch", "textual"}, (
-        "from gridcourier.cli import main\n"
+    done = run_without({"numpy", "torch", "textual", "aiomqtt", "httpx"}, (
+        "from gridcourier.launch.main import main\n"
         "try:\n"
         "    main(['--help'])\n"
         "except SystemExit as e:\n"
@@ -75,7 +176,7 @@ def test_missing_numpy_is_a_clear_error(tmp_path: Path) -> None:
     course = tmp_path / "c.txt"
     course.write_text("S.\n.D\n")
     done = run_without({"numpy"}, (
-        "from gridcourier.cli import main\n"
+        "from gridcourier.launch.main import main\n"
         f"sys.exit(main(['train', {str(course)!r}, '--algo', 'q']))\n"))
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1, done.stderr

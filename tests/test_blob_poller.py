@@ -10,8 +10,8 @@ import pytest
 from http_fixture import Reply, Script, http_server
 from robots import make_robot, run_until_arrived
 
-from runtime.blob_poller import BlobPoller
-from runtime.service import RobotService
+from gridcourier.runtime.blob_poller import BlobPoller
+from gridcourier.runtime.service import RobotService
 
 PLAN = b'{"array": ["2"]}'
 
@@ -50,8 +50,8 @@ def test_service_drives_a_plan_fetched_from_the_blob_url() -> None:
                            {"Content-Type": "application/json"})])
 
     async def go(base: str) -> RobotService:
-        service, _ = make_robot(seed=4, poll_interval_s=0.2)
-        await run_until_arrived([(service, [service.poll_blob(f"{base}/api/jsonBlob/1").run()])])
+        service, tasks = make_robot(seed=4, poll_interval_s=0.2, jsonblob_url=f"{base}/api/jsonBlob/1")
+        await run_until_arrived([(service, tasks)])
         return service
 
     with http_server(script) as base:

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from gridcourier.cli import main
 from gridcourier.grid import directions_to_cells
+from gridcourier.launch.main import main
 from gridcourier.protocol import Plan
-from rl.bfs import shortest_length
-from rl.course import load_course
+from gridcourier.rl.bfs import shortest_length
+from gridcourier.rl.course import load_course
 
 
 @pytest.fixture

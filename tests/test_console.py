@@ -9,15 +9,15 @@ import pytest
 from console_helpers import text_of, train, wait_for
 from textual.widgets import Input, TabbedContent
 
-from console.app import ConsoleApp
-from console.editing import CourseDraft
-from console.help_screen import KEYS
-from console.result_panel import ResultPanel
-from console.settings import ConsoleSettings, load_settings
+from gridcourier.console.app import ConsoleApp
+from gridcourier.console.editing import CourseDraft
+from gridcourier.console.help_screen import KEYS
+from gridcourier.console.result_panel import ResultPanel
+from gridcourier.console.settings import ConsoleSettings, load_settings
 from gridcourier.errors import ConfigError, CourseError
 from gridcourier.grid import Course
-from rl.bfs import shortest_length
-from rl.course import load_course
+from gridcourier.rl.bfs import shortest_length
+from gridcourier.rl.course import load_course
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -136,7 +136,7 @@ async def test_hyperparameters_are_editable_and_validated() -> None:
 
 
 async def test_cancel_stops_a_long_dqn_run() -> None:
-    from rl.generate import random_course
+    from gridcourier.rl.generate import random_course
 
     app = ConsoleApp(random_course(80, 80, 0.2, seed=2), settings=ConsoleSettings(), torch_present=True)
     async with app.run_test(size=(80, 24)) as pilot:
@@ -202,7 +202,7 @@ async def test_small_terminals_still_work(size: tuple[int, int]) -> None:
 
 
 async def test_200x200_course_scrolls_to_the_cursor() -> None:
-    from rl.generate import random_course
+    from gridcourier.rl.generate import random_course
 
     app = ConsoleApp(random_course(200, 200, 0.2, seed=3), settings=ConsoleSettings(), torch_present=True)
     async with app.run_test(size=(80, 24)) as pilot:
@@ -282,7 +282,7 @@ async def test_tabs_switch_to_the_learner_being_trained() -> None:
 
 
 def test_moves_are_decoded_from_the_robot_heading() -> None:
-    from console.result_panel import moves_text
+    from gridcourier.console.result_panel import moves_text
     from gridcourier.grid import Direction
 
     down_right = [Direction.DOWN, Direction.RIGHT]

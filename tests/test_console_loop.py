@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -14,22 +13,17 @@ import httpx
 import pytest
 from blob_fixture import blob_server
 from console_helpers import text_of, train, wait_for
-from mosquitto import free_port, mosquitto
-from robots import has_event, make_robot, running
+from mosquitto import free_port
+from robots import has_event, make_linked, make_robot, running
 
-from console.app import ConsoleApp
-from console.settings import ConsoleSettings
+from gridcourier.console.app import ConsoleApp
+from gridcourier.console.settings import ConsoleSettings
 from gridcourier.grid import Course, directions_to_cells
-from runtime.service import RobotService
+from gridcourier.runtime.service import RobotService
 
 # The straight plan is RIGHT x3; blocking [0, 2] forces a detour through row 1.
 OPEN = Course(rows=3, cols=4, source=(0, 0), destination=(0, 3), name="open")
 
-
-@pytest.fixture
-def broker(tmp_path: Path) -> Iterator[int]:
-    with mosquitto(tmp_path) as port:
-        yield port
 
 
 def robots(url: str, *names: str) -> contextlib.AbstractAsyncContextManager[list[RobotService]]:
@@ -112,7 +106,7 @@ async def test_console_publishes_then_shows_the_robot_driving_and_arriving(broke
         view = app.watched()
         assert view is not None and view.trail == [(0, 0), (0, 1), (0, 2), (0, 3)]
         assert len(view.duty_left) > 5 and max(view.duty_left) > 0.1   # PWM sparkline data
-        assert any(e.get("event") == "arrived" for e in view.events)
+        assert any(e.event == "arrived" for e in view.events)
 
 
 async def connect_train_publish(pilot: Any, app: ConsoleApp) -> None:
@@ -181,9 +175,10 @@ async def test_robot_offline_then_online_without_restarting_the_console(broker: 
     url = f"mqtt://127.0.0.1:{broker}"
     app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
     async with app.run_test(size=(100, 30)) as pilot:
-        service, _ = make_robot("courier-1")
-        link = service.connect_mqtt(url)
-        task = asyncio.create_task(service.run([link.run()]))
+        linked = make_linked("courier-1", url)
+        link = linked.link
+        assert link is not None
+        task = asyncio.create_task(linked.service.run(linked.tasks))
         await wait_for(pilot, lambda: app.watched() is not None and app.watched().online, 10, "online")
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
@@ -201,7 +196,7 @@ async def test_robot_offline_then_online_without_restarting_the_console(broker: 
 async def test_console_survives_both_links_dropping_and_coming_back(tmp_path: Path) -> None:
     from mosquitto import Broker
 
-    from gridcourier.blob_server import running
+    from gridcourier.hub.blob_server import running
 
     broker = Broker(tmp_path, persistent=False)
     blob_port = free_port()

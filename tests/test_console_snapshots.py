@@ -13,11 +13,12 @@ from typing import Any
 from textual.pilot import Pilot
 from textual.widgets import TabbedContent
 
-from console.app import ConsoleApp
-from console.messages import RobotMessage
-from console.settings import ConsoleSettings
-from rl import qlearning
-from rl.course import load_course
+from gridcourier.console.app import ConsoleApp
+from gridcourier.console.messages import RobotMessage
+from gridcourier.console.settings import ConsoleSettings
+from gridcourier.protocol import Telemetry
+from gridcourier.rl import qlearning
+from gridcourier.rl.course import load_course
 
 WAREHOUSE = Path(__file__).resolve().parent.parent / "examples" / "warehouse.txt"
 SIZE = (80, 24)
@@ -56,10 +57,10 @@ def test_robot_telemetry(snap_compare: Any) -> None:
     async def telemetry(pilot: Pilot[Any]) -> None:
         app.post_message(RobotMessage("courier-1", "availability", "online"))
         for i, cell in enumerate([[0, 0], [1, 0], [2, 0]]):
-            app.post_message(RobotMessage("courier-1", "telemetry", {
+            app.post_message(RobotMessage("courier-1", "telemetry", Telemetry.from_dict({
                 "state": "driving", "cell": cell, "next_cell": [cell[0] + 1, 0], "heading": 3,
                 "ticks": [58 * i, 59 * i], "duty": [0.4 + 0.05 * i, 0.38], "pid_error": [1.5 - i, 0.5],
-                "move": i, "moves": 13, "plan_id": "p1"}))
+                "move": i, "moves": 13, "plan_id": "p1"})))
         await pilot.pause(0.4)
         app.query_one("#side", TabbedContent).active = "tab-robot"
         await pilot.pause()

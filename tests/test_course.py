@@ -9,9 +9,9 @@ import pytest
 
 from gridcourier.errors import CourseError
 from gridcourier.grid import Course
-from rl.bfs import shortest_length, shortest_path
-from rl.course import load_course, parse_course, parse_text_map, render_map, save_course
-from rl.generate import random_course
+from gridcourier.rl.bfs import shortest_length, shortest_path
+from gridcourier.rl.course import load_course, parse_course, parse_text_map, render_map, save_course
+from gridcourier.rl.generate import random_course
 
 TEXT = """\
 S..#

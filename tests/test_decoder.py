@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from gridcourier.decoder import Move, decode, decode_steps, heading_after, turn_for
 from gridcourier.grid import Direction, directions_to_cells, step
-from runtime.decoder import Move, decode, decode_steps, heading_after, turn_for
 
 L, U, R, D = Direction.LEFT, Direction.UP, Direction.RIGHT, Direction.DOWN
 

@@ -10,13 +10,15 @@ from pathlib import Path
 
 import pytest
 from console_helpers import text_of, train, wait_for
-from robots import has_event, make_robot
+from robots import has_event, make_linked, make_robot
+from waiting import until
 
-from console.app import ConsoleApp
-from console.settings import ConsoleSettings
-from gridcourier.broker import embedded_broker
-from gridcourier.cli import main
+from gridcourier.console.app import ConsoleApp
+from gridcourier.console.settings import ConsoleSettings
 from gridcourier.grid import Course
+from gridcourier.hub.broker import embedded_broker
+from gridcourier.launch.main import main
+from gridcourier.protocol import topic
 
 SHORT = '{"rows": 2, "cols": 3, "source": [0, 0], "destination": [0, 2], "name": "short"}'
 
@@ -67,35 +69,56 @@ def test_demo_against_a_given_broker_with_two_robots(tmp_path: Path,
 
 
 def test_demo_bad_arguments_are_one_line_errors(tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "gridcourier", "demo", "--robots", "0", "--headless"],
+    done = subprocess.run([sys.executable, "-m", "gridcourier.launch", "demo", "--robots", "0", "--headless"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and done.stderr.strip() == "gridcourier: error: --robots must be 1-8, got 0"
-    done = subprocess.run([sys.executable, "-m", "gridcourier", "demo", str(tmp_path / "none.json")],
+    done = subprocess.run([sys.executable, "-m", "gridcourier.launch", "demo", str(tmp_path / "none.json")],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "none.json" in done.stderr and done.stderr.count("\n") == 1
 
 
+async def send_raw(url: str, topic_name: str, payload: bytes) -> None:
+    """Publish ``payload`` once (QoS 1) on the embedded broker, retrying a dropped connection."""
+    from gridcourier.mqtt import MqttError, connection
+    from gridcourier.mqtt_url import BrokerAddress
+
+    for attempt in range(5):
+        try:
+            async with connection(BrokerAddress.parse(url)) as client:
+                await client.publish(topic_name, payload, qos=1)
+            return
+        except MqttError:  # the embedded broker can drop a connection as it opens
+            if attempt == 4:
+                raise
+            await asyncio.sleep(0.3)
+
+
 @pytest.mark.reliability
 async def test_a_robot_ignores_other_robots_plans_even_when_the_broker_hands_them_out() -> None:
-    from console.links import publish_mqtt
+    from gridcourier.console.links import publish_mqtt
     from gridcourier.grid import Direction
     from gridcourier.protocol import Plan
 
     async with embedded_broker() as url:
-        alpha, extra = make_robot("alpha", url)
-        alpha_task = asyncio.create_task(alpha.run(extra))
+        alpha_robot = make_linked("alpha", url)
+        alpha, alpha_link = alpha_robot.service, alpha_robot.link
+        assert alpha_link is not None
+        alpha_task = asyncio.create_task(alpha.run(alpha_robot.tasks))
         try:
-            await asyncio.sleep(1.0)
+            await asyncio.wait_for(alpha_link.subscribed.wait(), 20)
             await publish_mqtt(Plan(directions=(Direction.RIGHT,), plan_id="for-alpha"), url, "alpha")
-            deadline = asyncio.get_running_loop().time() + 20
-            while not has_event(alpha, "arrived"):
-                assert asyncio.get_running_loop().time() < deadline, "alpha did not arrive"
-                await asyncio.sleep(0.05)
+            await until(lambda: has_event(alpha, "arrived"), 20, "alpha to arrive")
             # amqtt gives a new session the retained messages of every subscribed topic, alpha's
             # plan included; beta must not take it (it carries no robot id to reject it by)
-            beta, extra_b = make_robot("beta", url)
-            beta_task = asyncio.create_task(beta.run(extra_b))
-            await asyncio.sleep(1.5)
+            beta_robot = make_linked("beta", url)
+            beta, beta_link = beta_robot.service, beta_robot.link
+            assert beta_link is not None
+            beta_task = asyncio.create_task(beta.run(beta_robot.tasks))
+            await asyncio.wait_for(beta_link.subscribed.wait(), 20)
+            # a positive signal first: a junk command sent after beta subscribed comes back as
+            # command_rejected, so whatever the broker handed out on subscribing has been seen
+            await send_raw(url, topic("beta", "cmd"), b"not-a-command")
+            await until(lambda: has_event(beta, "command_rejected"), 20, "beta to reject the junk command")
             beta_task.cancel()
             await asyncio.gather(beta_task, return_exceptions=True)
             assert not has_event(beta, "plan_accepted", "plan_rejected") and beta.cell == (0, 0)

@@ -12,10 +12,10 @@ pytest.importorskip("torch")
 
 from gridcourier.errors import ConfigError, ModelError
 from gridcourier.grid import Course
-from rl.course import parse_text_map
-from rl.dqn import DQNConfig, DQNModel, train
-from rl.generate import random_course
-from rl.training import Cancel, Progress
+from gridcourier.rl.course import parse_text_map
+from gridcourier.rl.dqn import DQNConfig, DQNModel, train
+from gridcourier.rl.generate import random_course
+from gridcourier.rl.training import Cancel, Progress
 
 COURSES = {
     "corridor": Course(rows=1, cols=6, source=(0, 0), destination=(0, 5)),
@@ -75,6 +75,7 @@ def test_dqn_config_validation() -> None:
 
 
 def test_rl_import_does_not_import_torch() -> None:
-    code = ("import sys, rl, rl.course, rl.qlearning, rl.cli, rl.env, rl.training; "
-            "import rl.dqn; sys.exit(1 if 'torch' in sys.modules else 0)")
+    code = ("import sys, gridcourier.rl, gridcourier.rl.course, gridcourier.rl.qlearning; "
+            "import gridcourier.rl.cli, gridcourier.rl.env, gridcourier.rl.training; "
+            "import gridcourier.rl.dqn; sys.exit(1 if 'torch' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

@@ -9,14 +9,15 @@ import statistics
 import pytest
 from blocking import run_without
 
+from gridcourier.decoder import Move
 from gridcourier.grid import Direction
-from runtime.clock import SimulatedClock
-from runtime.config import DriveConfig
-from runtime.control import DriveController, EStopError, SpeedEstimator, StallError
-from runtime.decoder import Move
-from runtime.drive import drive, drive_simulated
-from runtime.odometry import Pose
-from runtime.sim import SimParams, SimRobot
+from gridcourier.runtime.clock import SimulatedClock
+from gridcourier.runtime.config import DriveConfig
+from gridcourier.runtime.control import DriveController, EStopError, SpeedEstimator, StallError
+from gridcourier.runtime.drive import drive
+from gridcourier.runtime.odometry import Pose
+from gridcourier.runtime.sim import SimParams, SimRobot
+from gridcourier.runtime.sim_drive import drive_simulated
 
 # A 10-move course with five turns (right, left, left, right, right).
 ROUTE = [2, 2, 3, 3, 2, 2, 1, 2, 3, 3]
@@ -162,11 +163,13 @@ def test_no_glitch_filter_lets_bounces_through() -> None:
 
 
 def test_runtime_runs_without_numpy_torch_or_textual() -> None:
-    done = run_without({"numpy", "torch", "textual", "rl", "console"}, (
+    done = run_without({"numpy", "torch", "textual", "gridcourier.rl", "gridcourier.console",
+                                 "gridcourier.hub", "gridcourier.launch"}, (
         "from gridcourier.grid import Direction\n"
-        "from runtime.drive import drive_simulated\n"
-        "import runtime.cli, runtime.control, runtime.sim, runtime.service, runtime.pigpio_backend\n"
-        "import runtime.mqtt_link, runtime.blob_poller\n"
+        "from gridcourier.runtime.sim_drive import drive_simulated\n"
+        "import gridcourier.runtime.cli, gridcourier.runtime.control, gridcourier.runtime.sim\n"
+        "import gridcourier.runtime.service, gridcourier.runtime.pigpio_backend\n"
+        "import gridcourier.runtime.mqtt_link, gridcourier.runtime.blob_poller\n"
         "r = drive_simulated([2, 3], (0, 0), Direction.RIGHT)\n"
         "sys.exit(0 if r.arrived else 1)\n"))
     assert done.returncode == 0, done.stderr
@@ -175,8 +178,8 @@ def test_runtime_runs_without_numpy_torch_or_textual() -> None:
 @pytest.mark.reliability
 def test_service_reports_a_stall_as_a_fault_and_stops() -> None:
     from gridcourier.protocol import Plan
-    from runtime.config import RuntimeConfig
-    from runtime.service import RobotService
+    from gridcourier.runtime.config import RuntimeConfig
+    from gridcourier.runtime.service import RobotService
 
     async def go() -> tuple[RobotService, JammedRobot, float]:
         clock = SimulatedClock()
@@ -201,8 +204,8 @@ def test_service_reports_a_stall_as_a_fault_and_stops() -> None:
 def test_estop_then_resume_at_once_lets_the_next_plan_drive() -> None:
     """Regression: the aborted move's handler must not re-latch the e-stop after a quick resume."""
     from gridcourier.protocol import Plan
-    from runtime.config import RuntimeConfig
-    from runtime.service import RobotService
+    from gridcourier.runtime.config import RuntimeConfig
+    from gridcourier.runtime.service import RobotService
 
     async def go() -> RobotService:
         clock = SimulatedClock()

@@ -19,15 +19,17 @@ import httpx
 import pytest
 from console_helpers import text_of, train, wait_for
 from mosquitto import Broker
-from robots import has_event, make_robot
+from robots import has_event, make_linked, make_robot
+from waiting import until
 
-from console.app import ConsoleApp
-from console.settings import ConsoleSettings
+from gridcourier.console.app import ConsoleApp
+from gridcourier.console.settings import ConsoleSettings
 from gridcourier.errors import CourseError, ModelError
 from gridcourier.grid import Course, Direction
+from gridcourier.mqtt import Backoff
 from gridcourier.protocol import Plan, topic
-from runtime.blob_poller import BlobPoller
-from runtime.state_store import SavedState, StateStore
+from gridcourier.runtime.blob_poller import BlobPoller
+from gridcourier.runtime.state_store import SavedState, StateStore
 
 pytestmark = pytest.mark.reliability
 EXE = str(Path(sys.executable).parent / "gridcourier")
@@ -41,14 +43,6 @@ async def publish(url: str, robot: str, plan: Plan) -> None:
         await client.publish(topic(robot, "plan"), plan.to_json(), qos=1, retain=True)
 
 
-async def until(check: Any, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not check():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.02)
-
-
 async def test_broker_dies_mid_route_robot_finishes_and_delivers_its_events_later(tmp_path: Path) -> None:
     broker = Broker(tmp_path)  # persistence on, like a real deployment
     broker.start()
@@ -57,10 +51,10 @@ async def test_broker_dies_mid_route_robot_finishes_and_delivers_its_events_late
         host, port = "127.0.0.1", broker.port
         async with aiomqtt.Client(host, port, identifier="dashboard", clean_session=False) as dash:
             await dash.subscribe(topic("courier-1", "event"), qos=1)
-        service, _ = make_robot()
-        link = service.connect_mqtt(broker.url)
-        link.max_backoff_s = 1.0
-        task = asyncio.create_task(service.run([link.run()]))
+        linked = make_linked(mqtt_url=broker.url, backoff=Backoff(initial_s=0.5, max_s=1.0))
+        service, link = linked.service, linked.link
+        assert link is not None
+        task = asyncio.create_task(service.run(linked.tasks))
         await publish(broker.url, "courier-1", RIGHT4)
         await until(lambda: sum(e["event"] == "move_done" for e in service.events) >= 1, 20, "first move")
         broker.stop()                                              # the fault, mid-route
@@ -86,10 +80,9 @@ async def test_broker_dies_mid_route_robot_finishes_and_delivers_its_events_late
 async def test_console_shows_offline_then_online_across_a_broker_restart(tmp_path: Path) -> None:
     broker = Broker(tmp_path, persistent=False)
     broker.start()
-    service, _ = make_robot()
-    link = service.connect_mqtt(broker.url)
-    link.max_backoff_s = 0.5
-    robot_task = asyncio.create_task(service.run([link.run()]))
+    linked = make_linked(mqtt_url=broker.url, backoff=Backoff(initial_s=0.25, max_s=0.5))
+    service = linked.service
+    robot_task = asyncio.create_task(service.run(linked.tasks))
     app = ConsoleApp(Course(rows=1, cols=3, source=(0, 0), destination=(0, 2)),
                      settings=ConsoleSettings(mqtt=broker.url), torch_present=True)
     try:
@@ -247,12 +240,12 @@ def test_corrupt_state_falls_back_to_the_previous_copy_and_keeps_the_bad_one(tmp
 async def test_service_reports_a_corrupt_state_file(tmp_path: Path) -> None:
     (tmp_path / "state.json").write_text("not json")
     service, _ = make_robot(state_file=str(tmp_path / "state.json"))
-    assert "is corrupt" in service.status()["state_problem"]
+    assert "is corrupt" in (service.status().state_problem or "")
     assert service.cell == (0, 0)
 
 
 def test_a_failed_save_keeps_the_last_good_course(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from rl.course import load_course, save_course
+    from gridcourier.rl.course import load_course, save_course
 
     path = tmp_path / "course.json"
     save_course(path, LINE)
@@ -271,9 +264,9 @@ def test_a_failed_save_keeps_the_last_good_course(tmp_path: Path, monkeypatch: p
 
 def test_truncated_course_and_model_files_are_clear_errors(tmp_path: Path,
                                                            capsys: pytest.CaptureFixture[str]) -> None:
-    from gridcourier.cli import main
-    from rl.course import load_course
-    from rl.qlearning import QModel
+    from gridcourier.launch.main import main
+    from gridcourier.rl.course import load_course
+    from gridcourier.rl.qlearning import QModel
 
     course = tmp_path / "c.json"
     course.write_text(json.dumps(LINE.to_dict())[:25])

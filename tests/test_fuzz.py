@@ -7,6 +7,7 @@ raises anything else, and none moves a motor.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import string
 from pathlib import Path
@@ -14,22 +15,22 @@ from typing import Any
 
 import httpx
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from console.links import decode_robot_message
-from console.robots import RobotView
-from console.settings import load_settings
-from gridcourier.blob_server import BlobStore, create_app
+from gridcourier.console.robots import RobotView
+from gridcourier.console.settings import load_settings
 from gridcourier.errors import ConfigError, CourseError, GridcourierError, ModelError, PlanError
-from gridcourier.protocol import Command, Plan
-from rl.course import parse_course
-from rl.qlearning import QModel
-from runtime.clock import SimulatedClock
-from runtime.config import RuntimeConfig, load_runtime_config
-from runtime.service import RobotService
-from runtime.sim import SimRobot
-from runtime.state_store import SavedState
+from gridcourier.grid import directions_to_cells
+from gridcourier.hub.blob_server import BlobStore, create_app
+from gridcourier.protocol import Command, Plan, parse_robot_message
+from gridcourier.rl.course import parse_course
+from gridcourier.rl.qlearning import QModel
+from gridcourier.runtime.clock import SimulatedClock
+from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
+from gridcourier.runtime.service import RobotService
+from gridcourier.runtime.sim import SimRobot
+from gridcourier.runtime.state_store import SavedState
 
 pytestmark = pytest.mark.reliability
 
@@ -94,21 +95,40 @@ def test_command_payloads(payload: bytes) -> None:
         assert str(exc)
 
 
+#: plans a robot at [0, 0] must take: bare arrays going right and down, and the full valid plan
+good_plans = (st.lists(st.sampled_from(["2", "3", 2, 3]), min_size=1, max_size=4).map(
+    lambda array: as_bytes({"array": array})) | st.just(as_bytes(VALID_PLAN)))
+
+
 @fuzz
-@given(name=st.sampled_from(["plan", "cmd", "telemetry", "other"]), payload=payloads)
+@given(name=st.sampled_from(["plan", "cmd", "telemetry", "other"]), payload=payloads | good_plans)
+@example(name="plan", payload=as_bytes(VALID_PLAN))
 def test_robot_mqtt_payloads_never_move_a_motor_unless_the_plan_is_good(name: str, payload: bytes) -> None:
     async def go() -> None:
         clock = SimulatedClock()
         sim = SimRobot(clock, cell=(0, 0))
+        start = (sim.pose.x, sim.pose.y)
         service = RobotService(RuntimeConfig(), sim, clock)
+        task = asyncio.create_task(service.run())   # the running robot, encoder-PID loop and all
+        await clock.sleep_until(0.1)
         await service.on_mqtt(name, payload)
+        moved = False
+        while clock.now() < 1.0:                    # time for the executor to act on whatever came
+            await clock.sleep_until(clock.now() + 0.02)
+            moved = moved or sim.duty != (0.0, 0.0)
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
         accepted = [e for e in service.events if e["event"] == "plan_accepted"]
-        if accepted:
-            plan = Plan.from_json(payload)   # only a real plan, from this cell, is queued
-            assert plan.start_cell == (0, 0) if plan.start or plan.course else True
-        else:
-            assert service._pending is None
-        assert sim.duty == (0.0, 0.0)        # nothing drives before the executor runs a plan
+        if not accepted:
+            assert not moved and service.plan is None and (sim.pose.x, sim.pose.y) == start
+            return
+        plan = Plan.from_json(payload)              # only a real plan, from this cell, is driven
+        assert name == "plan" and len(accepted) == 1
+        assert plan.start in (None, (0, 0)) and (plan.course is None or plan.start_cell == (0, 0))
+        assert service.plan is not None and service.plan.directions == plan.directions
+        assert service.cell in directions_to_cells((0, 0), plan.directions)
+        assert sim.duty == (0.0, 0.0)               # stopped in finally
 
     asyncio.run(go())
 
@@ -122,10 +142,11 @@ def test_robot_mqtt_payloads_never_move_a_motor_unless_the_plan_is_good(name: st
 def test_console_robot_messages(name: str, payload: bytes) -> None:
     view = RobotView("courier-1")
     try:
-        data = decode_robot_message(name, payload)
-    except PlanError:
+        data = parse_robot_message(name, payload)
+    except PlanError as exc:
+        assert str(exc) and "\n" not in str(exc)
         return
-    view.apply(name, data, 1.0)
+    view.apply(data, 1.0)
     assert view.last_seen == 1.0
 
 
@@ -195,8 +216,8 @@ def test_runtime_state_files(payload: bytes) -> None:
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(cut=st.integers(0, 2000), junk=st.binary(max_size=50))
 def test_model_files(tmp_path: Path, cut: int, junk: bytes) -> None:
-    from rl import qlearning
-    from rl.course import parse_course as parse
+    from gridcourier.rl import qlearning
+    from gridcourier.rl.course import parse_course as parse
 
     good = tmp_path / "good.npz"
     if not good.exists():

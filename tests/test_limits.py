@@ -9,11 +9,11 @@ from pathlib import Path
 import httpx
 import pytest
 
-from gridcourier.blob_server import BlobStore, create_app
 from gridcourier.errors import CourseError, PlanError
 from gridcourier.grid import MAX_SIDE, Course
+from gridcourier.hub.blob_server import BlobStore, create_app
 from gridcourier.protocol import MAX_MESSAGE_BYTES, MAX_PLAN_BYTES, MAX_PLAN_MOVES, Command, Plan, load_plan
-from rl.course import load_course
+from gridcourier.rl.course import load_course
 
 pytestmark = pytest.mark.reliability
 

@@ -4,25 +4,19 @@ from __future__ import annotations
 
 import asyncio
 import json
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 from blob_fixture import blob_server
-from mosquitto import free_port, mosquitto
+from mosquitto import free_port
 from robots import make_robot, run_until_arrived
 
-from gridcourier.cli import main
-from runtime.service import RobotService
+from gridcourier.launch.main import main
+from gridcourier.runtime.service import RobotService
 
 COURSE = '{"rows": 3, "cols": 3, "source": [0, 0], "destination": [2, 2], "obstacles": [[1, 1]]}'
 
-
-@pytest.fixture
-def broker(tmp_path: Path) -> Iterator[int]:
-    with mosquitto(tmp_path) as port:
-        yield port
 
 
 def trained_plan(tmp_path: Path) -> tuple[Path, Path]:
@@ -63,8 +57,8 @@ def test_train_publish_to_blob_server_robot_polls_and_arrives(tmp_path: Path,
         assert blob_url.startswith(f"{base}/api/jsonBlob/")
 
         async def go() -> RobotService:
-            service, _ = make_robot(poll_interval_s=0.2)
-            await run_until_arrived([(service, [service.poll_blob(blob_url).run()])])
+            service, tasks = make_robot(poll_interval_s=0.2, jsonblob_url=blob_url)
+            await run_until_arrived([(service, tasks)])
             return service
 
         service = asyncio.run(go())

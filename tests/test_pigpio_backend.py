@@ -7,7 +7,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -15,11 +15,12 @@ import pytest
 pigpio = pytest.importorskip("pigpio")
 
 from fake_pigpiod import FakePigpiod  # noqa: E402
+from waiting import until  # noqa: E402
 
-from runtime.clock import MonotonicClock  # noqa: E402
-from runtime.config import PinConfig  # noqa: E402
-from runtime.hardware import HardwareError  # noqa: E402
-from runtime.pigpio_backend import PigpioHardware  # noqa: E402
+from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
+from gridcourier.runtime.config import PinConfig  # noqa: E402
+from gridcourier.runtime.hardware import HardwareError  # noqa: E402
+from gridcourier.runtime.pigpio_backend import PigpioHardware  # noqa: E402
 
 PINS = PinConfig()
 EXE = str(Path(sys.executable).parent / "gridcourier")
@@ -31,12 +32,9 @@ def daemon() -> Iterator[FakePigpiod]:
         yield d
 
 
-async def settle(condition: object, timeout_s: float = 2.0) -> None:
-    """Let the callback thread's edges reach the loop."""
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while not condition() and loop.time() < end:  # type: ignore[operator]
-        await asyncio.sleep(0.005)
+async def settle(condition: Callable[[], object], timeout_s: float = 2.0) -> None:
+    """Let the callback thread's edges reach the loop; fail if they never do."""
+    await until(condition, timeout_s, "the encoder edges to reach the loop", every_s=0.005)
 
 
 def open_backend(daemon: FakePigpiod, pins: PinConfig = PINS) -> PigpioHardware:
@@ -160,7 +158,7 @@ def test_pin_config_validation() -> None:
 
 async def _bridge(daemon: FakePigpiod, sim: object, clock: MonotonicClock, t0: float) -> None:
     """Wire the emulated daemon's pins to a simulated robot and its encoders back, in real time."""
-    from runtime.sim import SimRobot
+    from gridcourier.runtime.sim import SimRobot
 
     assert isinstance(sim, SimRobot)
     sent = [0, 0]
@@ -187,9 +185,9 @@ async def _bridge(daemon: FakePigpiod, sim: object, clock: MonotonicClock, t0: f
 def test_drive_through_pigpio_and_the_emulated_daemon(daemon: FakePigpiod) -> None:
     """The real controller, the real pigpio client, an emulated pigpiod and a simulated robot."""
     from gridcourier.grid import Direction
-    from runtime.config import DriveConfig
-    from runtime.drive import drive
-    from runtime.sim import SimRobot
+    from gridcourier.runtime.config import DriveConfig
+    from gridcourier.runtime.drive import drive
+    from gridcourier.runtime.sim import SimRobot
 
     async def go() -> tuple[float, float]:
         clock = MonotonicClock()
@@ -253,7 +251,7 @@ def test_service_ends_nonzero_when_pigpiod_dies(daemon: FakePigpiod, tmp_path: P
         deadline = time.monotonic() + 15
         while time.monotonic() < deadline and daemon.pin(PINS.encoder_left).glitch_us == 0:
             time.sleep(0.05)
-        time.sleep(0.3)
+        assert daemon.pin(PINS.encoder_left).glitch_us > 0, "the runtime never set up its encoders"
         daemon.kill()
         _, err = proc.communicate(timeout=15)
         assert proc.returncode == 2

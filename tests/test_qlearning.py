@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 
 from gridcourier.errors import ConfigError, ModelError
 from gridcourier.grid import Course, directions_to_cells
-from rl.bfs import shortest_length
-from rl.generate import random_course
-from rl.qlearning import QConfig, QModel, train
-from rl.training import Cancel, Progress
+from gridcourier.rl.bfs import shortest_length
+from gridcourier.rl.generate import random_course
+from gridcourier.rl.qlearning import QConfig, QModel, train
+from gridcourier.rl.training import Cancel, Progress
 
 
 def assert_valid_path(course: Course, path: list[tuple[int, int]] | None) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from gridcourier.cli import main
+from gridcourier.launch.main import main
 
 
 def run(argv: list[str]) -> int | str | None:

@@ -8,23 +8,16 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from mosquitto import mosquitto
 
 from gridcourier.errors import ConfigError
-from runtime.config import load_runtime_config
+from gridcourier.runtime.config import load_runtime_config
 
 pytestmark = pytest.mark.skipif(shutil.which("mosquitto_sub") is None, reason="mosquitto-clients missing")
 EXE = str(Path(sys.executable).parent / "gridcourier")
 
-
-@pytest.fixture
-def broker(tmp_path: Path) -> Iterator[int]:
-    with mosquitto(tmp_path) as port:
-        yield port
 
 
 def sub_once(port: int, topic: str, count: int = 1, timeout_s: int = 10) -> list[str]:

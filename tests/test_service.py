@@ -4,35 +4,28 @@ from __future__ import annotations
 
 import asyncio
 import json
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import aiomqtt
 import pytest
-from mosquitto import mosquitto
 
 from gridcourier.grid import Course
+from gridcourier.launch.robot import assemble
 from gridcourier.protocol import Plan, topic
-from runtime.clock import MonotonicClock
-from runtime.config import RuntimeConfig
-from runtime.service import RobotService
-from runtime.sim import SimRobot
-
-
-@pytest.fixture
-def broker(tmp_path: Path) -> Iterator[int]:
-    with mosquitto(tmp_path) as port:
-        yield port
+from gridcourier.runtime.clock import MonotonicClock
+from gridcourier.runtime.config import RuntimeConfig
+from gridcourier.runtime.service import RobotService
+from gridcourier.runtime.sim import SimRobot
 
 
 async def start_robot(port: int, robot: str = "r1") -> tuple[RobotService, SimRobot, asyncio.Task[None]]:
     config = RuntimeConfig(robot_id=robot, mqtt_url=f"mqtt://127.0.0.1:{port}", telemetry_hz=10)
     clock = MonotonicClock()
     sim = SimRobot(clock, seed=1)
-    service = RobotService(config, sim, clock)
-    link = service.connect_mqtt(config.mqtt_url or "")
-    task = asyncio.create_task(service.run([link.run()]))
+    robot_ = assemble(config, sim, clock)
+    service, link = robot_.service, robot_.link
+    assert link is not None
+    task = asyncio.create_task(service.run(robot_.tasks))
     for _ in range(200):
         if link.connected:
             break
@@ -102,7 +95,12 @@ def test_estop_command_stops_the_motors(broker: int) -> None:
                 await asyncio.sleep(0.001)
             assert sim.duty == (0.0, 0.0)
             assert loop.time() - sent < 0.1
-            await asyncio.sleep(0.3)
+            # it stays stopped: the control loop keeps running (a positive signal that time for a
+            # wrong restart passed), and the motors stay at zero throughout
+            stopped_at = service.clock.now()
+            while (service.controller.healthy_at or 0.0) < stopped_at + 0.3:
+                assert sim.duty == (0.0, 0.0)
+                await asyncio.sleep(0.01)
             assert service.state == "estop" and sim.duty == (0.0, 0.0)
         task.cancel()
         with pytest.raises(asyncio.CancelledError):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from runtime.systemd import notify, watchdog_interval_s
+from gridcourier.runtime.systemd import notify, watchdog_interval_s
 
 UNIT = Path(__file__).resolve().parents[1] / "systemd" / "gridcourier-runtime.service"
 needs_systemd = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
@@ -30,7 +30,7 @@ def _unit_here(tmp_path: Path) -> Path:
 
 
 def test_the_example_config_keeps_its_state_where_the_unit_lets_it_write() -> None:
-    from runtime.config import load_runtime_config
+    from gridcourier.runtime.config import load_runtime_config
 
     config = load_runtime_config(str(UNIT.parents[1] / "examples" / "runtime.toml"))
     assert config.state_file == "/var/lib/gridcourier/state.json"   # StateDirectory=gridcourier

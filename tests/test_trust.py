@@ -13,14 +13,15 @@ from pathlib import Path
 import aiomqtt
 import pytest
 from mosquitto import Broker
-from robots import has_event, make_robot, run_until_arrived
+from robots import has_event, make_linked, make_robot, run_until_arrived
+from waiting import until
 
-from console.links import publish_mqtt
+from gridcourier.console.links import publish_mqtt
 from gridcourier.errors import ConfigError, PlanError
 from gridcourier.grid import Course, Direction
 from gridcourier.protocol import Plan
+from gridcourier.runtime.service import RobotService
 from gridcourier.signing import canonical, load_key, sign, verify
-from runtime.service import RobotService
 
 pytestmark = pytest.mark.reliability
 
@@ -70,7 +71,7 @@ def test_key_files_are_checked(tmp_path: Path) -> None:
 
 async def test_keyed_robot_rejects_unsigned_tampered_and_replayed_plans(tmp_path: Path) -> None:
     robot = keyed_robot(tmp_path)
-    assert robot.status()["signed_plans"] is True
+    assert robot.status().signed_plans is True
     assert not robot.submit_plan(plan(), "mqtt")                               # unsigned
     tampered = replace(sign(plan(), KEY), directions=(Direction.RIGHT,))
     assert not robot.submit_plan(tampered, "mqtt")                             # changed after signing
@@ -87,14 +88,14 @@ async def test_keyed_robot_rejects_unsigned_tampered_and_replayed_plans(tmp_path
 
 async def test_unkeyed_robot_takes_the_papers_bare_array_and_says_so() -> None:
     robot, _ = make_robot()
-    assert robot.status()["signed_plans"] is False
+    assert robot.status().signed_plans is False
     robot.submit_document({"array": ["2", "2"]}, "jsonblob")
     assert has_event(robot, "plan_accepted")
 
 
 def test_signed_plan_published_with_the_cli_is_driven(tmp_path: Path,
                                                       capsys: pytest.CaptureFixture[str]) -> None:
-    from gridcourier.cli import main
+    from gridcourier.launch.main import main
 
     key = tmp_path / "plan.key"
     key.write_bytes(KEY)
@@ -150,11 +151,12 @@ def test_tls_and_password_login_and_secrets_stay_out_of_logs(
 
     async def go() -> tuple[RobotService, bool, str]:
         # the wrong password never gets in; the right one does, over TLS, and drives a plan
-        intruder, _ = make_robot("intruder", mqtt_ca_file=str(ca))
-        link = intruder.connect_mqtt(bad)
-        intruder_task = asyncio.create_task(intruder.run([link.run()]))
-        await asyncio.sleep(1.0)
-        kept_out = not link.connected
+        linked = make_linked("intruder", bad, mqtt_ca_file=str(ca))
+        intruder, link = linked.service, linked.link
+        assert link is not None
+        intruder_task = asyncio.create_task(intruder.run(linked.tasks))
+        await until(lambda: link.failures >= 2, 20, "the broker to refuse the wrong password twice")
+        kept_out = not link.connected and not link.subscribed.is_set()
         await publish_mqtt(Plan(directions=(Direction.RIGHT,), plan_id="tls-1"), good, "courier-1",
                            ca_file=str(ca))
         robot, extra = make_robot("courier-1", mqtt_url=good, mqtt_ca_file=str(ca))
@@ -168,7 +170,7 @@ def test_tls_and_password_login_and_secrets_stay_out_of_logs(
                 pass
         except aiomqtt.MqttError:
             refused = True
-        reports = json.dumps(robot.status()) + json.dumps(robot.telemetry()) + json.dumps(list(robot.events))
+        reports = robot.status().to_json() + robot.telemetry().to_json() + json.dumps(list(robot.events))
         return robot, refused and kept_out, reports
 
     robot, refused, reports = asyncio.run(go())
@@ -186,5 +188,5 @@ async def test_key_never_appears_in_logs_status_or_events(tmp_path: Path,
     robot.submit_plan(sign(plan(), KEY), "mqtt")
     robot.submit_plan(plan(plan_id="x"), "mqtt")
     seen = "\n".join(r.getMessage() for r in caplog.records) + json.dumps(list(robot.events))
-    seen += json.dumps(robot.status())
+    seen += robot.status().to_json()
     assert KEY.decode() not in seen

@@ -24,6 +24,7 @@ import logging
 import threading
 import time
 from contextlib import ExitStack
+from importlib import resources
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -34,7 +35,8 @@ from gridcourier.protocol import topic
 
 log = logging.getLogger(__name__)
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "warehouse.txt"
+#: The demo's default course, shipped in the wheel as package data.
+EXAMPLE = "warehouse.txt"
 
 
 class DemoBackend:
@@ -54,7 +56,7 @@ class DemoBackend:
         self._thread = threading.Thread(target=self._run, name="demo-backend", daemon=True)
 
     def __enter__(self) -> DemoBackend:
-        from gridcourier.blob_server import running
+        from gridcourier.hub.blob_server import running
 
         self.blob_url = self._stack.enter_context(running(":memory:")) + "/api/jsonBlob"
         self._thread.start()
@@ -81,9 +83,9 @@ class DemoBackend:
             self._ready.set()
 
     async def _main(self) -> None:
-        from gridcourier.broker import embedded_broker
-        from runtime.cli import run_service
-        from runtime.config import RuntimeConfig
+        from gridcourier.hub.broker import embedded_broker
+        from gridcourier.launch.robot import run_service
+        from gridcourier.runtime.config import RuntimeConfig
 
         self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
@@ -105,27 +107,23 @@ class DemoBackend:
 
     async def _wait_online(self) -> None:
         """Until every robot has announced itself online on the broker."""
-        import aiomqtt
+        from gridcourier.mqtt import MqttError
 
         for attempt in range(5):
             try:
                 await self._wait_online_once()
                 return
-            except aiomqtt.MqttError as exc:  # the embedded broker can drop a connection as it opens
+            except MqttError as exc:  # the embedded broker can drop a connection as it opens
                 if attempt == 4:
                     raise ConfigError(f"the demo's robots did not come online: {exc}") from exc
                 await asyncio.sleep(0.3)
 
     async def _wait_online_once(self) -> None:
-        import aiomqtt
+        from gridcourier.mqtt import connection
+        from gridcourier.mqtt_url import BrokerAddress
 
-        from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
-
-        address = BrokerAddress.parse(self.mqtt_url)
         waiting = set(self.robots)
-        async with asyncio.timeout(15), aiomqtt.Client(
-                address.host, address.port, socket_options=SOCKET_OPTIONS, username=address.username,
-                password=address.password) as client:
+        async with asyncio.timeout(15), connection(BrokerAddress.parse(self.mqtt_url)) as client:
             for robot in self.robots:
                 await client.subscribe(topic(robot, "availability"), qos=1)
             async for msg in client.messages:
@@ -136,15 +134,12 @@ class DemoBackend:
 
 
 async def _publish_and_wait(plan: Any, backend: DemoBackend, robot: str, timeout_s: float) -> dict[str, Any]:
-    import aiomqtt
+    from gridcourier.console.links import publish_blob, publish_mqtt
+    from gridcourier.mqtt import connection
+    from gridcourier.mqtt_url import BrokerAddress
 
-    from console.links import publish_blob, publish_mqtt
-    from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
-
-    address = BrokerAddress.parse(backend.mqtt_url)
     t0 = time.perf_counter()
-    async with aiomqtt.Client(address.host, address.port, socket_options=SOCKET_OPTIONS,
-                              username=address.username, password=address.password) as client:
+    async with connection(BrokerAddress.parse(backend.mqtt_url)) as client:
         await client.subscribe(topic(robot, "event"), qos=1)
         await publish_mqtt(plan, backend.mqtt_url, robot)
         blob = await publish_blob(plan, backend.blob_url)
@@ -164,17 +159,18 @@ async def _publish_and_wait(plan: Any, backend: DemoBackend, robot: str, timeout
 def run_headless(course: Course, backend: DemoBackend, algo: str, robot: str,
                  timeout_s: float) -> dict[str, Any]:
     """Train, publish to the broker and the blob server, wait for the robot to arrive."""
-    from rl.cli import make_plan, run_training
+    from gridcourier.protocol import Plan
+    from gridcourier.rl.cli import run_training
 
     result, _ = run_training(course, algo, 0, None, False)
     if result.path is None:
         raise ConfigError(f"{algo} found no path")
-    plan = make_plan(course, result.path, algo, robot)
+    plan = Plan.for_path(course, result.path, algo=algo, robot_id=robot)
     summary: dict[str, Any] = {"course": course.name, "algo": algo, "moves": result.path_length,
                                "shortest": result.bfs_length, "optimal": result.optimal,
                                "train_s": round(result.seconds, 4), "plan_id": plan.plan_id,
                                "mqtt": backend.mqtt_url, "robot": robot}
-    import aiomqtt
+    from gridcourier.mqtt import MqttError
 
     for attempt in range(3):
         try:
@@ -183,7 +179,7 @@ def run_headless(course: Course, backend: DemoBackend, algo: str, robot: str,
         except TimeoutError:
             summary |= {"arrived": False}
             break
-        except aiomqtt.MqttError as exc:  # the embedded broker can drop a connection as it opens
+        except MqttError as exc:  # the embedded broker can drop a connection as it opens
             log.warning("MQTT problem (%s); trying again", exc)
             if attempt == 2:
                 raise ConfigError(f"cannot talk to the broker at {backend.mqtt_url}: {exc}") from exc
@@ -197,7 +193,7 @@ def console_logging() -> Path:
 
     base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state") / "gridcourier"
     base.mkdir(parents=True, exist_ok=True)
-    path = base / "console.log"
+    path = base / "gridcourier.console.log"
     root = logging.getLogger()
     for handler in list(root.handlers):
         root.removeHandler(handler)
@@ -210,9 +206,13 @@ def console_logging() -> Path:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """``gridcourier demo``: broker, blob server, simulated robot(s) and the console, together."""
-    from rl.course import load_course
+    from gridcourier.rl.course import load_course
 
-    course = load_course(args.course or EXAMPLE)
+    if args.course:
+        course = load_course(args.course)
+    else:
+        with resources.as_file(resources.files("gridcourier.examples") / EXAMPLE) as example:
+            course = load_course(example)
     if not 1 <= args.robots <= 8:
         raise ConfigError(f"--robots must be 1-8, got {args.robots}")
     robots = [f"courier-{i + 1}" for i in range(args.robots)]
@@ -222,8 +222,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
         return 0 if summary.get("arrived") else 1
 
-    from console.app import ConsoleApp
-    from console.settings import ConsoleSettings
+    from gridcourier.console.app import ConsoleApp
+    from gridcourier.console.settings import ConsoleSettings
 
     log_file = console_logging()
     with DemoBackend(course, robots, args.mqtt) as backend:

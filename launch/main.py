@@ -56,12 +56,12 @@ def _add_course_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     new.add_argument("--name", help="course name")
     new.add_argument("--out", help="write here (.txt for a text map) instead of stdout")
     new.add_argument("--text", action="store_true", help="print a text map instead of JSON")
-    new.set_defaults(handler=_lazy("rl.cli:cmd_course_new"))
+    new.set_defaults(handler=_lazy("gridcourier.rl.cli:cmd_course_new"))
     show = course_sub.add_parser("show", help="draw a course, with a plan's path if given")
     show.add_argument("course", metavar="COURSE", help="course file (JSON or text map)")
     show.add_argument("plan", metavar="PLAN", nargs="?", help="plan file whose path to draw")
     show.add_argument("--json", action="store_true", help="print the course and path as JSON")
-    show.set_defaults(handler=_lazy("rl.cli:cmd_course_show"))
+    show.set_defaults(handler=_lazy("gridcourier.rl.cli:cmd_course_show"))
 
 
 def _add_train_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
@@ -75,13 +75,13 @@ def _add_train_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     train.add_argument("--robot", metavar="ID", help="robot id to put in the plan")
     train.add_argument("--max-steps", type=int, help="budget of environment steps")
     train.add_argument("--progress", action="store_true", help="report progress on stderr")
-    train.set_defaults(handler=_lazy("rl.cli:cmd_train"))
+    train.set_defaults(handler=_lazy("gridcourier.rl.cli:cmd_train"))
     path = sub.add_parser("path", help="re-derive the plan from a saved model, without training")
     path.add_argument("model", metavar="MODEL", help="model file written by train --model")
     path.add_argument("--out", metavar="PLAN.json", help="write the plan here (else stdout)")
     path.add_argument("--robot", metavar="ID", help="robot id to put in the plan")
     path.add_argument("--json", action="store_true", help="print a one-object summary")
-    path.set_defaults(handler=_lazy("rl.cli:cmd_path"))
+    path.set_defaults(handler=_lazy("gridcourier.rl.cli:cmd_path"))
 
 
 def _heading(text: str) -> object:
@@ -99,7 +99,7 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                         help="plan file (the paper's {\"array\": [...]} or a full plan)")
     decode.add_argument("--heading", type=_heading,
                         help="robot heading at the start: 0-3 or left/up/right/down")
-    decode.set_defaults(handler=_lazy("runtime.cli:cmd_decode"))
+    decode.set_defaults(handler=_lazy("gridcourier.runtime.cli:cmd_decode"))
     drive = sub.add_parser("drive", help="drive one plan on the simulated robot, no network")
     drive.add_argument("plan", metavar="PLAN", help="plan file")
     drive.add_argument("--course", metavar="COURSE", help="start at this course's source and check the plan")
@@ -109,7 +109,7 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     drive.add_argument("--speed", type=float, metavar="FACTOR", help="scale cruise and turn speeds")
     drive.add_argument("--heading", type=_heading, help="robot heading at the start")
     drive.add_argument("--json", action="store_true", help="print one JSON object")
-    drive.set_defaults(handler=_lazy("runtime.cli:cmd_drive"))
+    drive.set_defaults(handler=_lazy("gridcourier.runtime.cli:cmd_drive"))
     service = sub.add_parser("runtime", help="the robot service (plans over MQTT or jsonblob)")
     service.add_argument("--config", metavar="FILE", help="TOML configuration")
     service.add_argument("--backend", choices=("sim", "pigpio"), help="robot backend (default: sim)")
@@ -120,7 +120,7 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     service.add_argument("--state-file", metavar="PATH",
                          help="crash-safe state: last cell, heading, progress")
     service.add_argument("--key-file", metavar="PATH", help="accept only plans signed with this key")
-    service.set_defaults(handler=_lazy("runtime.cli:cmd_runtime"))
+    service.set_defaults(handler=_lazy("gridcourier.launch.robot:cmd_runtime"))
 
 
 def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
@@ -133,19 +133,19 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                          help="POST to a .../api/jsonBlob collection or PUT to a blob URL "
                               "(write token from $GRIDCOURIER_BLOB_TOKEN)")
     publish.add_argument("--key-file", metavar="PATH", help="sign the plan with this key (HMAC-SHA256)")
-    publish.set_defaults(handler=_lazy("console.cli:cmd_publish"))
+    publish.set_defaults(handler=_lazy("gridcourier.console.cli:cmd_publish"))
     cmd = sub.add_parser("cmd", help="send a robot stop, estop or resume over MQTT")
     cmd.add_argument("command", choices=("stop", "estop", "resume"), help="what the robot should do")
     cmd.add_argument("--mqtt", metavar="URL", required=True, help="broker, mqtt[s]://[user:pass@]host[:port]")
     cmd.add_argument("--robot", metavar="ID", default="courier-1", help="robot id (default courier-1)")
-    cmd.set_defaults(handler=_lazy("console.cli:cmd_robot_command"))
+    cmd.set_defaults(handler=_lazy("gridcourier.console.cli:cmd_robot_command"))
     console = sub.add_parser("console", help="the operator console: edit, train, publish, watch (Textual)")
     console.add_argument("course", metavar="COURSE", nargs="?", help="course file (default: a sample)")
     console.add_argument("--mqtt", metavar="URL", help="broker, mqtt[s]://[user:pass@]host[:port] "
                          "(else $GRIDCOURIER_MQTT or the config file)")
     console.add_argument("--robot", metavar="ID", help="robot to publish to and watch")
     console.add_argument("--jsonblob", metavar="URL", help="jsonblob collection or blob URL")
-    console.set_defaults(handler=_lazy("console.cli:cmd_console"))
+    console.set_defaults(handler=_lazy("gridcourier.console.cli:cmd_console"))
     demo = sub.add_parser("demo", help="all on this machine: broker, blob server, simulated robot, console")
     demo.add_argument("course", metavar="COURSE", nargs="?", help="course (default: examples/warehouse.txt)")
     demo.add_argument("--mqtt", metavar="URL", help="use this broker instead of the embedded one")
@@ -154,7 +154,7 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                       help="no console: train, publish, wait for arrival, print one JSON object")
     demo.add_argument("--algo", choices=("q", "dqn"), default="q", help="learner for --headless")
     demo.add_argument("--timeout", type=float, default=120.0, help="seconds --headless waits for arrival")
-    demo.set_defaults(handler=_lazy("gridcourier.demo:cmd_demo"))
+    demo.set_defaults(handler=_lazy("gridcourier.launch.demo:cmd_demo"))
     blob = sub.add_parser("blob-server", help="a jsonblob.com-compatible server with SQLite storage")
     blob.add_argument("--host", default="127.0.0.1", help="address to listen on")
     blob.add_argument("--port", type=int, default=8080, help="port to listen on")
@@ -162,7 +162,7 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     blob.add_argument("--token-file", metavar="PATH",
                       help="require this write token for POST, PUT and DELETE (or $GRIDCOURIER_BLOB_TOKEN)")
     blob.add_argument("--max-bytes", type=int, default=1_000_000, help="largest blob accepted")
-    blob.set_defaults(handler=_lazy("gridcourier.blob_server:cmd_blob_server"))
+    blob.set_defaults(handler=_lazy("gridcourier.hub.blob_server:cmd_blob_server"))
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,1 @@
+"""Example course and runtime configuration; shipped in the wheel as ``gridcourier.examples``."""

@@ -1,0 +1,111 @@
+"""The one MQTT client factory and the one reconnect loop (the ground floor's only aiomqtt user).
+
+The robot's link (:mod:`gridcourier.runtime.mqtt_link`) and the console's watcher
+(:mod:`gridcourier.console.links`) both keep a connection up through broker restarts::
+
+    connect --ok--> serve ... connection lost --> wait backoff (+-jitter) --> connect again
+       |                                              ^
+       +--refused / unreachable-----------------------+      backoff doubles up to max_s,
+                                                             back to initial_s after a session
+                                                             that stayed up stable_s or longer
+
+Jitter keeps a fleet of robots that lost the same broker from reconnecting in lockstep.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import random
+import ssl
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any, NoReturn
+
+import aiomqtt
+
+from gridcourier.errors import ConfigError
+from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
+
+log = logging.getLogger(__name__)
+
+#: What a lost or refused connection raises.
+MqttError = aiomqtt.MqttError
+
+
+def client(address: BrokerAddress, tls: ssl.SSLContext | None = None, *,
+           logger: logging.Logger | None = None, **options: Any) -> aiomqtt.Client:
+    """An MQTT client for ``address``, Nagle off (see ``SOCKET_OPTIONS``), logging to ``logger``."""
+    return aiomqtt.Client(address.host, address.port, socket_options=SOCKET_OPTIONS,
+                          username=address.username, password=address.password, tls_context=tls,
+                          logger=logger or log, **options)
+
+
+@contextlib.asynccontextmanager
+async def connection(address: BrokerAddress, tls: ssl.SSLContext | None = None, *,
+                     logger: logging.Logger | None = None, **options: Any) -> AsyncIterator[aiomqtt.Client]:
+    """A connected client for the block; a cancel stays a cancel.
+
+    aiomqtt can turn a cancel that lands mid-disconnect into an MqttError; a reconnect loop that
+    retried on it would swallow the cancel and keep a stopped link alive.
+    """
+    cancelled = False
+    try:
+        async with client(address, tls, logger=logger, **options) as connected:
+            try:
+                yield connected
+            except asyncio.CancelledError:
+                cancelled = True
+                raise
+    except aiomqtt.MqttError:
+        if cancelled:
+            raise asyncio.CancelledError from None
+        raise
+
+
+@dataclass(frozen=True, kw_only=True)
+class Backoff:
+    """How long to wait between reconnection attempts."""
+
+    initial_s: float = 0.5
+    """The first wait after a connection is lost or refused."""
+    max_s: float = 30.0
+    """The longest wait; each failure doubles the wait up to this."""
+    jitter: float = 0.1
+    """Each wait is scaled by a random factor in ``[1 - jitter, 1 + jitter]``."""
+    stable_s: float = 10.0
+    """A session that stayed up this long resets the wait to ``initial_s``."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.initial_s <= self.max_s:
+            raise ConfigError(f"backoff needs 0 < initial_s <= max_s, got {self.initial_s}, {self.max_s}")
+        if not 0 <= self.jitter < 1:
+            raise ConfigError(f"backoff jitter must be in [0, 1), got {self.jitter}")
+
+
+async def keep_connected(session: Callable[[], Awaitable[None]], *, backoff: Backoff,
+                         on_lost: Callable[[Exception, float], None],
+                         sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+                         rng: random.Random | None = None,
+                         clock: Callable[[], float] = time.monotonic) -> NoReturn:
+    """Run ``session`` again each time it fails with an MqttError, until cancelled.
+
+    ``on_lost(error, wait_s)`` is told of each failure before the wait.
+    """
+    rng = rng or random.Random()
+    wait = backoff.initial_s
+    while True:
+        began = clock()
+        try:
+            await session()
+            error: Exception = aiomqtt.MqttError("session ended")
+        except aiomqtt.MqttError as exc:
+            error = exc
+        if clock() - began >= backoff.stable_s:
+            wait = backoff.initial_s
+        delay = wait * rng.uniform(1 - backoff.jitter, 1 + backoff.jitter)
+        on_lost(error, delay)
+        await sleep(delay)
+        wait = min(backoff.max_s, wait * 2)

@@ -1,0 +1,127 @@
+"""The robot process's composition root: hardware, clock, state file, links and the service.
+
+::
+
+    config --> hardware (sim | pigpio) --+
+           --> state file (read once) ---+--> RobotService <-- plan, cmd --- MqttLink <--> broker
+                                         |        |  publish(name, payload) --^
+                                         +--------+--> BlobPoller (jsonblob URL) --> submit_document
+
+The service builds no link and knows no transport: it gets ``publish`` and is fed messages.
+``gridcourier runtime`` and the demo's simulated robots are both assembled here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+from collections.abc import Coroutine
+from dataclasses import dataclass, field
+from typing import Any
+
+from gridcourier.errors import GridcourierError
+from gridcourier.grid import Direction
+from gridcourier.mqtt import Backoff
+from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.runtime.cli import load_course_json
+from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
+from gridcourier.runtime.drive import unwrap_group
+from gridcourier.runtime.hardware import Clock, Hardware
+from gridcourier.runtime.mqtt_link import MqttLink
+from gridcourier.runtime.service import RobotService
+from gridcourier.runtime.state_store import SavedState, StateStore
+
+
+@dataclass
+class Robot:
+    """A service with its links, ready to run: ``await robot.service.run(robot.tasks)``."""
+
+    service: RobotService
+    link: MqttLink | None = None
+    """The MQTT link, when the config names a broker."""
+    tasks: list[Coroutine[Any, Any, None]] = field(default_factory=list)
+    """The links' loops, to run beside the service's own tasks."""
+
+
+def assemble(config: RuntimeConfig, hardware: Hardware, clock: Clock, *, store: StateStore | None = None,
+             saved: SavedState | None = None, backoff: Backoff | None = None) -> Robot:
+    """Wire the service to the links ``config`` names (MQTT, a polled jsonblob URL)."""
+    service: RobotService  # bound below; the link's handler looks it up only once messages flow
+    link = None
+    if config.mqtt_url:
+        tls = BrokerAddress.parse(config.mqtt_url).tls_context(config.mqtt_ca_file)
+
+        async def on_message(name: str, payload: bytes) -> None:
+            await service.on_mqtt(name, payload)
+
+        link = MqttLink(config.mqtt_url, config.robot_id, on_message, tls_context=tls, backoff=backoff)
+    service = RobotService(config, hardware, clock, publish=link.publish if link else None,
+                           store=store, saved=saved)
+    robot = Robot(service, link, [link.run()] if link else [])
+    if config.jsonblob_url:
+        from gridcourier.runtime.blob_poller import BlobPoller
+
+        async def submit(document: Any) -> None:
+            service.submit_document(document, "jsonblob")
+
+        robot.tasks.append(BlobPoller(config.jsonblob_url, config.poll_interval_s, submit).run())
+    return robot
+
+
+def build_hardware(config: RuntimeConfig, clock: Clock, saved: SavedState | None) -> Hardware:
+    """The backend ``config`` names; the simulated robot stands where the last run left it."""
+    if config.backend == "pigpio":
+        from gridcourier.runtime.pigpio_backend import PigpioHardware
+
+        return PigpioHardware(config.pins, clock, host=config.pigpio_host, port=config.pigpio_port)
+    from gridcourier.runtime.sim import SimRobot
+
+    cell, heading = (saved.cell, saved.heading) if saved else (config.start_cell, config.start_heading)
+    return SimRobot(clock, cell=cell, heading=Direction(heading))
+
+
+async def run_service(config: RuntimeConfig) -> None:
+    """Build the hardware and links that ``config`` names and run the service until cancelled."""
+    from gridcourier.runtime.clock import MonotonicClock
+
+    clock = MonotonicClock()
+    store = StateStore(config.state_file) if config.state_file else None
+    saved = store.load() if store is not None else None
+    hardware = build_hardware(config, clock, saved)
+    robot = None
+    try:
+        robot = assemble(config, hardware, clock, store=store, saved=saved)
+        await robot.service.run(robot.tasks)
+    finally:
+        hardware.close()
+        if robot is not None and robot.link is not None:
+            await robot.link.goodbye()
+
+
+def cmd_runtime(args: argparse.Namespace) -> int:
+    """``gridcourier runtime``: the robot service, until SIGTERM or SIGINT."""
+    start_cell = load_course_json(args.course).source if args.course else None
+    config = load_runtime_config(args.config, backend=args.backend, mqtt_url=args.mqtt,
+                                 robot_id=args.robot, jsonblob_url=args.jsonblob, start_cell=start_cell,
+                                 state_file=args.state_file, plan_key_file=args.key_file)
+
+    async def serve() -> None:
+        main_task = asyncio.current_task()
+        if main_task is None:  # pragma: no cover - asyncio.run always runs a task
+            raise RuntimeError("no current task")
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, main_task.cancel)
+        await run_service(config)
+
+    try:
+        asyncio.run(serve())
+    except asyncio.CancelledError:
+        return 0
+    except BaseExceptionGroup as group:
+        failure = unwrap_group(group)
+        if not isinstance(failure, GridcourierError):
+            raise
+        raise failure from None
+    return 0
