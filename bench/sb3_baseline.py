@@ -5,9 +5,10 @@ Two settings, both reported by ``bench_dqn.py``:
 ``matched`` (the headline): exactly what ``rl.dqn`` learns from. The same MDP (rewards, bumps,
 exploring starts from a random free cell half the time, episodes cut at 2 x (rows + cols)), the
 same potential-based shaping (``r + phi(s') - phi(s)``, ``phi = -Manhattan distance to the
-destination``), the same discount (gamma 1) and the same stop rule (the greedy path's length holds
-for 20 checks in a row, one check every 1,600 env steps: ours checks every 50 gradient steps of
-32 env steps each).
+destination``), the same discount (gamma 1) and the same stop rule with the same parameters (the
+greedy path's length holds for 20 checks in a row, one check every 50 gradient steps: every 200
+env steps for SB3, which takes a gradient step every 4 env steps; ours takes one per 32 env steps,
+so in env steps the rule waits less for SB3 than for ours, which favours the baseline).
 
 ``plain`` (labelled as such): the first session's setting, SB3 tuned as its documentation
 suggests on the unshaped reward, gamma 0.99, a check every 1,000 env steps with patience 5.
@@ -101,7 +102,7 @@ class StopOnStablePath(BaseCallback):
 
 
 #: setting -> (shaping, gamma, env steps between stop-rule checks, patience)
-SETTINGS = {"matched": (True, 1.0, 1_600, 20), "plain": (False, 0.99, 1_000, 5)}
+SETTINGS = {"matched": (True, 1.0, 200, 20), "plain": (False, 0.99, 1_000, 5)}
 
 
 def train_sb3(course: Course, seed: int, setting: str = "matched",
