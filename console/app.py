@@ -35,7 +35,7 @@ from textual.widgets import Footer, Header, TabbedContent, TabPane
 from gridcourier.console.course_files import CourseFilesApp
 from gridcourier.console.course_grid import CourseGrid
 from gridcourier.console.help_screen import HelpScreen
-from gridcourier.console.links import PublishError, RobotWatcher
+from gridcourier.console.links import PublishError, RobotWatcher, send_command
 from gridcourier.console.messages import (
     LinkChanged,
     Published,
@@ -410,13 +410,17 @@ class ConsoleApp(CourseFilesApp):
 
     @work(group="command", exit_on_error=False)
     async def _command(self, command: str) -> None:
-        if self.watcher is None:
+        if not self.settings.mqtt:
             self.notify(f"cannot send {command}: no broker configured (o)", severity="error")
             return
         try:
-            await self.watcher.command(self.settings.robot, command)
+            if self.watcher is not None and self.watcher.connected:
+                await self.watcher.command(self.settings.robot, command)
+            else:  # the watcher's link is down: a connection of its own, now, with a short timeout
+                await send_command(self.settings.mqtt, self.settings.robot, command, timeout_s=2.0,
+                                   ca_file=self.settings.ca_file or None)
         except (PublishError, GridcourierError) as exc:
-            self.notify(str(exc), severity="error")
+            self.notify(f"{command} NOT sent: {exc}", severity="error")
             return
         self.notify(f"{command} sent to {self.settings.robot}")
 

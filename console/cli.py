@@ -6,10 +6,11 @@ import argparse
 import asyncio
 import json
 import os
+import uuid
 from dataclasses import replace
 
 from gridcourier.errors import PlanError
-from gridcourier.protocol import load_plan
+from gridcourier.protocol import CONTENT_ID_PREFIX, load_plan, utc_now_iso
 
 
 def cmd_publish(args: argparse.Namespace) -> int:
@@ -29,6 +30,12 @@ def cmd_publish(args: argparse.Namespace) -> int:
     robot = args.robot or plan.robot_id or "courier-1"
     if plan.robot_id != robot:
         plan = replace(plan, robot_id=robot)
+    # a publication is unique and ordered: a file without its own id gets one, and every plan
+    # leaves with the time it was made, which a robot holding a key insists on (replays)
+    if plan.plan_id.startswith(CONTENT_ID_PREFIX):
+        plan = replace(plan, plan_id=uuid.uuid4().hex)
+    if plan.created_at is None:
+        plan = replace(plan, created_at=utc_now_iso())
     if args.key_file:
         from gridcourier.signing import load_key, sign
 

@@ -8,10 +8,12 @@ changes through :meth:`course_replaced` and supplies what an export draws.
 from __future__ import annotations
 
 from textual.app import App
+from textual.notifications import SeverityLevel
 
 from gridcourier.console.course_grid import CourseGrid
 from gridcourier.console.editing import CourseDraft, blank_course
 from gridcourier.console.export import export_svg
+from gridcourier.console.literal import literal
 from gridcourier.console.new_course_dialog import NewCourse, NewCourseDialog
 from gridcourier.console.path_dialog import PathDialog
 from gridcourier.errors import GridcourierError
@@ -27,6 +29,12 @@ class CourseFilesApp(App[None]):
         super().__init__()
         self.draft = CourseDraft(course)
         self.course_path = course_path
+
+    def notify(self, message: str, *, title: str = "", severity: SeverityLevel = "information",
+               timeout: float | None = None, markup: bool = False) -> None:
+        """A notification, always literal: its text often holds what a robot or a server sent."""
+        super().notify(literal(message), title=literal(title, oneline=True), severity=severity,
+                       timeout=timeout, markup=False)
 
     @property
     def grid(self) -> CourseGrid:

@@ -18,7 +18,7 @@ import httpx
 from gridcourier.errors import GridcourierError, PlanError
 from gridcourier.mqtt import Backoff, connection, keep_connected
 from gridcourier.mqtt_url import BrokerAddress
-from gridcourier.protocol import Command, Plan, RobotReport, parse_robot_message, topic
+from gridcourier.protocol import Command, Plan, RobotReport, check_robot_id, parse_robot_message, topic
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +102,8 @@ class RobotWatcher:
         self.on_link = on_link
         self.backoff = backoff or Backoff(initial_s=0.25, max_s=5.0)
         self._client: aiomqtt.Client | None = None
+        self.dropped = 0
+        """Robot messages dropped as malformed."""
 
     @property
     def connected(self) -> bool:
@@ -135,11 +137,15 @@ class RobotWatcher:
                 continue
             payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
             try:
+                robot_id = check_robot_id(parts[1])
                 data = parse_robot_message(parts[2], payload)
-            except PlanError as exc:
-                log.warning("robot %s: %s", parts[1], exc)
-                continue
-            self.on_message(parts[1], parts[2], data)
+                self.on_message(robot_id, parts[2], data)
+            except PlanError as exc:  # a bad message is dropped and counted, never fatal
+                self.dropped += 1
+                log.warning("dropped a message on %r: %s", str(msg.topic)[:100], exc)
+            except Exception:  # the watcher must outlive any one message, whatever it holds
+                self.dropped += 1
+                log.exception("dropped a message on %r", str(msg.topic)[:100])
 
     async def command(self, robot_id: str, name: str) -> None:
         """Send ``name`` (stop, resume, estop) to ``robot_id``; PublishError if not connected."""

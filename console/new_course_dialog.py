@@ -50,7 +50,7 @@ class NewCourseDialog(ModalScreen[NewCourse | None]):
                 for name, value in (("rows", rows), ("cols", cols), ("density", density), ("seed", 0)):
                     yield Label(name)
                     yield Input(str(value), id=f"new-{name}", compact=True)
-            yield Static("", id="error")
+            yield Static("", id="error", markup=False)
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
         """Enter in any field: validate and close."""

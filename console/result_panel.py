@@ -11,6 +11,7 @@ from textual.app import ComposeResult
 from textual.containers import Vertical
 from textual.widgets import Static
 
+from gridcourier.console.literal import literal
 from gridcourier.decoder import decode
 from gridcourier.grid import Direction
 from gridcourier.rl.training import TrainResult
@@ -59,9 +60,9 @@ class ResultPanel(Vertical):
 
     def compose(self) -> ComposeResult:
         """Summary, comparison table, publish status."""
-        yield Static("no plan yet: press 1 (Q-learning) or 2 (DQN)", id="summary")
+        yield Static("no plan yet: press 1 (Q-learning) or 2 (DQN)", id="summary", markup=False)
         yield Static("", id="compare")
-        yield Static("", id="published")
+        yield Static("", id="published", markup=False)
 
     def show(self, result: TrainResult, stale: bool = False, heading: Direction | None = None) -> None:
         """Show ``result`` as the current plan; its moves decoded from the robot's ``heading``
@@ -97,4 +98,6 @@ class ResultPanel(Vertical):
 
     def published(self, lines: dict[str, str]) -> None:
         """Show each publish target's status."""
-        self.query_one("#published", Static).update("\n".join(f"{k}: {v}" for k, v in lines.items()))
+        # the details come from the network (an HTTP body, a broker's error): shown literally
+        self.query_one("#published", Static).update(
+            "\n".join(literal(f"{k}: {v}", oneline=True, limit=300) for k, v in lines.items()))

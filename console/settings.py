@@ -10,7 +10,6 @@ then the command-line flags. The settings screen edits them and saves the file a
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ from gridcourier.errors import ConfigError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
+from gridcourier.untrusted import load_toml_file
 
 ENV = {"mqtt": "GRIDCOURIER_MQTT", "robot": "GRIDCOURIER_ROBOT", "jsonblob": "GRIDCOURIER_JSONBLOB",
        "key_file": "GRIDCOURIER_KEY_FILE", "ca_file": "GRIDCOURIER_MQTT_CA"}
@@ -69,10 +69,7 @@ def load_settings(path: Path | None = None, **flags: str | None) -> ConsoleSetti
     path = path or config_path()
     data: dict[str, Any] = {}
     if path.exists():
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"console config {str(path)!r} is not valid TOML: {exc}") from exc
+        data = load_toml_file(path, "console config", max_bytes=100_000, error=ConfigError)
     known = {f.name for f in fields(ConsoleSettings)}
     unknown = sorted(set(data) - known)
     if unknown:

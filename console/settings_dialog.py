@@ -39,7 +39,7 @@ class SettingsDialog(ModalScreen[ConsoleSettings | None]):
                     yield Label(f.name)
                     yield Input(getattr(self.settings, f.name), id=f"set-{f.name}", compact=True,
                                 password=False)
-            yield Static("", id="error")
+            yield Static("", id="error", markup=False)
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
         """Validate all fields and close."""

@@ -3,7 +3,10 @@ changes on every cursor move and a layout pass would repaint the whole screen.""
 
 from __future__ import annotations
 
+from rich.text import Text
 from textual.widget import Widget
+
+from gridcourier.console.literal import literal
 
 
 class StatusLine(Widget):
@@ -23,6 +26,6 @@ class StatusLine(Widget):
             self.text = text
             self.refresh()
 
-    def render(self) -> str:
-        """The text."""
-        return self.text
+    def render(self) -> Text:
+        """The text, literally (it holds addresses and details from the broker)."""
+        return Text(literal(self.text, oneline=True), no_wrap=True, overflow="ellipsis")

@@ -6,6 +6,7 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Label, Sparkline, Static
 
+from gridcourier.console.literal import literal
 from gridcourier.console.robots import RobotView
 
 
@@ -18,19 +19,19 @@ def describe(view: RobotView | None, now: float, others: int = 0) -> str:
     age_text = "never" if age is None else f"{age:.1f}s ago"
     heading = view.heading.name if view.heading is not None else "?"
     cell = list(view.cell) if view.cell is not None else "?"
-    lines = [f"{view.robot_id}  {online}  last {age_text}",
-             f"state {view.state}  move {view.move} of {view.moves}",
+    lines = [f"{literal(view.robot_id, oneline=True, limit=64)}  {online}  last {age_text}",
+             f"state {literal(view.state, oneline=True, limit=20)}  move {view.move} of {view.moves}",
              f"cell {cell} facing {heading}",
              f"ticks L {view.ticks[0]} R {view.ticks[1]}",
              f"PWM L {view.duty[0]:+.2f} R {view.duty[1]:+.2f}"]
     if view.fault:
-        lines.append(f"FAULT: {view.fault}")
+        lines.append(f"FAULT: {literal(view.fault, oneline=True, limit=200)}")
     if view.signed_plans is False:
         lines.append("accepts unsigned plans")
     if view.events:
         last = view.events[-1]
         detail = last.reason or (list(last.cell) if last.cell else "")
-        lines.append(f"event {last.event} {detail}"[:60])
+        lines.append(literal(f"event {last.event} {detail}", oneline=True, limit=60))
     if others:
         lines.append(f"({others} other robot{'s' if others > 1 else ''}: t switches)")
     return "\n".join(lines)
@@ -50,7 +51,7 @@ class TelemetryPanel(Vertical):
 
     def compose(self) -> ComposeResult:
         """Status block and three sparklines."""
-        yield Static(describe(None, 0.0), id="robot-status")
+        yield Static(describe(None, 0.0), id="robot-status", markup=False)
         for name, label in (("duty-left", "PWM L"), ("duty-right", "PWM R"), ("pid-error", "PID e")):
             with Horizontal():
                 yield Label(label)

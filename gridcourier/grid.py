@@ -45,7 +45,7 @@ class Direction(enum.IntEnum):
     def parse(cls, value: object) -> Direction:
         """Read a direction from its code (``2``, ``"2"``) or name (``"right"``)."""
         if isinstance(value, bool):
-            raise ValueError(f"direction must be 0-3 or a name, got {value!r}")
+            raise ValueError(f"direction must be 0-3 or a name, got {value!r:.60}")
         if isinstance(value, int):
             if 0 <= value <= 3:
                 return cls(value)
@@ -57,7 +57,7 @@ class Direction(enum.IntEnum):
                 return cls[text.upper()]
             except KeyError:
                 pass
-        raise ValueError(f"direction must be 0-3 or left/up/right/down, got {value!r}")
+        raise ValueError(f"direction must be 0-3 or left/up/right/down, got {value!r:.60}")
 
 
 _DELTAS: dict[int, Cell] = {0: (0, -1), 1: (-1, 0), 2: (0, 1), 3: (1, 0)}
@@ -91,13 +91,21 @@ def directions_to_cells(start: Cell, directions: Iterable[int]) -> list[Cell]:
     return cells
 
 
+def _side(value: object, name: str) -> int:
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise CourseError(f"{name} must be an integer, got {value!r:.40}")
+    if not 1 <= value <= MAX_SIDE:
+        raise CourseError(f"{name} must be between 1 and {MAX_SIDE}, got {value}")
+    return value
+
+
 def _cell(value: object, name: str) -> Cell:
     if (
         not isinstance(value, (list, tuple))
         or len(value) != 2
         or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
     ):
-        raise CourseError(f"{name} must be a [row, col] pair of integers, got {value!r}")
+        raise CourseError(f"{name} must be a [row, col] pair of integers, got {value!r:.60}")
     return (int(value[0]), int(value[1]))
 
 
@@ -122,7 +130,7 @@ class Course:
         for attr in ("rows", "cols"):
             value = getattr(self, attr)
             if not isinstance(value, int) or isinstance(value, bool):
-                raise CourseError(f"{attr} must be an integer, got {value!r}")
+                raise CourseError(f"{attr} must be an integer, got {value!r:.60}")
             if not 1 <= value <= MAX_SIDE:
                 raise CourseError(f"{attr} must be between 1 and {MAX_SIDE}, got {value}")
         object.__setattr__(self, "source", _cell(self.source, "source"))
@@ -137,8 +145,8 @@ class Course:
         for cell in sorted(obstacles):
             if not self.in_bounds(cell):
                 raise CourseError(f"obstacle {list(cell)} is outside the {self.rows}x{self.cols} grid")
-        if self.name is not None and not isinstance(self.name, str):
-            raise CourseError(f"name must be a string, got {self.name!r}")
+        if self.name is not None and (not isinstance(self.name, str) or len(self.name) > 200):
+            raise CourseError(f"name must be a string of at most 200 characters, got {self.name!r:.60}")
 
     def in_bounds(self, cell: Cell) -> bool:
         """Whether ``cell`` lies on the grid."""
@@ -195,18 +203,23 @@ class Course:
             raise CourseError(f"a course must be a JSON object, got {type(data).__name__}")
         missing = [k for k in ("rows", "cols", "source", "destination") if k not in data]
         if missing:
-            raise CourseError(f"course is missing field {missing[0]!r}")
+            raise CourseError(f"course is missing field {missing[0]!r:.60}")
         unknown = sorted(set(data) - {"rows", "cols", "source", "destination", "obstacles", "name"})
         if unknown:
-            raise CourseError(f"course has unknown field {unknown[0]!r}")
+            raise CourseError(f"course has unknown field {unknown[0]!r:.60}")
+        rows, cols = _side(data["rows"], "rows"), _side(data["cols"], "cols")
         obstacles = data.get("obstacles", [])
         if not isinstance(obstacles, list):
-            raise CourseError(f"obstacles must be a list of [row, col] pairs, got {obstacles!r}")
-        return cls(
-            rows=data["rows"],
-            cols=data["cols"],
-            source=data["source"],
-            destination=data["destination"],
-            obstacles=frozenset(_cell(c, "obstacle") for c in obstacles),
-            name=data.get("name"),
-        )
+            raise CourseError(f"obstacles must be a list of [row, col] pairs, got {type(obstacles).__name__}")
+        # cheap before expensive: a list longer than the grid is padding, refused before it is read
+        if len(obstacles) > rows * cols:
+            raise CourseError(f"{len(obstacles)} obstacles listed for a {rows}x{cols} grid of "
+                              f"{rows * cols} cells")
+        cells = [_cell(c, "obstacle") for c in obstacles]
+        unique = frozenset(cells)
+        if len(unique) != len(cells):
+            seen: set[Cell] = set()
+            twice = next(c for c in cells if c in seen or seen.add(c))  # type: ignore[func-returns-value]
+            raise CourseError(f"obstacle {list(twice)} is listed twice")
+        return cls(rows=rows, cols=cols, source=data["source"], destination=data["destination"],
+                   obstacles=unique, name=data.get("name"))

@@ -12,6 +12,7 @@ Directions travel as digit strings, exactly as the paper's Pi reads them. The ba
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -23,8 +24,8 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from gridcourier.errors import CourseError, PlanError
-from gridcourier.fileio import read_limited
-from gridcourier.grid import Cell, Course, Direction, cells_to_directions
+from gridcourier.grid import MAX_SIDE, Cell, Course, Direction, cells_to_directions, step
+from gridcourier.untrusted import load_json, read_bounded
 
 #: Version of the message formats in this module.
 PROTOCOL_VERSION = 1
@@ -32,8 +33,12 @@ PROTOCOL_VERSION = 1
 #: Most directions a plan may carry (a serpentine over the largest course stays well below).
 MAX_PLAN_MOVES = 65_536
 
-#: Largest plan document accepted, in bytes.
-MAX_PLAN_BYTES = 4_000_000
+#: Largest plan document accepted, in bytes: a plan of MAX_PLAN_MOVES moves (about 0.26 MB) with a
+#: 256x256 course a third blocked (about 0.2 MB) fits with room to spare.
+MAX_PLAN_BYTES = 1_000_000
+
+#: Deepest nesting in a plan document (``{"course": {"obstacles": [[r, c]]}}`` is 4).
+MAX_PLAN_DEPTH = 6
 
 _PLAN_FIELDS = {"array", "version", "plan_id", "revision", "robot_id", "course", "start",
                 "heading", "algo", "created_at", "signature"}
@@ -153,10 +158,10 @@ class Plan:
             raise PlanError("plan is missing field 'array'")
         unknown = sorted(set(data) - _PLAN_FIELDS)
         if unknown:
-            raise PlanError(f"plan has unknown field {unknown[0]!r}")
+            raise PlanError(f"plan has unknown field {unknown[0]!r:.60}")
         version = data.get("version", PROTOCOL_VERSION)
         if version != PROTOCOL_VERSION:
-            raise PlanError(f"plan version {version!r} is not supported (this is {PROTOCOL_VERSION})")
+            raise PlanError(f"plan version {version!r:.60} is not supported (this is {PROTOCOL_VERSION})")
         directions = _parse_array(data["array"])
         try:
             course = Course.from_dict(data["course"]) if data.get("course") is not None else None
@@ -170,7 +175,7 @@ class Plan:
             raise PlanError(f"plan heading: {exc}") from exc
         return cls(
             directions=directions,
-            plan_id=_text(data.get("plan_id"), "plan_id") or uuid.uuid4().hex,
+            plan_id=_text(data.get("plan_id"), "plan_id") or content_id(data),
             revision=_integer(data.get("revision", 1), "revision"),
             robot_id=_text(data.get("robot_id"), "robot_id"),
             course=course,
@@ -183,14 +188,24 @@ class Plan:
 
     @classmethod
     def from_json(cls, text: str | bytes) -> Plan:
-        """Parse a plan from JSON text."""
-        if len(text) > MAX_PLAN_BYTES:
-            raise PlanError(f"plan is {len(text)} bytes; the most is {MAX_PLAN_BYTES}")
-        try:
-            data = json.loads(text)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise PlanError(f"plan is not valid JSON: {exc}") from exc
-        return cls.from_dict(data)
+        """Parse a plan from untrusted JSON text (bounded: :mod:`gridcourier.untrusted`)."""
+        return cls.from_dict(load_json(text, "plan", max_bytes=MAX_PLAN_BYTES, max_depth=MAX_PLAN_DEPTH))
+
+
+def content_id(data: Mapping[str, Any]) -> str:
+    """The id of a plan that came without one: a digest of what it asks the robot to do.
+
+    The same bare ``{"array": [...]}`` redelivered (retained, after a reconnect or a restart) gets
+    the same id, so the robot knows it has driven it already; a random id would make it look new.
+    """
+    keys = ("array", "robot_id", "course", "start", "heading", "revision", "created_at")
+    body = json.dumps({k: data.get(k) for k in keys}, sort_keys=True, separators=(",", ":"),
+                      ensure_ascii=True, default=str)
+    return CONTENT_ID_PREFIX + hashlib.sha256(body.encode("ascii")).hexdigest()[:30]
+
+
+#: How the id of a plan that came without one begins (see :func:`content_id`).
+CONTENT_ID_PREFIX = "c-"
 
 
 def check_fits(course: Course, start: Cell, directions: Sequence[int]) -> None:
@@ -198,6 +213,26 @@ def check_fits(course: Course, start: Cell, directions: Sequence[int]) -> None:
     problem = course.walk_error(start, directions)
     if problem is not None:
         raise PlanError(f"plan does not fit the course: {problem}")
+
+
+def check_on_grid(start: Cell, directions: Sequence[int]) -> None:
+    """PlanError unless the walk stays on cells a grid can have (rows and columns 0..MAX_SIDE-1).
+
+    For a robot that knows no course and a plan that brings none: it still never drives to a
+    negative cell, or past the largest grid there is.
+    """
+    row, col = start
+    if not (0 <= row < MAX_SIDE and 0 <= col < MAX_SIDE):
+        raise PlanError(f"plan starts at {[row, col]}, a cell no grid has")
+    for i, d in enumerate(directions):
+        row, col = step((row, col), d)
+        if not (0 <= row < MAX_SIDE and 0 <= col < MAX_SIDE):
+            raise PlanError(f"plan move {i} ({Direction(d).name}) leaves every grid, to {[row, col]}")
+
+
+def same_map(a: Course, b: Course) -> bool:
+    """Whether two courses are the same floor: size and obstacles (source and destination may differ)."""
+    return (a.rows, a.cols) == (b.rows, b.cols) and a.obstacles == b.obstacles
 
 
 def _parse_array(value: object) -> tuple[Direction, ...]:
@@ -208,11 +243,11 @@ def _parse_array(value: object) -> tuple[Direction, ...]:
     out = []
     for i, item in enumerate(value):
         if isinstance(item, bool) or not isinstance(item, (int, str)):
-            raise PlanError(f"plan array[{i}] must be 0-3 as a digit string or integer, got {item!r}")
+            raise PlanError(f"plan array[{i}] must be 0-3 as a digit string or integer, got {item!r:.60}")
         if isinstance(item, str) and item not in ("0", "1", "2", "3"):
-            raise PlanError(f"plan array[{i}] is not a direction code 0-3: {item!r}")
+            raise PlanError(f"plan array[{i}] is not a direction code 0-3: {item!r:.60}")
         if isinstance(item, int) and not 0 <= item <= 3:
-            raise PlanError(f"plan array[{i}] is not a direction code 0-3: {item!r}")
+            raise PlanError(f"plan array[{i}] is not a direction code 0-3: {item!r:.60}")
         out.append(Direction(int(item)))
     return tuple(out)
 
@@ -222,7 +257,7 @@ def _optional_cell(value: object, name: str) -> Cell | None:
         return None
     if (not isinstance(value, (list, tuple)) or len(value) != 2
             or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
-        raise PlanError(f"plan {name} must be a [row, col] pair of integers, got {value!r}")
+        raise PlanError(f"plan {name} must be a [row, col] pair of integers, got {value!r:.60}")
     return (value[0], value[1])
 
 
@@ -236,7 +271,7 @@ def _text(value: object, name: str) -> str | None:
 
 def _integer(value: object, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise PlanError(f"plan {name} must be an integer, got {value!r}")
+        raise PlanError(f"plan {name} must be an integer, got {value!r:.60}")
     return value
 
 
@@ -254,13 +289,25 @@ EVENTS = ("plan_accepted", "plan_rejected", "move_done", "arrived", "fault", "st
 MAX_MESSAGE_BYTES = 64_000
 
 
+def check_robot_id(robot_id: object) -> str:
+    """``robot_id`` if it can stand as one level of an MQTT topic, else PlanError.
+
+    1-64 printable characters, none of them whitespace, a topic separator (``/``) or a wildcard
+    (``+``, ``#``); so no NUL, tab or other control character, which brokers refuse or which
+    would end up in logs and on the operator's screen.
+    """
+    if (not isinstance(robot_id, str) or not 1 <= len(robot_id) <= 64 or not robot_id.isprintable()
+            or any(c.isspace() or c in "/+#" for c in robot_id)):
+        raise PlanError("robot id must be 1-64 printable characters without spaces, '/', '+' or '#', "
+                        f"got {robot_id!r:.80}")
+    return robot_id
+
+
 def topic(robot_id: str, name: str) -> str:
     """The MQTT topic ``gridcourier/<robot_id>/<name>``."""
     if name not in TOPICS:
         raise ValueError(f"unknown topic {name!r}; topics are {', '.join(TOPICS)}")
-    if not robot_id or any(c in robot_id for c in "/+#") or len(robot_id) > 64:
-        raise PlanError(f"robot id must be 1-64 characters without '/', '+' or '#', got {robot_id!r}")
-    return f"gridcourier/{robot_id}/{name}"
+    return f"gridcourier/{check_robot_id(robot_id)}/{name}"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -272,17 +319,15 @@ class Command:
 
     @classmethod
     def from_json(cls, payload: bytes | str) -> Command:
-        """Parse ``{"command": "estop"}`` (or the bare word ``estop``)."""
-        if len(payload) > MAX_MESSAGE_BYTES:
-            raise PlanError(f"command is {len(payload)} bytes; the most is {MAX_MESSAGE_BYTES}")
-        text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
-        stripped = text.strip()
-        if stripped in COMMANDS:
-            return cls(command=stripped)
-        try:
-            data = json.loads(stripped)
-        except json.JSONDecodeError as exc:
-            raise PlanError(f"command is not valid JSON: {exc.msg}") from exc
+        """Parse ``{"command": "estop"}`` (or the bare word ``estop``), bounded like every input."""
+        raw = payload.encode("utf-8", "surrogatepass") if isinstance(payload, str) else payload
+        if len(raw) > MAX_MESSAGE_BYTES:
+            raise PlanError(f"command is {len(raw)} bytes; the most is {MAX_MESSAGE_BYTES}")
+        stripped = raw.strip()
+        for word in COMMANDS:  # the bare word, checked before any parsing: an e-stop is cheap
+            if stripped == word.encode():
+                return cls(command=word)
+        data = load_json(stripped, "command", max_bytes=MAX_MESSAGE_BYTES, max_depth=4)
         if not isinstance(data, Mapping) or data.get("command") not in COMMANDS:
             got = data.get("command") if isinstance(data, Mapping) else data
             raise PlanError(f"command must be one of {', '.join(COMMANDS)}, got {got!r:.60}")
@@ -482,17 +527,14 @@ def parse_robot_message(name: str, payload: bytes) -> RobotReport:
     if len(payload) > MAX_MESSAGE_BYTES:
         raise PlanError(f"{name} message is {len(payload)} bytes; the most is {MAX_MESSAGE_BYTES}")
     if name == "availability":
-        word = payload.decode("utf-8", "replace").strip()
-        if word not in AVAILABILITY:
-            raise PlanError(f"availability must be online or offline, got {word!r:.60}")
-        return word
+        word = payload.strip()
+        if word not in (b"online", b"offline"):
+            raise PlanError(f"availability must be online or offline, got {word[:40]!r}")
+        return word.decode()
     kind = _MESSAGE_TYPES.get(name)
     if kind is None:
         raise PlanError(f"{name!r:.40} is not a robot topic")
-    try:
-        data = json.loads(payload)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise PlanError(f"{name} message is not valid JSON: {exc}") from exc
+    data = load_json(payload, f"{name} message", max_bytes=MAX_MESSAGE_BYTES, max_depth=4)
     if isinstance(data, Mapping) and name == "event" and not isinstance(data.get("event"), str):
         raise PlanError("event message has no 'event' name")
     result: RobotReport = kind.from_dict(data)
@@ -501,7 +543,7 @@ def parse_robot_message(name: str, payload: bytes) -> RobotReport:
 
 def load_plan(path: str | os.PathLike[str]) -> Plan:
     """Read a plan file (the bare paper array or a full plan), naming the file in any error."""
-    raw = read_limited(path, "plan", MAX_PLAN_BYTES, PlanError)
+    raw = read_bounded(path, "plan", MAX_PLAN_BYTES, PlanError)
     try:
         return Plan.from_json(raw)
     except PlanError as exc:

@@ -14,11 +14,13 @@ import hashlib
 import hmac
 import json
 import os
+import stat
 from dataclasses import replace
 from pathlib import Path
 
 from gridcourier.errors import ConfigError, PlanError
-from gridcourier.protocol import Plan
+from gridcourier.protocol import Plan, parse_time
+from gridcourier.untrusted import read_bounded
 
 SCHEME = "hmac-sha256"
 #: Shortest key accepted, in bytes.
@@ -48,19 +50,32 @@ def verify(plan: Plan, key: bytes) -> None:
         raise PlanError("plan is not signed, and this robot accepts only signed plans")
     if not plan.signature.startswith(f"{SCHEME}:"):
         raise PlanError(f"plan signature must start with {SCHEME}:")
-    if not hmac.compare_digest(plan.signature, signature_of(plan, key)):
+    # compared as bytes: compare_digest refuses a str with non-ASCII characters (a TypeError)
+    given = plan.signature.encode("utf-8", "surrogatepass")
+    if not hmac.compare_digest(given, signature_of(plan, key).encode("ascii")):
         raise PlanError("plan signature does not match: changed after signing, or signed with another key")
+    if plan.created_at is None or parse_time(plan.created_at) is None:
+        raise PlanError("signed plan has no readable created_at, so a replay of it could not be told apart")
+
+
+def check_private(path: str | os.PathLike[str], what: str) -> None:
+    """ConfigError unless only the owner can read ``path`` (as ssh insists for its keys)."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise ConfigError(f"{what} file {str(path)!r} does not exist") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read {what} file {str(path)!r}: {exc.strerror}") from None
+    if mode & 0o077:
+        raise ConfigError(f"{what} file {str(path)!r} can be read by others (mode {stat.S_IMODE(mode):o}); "
+                          f"make it private: chmod 600 {path}")
 
 
 def load_key(path: str | os.PathLike[str]) -> bytes:
-    """Read a key file (the key is the file's bytes, surrounding whitespace removed)."""
+    """Read a key file (the key is the file's bytes, surrounding whitespace removed); owner-only."""
     p = Path(path)
-    try:
-        key = p.read_bytes().strip()
-    except FileNotFoundError as exc:
-        raise ConfigError(f"key file {str(p)!r} does not exist") from exc
-    except OSError as exc:
-        raise ConfigError(f"cannot read key file {str(p)!r}: {exc.strerror}") from exc
+    check_private(p, "key")
+    key = read_bounded(p, "key", 4096, ConfigError).strip()
     if len(key) < MIN_KEY_BYTES:
         raise ConfigError(f"key file {str(p)!r} holds {len(key)} bytes; a key needs at least {MIN_KEY_BYTES}")
     return key

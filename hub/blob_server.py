@@ -19,9 +19,9 @@ starlette and uvicorn imports.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import hashlib
 import hmac
-import json
 import logging
 import os
 import secrets
@@ -39,7 +39,9 @@ from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
 from starlette.routing import Route
 
-from gridcourier.errors import ConfigError
+from gridcourier.errors import ConfigError, PlanError
+from gridcourier.signing import check_private
+from gridcourier.untrusted import load_json, read_bounded
 
 log = logging.getLogger(__name__)
 
@@ -99,9 +101,18 @@ def _error(status: int, message: str) -> JSONResponse:
     return JSONResponse({"message": message}, status_code=status)
 
 
-def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES,
-               write_token: str | None = None) -> Starlette:
-    """The ASGI application over ``store``."""
+#: Seconds a client has to send the body it announced; a slow or stalled sender gets 408.
+BODY_TIMEOUT_S = 10.0
+
+#: Deepest nesting a stored blob may have (plans need 4).
+MAX_BLOB_DEPTH = 32
+
+
+def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES, write_token: str | None = None,
+               base_url: str = "http://127.0.0.1:8080", body_timeout_s: float = BODY_TIMEOUT_S) -> Starlette:
+    """The ASGI application over ``store``; ``Location`` headers are built from ``base_url``, never
+    from the client's ``Host`` header."""
+    base = base_url.rstrip("/")
 
     def blob_response(body: bytes, status: int = 200, **headers: str) -> Response:
         return Response(body, status_code=status, media_type="application/json",
@@ -111,15 +122,22 @@ def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES,
         declared = request.headers.get("content-length")
         if declared is not None and declared.isdigit() and int(declared) > max_bytes:
             return _error(413, f"blob is larger than {max_bytes} bytes")
-        body = b""
-        async for chunk in request.stream():
-            body += chunk
-            if len(body) > max_bytes:
-                return _error(413, f"blob is larger than {max_bytes} bytes")
+        chunks: list[bytes] = []
+        size = 0
         try:
-            json.loads(body)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            return _error(400, f"body is not valid JSON: {exc}")
+            async with asyncio.timeout(body_timeout_s):
+                async for chunk in request.stream():
+                    chunks.append(chunk)
+                    size += len(chunk)
+                    if size > max_bytes:
+                        return _error(413, f"blob is larger than {max_bytes} bytes")
+        except TimeoutError:
+            return _error(408, f"the body did not arrive within {body_timeout_s:g} s")
+        body = b"".join(chunks)
+        try:
+            load_json(body, "body", max_bytes=max_bytes, max_depth=MAX_BLOB_DEPTH, error=PlanError)
+        except PlanError as exc:
+            return _error(400, str(exc))
         return body
 
     def authorised(request: Request) -> Response | None:
@@ -140,13 +158,13 @@ def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES,
         if isinstance(body, Response):
             return body
         blob_id = store.create(body)
-        location = str(request.url_for("blob", blob_id=blob_id))
+        location = f"{base}/api/jsonBlob/{blob_id}"
         log.info("blob %s created (%d bytes)", blob_id, len(body))
         return blob_response(body, 201, Location=location, **{"X-jsonblob-id": blob_id})
 
     async def blob(request: Request) -> Response:
         blob_id = request.path_params["blob_id"]
-        if request.method == "GET":
+        if request.method in ("GET", "HEAD"):  # HEAD: the same headers, and it never writes
             stored = store.get(blob_id)
             if stored is None:
                 return _error(404, f"no blob {blob_id}")
@@ -161,6 +179,8 @@ def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES,
             if not store.delete(blob_id):
                 return _error(404, f"no blob {blob_id}")
             return Response(status_code=200)
+        if request.method != "PUT":  # the route allows no other method; never write on one
+            return _error(405, f"method {request.method} is not allowed here")
         body = await read_body(request)
         if isinstance(body, Response):
             return body
@@ -170,20 +190,21 @@ def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES,
 
     routes = [
         Route("/api/jsonBlob", create, methods=["POST"]),
-        Route("/api/jsonBlob/{blob_id}", blob, methods=["GET", "PUT", "DELETE"], name="blob"),
+        Route("/api/jsonBlob/{blob_id}", blob, methods=["GET", "HEAD", "PUT", "DELETE"], name="blob"),
     ]
     return Starlette(routes=routes)
 
 
 def serve(host: str, port: int, db: str, *, max_bytes: int = DEFAULT_MAX_BYTES,
-          write_token: str | None = None) -> None:
+          write_token: str | None = None, base_url: str | None = None) -> None:
     """Run the server with uvicorn until interrupted."""
     import uvicorn
 
     store = BlobStore(db)
     try:
-        uvicorn.run(create_app(store, max_bytes=max_bytes, write_token=write_token), host=host,
-                    port=port, log_level="warning")
+        app = create_app(store, max_bytes=max_bytes, write_token=write_token,
+                         base_url=base_url or f"http://{host}:{port}")
+        uvicorn.run(app, host=host, port=port, log_level="warning")
     finally:
         store.close()
 
@@ -202,6 +223,7 @@ def running(db: str | Path = ":memory:", *, host: str = "127.0.0.1", port: int =
             s.bind((host, 0))
             port = int(s.getsockname()[1])
     store = BlobStore(db)
+    options.setdefault("base_url", f"http://{host}:{port}")
     config = uvicorn.Config(create_app(store, **options), host=host, port=port, log_level="warning",
                             lifespan="off")
     server = uvicorn.Server(config)
@@ -224,10 +246,12 @@ def cmd_blob_server(args: argparse.Namespace) -> int:
     """``gridcourier blob-server``: serve until Ctrl-C."""
     token = os.environ.get("GRIDCOURIER_BLOB_TOKEN") or None
     if args.token_file:
+        check_private(args.token_file, "token")
+        raw = read_bounded(args.token_file, "token", 4096, ConfigError)
         try:
-            token = Path(args.token_file).read_text().strip()
-        except OSError as exc:
-            raise ConfigError(f"cannot read token file {args.token_file!r}: {exc.strerror}") from exc
+            token = raw.decode("utf-8").strip()
+        except UnicodeDecodeError:
+            raise ConfigError(f"token file {args.token_file!r} is not UTF-8") from None
         if not token:
             raise ConfigError(f"token file {args.token_file!r} is empty")
     if not 1 <= args.port <= 65535:
@@ -243,5 +267,7 @@ def cmd_blob_server(args: argparse.Namespace) -> int:
         Path(args.db).parent.mkdir(parents=True, exist_ok=True)
     print(f"blob server on http://{args.host}:{args.port}/api/jsonBlob (db {args.db}"
           f"{', write token required' if token else ''})", flush=True)
-    serve(args.host, args.port, args.db, max_bytes=args.max_bytes, write_token=token)
+    if args.base_url is not None and not args.base_url.startswith(("http://", "https://")):
+        raise ConfigError(f"--base-url must start with http:// or https://, got {args.base_url!r:.80}")
+    serve(args.host, args.port, args.db, max_bytes=args.max_bytes, write_token=token, base_url=args.base_url)
     return 0

@@ -4,4 +4,5 @@ import sys
 
 from gridcourier.launch.main import main
 
-sys.exit(main())
+if __name__ == "__main__":  # a spawned worker process imports this module too, and must not run it
+    sys.exit(main())

@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import threading
 import time
 from contextlib import ExitStack
@@ -215,6 +216,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             course = load_course(example)
     if not 1 <= args.robots <= 8:
         raise ConfigError(f"--robots must be 1-8, got {args.robots}")
+    if not math.isfinite(args.timeout) or not 0 < args.timeout <= 86_400:
+        raise ConfigError(f"--timeout must be between 0 and 86400 seconds, got {args.timeout}")
     robots = [f"courier-{i + 1}" for i in range(args.robots)]
     if args.headless:
         with DemoBackend(course, robots, args.mqtt) as backend:

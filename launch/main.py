@@ -115,7 +115,8 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     service.add_argument("--backend", choices=("sim", "pigpio"), help="robot backend (default: sim)")
     service.add_argument("--mqtt", metavar="URL", help="broker, mqtt://[user:pass@]host[:port]")
     service.add_argument("--robot", metavar="ID", help="robot id")
-    service.add_argument("--course", metavar="COURSE", help="place the simulated robot on its source")
+    service.add_argument("--course", metavar="COURSE",
+                         help="the robot's own course (JSON): it starts on its source; plans must stay on it")
     service.add_argument("--jsonblob", metavar="URL", help="poll this jsonblob-style URL for plans")
     service.add_argument("--state-file", metavar="PATH",
                          help="crash-safe state: last cell, heading, progress")
@@ -162,6 +163,8 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     blob.add_argument("--token-file", metavar="PATH",
                       help="require this write token for POST, PUT and DELETE (or $GRIDCOURIER_BLOB_TOKEN)")
     blob.add_argument("--max-bytes", type=int, default=1_000_000, help="largest blob accepted")
+    blob.add_argument("--base-url", metavar="URL",
+                      help="public address for Location headers (default http://HOST:PORT)")
     blob.set_defaults(handler=_lazy("gridcourier.hub.blob_server:cmd_blob_server"))
 
 

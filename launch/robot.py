@@ -24,7 +24,6 @@ from gridcourier.errors import GridcourierError
 from gridcourier.grid import Direction
 from gridcourier.mqtt import Backoff
 from gridcourier.mqtt_url import BrokerAddress
-from gridcourier.runtime.cli import load_course_json
 from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
 from gridcourier.runtime.drive import unwrap_group
 from gridcourier.runtime.hardware import Clock, Hardware
@@ -101,9 +100,8 @@ async def run_service(config: RuntimeConfig) -> None:
 
 def cmd_runtime(args: argparse.Namespace) -> int:
     """``gridcourier runtime``: the robot service, until SIGTERM or SIGINT."""
-    start_cell = load_course_json(args.course).source if args.course else None
     config = load_runtime_config(args.config, backend=args.backend, mqtt_url=args.mqtt,
-                                 robot_id=args.robot, jsonblob_url=args.jsonblob, start_cell=start_cell,
+                                 robot_id=args.robot, jsonblob_url=args.jsonblob, course_file=args.course,
                                  state_file=args.state_file, plan_key_file=args.key_file)
 
     async def serve() -> None:

@@ -16,12 +16,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from gridcourier.errors import CourseError
-from gridcourier.fileio import atomic_write_text, read_limited
+from gridcourier.fileio import atomic_write_text
 from gridcourier.grid import MAX_SIDE, Cell, Course
 from gridcourier.rl.bfs import shortest_length
+from gridcourier.untrusted import load_json, read_bounded
 
 #: Largest course file read, in bytes (a full 256x256 JSON course is well under this).
-MAX_COURSE_BYTES = 4_000_000
+MAX_COURSE_BYTES = 1_000_000
 
 GLYPHS = {"free": ".", "obstacle": "#", "source": "S", "destination": "D", "path": "*"}
 
@@ -73,10 +74,7 @@ def parse_course(text: str, name: str | None = None) -> Course:
     """Parse a course from JSON or a text map, and check that it can be solved."""
     stripped = text.lstrip()
     if stripped.startswith(("{", "[")):
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise CourseError(f"course is not valid JSON: {exc.msg} at line {exc.lineno}") from exc
+        data = load_json(text, "course", max_bytes=MAX_COURSE_BYTES, max_depth=4, error=CourseError)
         course = Course.from_dict(data)
     else:
         course = parse_text_map(text, name=name)
@@ -86,7 +84,7 @@ def parse_course(text: str, name: str | None = None) -> Course:
 def load_course(path: str | os.PathLike[str]) -> Course:
     """Read and check a course file (JSON or text map)."""
     p = Path(path)
-    raw = read_limited(p, "course", MAX_COURSE_BYTES, CourseError)
+    raw = read_bounded(p, "course", MAX_COURSE_BYTES, CourseError)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

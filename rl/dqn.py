@@ -43,6 +43,7 @@ import numpy as np
 from gridcourier.errors import ConfigError, MissingDependencyError, ModelError
 from gridcourier.fileio import atomic_write_bytes
 from gridcourier.grid import Cell, Course
+from gridcourier.rl.course import MAX_COURSE_BYTES
 from gridcourier.rl.env import GridMDP
 from gridcourier.rl.training import (
     Cancel,
@@ -53,6 +54,7 @@ from gridcourier.rl.training import (
     TrainResult,
     finish,
 )
+from gridcourier.untrusted import load_json
 
 if TYPE_CHECKING:
     import torch
@@ -253,7 +255,8 @@ class DQNModel:
         p = Path(path)
         try:
             blob = torch.load(p, map_location="cpu", weights_only=True)
-            meta = json.loads(blob["meta"])
+            meta = load_json(blob["meta"], "model metadata", max_bytes=MAX_COURSE_BYTES, max_depth=8,
+                             error=ModelError)
             state = blob["state_dict"]
         except FileNotFoundError as exc:
             raise ModelError(f"model file {str(p)!r} does not exist") from exc

@@ -29,6 +29,7 @@ import numpy as np
 from gridcourier.errors import ConfigError, ModelError
 from gridcourier.fileio import atomic_write_bytes
 from gridcourier.grid import Cell, Course
+from gridcourier.rl.course import MAX_COURSE_BYTES
 from gridcourier.rl.env import GridMDP
 from gridcourier.rl.training import (
     Cancel,
@@ -39,6 +40,7 @@ from gridcourier.rl.training import (
     TrainResult,
     finish,
 )
+from gridcourier.untrusted import load_json
 
 ALGO = "q"
 
@@ -120,7 +122,8 @@ class QModel:
         try:
             with np.load(p, allow_pickle=False) as data:
                 q = np.asarray(data["q"], dtype=np.float32)
-                meta = json.loads(str(data["meta"]))
+                meta = load_json(str(data["meta"]), "model metadata", max_bytes=MAX_COURSE_BYTES,
+                                 max_depth=8, error=ModelError)
         except FileNotFoundError as exc:
             raise ModelError(f"model file {str(p)!r} does not exist") from exc
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:

@@ -8,13 +8,16 @@ Redirects are followed (jsonblob.com answers http with a redirect to https). ``E
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import random
 from collections.abc import Awaitable, Callable
 from typing import Any
 
 import httpx
+
+from gridcourier.errors import PlanError
+from gridcourier.protocol import MAX_PLAN_BYTES, MAX_PLAN_DEPTH
+from gridcourier.untrusted import load_json
 
 log = logging.getLogger(__name__)
 
@@ -52,12 +55,16 @@ class BlobPoller:
             log.info("poll of %s: HTTP %d, no new plan", self.url, response.status_code)
             return response.status_code == 404
         body = response.content
+        if len(body) > MAX_PLAN_BYTES:
+            log.info("poll of %s: %d bytes, more than a plan may have; no new plan", self.url, len(body))
+            return False
         if body == self._last_body:
             return True
-        try:
-            document = json.loads(body)
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            log.info("poll of %s: the body is not JSON, no new plan", self.url)
+        try:  # bounded, and off the loop that runs the encoder-PID task
+            document = await asyncio.to_thread(load_json, body, "blob", max_bytes=MAX_PLAN_BYTES,
+                                               max_depth=MAX_PLAN_DEPTH)
+        except PlanError as exc:
+            log.info("poll of %s: %s; no new plan", self.url, exc)
             return False
         self._etag = response.headers.get("ETag")
         self._last_body = body

@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 from dataclasses import replace
-from pathlib import Path
 
 from gridcourier.decoder import decode
-from gridcourier.errors import CourseError, PlanError
-from gridcourier.fileio import read_limited
-from gridcourier.grid import Cell, Course, Direction
-from gridcourier.protocol import MAX_PLAN_BYTES, Plan, check_fits, load_plan
-from gridcourier.runtime.config import DriveConfig
+from gridcourier.errors import PlanError
+from gridcourier.grid import Cell, Direction
+from gridcourier.protocol import Plan, check_fits, load_plan
+from gridcourier.runtime.config import DriveConfig, load_course_json
 
 
 def start_heading(plan: Plan, given: Direction | None) -> Direction:
@@ -30,17 +28,6 @@ def cmd_decode(args: argparse.Namespace) -> int:
     for move in decode(plan.directions, start_heading(plan, args.heading)):
         print(move.value)
     return 0
-
-
-def load_course_json(path: str) -> Course:
-    """Read a JSON course (the robot has no text-map reader: that lives in rl)."""
-    raw = read_limited(path, "course", MAX_PLAN_BYTES, CourseError)
-    try:
-        return Course.from_dict(json.loads(raw))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CourseError(f"{Path(path).name}: course is not valid JSON") from exc
-    except CourseError as exc:
-        raise CourseError(f"{Path(path).name}: {exc}") from exc
 
 
 def cmd_drive(args: argparse.Namespace) -> int:

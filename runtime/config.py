@@ -6,7 +6,10 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
-from gridcourier.errors import ConfigError
+from gridcourier.errors import ConfigError, CourseError, PlanError
+from gridcourier.grid import Course
+from gridcourier.protocol import MAX_PLAN_BYTES, check_robot_id
+from gridcourier.untrusted import load_json_file, load_toml_file
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -166,6 +169,10 @@ class RuntimeConfig:
     """Telemetry messages per second."""
     state_interval_s: float = 1.0
     """Seconds between retained state messages."""
+    course: Course | None = None
+    """The robot's own course (``course_file`` in TOML, ``--course``): every plan must stay inside
+    it and off its obstacles, and a plan made for another course is rejected. None: the robot
+    knows no map and believes a plan's own course."""
     start_cell: tuple[int, int] = (0, 0)
     """Where the robot stands when the service starts, ``[row, col]``."""
     start_heading: int = 2
@@ -182,10 +189,10 @@ class RuntimeConfig:
     def __post_init__(self) -> None:
         if self.backend not in ("sim", "pigpio"):
             raise ConfigError(f"backend must be 'sim' or 'pigpio', got {self.backend!r}")
-        if not isinstance(self.robot_id, str) or not self.robot_id or len(self.robot_id) > 64 \
-                or any(c in self.robot_id for c in "/+#"):
-            raise ConfigError(f"robot_id must be 1-64 characters without '/', '+' or '#', got "
-                              f"{self.robot_id!r}")
+        try:
+            check_robot_id(self.robot_id)
+        except PlanError as exc:
+            raise ConfigError(f"robot_id: {exc}") from None
         for name in ("mqtt_url", "jsonblob_url"):
             value = getattr(self, name)
             if value is None:
@@ -203,6 +210,8 @@ class RuntimeConfig:
                 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in cell)):
             raise ConfigError(f"start_cell must be a [row, col] pair of non-negative integers, got {cell!r}")
         object.__setattr__(self, "start_cell", (cell[0], cell[1]))
+        if self.course is not None and not self.course.is_free(self.start_cell):
+            raise ConfigError(f"start_cell {list(self.start_cell)} is not a free cell of the course")
         if self.start_heading not in (0, 1, 2, 3):
             raise ConfigError(f"start_heading must be 0-3, got {self.start_heading!r}")
         if not isinstance(self.pigpio_port, int) or not 1 <= self.pigpio_port <= 65535:
@@ -211,17 +220,17 @@ class RuntimeConfig:
 
 def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:
     """Read a TOML file (or nothing) and apply overrides that are not None."""
-    import tomllib
-
     data: dict[str, Any] = {}
     if path is not None:
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError as exc:
-            raise ConfigError(f"config file {path!r} does not exist") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"config file {path!r} is not valid TOML: {exc}") from exc
+        data = load_toml_file(path, "config", error=ConfigError)
+    if "course" in data:
+        raise ConfigError("config key 'course' is not allowed: name the course's file with course_file")
+    course_file = overrides.pop("course_file", None) or data.pop("course_file", None)
+    if course_file is not None:
+        if not isinstance(course_file, str):
+            raise ConfigError(f"course_file must be a path, got {course_file!r:.60}")
+        data["course"] = load_course_json(course_file)
+        data.setdefault("start_cell", data["course"].source)
     known = {f.name for f in fields(RuntimeConfig)}
     unknown = sorted(set(data) - known)
     if unknown:
@@ -250,3 +259,12 @@ def _from_table(cls: type[Any], data: object, where: str) -> Any:
     if unknown:
         raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}")
     return cls(**data)
+
+
+def load_course_json(path: str) -> Course:
+    """Read the robot's course, a JSON file (the robot has no text-map reader: that lives in rl)."""
+    data = load_json_file(path, "course", max_bytes=MAX_PLAN_BYTES, max_depth=4, error=CourseError)
+    try:
+        return Course.from_dict(data)
+    except CourseError as exc:
+        raise CourseError(f"{path}: {exc}") from None

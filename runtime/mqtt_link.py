@@ -11,11 +11,13 @@ bound, and delivered once it is back; telemetry is dropped (only the newest matt
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import ssl
 from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
+from typing import Any
 
 import aiomqtt
 
@@ -38,6 +40,26 @@ class Outgoing:
 
 
 Handler = Callable[[str, bytes], Awaitable[None]]
+
+
+class CommandsFirst(asyncio.PriorityQueue[Any]):
+    """The client's queue of received messages, commands ahead of everything else.
+
+    An e-stop that arrives behind a flood of plans is handed to the robot before them; within
+    each kind the broker's order is kept.
+    """
+
+    def __init__(self, maxsize: int = 0) -> None:
+        super().__init__(maxsize)
+        self._order = itertools.count()
+
+    def _put(self, item: aiomqtt.Message) -> None:
+        rank = 0 if str(item.topic).endswith("/cmd") else 1
+        super()._put((rank, next(self._order), item))
+
+    def _get(self) -> aiomqtt.Message:
+        message: aiomqtt.Message = super()._get()[2]
+        return message
 
 
 class MqttLink:
@@ -87,8 +109,8 @@ class MqttLink:
 
     async def _session(self) -> None:
         will = aiomqtt.Will(topic(self.robot_id, "availability"), b"offline", qos=1, retain=True)
-        async with connection(self.address, self.tls_context, logger=log, will=will,
-                              keepalive=10) as client:
+        async with connection(self.address, self.tls_context, logger=log, will=will, keepalive=10,
+                              queue_type=CommandsFirst) as client:
             await self._serve(client)
 
     async def _serve(self, client: aiomqtt.Client) -> None:

@@ -17,7 +17,7 @@ import asyncio
 import logging
 import math
 from collections import OrderedDict, deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from datetime import datetime
@@ -27,24 +27,28 @@ from gridcourier.decoder import Move
 from gridcourier.errors import PlanError
 from gridcourier.grid import Cell, Direction
 from gridcourier.protocol import (
+    MAX_PLAN_BYTES,
     Command,
     Plan,
     RobotEvent,
     RobotState,
     Telemetry,
-    check_fits,
     parse_time,
 )
 from gridcourier.runtime.config import RuntimeConfig
 from gridcourier.runtime.control import DriveController, EStopError, StallError
 from gridcourier.runtime.drive import Progress, execute_plan
 from gridcourier.runtime.hardware import Clock, Hardware
+from gridcourier.runtime.intake import PlanChecker, check_route, parse_and_check
 from gridcourier.runtime.odometry import Pose
 from gridcourier.runtime.state_store import SavedState, StateStore
 from gridcourier.runtime.systemd import notify, watchdog_interval_s
-from gridcourier.signing import load_key, verify
+from gridcourier.signing import load_key
 
 log = logging.getLogger(__name__)
+
+#: Plan documents that may wait to be checked; more, and the oldest are dropped (and counted).
+MAX_PENDING = 8
 
 #: Signature of the sink for outgoing messages: (topic name, JSON payload, QoS, retain).
 Publish = Callable[[str, str, int, bool], None]
@@ -60,8 +64,9 @@ class RobotService:
 
     def __init__(self, config: RuntimeConfig, hardware: Hardware, clock: Clock, *,
                  publish: Publish | None = None, store: StateStore | None = None,
-                 saved: SavedState | None = None) -> None:
-        """``store`` and ``saved``: the state file, already read (else read here when configured)."""
+                 saved: SavedState | None = None, checker: type[PlanChecker] = PlanChecker) -> None:
+        """``store`` and ``saved``: the state file, already read (else read here when configured);
+        ``checker``: where plan documents are checked (a process of their own by default)."""
         self.config = config
         self.hw = hardware
         self.clock = clock
@@ -76,9 +81,18 @@ class RobotService:
         self.move_index = 0
         self.moves_total = 0
         self.fault: str | None = None
+        self.course = config.course
+        """The robot's own course: it wins over anything a plan claims."""
         self._pending: Plan | None = None
         self._pending_offset = 0
         self._wake = asyncio.Event()
+        # Plan documents wait here, a few at most, to be parsed and checked off the control loop.
+        self._incoming: deque[tuple[bytes | Any, str]] = deque()
+        self._intake_wake = asyncio.Event()
+        self._checking = False
+        self.dropped = 0
+        """Plan documents dropped unread since the last report: they came faster than they could be
+        checked (a flood); reported in one ``plan_rejected`` event once the intake catches up."""
         # Highest revision taken of each recent plan id (bounded): a redelivered revision is
         # ignored, an older one is rejected as a replay.
         self._revisions: OrderedDict[str, int] = OrderedDict()
@@ -87,9 +101,12 @@ class RobotService:
         # The latest events, newest last; bounded, since the service runs for months.
         self.events: deque[dict[str, Any]] = deque(maxlen=1000)
         self._key = load_key(config.plan_key_file) if config.plan_key_file else None
+        self._checker = checker(self._key, self.course)
         self._latest_created: datetime | None = None
         """``created_at`` of the newest plan taken: an older plan with another id is a replay."""
         self._resume: SavedState | None = None
+        self.fault_from_state: str | None = None
+        """Why the saved position cannot be believed; plans wait for ``resume`` until it is cleared."""
         self.store = store
         if self.store is None and config.state_file:
             self.store = StateStore(config.state_file)
@@ -102,6 +119,12 @@ class RobotService:
     def _restore(self, saved: SavedState | None) -> None:
         """Take the cell, heading and plan progress of the last run."""
         if saved is None:
+            return
+        if self.course is not None and not self.course.is_free(saved.cell):
+            self.fault_from_state = (f"the saved position {list(saved.cell)} is not a free cell of this "
+                                     f"robot's course: place the robot at {list(self.cell)} and send resume")
+            self.state, self.fault = "fault", self.fault_from_state
+            log.error("%s", self.fault_from_state)
             return
         self.cell = self.next_cell = saved.cell
         self.heading = Direction(saved.heading)
@@ -125,27 +148,103 @@ class RobotService:
         self._writer.submit(_write_state, self.store, state)
 
     # -- intake ------------------------------------------------------------------------------
-    def submit_document(self, document: Any, source: str) -> None:
-        """Take a plan document from MQTT or the blob poller; reports acceptance as an event."""
-        try:
-            plan = Plan.from_dict(document)
-        except PlanError as exc:
-            self._event("plan_rejected", reason=str(exc), source=source)
-            return
-        self.submit_plan(plan, source)
+    #
+    #   MQTT plan / blob document --> submit_payload (O(1): newest wins) --> intake task
+    #       --> thread: bounded parse, signature, the robot's course --> loop: replay, start cell
+    #   MQTT cmd --> command() at once, never behind a plan
+    #
+    def submit_payload(self, payload: bytes | Any, source: str) -> None:
+        """Queue a plan document (raw bytes or decoded JSON) for checking off the control loop.
 
-    def submit_plan(self, plan: Plan, source: str) -> bool:
-        """Validate ``plan`` against the robot's position; queue it if good. Returns acceptance."""
-        if self._key is not None:
-            try:
-                verify(plan, self._key)
-            except PlanError as exc:
-                self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
-                return False
-        known = self._revisions.get(plan.plan_id)
+        Cheap on purpose: at most MAX_PENDING documents wait, the oldest is dropped for a newer one,
+        so a flood of plans costs the loop nothing but this, and the e-stop never waits behind it.
+        """
+        if isinstance(payload, bytes) and len(payload) > MAX_PLAN_BYTES:
+            self._event("plan_rejected", source=source,
+                        reason=f"plan is {len(payload)} bytes; the most is {MAX_PLAN_BYTES}")
+            return
+        if len(self._incoming) >= MAX_PENDING:
+            self._incoming.popleft()
+            self.dropped += 1
+        self._incoming.append((payload, source))
+        self._intake_wake.set()
+
+    def submit_document(self, document: Any, source: str) -> None:
+        """Take a decoded plan document (the blob poller's); checked like every other."""
+        self.submit_payload(document, source)
+
+    @property
+    def intake_idle(self) -> bool:
+        """Whether every plan document handed in has been checked."""
+        return not self._incoming and not self._checking
+
+    async def _intake(self) -> None:
+        while True:
+            await self._intake_wake.wait()
+            self._intake_wake.clear()
+            while self._incoming:
+                payload, source = self._incoming.popleft()
+                here = self.next_cell if self.state == "driving" else self.cell
+                self._checking = True
+                try:
+                    plan, start = await self._check_elsewhere(payload, here)
+                except PlanError as exc:
+                    self._event("plan_rejected", source=source, reason=str(exc))
+                    continue
+                finally:
+                    self._checking = False
+                self.submit_plan(plan, source, checked_from=start)
+            if self.dropped:
+                self._event("plan_rejected", reason=f"{self.dropped} plan documents were dropped unread: "
+                                                    "they came faster than they could be checked")
+                self.dropped = 0
+
+    async def _check_elsewhere(self, payload: bytes | Any, here: Cell) -> tuple[Plan, Cell | None]:
+        """The plan in ``payload``, checked off the loop, and the start it was checked from.
+
+        Raw bytes (MQTT: anyone on the broker) go to the checker's own process; a document the
+        blob poller decoded is checked in a thread. The plan a restart interrupted comes back
+        unchecked (start None): :meth:`submit_plan` checks the route left, once.
+        """
+        saved = self._resume
+        resume = None
+        if saved is not None and saved.plan_id is not None and saved.revision is not None:
+            resume = (saved.plan_id, saved.revision)
+        if isinstance(payload, bytes):
+            checked = await self._checker.check(payload, here, resume)
+            if checked is not None:
+                return checked, checked.start if checked.start is not None else here
+        plan, resuming = await asyncio.to_thread(parse_and_check, payload, here, self._key, self.course,
+                                                 resume)
+        return plan, None if resuming else (plan.start if plan.start is not None else here)
+
+    def check_plan(self, plan: Plan, start: Cell, directions: Sequence[int] | None = None) -> None:
+        """PlanError unless ``plan`` is signed as required and ``directions`` (default: the plan's)
+        from ``start`` stay on the robot's known grid: its own course, else the plan's."""
+        check_route(plan, start, plan.directions if directions is None else directions, self._key,
+                    self.course)
+
+    def submit_plan(self, plan: Plan, source: str, *, checked_from: Cell | None = None) -> bool:
+        """Validate ``plan`` against the robot's position; queue it if good. Returns acceptance.
+
+        ``checked_from``: :meth:`check_plan` has passed already from this start cell (the intake
+        ran it off the loop); it runs again here only if the robot has moved since.
+        """
+        here = self.next_cell if self.state == "driving" else self.cell
+        start = plan.start if plan.start is not None else here
         resume = self._resume
         if resume is not None and (plan.plan_id, plan.revision) == (resume.plan_id, resume.revision):
             return self._resume_plan(plan, resume, source)
+        if checked_from != start:
+            try:
+                self.check_plan(plan, start)
+            except PlanError as exc:
+                self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
+                return False
+        if self.fault_from_state is not None:
+            self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=self.fault_from_state)
+            return False
+        known = self._revisions.get(plan.plan_id)
         if known is not None and plan.revision == known:
             log.debug("plan %s revision %d already taken; ignored", plan.plan_id, plan.revision)
             return False
@@ -166,19 +265,11 @@ class RobotService:
                         reason=f"plan is for robot {plan.robot_id!r}, this is {self.config.robot_id!r}")
             return False
         # While driving, a new plan takes over at the next cell boundary, so it must start there.
-        here = self.next_cell if self.state == "driving" else self.cell
-        start = plan.start if plan.start is not None else here
         if start != here:
             where = "will be at" if self.state == "driving" else "is at"
             self._event("plan_rejected", plan_id=plan.plan_id, source=source,
                         reason=f"plan starts at {list(start)} but the robot {where} {list(here)}")
             return False
-        if plan.course is not None:
-            try:
-                check_fits(plan.course, here, plan.directions)
-            except PlanError as exc:
-                self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
-                return False
         self._take(plan, 0)
         self._event("plan_accepted", plan_id=plan.plan_id, revision=plan.revision, source=source,
                     moves=len(plan.directions))
@@ -202,14 +293,13 @@ class RobotService:
             self._resume = None
             return False
         rest = replace(plan, directions=plan.directions[saved.done:], start=self.cell, course=None)
-        if plan.course is not None:
-            try:
-                check_fits(plan.course, self.cell, rest.directions)
-            except PlanError as exc:
-                self._resume = None
-                self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                            reason=f"cannot resume after the restart: {exc}")
-                return False
+        try:  # the signature covers the whole plan; the route left must fit from where the robot is
+            self.check_plan(plan, self.cell, rest.directions)
+        except PlanError as exc:
+            self._resume = None
+            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
+                        reason=f"cannot resume after the restart: {exc}")
+            return False
         self._take(rest, saved.done)
         self._event("plan_accepted", plan_id=plan.plan_id, revision=plan.revision, source=source,
                     moves=len(plan.directions), resumed_from=saved.done)
@@ -220,10 +310,7 @@ class RobotService:
         if name == "plan":
             if not payload:
                 return  # a cleared retained plan
-            try:
-                self.submit_plan(Plan.from_json(payload), "mqtt")
-            except PlanError as exc:
-                self._event("plan_rejected", reason=str(exc), source="mqtt")
+            self.submit_payload(payload, "mqtt")
         elif name == "cmd":
             try:
                 self.command(Command.from_json(payload).command)
@@ -248,6 +335,10 @@ class RobotService:
         elif name == "resume":
             self.controller.resume()
             self._stop_requested = False
+            if self.fault_from_state is not None:  # the operator has placed the robot at the start
+                log.info("resume: the robot is taken to be at %s", list(self.cell))
+                self.fault_from_state, self.fault = None, None
+                self.state = "idle"
             if self.state in ("estop", "stopped"):
                 self.state = "idle"
             self._wake.set()
@@ -259,6 +350,7 @@ class RobotService:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self.controller.run(), name="encoder-pid")
                 tg.create_task(self._executor(), name="executor")
+                tg.create_task(self._intake(), name="intake")
                 tg.create_task(self._telemetry(), name="telemetry")
                 tg.create_task(self._state_loop(), name="state")
                 interval = watchdog_interval_s()
@@ -266,12 +358,15 @@ class RobotService:
                     tg.create_task(self._watchdog(interval), name="watchdog")
                 for coro in extra or []:
                     tg.create_task(coro)
+                # the plan checker's process starts beside the loop, ready for the first plan
+                tg.create_task(asyncio.to_thread(self._checker.start), name="plan-checker")
                 notify("READY=1")
                 log.info("robot %s ready at %s facing %s", self.config.robot_id, list(self.cell),
                          self.heading.name)
         finally:
             self.hw.stop()
             notify("STOPPING=1")
+            self._checker.close()
             if self._writer is not None:
                 self._writer.shutdown(wait=True)  # the last state reaches the disk before exit
 

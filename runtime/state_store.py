@@ -21,8 +21,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from gridcourier.errors import ConfigError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.grid import Cell
+from gridcourier.untrusted import load_json
 
 log = logging.getLogger(__name__)
 
@@ -58,8 +60,11 @@ class SavedState:
 
     @classmethod
     def from_json(cls, text: str | bytes) -> SavedState:
-        """Read the file's JSON; ValueError naming the problem."""
-        data = json.loads(text)
+        """Read the file's JSON (bounded); ValueError naming the problem."""
+        try:
+            data = load_json(text, "state", max_bytes=MAX_STATE_BYTES, max_depth=2, error=ConfigError)
+        except ConfigError as exc:
+            raise ValueError(str(exc)) from None
         if not isinstance(data, dict) or data.get("version") != STATE_VERSION:
             raise ValueError("not a version 1 runtime state")
         cell = data.get("cell")
@@ -97,8 +102,18 @@ class StateStore:
             raise ValueError(f"{size} bytes; the most is {MAX_STATE_BYTES}")
         return SavedState.from_json(path.read_bytes())
 
+    def check_path(self) -> None:
+        """ConfigError unless the state file can be a file: a directory there is a wrong setting,
+        never something to move aside as corrupt."""
+        for path in (self.path, self.prev):
+            if path.is_dir():
+                raise ConfigError(f"state file {str(path)!r} is a directory; name a file in it instead")
+        if self.path.parent.exists() and not self.path.parent.is_dir():
+            raise ConfigError(f"the folder of state file {str(self.path)!r} is not a folder")
+
     def load(self) -> SavedState | None:
         """The saved state, None when there is none; a corrupt file falls back to the previous copy."""
+        self.check_path()
         try:
             state = self._read(self.path)
             if state is not None or not self.prev.exists():

@@ -103,6 +103,7 @@ def test_blob_server_command_serves_and_stops(tmp_path: Path) -> None:
         port = s.getsockname()[1]
     token = tmp_path / "token"
     token.write_text("t0ken\n")
+    token.chmod(0o600)
     exe = str(Path(sys.executable).parent / "gridcourier")
     proc = subprocess.Popen([exe, "blob-server", "--port", str(port), "--db", str(tmp_path / "b.sqlite3"),
                              "--token-file", str(token)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -18,16 +18,19 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from gridcourier.console.literal import literal
 from gridcourier.console.robots import RobotView
 from gridcourier.console.settings import load_settings
+from gridcourier.console.telemetry_panel import describe
 from gridcourier.errors import ConfigError, CourseError, GridcourierError, ModelError, PlanError
 from gridcourier.grid import directions_to_cells
 from gridcourier.hub.blob_server import BlobStore, create_app
-from gridcourier.protocol import Command, Plan, parse_robot_message
+from gridcourier.protocol import Command, Plan, RobotEvent, RobotState, check_robot_id, parse_robot_message
 from gridcourier.rl.course import parse_course
 from gridcourier.rl.qlearning import QModel
 from gridcourier.runtime.clock import SimulatedClock
 from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
+from gridcourier.runtime.intake import ThreadChecker
 from gridcourier.runtime.service import RobotService
 from gridcourier.runtime.sim import SimRobot
 from gridcourier.runtime.state_store import SavedState
@@ -61,8 +64,37 @@ def as_bytes(value: Any) -> bytes:
     return json.dumps(value).encode()
 
 
+#: Strings an attacker would put in any text field: markup, terminal escapes, controls, reordering.
+HOSTILE_TEXT = ["[/]", "[b]", "[@click=app.robot('resume')]go[/]", "\x1b[2J", "\x1b]52;c;aGk=\x07",
+                "\x1b]8;;http://x\x1b\\link\x1b]8;;\x1b\\", "\x00", "\t", "\u202eevil", "\x9b31m", "\ud800"]
+hostile_text = (st.sampled_from(HOSTILE_TEXT) | st.text(st.characters(codec="utf-8"), max_size=40)
+                | st.lists(st.sampled_from(HOSTILE_TEXT), min_size=1, max_size=4).map("".join))
+
+
+def _nest(depth: int, kind: str, leaf: bytes) -> bytes:
+    opening, closing = (b"[", b"]") if kind == "list" else (b'{"a":', b"}")
+    return opening * depth + leaf + closing * depth
+
+
+#: Structure, not only bytes: deep nesting, huge integers, non-finite numbers, duplicate keys,
+#: hostile strings in real fields, padding up to and past the limits.
+structured = st.one_of(
+    st.builds(_nest, st.integers(5, 4000), st.sampled_from(["list", "dict"]),
+              st.sampled_from([b"1", b'"2"', b""])),
+    st.builds(lambda n, d: b'{"array": ' + _nest(d, "list", b'"2"') + b', "n": ' + b"9" * n + b"}",
+              st.integers(1, 5000), st.integers(0, 8)),
+    st.sampled_from([b"NaN", b"Infinity", b"-Infinity", b"1e999", b"-1e400"]).map(
+        lambda v: b'{"array": ["2"], "revision": ' + v + b"}"),
+    st.builds(lambda k: b'{"%s": ["2"], "%s": ["3"]}' % (k, k),
+              st.sampled_from([b"array", b"plan_id", b"x"])),
+    st.builds(lambda field, text: json.dumps({**VALID_PLAN, field: text}).encode(),
+              st.sampled_from(["plan_id", "robot_id", "algo", "created_at", "signature"]), hostile_text),
+    st.builds(lambda text: json.dumps({"command": text}).encode(), hostile_text),
+    st.builds(lambda pad: b" " * pad + b'{"array": ["2"]}', st.integers(0, 70_000)),
+)
+
 payloads = (st.binary(max_size=300) | json_values.map(as_bytes) | mutated(VALID_PLAN).map(as_bytes)
-            | st.text(alphabet=string.printable, max_size=200).map(str.encode))
+            | st.text(alphabet=string.printable, max_size=200).map(str.encode) | structured)
 
 
 @fuzz
@@ -108,12 +140,15 @@ def test_robot_mqtt_payloads_never_move_a_motor_unless_the_plan_is_good(name: st
         clock = SimulatedClock()
         sim = SimRobot(clock, cell=(0, 0))
         start = (sim.pose.x, sim.pose.y)
-        service = RobotService(RuntimeConfig(), sim, clock)
+        service = RobotService(RuntimeConfig(), sim, clock, checker=ThreadChecker)
         task = asyncio.create_task(service.run())   # the running robot, encoder-PID loop and all
         await clock.sleep_until(0.1)
         await service.on_mqtt(name, payload)
+        while not service.intake_idle:              # checked off the loop, in real time
+            await asyncio.sleep(0.001)
         moved = False
-        while clock.now() < 1.0:                    # time for the executor to act on whatever came
+        read_at = clock.now()
+        while clock.now() < read_at + 1.0:          # time for the executor to act on whatever came
             await clock.sleep_until(clock.now() + 0.02)
             moved = moved or sim.duty != (0.0, 0.0)
         task.cancel()
@@ -133,12 +168,16 @@ def test_robot_mqtt_payloads_never_move_a_motor_unless_the_plan_is_good(name: st
     asyncio.run(go())
 
 
+GOOD_TELEMETRY = {"state": "driving", "cell": [1, 2], "next_cell": [1, 3], "heading": 2, "ticks": [1, 2],
+                  "duty": [0.1, 0.2], "pid_error": [0.5, 1.0], "move": 1, "moves": 3, "plan_id": "p",
+                  "revision": 2, "fault": None, "signed_plans": True}
+robot_texts = st.builds(lambda f, t: json.dumps({f: t, "event": "fault"}).encode(),
+                        st.sampled_from(["state", "fault", "reason", "plan_id", "robot_id"]), hostile_text)
+
+
 @fuzz
 @given(name=st.sampled_from(["telemetry", "state", "event", "availability"]),
-       payload=payloads | mutated({"state": "driving", "cell": [1, 2], "next_cell": [1, 3], "heading": 2,
-                                   "ticks": [1, 2], "duty": [0.1, 0.2], "pid_error": [0.5, 1.0],
-                                   "move": 1, "moves": 3, "plan_id": "p", "revision": 2,
-                                   "fault": None, "signed_plans": True}).map(as_bytes))
+       payload=payloads | robot_texts | mutated(GOOD_TELEMETRY).map(as_bytes))
 def test_console_robot_messages(name: str, payload: bytes) -> None:
     view = RobotView("courier-1")
     try:
@@ -148,6 +187,28 @@ def test_console_robot_messages(name: str, payload: bytes) -> None:
         return
     view.apply(data, 1.0)
     assert view.last_seen == 1.0
+    shown = describe(view, 2.0)                                      # what the operator reads
+    assert not any((ord(c) < 0x20 and c != "\n") or 0x7F <= ord(c) < 0xA0 or 0x202A <= ord(c) <= 0x202E
+                   for c in shown), repr(shown)
+
+
+@fuzz
+@given(text=hostile_text)
+def test_console_rendering_of_robot_text_is_literal(text: str) -> None:
+    view = RobotView(text if check_id_ok(text) else "courier-1")
+    view.apply(RobotState(state="fault", fault=text, plan_id=text), 1.0)
+    view.apply(RobotEvent(event="plan_rejected", reason=text), 1.0)
+    shown = describe(view, 2.0) + literal(text) + literal(text, oneline=True)
+    assert "\x1b" not in shown and "\x07" not in shown and "\x00" not in shown and "\u202e" not in shown
+    assert "\n" not in literal(text, oneline=True)
+
+
+def check_id_ok(text: str) -> bool:
+    try:
+        check_robot_id(text)
+    except PlanError:
+        return False
+    return True
 
 
 def _blob_app(max_bytes: int = 2000) -> Any:

@@ -66,7 +66,7 @@ def test_runtime_config_file_and_overrides(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ("robot_id = 'a/b'", "robot_id must be 1-64 characters without"),
+    ("robot_id = 'a/b'", "robot id must be 1-64 printable characters without"),
     ("[drive]\nloop_hz = 0", "loop_hz must be positive, got 0"),
     ("[drive]\nwheel = 3", "[drive] has unknown key 'wheel'"),
     ("speed = 3", "config has unknown key 'speed'"),

@@ -13,7 +13,7 @@ from pathlib import Path
 import aiomqtt
 import pytest
 from mosquitto import Broker
-from robots import has_event, make_linked, make_robot, run_until_arrived
+from robots import has_event, make_linked, make_robot, run_until_arrived, running
 from waiting import until
 
 from gridcourier.console.links import publish_mqtt
@@ -38,6 +38,7 @@ def plan(**changes: object) -> Plan:
 def keyed_robot(tmp_path: Path) -> RobotService:
     key = tmp_path / "plan.key"
     key.write_bytes(KEY + b"\n")
+    key.chmod(0o600)
     service, _ = make_robot(plan_key_file=str(key))
     return service
 
@@ -63,10 +64,26 @@ def test_signature_round_trips_and_catches_changes() -> None:
 def test_key_files_are_checked(tmp_path: Path) -> None:
     short = tmp_path / "short.key"
     short.write_text("abc")
+    short.chmod(0o600)
     with pytest.raises(ConfigError, match="at least 16"):
         load_key(short)
     with pytest.raises(ConfigError, match="does not exist"):
         load_key(tmp_path / "none.key")
+
+
+@pytest.mark.parametrize("mode", [0o644, 0o640, 0o604, 0o660])
+def test_a_key_others_can_read_is_refused_naming_the_fix(tmp_path: Path, mode: int) -> None:
+    key = tmp_path / "plan.key"
+    key.write_bytes(KEY)
+    key.chmod(mode)
+    with pytest.raises(ConfigError, match=f"can be read by others \\(mode {mode:o}\\); make it private: "
+                                          f"chmod 600 {key}") as caught:
+        load_key(key)
+    assert "\n" not in str(caught.value)
+    key.chmod(0o600)
+    assert load_key(key) == KEY
+    key.chmod(0o400)
+    assert load_key(key) == KEY
 
 
 async def test_keyed_robot_rejects_unsigned_tampered_and_replayed_plans(tmp_path: Path) -> None:
@@ -90,6 +107,8 @@ async def test_unkeyed_robot_takes_the_papers_bare_array_and_says_so() -> None:
     robot, _ = make_robot()
     assert robot.status().signed_plans is False
     robot.submit_document({"array": ["2", "2"]}, "jsonblob")
+    async with running([(robot, [])]):
+        await until(lambda: has_event(robot, "plan_accepted", "plan_rejected"), 10, "the plan to be checked")
     assert has_event(robot, "plan_accepted")
 
 
@@ -99,6 +118,7 @@ def test_signed_plan_published_with_the_cli_is_driven(tmp_path: Path,
 
     key = tmp_path / "plan.key"
     key.write_bytes(KEY)
+    key.chmod(0o600)
     plan_file = tmp_path / "plan.json"
     plan_file.write_text(json.dumps({"array": ["2", "2"], "plan_id": "cli-1"}))
     broker = Broker(tmp_path, persistent=False)

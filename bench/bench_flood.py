@@ -1,0 +1,143 @@
+"""Overload: the e-stop and the encoder-PID loop behind floods of plans, against a real mosquitto.
+
+Three runs of the same robot (simulated, real-time, its MQTT link as ``gridcourier runtime``
+wires it), each trial the same: the robot drives, a flood goes to its ``plan`` topic from one
+client, and an e-stop follows on ``cmd`` from another at once; measured from the e-stop's
+publish to both motors at zero.
+
+- baseline: no flood (the e-stop alone);
+- 10 maximum-size plans (just under ``MAX_PLAN_BYTES``: 65,536 moves and a 256x256 course);
+- 3,000 small junk plans.
+
+The PID loop's period error (|period - 20 ms|) is recorded over each run. Targets (issue 11):
+e-stop p99 under 100 ms and within 2x of the baseline's; PID period error p99 under 2 ms.
+Percentiles are the standard library's (see ``common.percentile``).
+
+Run: python bench/bench_flood.py [--trials 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import random
+import statistics
+import sys
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT))
+
+from common import machine  # noqa: E402
+from common import percentile as pct  # noqa: E402
+from mosquitto import mosquitto  # noqa: E402
+
+from gridcourier.launch.robot import assemble  # noqa: E402
+from gridcourier.mqtt import connection  # noqa: E402
+from gridcourier.mqtt_url import BrokerAddress  # noqa: E402
+from gridcourier.protocol import MAX_PLAN_BYTES, Plan, topic  # noqa: E402
+from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
+from gridcourier.runtime.config import RuntimeConfig  # noqa: E402
+from gridcourier.runtime.sim import SimRobot  # noqa: E402
+
+ROBOT = "flood"
+
+
+def max_size_plan(seed: int) -> bytes:
+    """A plan document just under MAX_PLAN_BYTES: 65,536 moves and a 256x256 course a third blocked."""
+    rng = random.Random(seed)
+    cells = [[r, c] for r in range(256) for c in range(256) if (r, c) not in ((0, 0), (255, 255))]
+    obstacles: list[list[int]] = []
+    doc = {"array": ["2", "3"] * 32_768, "plan_id": f"big-{seed}",
+           "course": {"rows": 256, "cols": 256, "source": [0, 0], "destination": [255, 255],
+                      "obstacles": obstacles}}
+    size = len(json.dumps(doc))
+    for cell in rng.sample(cells, len(cells)):
+        size += len(json.dumps(cell)) + 2
+        if size > MAX_PLAN_BYTES - 64:
+            break
+        obstacles.append(cell)
+    raw = json.dumps(doc).encode()
+    assert len(raw) <= MAX_PLAN_BYTES, len(raw)
+    return raw
+
+
+def junk_plans(n: int) -> list[bytes]:
+    """Small plans that are each wrong in one way."""
+    kinds = [b'{"array": ["9"]}', b'{"array": "2"}', b"not json", b'{"array": [[[[[["2"]]]]]]}',
+             b'{"array": ["2"], "heading": 7}', b'{"array": [' + b"9" * 40 + b"]}"]
+    return [kinds[i % len(kinds)] for i in range(n)]
+
+
+async def run(port: int, flood: list[bytes], trials: int) -> tuple[list[float], list[float]]:
+    """E-stop latencies and PID period errors over ``trials``, each behind ``flood``."""
+    config = RuntimeConfig(robot_id=ROBOT, mqtt_url=f"mqtt://127.0.0.1:{port}", telemetry_hz=10)
+    clock = MonotonicClock()
+    sim = SimRobot(clock, seed=0)
+    robot = assemble(config, sim, clock)
+    service, link = robot.service, robot.link
+    assert link is not None
+    service.controller.record_periods = True
+    task = asyncio.create_task(service.run(robot.tasks))
+    await asyncio.wait_for(link.subscribed.wait(), 10)
+    loop = asyncio.get_running_loop()
+    address = BrokerAddress.parse(config.mqtt_url or "")
+    latencies: list[float] = []
+    async with connection(address) as flooder, connection(address) as operator:
+        for i in range(trials):
+            service.command("resume")
+            service.submit_plan(Plan(directions=(2,) * 50, start=service.cell, plan_id=f"drive-{i}"),  # type: ignore[arg-type]
+                                "bench")
+            while sim.duty == (0.0, 0.0):
+                await asyncio.sleep(0.001)
+            await asyncio.sleep(0.05)
+            for payload in flood:
+                await flooder.publish(topic(ROBOT, "plan"), payload, qos=0)
+            t0 = loop.time()
+            await operator.publish(topic(ROBOT, "cmd"), b'{"command": "estop"}', qos=1)
+            while sim.duty != (0.0, 0.0):
+                await asyncio.sleep(0.0005)
+            latencies.append(loop.time() - t0)
+            # let the flood drain before the next trial, so trials do not overlap
+            while not service.intake_idle:
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(0.2)
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+    errors = [abs(p - 0.02) for p in service.controller.stats.periods_s[5:]]
+    return latencies, errors
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--trials", type=int, default=20)
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.ERROR)
+    big = [max_size_plan(i) for i in range(10)]
+    rows = []
+    with TemporaryDirectory() as tmp, mosquitto(Path(tmp)) as port:
+        for name, flood in (("no flood (baseline)", []), ("10 maximum-size plans", big),
+                            ("3,000 small junk plans", junk_plans(3000))):
+            lat, err = asyncio.run(run(port, flood, args.trials))
+            rows.append((name, lat, err))
+    base_p99 = pct(rows[0][1], 0.99)
+    print(f"# e-stop behind plan floods, {machine()}, {args.trials} trials each, "
+          f"max plan {len(big[0]):,} bytes")
+    print("| flood | e-stop median ms | p99 ms | p99 / baseline | PID period error median ms | p99 ms |")
+    print("|---|---|---|---|---|---|")
+    for name, lat, err in rows:
+        print(f"| {name} | {1000 * statistics.median(lat):.1f} | {1000 * pct(lat, 0.99):.1f} | "
+              f"{pct(lat, 0.99) / base_p99:.2f}x | {1000 * statistics.median(err):.3f} | "
+              f"{1000 * pct(err, 0.99):.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,168 @@
+"""Plan documents are parsed and checked in a process of their own, never beside the encoder-PID loop.
+
+Measured on 2 cores: a plan of 1 MB takes about 70 ms to parse and check in Python. In a thread
+of the robot's process it still holds the interpreter's lock in long C stretches (the JSON
+scanner, frozenset), and the PID loop's period error reached 25 ms (p99) behind a flood of such
+plans. A worker process shares no lock with the loop: only the raw bytes go to it and only a
+compact answer comes back::
+
+    loop:   payload (bytes) ----------------------> worker process: bounded parse (untrusted.py),
+            <-- ("ok", fields, direction bytes)               signature, the robot's course, the walk
+            <-- ("error", one-line reason)
+            <-- ("resume", ...) the plan a restart interrupted: checked on the loop, against
+                                the route left (once per restart)
+
+The worker is started once (``spawn``: nothing of the running loop is inherited) with the key and
+the course; if it dies it is started again and the plan is rejected with the reason.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import multiprocessing
+import os
+import threading
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from gridcourier.errors import PlanError
+from gridcourier.grid import Cell, Course, Direction
+from gridcourier.protocol import Plan, check_fits, check_on_grid, same_map
+from gridcourier.signing import verify
+
+log = logging.getLogger(__name__)
+
+_DIRECTIONS = tuple(Direction)
+
+
+def check_route(plan: Plan, start: Cell, route: Sequence[int], key: bytes | None,
+                course: Course | None) -> None:
+    """PlanError unless ``plan`` is signed as ``key`` requires and ``route`` from ``start`` stays on
+    the robot's known grid: its own ``course``, else the plan's, else at least on some grid."""
+    if key is not None:
+        verify(plan, key)
+    if course is not None:
+        if plan.course is not None and not same_map(plan.course, course):
+            raise PlanError(f"plan was made for another course ({plan.course.rows}x{plan.course.cols}, "
+                            f"{len(plan.course.obstacles)} obstacles) than this robot's "
+                            f"({course.rows}x{course.cols}, {len(course.obstacles)} obstacles)")
+        check_fits(course, start, route)
+    elif plan.course is not None:
+        check_fits(plan.course, start, route)
+    else:
+        check_on_grid(start, route)
+
+
+def parse_and_check(payload: bytes | Any, here: Cell, key: bytes | None, course: Course | None,
+                    resume: tuple[str, int] | None) -> tuple[Plan, bool]:
+    """The plan in ``payload``, checked from its start (else ``here``); True when it is the plan a
+    restart interrupted (``resume``), which is left for the caller to check against the route left."""
+    plan = Plan.from_json(payload) if isinstance(payload, (bytes, str)) else Plan.from_dict(payload)
+    if resume is not None and (plan.plan_id, plan.revision) == resume:
+        return plan, True
+    check_route(plan, plan.start if plan.start is not None else here, plan.directions, key, course)
+    return plan, False
+
+
+# -- the worker process ------------------------------------------------------------------------
+_worker_key: bytes | None = None
+_worker_course: Course | None = None
+
+
+_worker_watched = False
+
+
+def _start_worker(key: bytes | None, course: Course | None) -> None:
+    """In the worker, once: take the key and the course; let go of the robot's terminal or
+    journal; and end when the robot's process ends, even by SIGKILL (nothing else would tell it)."""
+    global _worker_key, _worker_course, _worker_watched
+    _worker_key, _worker_course = key, course
+    if _worker_watched:
+        return
+    _worker_watched = True
+    devnull = os.open(os.devnull, os.O_RDWR)
+    for fd in (0, 1, 2):  # a pipe the parent's caller waits on must close when the parent dies
+        os.dup2(devnull, fd)
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.25)
+            if os.getppid() != parent:
+                os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _work(payload: bytes, here: Cell, resume: tuple[str, int] | None) -> tuple[Any, ...]:
+    """In the worker: a compact answer (no Course, directions as bytes) or the reason for refusal."""
+    try:
+        plan, resuming = parse_and_check(payload, here, _worker_key, _worker_course, resume)
+    except PlanError as exc:
+        return ("error", str(exc))
+    if resuming:
+        return ("resume",)
+    fields = {"plan_id": plan.plan_id, "revision": plan.revision, "robot_id": plan.robot_id,
+              "start": plan.start, "heading": plan.heading, "algo": plan.algo,
+              "created_at": plan.created_at, "signature": plan.signature}
+    return ("ok", fields, bytes(plan.directions))
+
+
+class PlanChecker:
+    """Checks plan documents in one worker process; ``await check(...)`` from the loop."""
+
+    def __init__(self, key: bytes | None, course: Course | None) -> None:
+        self.key = key
+        self.course = course
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _executor(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_start_worker, initargs=(self.key, self.course))
+        return self._pool
+
+    def start(self) -> None:
+        """Start the worker now (a second or so on a Pi), not when the first plan arrives."""
+        self._executor().submit(_start_worker, self.key, self.course).result(timeout=60)
+
+    async def check(self, payload: bytes, here: Cell, resume: tuple[str, int] | None) -> Plan | None:
+        """The checked plan (its course left out: it was checked), or None for the plan a restart
+        interrupted (the caller parses and checks that one); PlanError with the reason otherwise."""
+        loop = asyncio.get_running_loop()
+        try:
+            answer = await loop.run_in_executor(self._executor(), _work, payload, here, resume)
+        except BrokenProcessPool:
+            log.error("the plan checker's process died; starting it again")
+            self.close()
+            raise PlanError("the plan could not be checked (its checker process died)") from None
+        if answer[0] == "error":
+            raise PlanError(answer[1])
+        if answer[0] == "resume":
+            return None
+        directions = tuple(map(_DIRECTIONS.__getitem__, answer[2]))
+        return Plan(directions=directions, **answer[1])
+
+    def close(self) -> None:
+        """Stop the worker."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+
+class ThreadChecker(PlanChecker):
+    """The same checks in a thread of this process: for tests that make many short-lived robots
+    (no process to start for each), never for a robot on a broker (it shares the loop's lock)."""
+
+    def start(self) -> None:
+        """Nothing to start."""
+
+    async def check(self, payload: bytes, here: Cell, resume: tuple[str, int] | None) -> Plan | None:
+        """As :meth:`PlanChecker.check`, in a thread."""
+        plan, resuming = await asyncio.to_thread(parse_and_check, payload, here, self.key, self.course,
+                                                 resume)
+        return None if resuming else plan
