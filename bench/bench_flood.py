@@ -1,9 +1,11 @@
 """Overload: the e-stop and the encoder-PID loop behind floods of plans, against a real mosquitto.
 
 Three runs of the same robot (simulated, real-time, its MQTT link as ``gridcourier runtime``
-wires it), each trial the same: the robot drives, a flood goes to its ``plan`` topic from one
-client, and an e-stop follows on ``cmd`` from another at once; measured from the e-stop's
-publish to both motors at zero.
+wires it), each trial the same: the robot drives; a separate process (the attacker and the
+operator, as they would be: not the robot's process) sends a flood to the robot's ``plan`` topic
+on one connection and, at once, an e-stop on ``cmd`` on another; measured from the e-stop's
+publish (in that process) to both motors at zero (in the robot's), on the system-wide monotonic
+clock both share.
 
 - baseline: no flood (the e-stop alone);
 - 10 maximum-size plans (just under ``MAX_PLAN_BYTES``: 65,536 moves and a 256x256 course);
@@ -26,6 +28,7 @@ import logging
 import random
 import statistics
 import sys
+import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
 
@@ -38,6 +41,7 @@ from common import machine  # noqa: E402
 from common import percentile as pct  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
 
+from gridcourier.grid import Direction  # noqa: E402
 from gridcourier.launch.robot import assemble  # noqa: E402
 from gridcourier.mqtt import connection  # noqa: E402
 from gridcourier.mqtt_url import BrokerAddress  # noqa: E402
@@ -75,8 +79,23 @@ def junk_plans(n: int) -> list[bytes]:
     return [kinds[i % len(kinds)] for i in range(n)]
 
 
-async def run(port: int, flood: list[bytes], trials: int) -> tuple[list[float], list[float]]:
-    """E-stop latencies and PID period errors over ``trials``, each behind ``flood``."""
+async def sender(port: int, kind: str) -> None:
+    """The child process: on each line ``go`` on stdin, send the flood then the e-stop; print when."""
+    flood = {"none": [], "big": [max_size_plan(i) for i in range(10)], "junk": junk_plans(3000)}[kind]
+    address = BrokerAddress.parse(f"mqtt://127.0.0.1:{port}")
+    loop = asyncio.get_running_loop()
+    async with connection(address) as flooder, connection(address) as operator:
+        print("ready", flush=True)
+        while (await loop.run_in_executor(None, sys.stdin.readline)).strip() == "go":
+            for payload in flood:
+                await flooder.publish(topic(ROBOT, "plan"), payload, qos=0)
+            t0 = time.monotonic()
+            await operator.publish(topic(ROBOT, "cmd"), b'{"command": "estop"}', qos=1)
+            print(f"{t0!r}", flush=True)
+
+
+async def run(port: int, kind: str, trials: int) -> tuple[list[float], list[float]]:
+    """E-stop latencies and PID period errors over ``trials``, each behind the flood ``kind``."""
     config = RuntimeConfig(robot_id=ROBOT, mqtt_url=f"mqtt://127.0.0.1:{port}", telemetry_hz=10)
     clock = MonotonicClock()
     sim = SimRobot(clock, seed=0)
@@ -86,28 +105,31 @@ async def run(port: int, flood: list[bytes], trials: int) -> tuple[list[float], 
     service.controller.record_periods = True
     task = asyncio.create_task(service.run(robot.tasks))
     await asyncio.wait_for(link.subscribed.wait(), 10)
-    loop = asyncio.get_running_loop()
-    address = BrokerAddress.parse(config.mqtt_url or "")
+    child = await asyncio.create_subprocess_exec(sys.executable, __file__, "--sender", str(port), kind,
+                                                 stdin=asyncio.subprocess.PIPE,
+                                                 stdout=asyncio.subprocess.PIPE)
+    assert child.stdin is not None and child.stdout is not None
+    assert (await child.stdout.readline()).strip() == b"ready"
     latencies: list[float] = []
-    async with connection(address) as flooder, connection(address) as operator:
-        for i in range(trials):
-            service.command("resume")
-            service.submit_plan(Plan(directions=(2,) * 50, start=service.cell, plan_id=f"drive-{i}"),  # type: ignore[arg-type]
-                                "bench")
-            while sim.duty == (0.0, 0.0):
-                await asyncio.sleep(0.001)
-            await asyncio.sleep(0.05)
-            for payload in flood:
-                await flooder.publish(topic(ROBOT, "plan"), payload, qos=0)
-            t0 = loop.time()
-            await operator.publish(topic(ROBOT, "cmd"), b'{"command": "estop"}', qos=1)
-            while sim.duty != (0.0, 0.0):
-                await asyncio.sleep(0.0005)
-            latencies.append(loop.time() - t0)
-            # let the flood drain before the next trial, so trials do not overlap
-            while not service.intake_idle:
-                await asyncio.sleep(0.01)
-            await asyncio.sleep(0.2)
+    for i in range(trials):
+        service.command("resume")
+        drive = Plan(directions=(Direction.RIGHT,) * 50, start=service.cell, plan_id=f"drive-{i}")
+        service.submit_plan(drive, "bench")
+        while sim.duty == (0.0, 0.0):
+            await asyncio.sleep(0.001)
+        await asyncio.sleep(0.05)
+        child.stdin.write(b"go\n")
+        await child.stdin.drain()
+        while sim.duty != (0.0, 0.0):
+            await asyncio.sleep(0.0005)
+        stopped = time.monotonic()
+        sent = float((await child.stdout.readline()).decode())
+        latencies.append(stopped - sent)
+        while not service.intake_idle:  # let the flood drain, so trials do not overlap
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0.2)
+    child.stdin.close()
+    await child.wait()
     task.cancel()
     with contextlib.suppress(asyncio.CancelledError):
         await task
@@ -118,18 +140,22 @@ async def run(port: int, flood: list[bytes], trials: int) -> tuple[list[float], 
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--trials", type=int, default=20)
+    parser.add_argument("--sender", nargs=2, metavar=("PORT", "KIND"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    big = [max_size_plan(i) for i in range(10)]
+    if args.sender:
+        asyncio.run(sender(int(args.sender[0]), args.sender[1]))
+        return 0
+    big = max_size_plan(0)
     rows = []
     with TemporaryDirectory() as tmp, mosquitto(Path(tmp)) as port:
-        for name, flood in (("no flood (baseline)", []), ("10 maximum-size plans", big),
-                            ("3,000 small junk plans", junk_plans(3000))):
-            lat, err = asyncio.run(run(port, flood, args.trials))
+        for name, kind in (("no flood (baseline)", "none"), ("10 maximum-size plans", "big"),
+                           ("3,000 small junk plans", "junk")):
+            lat, err = asyncio.run(run(port, kind, args.trials))
             rows.append((name, lat, err))
     base_p99 = pct(rows[0][1], 0.99)
     print(f"# e-stop behind plan floods, {machine()}, {args.trials} trials each, "
-          f"max plan {len(big[0]):,} bytes")
+          f"max plan {len(big):,} bytes")
     print("| flood | e-stop median ms | p99 ms | p99 / baseline | PID period error median ms | p99 ms |")
     print("|---|---|---|---|---|---|")
     for name, lat, err in rows:

@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from gridcourier.errors import CourseError, PlanError
-from gridcourier.grid import MAX_SIDE, Cell, Course, Direction, cells_to_directions, step
+from gridcourier.fields import check_fits, integer_field, optional_cell, parse_array, text_field
+from gridcourier.grid import Cell, Course, Direction, cells_to_directions
 from gridcourier.untrusted import load_json, read_bounded
 
 #: Version of the message formats in this module.
@@ -162,12 +163,12 @@ class Plan:
         version = data.get("version", PROTOCOL_VERSION)
         if version != PROTOCOL_VERSION:
             raise PlanError(f"plan version {version!r:.60} is not supported (this is {PROTOCOL_VERSION})")
-        directions = _parse_array(data["array"])
+        directions = parse_array(data["array"], MAX_PLAN_MOVES)
         try:
             course = Course.from_dict(data["course"]) if data.get("course") is not None else None
         except CourseError as exc:
             raise PlanError(f"plan course: {exc}") from exc
-        start = _optional_cell(data.get("start"), "start")
+        start = optional_cell(data.get("start"), "start")
         heading = data.get("heading")
         try:
             parsed_heading = Direction.parse(heading) if heading is not None else None
@@ -175,15 +176,15 @@ class Plan:
             raise PlanError(f"plan heading: {exc}") from exc
         return cls(
             directions=directions,
-            plan_id=_text(data.get("plan_id"), "plan_id") or content_id(data),
-            revision=_integer(data.get("revision", 1), "revision"),
-            robot_id=_text(data.get("robot_id"), "robot_id"),
+            plan_id=text_field(data.get("plan_id"), "plan_id") or content_id(data),
+            revision=integer_field(data.get("revision", 1), "revision"),
+            robot_id=text_field(data.get("robot_id"), "robot_id"),
             course=course,
             start=start,
             heading=parsed_heading,
-            algo=_text(data.get("algo"), "algo"),
-            created_at=_text(data.get("created_at"), "created_at"),
-            signature=_text(data.get("signature"), "signature"),
+            algo=text_field(data.get("algo"), "algo"),
+            created_at=text_field(data.get("created_at"), "created_at"),
+            signature=text_field(data.get("signature"), "signature"),
         )
 
     @classmethod
@@ -206,73 +207,6 @@ def content_id(data: Mapping[str, Any]) -> str:
 
 #: How the id of a plan that came without one begins (see :func:`content_id`).
 CONTENT_ID_PREFIX = "c-"
-
-
-def check_fits(course: Course, start: Cell, directions: Sequence[int]) -> None:
-    """Raise PlanError unless walking ``directions`` from ``start`` stays on ``course``'s free cells."""
-    problem = course.walk_error(start, directions)
-    if problem is not None:
-        raise PlanError(f"plan does not fit the course: {problem}")
-
-
-def check_on_grid(start: Cell, directions: Sequence[int]) -> None:
-    """PlanError unless the walk stays on cells a grid can have (rows and columns 0..MAX_SIDE-1).
-
-    For a robot that knows no course and a plan that brings none: it still never drives to a
-    negative cell, or past the largest grid there is.
-    """
-    row, col = start
-    if not (0 <= row < MAX_SIDE and 0 <= col < MAX_SIDE):
-        raise PlanError(f"plan starts at {[row, col]}, a cell no grid has")
-    for i, d in enumerate(directions):
-        row, col = step((row, col), d)
-        if not (0 <= row < MAX_SIDE and 0 <= col < MAX_SIDE):
-            raise PlanError(f"plan move {i} ({Direction(d).name}) leaves every grid, to {[row, col]}")
-
-
-def same_map(a: Course, b: Course) -> bool:
-    """Whether two courses are the same floor: size and obstacles (source and destination may differ)."""
-    return (a.rows, a.cols) == (b.rows, b.cols) and a.obstacles == b.obstacles
-
-
-def _parse_array(value: object) -> tuple[Direction, ...]:
-    if not isinstance(value, Sequence) or isinstance(value, (str, bytes)):
-        raise PlanError(f"plan array must be a list of direction codes, got {type(value).__name__}")
-    if len(value) > MAX_PLAN_MOVES:
-        raise PlanError(f"plan array has {len(value)} moves; the most is {MAX_PLAN_MOVES}")
-    out = []
-    for i, item in enumerate(value):
-        if isinstance(item, bool) or not isinstance(item, (int, str)):
-            raise PlanError(f"plan array[{i}] must be 0-3 as a digit string or integer, got {item!r:.60}")
-        if isinstance(item, str) and item not in ("0", "1", "2", "3"):
-            raise PlanError(f"plan array[{i}] is not a direction code 0-3: {item!r:.60}")
-        if isinstance(item, int) and not 0 <= item <= 3:
-            raise PlanError(f"plan array[{i}] is not a direction code 0-3: {item!r:.60}")
-        out.append(Direction(int(item)))
-    return tuple(out)
-
-
-def _optional_cell(value: object, name: str) -> Cell | None:
-    if value is None:
-        return None
-    if (not isinstance(value, (list, tuple)) or len(value) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
-        raise PlanError(f"plan {name} must be a [row, col] pair of integers, got {value!r:.60}")
-    return (value[0], value[1])
-
-
-def _text(value: object, name: str) -> str | None:
-    if value is None:
-        return None
-    if not isinstance(value, str) or len(value) > 200:
-        raise PlanError(f"plan {name} must be a string of at most 200 characters, got {value!r:.60}")
-    return value
-
-
-def _integer(value: object, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise PlanError(f"plan {name} must be an integer, got {value!r:.60}")
-    return value
 
 
 # -- robot messages --------------------------------------------------------------------------
@@ -331,7 +265,7 @@ class Command:
         if not isinstance(data, Mapping) or data.get("command") not in COMMANDS:
             got = data.get("command") if isinstance(data, Mapping) else data
             raise PlanError(f"command must be one of {', '.join(COMMANDS)}, got {got!r:.60}")
-        return cls(command=data["command"], id=_text(data.get("id"), "id"))
+        return cls(command=data["command"], id=text_field(data.get("id"), "id"))
 
     def to_json(self) -> str:
         """As JSON."""

@@ -9,6 +9,11 @@ Every parser of the project reads JSON and TOML through here. Checks run cheap o
 
 Only the caller's error type leaves it (a subclass of :class:`GridcourierError`), with a one-line
 message that names ``what`` was read and never repeats more than a few characters of the input.
+
+Why the standard library's scanner with hooks, not a typed decoder such as msgspec: the robot's
+base install stays pure Python (one wheel for every Pi), every parser already validates types
+field by field, and what made hostile plans dangerous was where the work ran, not how fast it
+decoded: plans are parsed in a process of their own (:mod:`gridcourier.runtime.intake`).
 """
 
 from __future__ import annotations

@@ -8,8 +8,9 @@ from dataclasses import replace
 
 from gridcourier.decoder import decode
 from gridcourier.errors import PlanError
+from gridcourier.fields import check_fits
 from gridcourier.grid import Cell, Direction
-from gridcourier.protocol import Plan, check_fits, load_plan
+from gridcourier.protocol import Plan, load_plan
 from gridcourier.runtime.config import DriveConfig, load_course_json
 
 

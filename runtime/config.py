@@ -225,7 +225,8 @@ def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:
         data = load_toml_file(path, "config", error=ConfigError)
     if "course" in data:
         raise ConfigError("config key 'course' is not allowed: name the course's file with course_file")
-    course_file = overrides.pop("course_file", None) or data.pop("course_file", None)
+    in_file = data.pop("course_file", None)
+    course_file = overrides.pop("course_file", None) or in_file
     if course_file is not None:
         if not isinstance(course_file, str):
             raise ConfigError(f"course_file must be a path, got {course_file!r:.60}")

@@ -30,8 +30,9 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from gridcourier.errors import PlanError
+from gridcourier.fields import check_fits, check_on_grid, same_map
 from gridcourier.grid import Cell, Course, Direction
-from gridcourier.protocol import Plan, check_fits, check_on_grid, same_map
+from gridcourier.protocol import Plan
 from gridcourier.signing import verify
 
 log = logging.getLogger(__name__)
@@ -115,6 +116,9 @@ def _work(payload: bytes, here: Cell, resume: tuple[str, int] | None) -> tuple[A
 class PlanChecker:
     """Checks plan documents in one worker process; ``await check(...)`` from the loop."""
 
+    #: Whether :meth:`start` has work to do (the service runs it in a thread before its loops).
+    needs_start = True
+
     def __init__(self, key: bytes | None, course: Course | None) -> None:
         self.key = key
         self.course = course
@@ -157,6 +161,8 @@ class PlanChecker:
 class ThreadChecker(PlanChecker):
     """The same checks in a thread of this process: for tests that make many short-lived robots
     (no process to start for each), never for a robot on a broker (it shares the loop's lock)."""
+
+    needs_start = False
 
     def start(self) -> None:
         """Nothing to start."""

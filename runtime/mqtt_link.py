@@ -1,9 +1,9 @@
 """The robot's MQTT link (the runtime's only aiomqtt user): plans and commands in, the rest out.
 
 Connects with a last will of ``offline`` on the retained availability topic, announces
-``online`` and the Home Assistant discovery configs (:mod:`runtime.discovery`), subscribes to
-``plan`` and ``cmd``, and reconnects with capped exponential backoff and jitter
-(:func:`gridcourier.mqtt.keep_connected`).
+``online`` and the Home Assistant discovery configs (:mod:`gridcourier.runtime.discovery`),
+subscribes to ``plan``, takes ``cmd`` on a second connection of its own, and reconnects each with
+capped exponential backoff and jitter (:func:`gridcourier.mqtt.keep_connected`).
 Messages to send wait in an outbox while the broker is away: events (QoS 1) are kept, up to a
 bound, and delivered once it is back; telemetry is dropped (only the newest matters).
 """
@@ -11,13 +11,11 @@ bound, and delivered once it is back; telemetry is dropped (only the newest matt
 from __future__ import annotations
 
 import asyncio
-import itertools
 import logging
 import ssl
 from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any
 
 import aiomqtt
 
@@ -42,28 +40,17 @@ class Outgoing:
 Handler = Callable[[str, bytes], Awaitable[None]]
 
 
-class CommandsFirst(asyncio.PriorityQueue[Any]):
-    """The client's queue of received messages, commands ahead of everything else.
-
-    An e-stop that arrives behind a flood of plans is handed to the robot before them; within
-    each kind the broker's order is kept.
-    """
-
-    def __init__(self, maxsize: int = 0) -> None:
-        super().__init__(maxsize)
-        self._order = itertools.count()
-
-    def _put(self, item: aiomqtt.Message) -> None:
-        rank = 0 if str(item.topic).endswith("/cmd") else 1
-        super()._put((rank, next(self._order), item))
-
-    def _get(self) -> aiomqtt.Message:
-        message: aiomqtt.Message = super()._get()[2]
-        return message
-
-
 class MqttLink:
     """Keeps one robot connected to its broker; ``run()`` until cancelled.
+
+    Two connections, each reconnecting on its own::
+
+        main      last will, online, discovery, ``plan`` in, telemetry / state / events out
+        commands  ``cmd`` in, nothing else
+
+    A broker keeps one queue of messages per connection, so on a single connection an e-stop
+    sent after megabytes of plans would reach the robot after them. On its own connection it
+    never waits behind a plan.
 
     ``on_message(name, payload)`` gets each message of the robot's ``plan`` and ``cmd`` topics;
     :meth:`publish` is the sink for what the robot reports (the service's ``publish``).
@@ -80,10 +67,12 @@ class MqttLink:
         self._kept: deque[Outgoing] = deque(maxlen=max_kept)
         self._wake = asyncio.Event()
         self.connected = False
+        """Whether the main connection is up."""
         self.subscribed = asyncio.Event()
-        """Set once the robot's topics are subscribed (cleared when the connection is lost)."""
+        """Set while both connections have the robot's topics subscribed."""
+        self._up = {"main": False, "commands": False}
         self.failures = 0
-        """Connections lost or refused so far."""
+        """Connections lost or refused so far (either of the two)."""
 
     def send(self, message: Outgoing) -> None:
         """Queue ``message``; QoS 0 messages are dropped while the broker is away."""
@@ -97,21 +86,43 @@ class MqttLink:
         self.send(Outgoing(name, payload, qos, retain))
 
     async def run(self) -> None:
-        """Connect, serve, and reconnect with backoff and jitter, until cancelled."""
+        """Connect both, serve, and reconnect each with backoff and jitter, until cancelled."""
 
-        def lost(exc: Exception, wait_s: float) -> None:
-            self.connected = False
+        def lost(which: str) -> Callable[[Exception, float], None]:
+            def report(exc: Exception, wait_s: float) -> None:
+                if which == "main":
+                    self.connected = False
+                self._mark(which, False)
+                self.failures += 1
+                log.warning("MQTT %s link to %s lost: %s; retrying in %.1fs", which, self.address, exc,
+                            wait_s)
+            return report
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(keep_connected(self._session, backoff=self.backoff, on_lost=lost("main")))
+            tg.create_task(keep_connected(self._command_session, backoff=self.backoff,
+                                          on_lost=lost("commands")))
+
+    def _mark(self, which: str, up: bool) -> None:
+        self._up[which] = up
+        if all(self._up.values()):
+            self.subscribed.set()
+        else:
             self.subscribed.clear()
-            self.failures += 1
-            log.warning("MQTT link to %s lost: %s; retrying in %.1fs", self.address, exc, wait_s)
-
-        await keep_connected(self._session, backoff=self.backoff, on_lost=lost)
 
     async def _session(self) -> None:
         will = aiomqtt.Will(topic(self.robot_id, "availability"), b"offline", qos=1, retain=True)
-        async with connection(self.address, self.tls_context, logger=log, will=will, keepalive=10,
-                              queue_type=CommandsFirst) as client:
+        async with connection(self.address, self.tls_context, logger=log, will=will, keepalive=10) as client:
             await self._serve(client)
+
+    async def _command_session(self) -> None:
+        async with connection(self.address, self.tls_context, logger=log, keepalive=10) as client:
+            await client.subscribe(topic(self.robot_id, "cmd"), qos=1)
+            self._mark("commands", True)
+            try:
+                await self._receive(client, {topic(self.robot_id, "cmd"): "cmd"})
+            finally:
+                self._mark("commands", False)
 
     async def _serve(self, client: aiomqtt.Client) -> None:
         """Announce, subscribe, then receive and transmit until the connection fails."""
@@ -121,11 +132,10 @@ class MqttLink:
         for config_topic, payload in discovery_messages(self.robot_id):
             await client.publish(config_topic, payload.encode(), qos=1, retain=True)
         await client.subscribe(topic(self.robot_id, "plan"), qos=1)
-        await client.subscribe(topic(self.robot_id, "cmd"), qos=1)
-        self.subscribed.set()
+        self._mark("main", True)
         try:
             async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._receive(client))
+                tg.create_task(self._receive(client, {topic(self.robot_id, "plan"): "plan"}))
                 tg.create_task(self._transmit(client))
         except BaseExceptionGroup as group:
             errors = group.subgroup(aiomqtt.MqttError)
@@ -134,9 +144,9 @@ class MqttLink:
             raise
         finally:
             self.connected = False
+            self._mark("main", False)
 
-    async def _receive(self, client: aiomqtt.Client) -> None:
-        mine = {topic(self.robot_id, "plan"): "plan", topic(self.robot_id, "cmd"): "cmd"}
+    async def _receive(self, client: aiomqtt.Client, mine: dict[str, str]) -> None:
         async for msg in client.messages:
             # only this robot's own topics: some brokers (amqtt 0.12) also hand a new session the
             # retained messages of topics it never subscribed to, such as other robots' plans

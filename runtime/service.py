@@ -114,6 +114,9 @@ class RobotService:
         # Saves fsync, which can take tens of ms on an SD card: they run on one thread of their own
         # (in order), never on the event loop that also runs the 50 Hz encoder-PID task.
         self._writer = ThreadPoolExecutor(1, thread_name_prefix="state") if self.store else None
+        if self._key is not None and self.store is None:
+            log.warning("plans must be signed, but there is no state file: after a restart this robot "
+                        "cannot tell a replayed signed plan from a new one (set state_file)")
         self._restore(saved)
 
     def _restore(self, saved: SavedState | None) -> None:
@@ -347,6 +350,10 @@ class RobotService:
     async def run(self, extra: list[Any] | None = None) -> None:
         """Run every task until cancelled; the motors are stopped however it ends."""
         try:
+            # the plan checker's process first (a second on a Pi), so the first plan does not wait
+            # for it; the motors are still at rest, and no link is up yet
+            if self._checker.needs_start:
+                await asyncio.to_thread(self._checker.start)
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self.controller.run(), name="encoder-pid")
                 tg.create_task(self._executor(), name="executor")
@@ -358,8 +365,6 @@ class RobotService:
                     tg.create_task(self._watchdog(interval), name="watchdog")
                 for coro in extra or []:
                     tg.create_task(coro)
-                # the plan checker's process starts beside the loop, ready for the first plan
-                tg.create_task(asyncio.to_thread(self._checker.start), name="plan-checker")
                 notify("READY=1")
                 log.info("robot %s ready at %s facing %s", self.config.robot_id, list(self.cell),
                          self.heading.name)

@@ -179,12 +179,14 @@ def test_runtime_runs_without_numpy_torch_or_textual() -> None:
 def test_service_reports_a_stall_as_a_fault_and_stops() -> None:
     from gridcourier.protocol import Plan
     from gridcourier.runtime.config import RuntimeConfig
+    from gridcourier.runtime.intake import ThreadChecker
     from gridcourier.runtime.service import RobotService
 
     async def go() -> tuple[RobotService, JammedRobot, float]:
         clock = SimulatedClock()
         robot = JammedRobot(clock, seed=0)
-        service = RobotService(RuntimeConfig(drive=DriveConfig(stall_s=0.25)), robot, clock)
+        service = RobotService(RuntimeConfig(drive=DriveConfig(stall_s=0.25)), robot, clock,
+                               checker=ThreadChecker)  # simulated time: nothing to start
         task = asyncio.create_task(service.run())
         service.submit_plan(Plan(directions=(Direction.RIGHT,) * 3, start=(0, 0)), "test")
         while not any(e["event"] == "fault" for e in service.events) and clock.now() < 10:
@@ -205,11 +207,12 @@ def test_estop_then_resume_at_once_lets_the_next_plan_drive() -> None:
     """Regression: the aborted move's handler must not re-latch the e-stop after a quick resume."""
     from gridcourier.protocol import Plan
     from gridcourier.runtime.config import RuntimeConfig
+    from gridcourier.runtime.intake import ThreadChecker
     from gridcourier.runtime.service import RobotService
 
     async def go() -> RobotService:
         clock = SimulatedClock()
-        service = RobotService(RuntimeConfig(), SimRobot(clock, seed=0), clock)
+        service = RobotService(RuntimeConfig(), SimRobot(clock, seed=0), clock, checker=ThreadChecker)
         task = asyncio.create_task(service.run())
         service.submit_plan(Plan(directions=(Direction.RIGHT,) * 2, start=(0, 0), plan_id="a"), "test")
         await clock.sleep_until(0.5)

@@ -343,3 +343,17 @@ async def test_a_plan_flood_is_dropped_and_reported_once_while_commands_go_first
     assert len(dropped) == 1 and len(rejected) <= MAX_PENDING + 2
     counted = int(dropped[0]["reason"].split()[0])
     assert counted + len(rejected) - 1 == 200                      # every plan is accounted for
+
+
+def test_the_robots_course_comes_from_its_configuration_or_the_flag(tmp_path: Path) -> None:
+    course = tmp_path / "course.json"
+    course.write_text(json.dumps(COURSE.to_dict()))
+    toml = tmp_path / "runtime.toml"
+    toml.write_text(f"course_file = {str(course)!r}\n")
+    from_file = load_runtime_config(str(toml))
+    assert from_file.course == COURSE and from_file.start_cell == COURSE.source
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(COURSE.with_changes(obstacles=frozenset()).to_dict()))
+    assert load_runtime_config(str(toml), course_file=str(other)).course.obstacles == frozenset()  # type: ignore[union-attr]
+    with pytest.raises(ConfigError, match="not a free cell"):
+        RuntimeConfig(course=COURSE, start_cell=(1, 1))
