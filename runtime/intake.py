@@ -19,6 +19,7 @@ the course; if it dies it is started again and the plan is rejected with the rea
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -38,6 +39,9 @@ from gridcourier.signing import verify
 log = logging.getLogger(__name__)
 
 _DIRECTIONS = tuple(Direction)
+
+#: How much lower the checker's CPU priority is than the robot's (``nice``).
+NICENESS = 10
 
 
 def check_route(plan: Plan, start: Cell, route: Sequence[int], key: bytes | None,
@@ -88,6 +92,9 @@ def _start_worker(key: bytes | None, course: Course | None) -> None:
     devnull = os.open(os.devnull, os.O_RDWR)
     for fd in (0, 1, 2):  # a pipe the parent's caller waits on must close when the parent dies
         os.dup2(devnull, fd)
+    # below the robot's own process: on a busy Pi the encoder-PID loop and the e-stop come first
+    with contextlib.suppress(OSError):
+        os.nice(NICENESS)
     parent = os.getppid()
 
     def watch() -> None:
