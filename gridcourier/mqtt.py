@@ -55,14 +55,33 @@ async def connection(address: BrokerAddress, tls: ssl.SSLContext | None = None, 
     try:
         async with client(address, tls, logger=logger, **options) as connected:
             try:
+                checkpoint()  # the same for a cancel that lands with the CONNACK
                 yield connected
             except asyncio.CancelledError:
                 cancelled = True
                 raise
     except aiomqtt.MqttError:
-        if cancelled:
+        if cancelled or _cancelling():
             raise asyncio.CancelledError from None
         raise
+
+
+def checkpoint() -> None:
+    """Raise CancelledError if the current task has a cancel pending.
+
+    Call it after each awaited aiomqtt publish or subscribe: on Python 3.11 ``asyncio.wait_for``
+    (which aiomqtt awaits its acknowledgements through) loses a cancel that lands as the
+    acknowledgement arrives, and the task would carry on as if it had not been stopped.
+    """
+    if _cancelling():
+        raise asyncio.CancelledError
+
+
+def _cancelling() -> bool:
+    """Whether the current task has a cancel pending (one aiomqtt may have turned into an error:
+    while connecting, or while disconnecting)."""
+    task = asyncio.current_task()
+    return task is not None and task.cancelling() > 0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -97,11 +116,14 @@ async def keep_connected(session: Callable[[], Awaitable[None]], *, backoff: Bac
     rng = rng or random.Random()
     wait = backoff.initial_s
     while True:
+        checkpoint()
         began = clock()
         try:
             await session()
             error: Exception = aiomqtt.MqttError("session ended")
         except aiomqtt.MqttError as exc:
+            if _cancelling():  # a stopped link must stop, never reconnect
+                raise asyncio.CancelledError from None
             error = exc
         if clock() - began >= backoff.stable_s:
             wait = backoff.initial_s

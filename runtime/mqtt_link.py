@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import aiomqtt
 
-from gridcourier.mqtt import Backoff, connection, keep_connected
+from gridcourier.mqtt import Backoff, checkpoint, connection, keep_connected
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
 from gridcourier.runtime.discovery import discovery_messages
@@ -118,6 +118,7 @@ class MqttLink:
     async def _command_session(self) -> None:
         async with connection(self.address, self.tls_context, logger=log, keepalive=10) as client:
             await client.subscribe(topic(self.robot_id, "cmd"), qos=1)
+            checkpoint()
             self._mark("commands", True)
             try:
                 await self._receive(client, {topic(self.robot_id, "cmd"): "cmd"})
@@ -129,9 +130,12 @@ class MqttLink:
         self.connected = True
         log.info("MQTT connected to %s as %s", self.address, self.robot_id)
         await client.publish(topic(self.robot_id, "availability"), b"online", qos=1, retain=True)
+        checkpoint()
         for config_topic, payload in discovery_messages(self.robot_id):
             await client.publish(config_topic, payload.encode(), qos=1, retain=True)
+            checkpoint()
         await client.subscribe(topic(self.robot_id, "plan"), qos=1)
+        checkpoint()
         self._mark("main", True)
         try:
             async with asyncio.TaskGroup() as tg:
@@ -163,11 +167,7 @@ class MqttLink:
                 item = self._kept[0]
                 await client.publish(topic(self.robot_id, item.name), item.payload.encode(),
                                      qos=item.qos, retain=item.retain)
-                task = asyncio.current_task()
-                if task is not None and task.cancelling():
-                    # a cancel that lands as the PUBACK arrives can be lost inside the publish
-                    # (Python 3.11's wait_for); without this the link would never stop
-                    raise asyncio.CancelledError
+                checkpoint()  # a cancel that lands as the PUBACK arrives is lost inside the publish
                 self._kept.popleft()
             self._wake.clear()
             await self._wake.wait()

@@ -123,6 +123,10 @@ class RobotService:
         """Take the cell, heading and plan progress of the last run."""
         if saved is None:
             return
+        # what was taken before is remembered whatever happened to the position (replays)
+        if saved.plan_id is not None and saved.revision is not None:
+            self._revisions[saved.plan_id] = saved.revision
+        self._latest_created = parse_time(saved.created_at)
         if self.course is not None and not self.course.is_free(saved.cell):
             self.fault_from_state = (f"the saved position {list(saved.cell)} is not a free cell of this "
                                      f"robot's course: place the robot at {list(self.cell)} and send resume")
@@ -133,11 +137,8 @@ class RobotService:
         self.heading = Direction(saved.heading)
         self.controller = DriveController(self.hw, self.clock, self.config.drive,
                                           start=Pose.at(self.cell, self.heading))
-        if saved.plan_id is not None and saved.revision is not None:
-            self._revisions[saved.plan_id] = saved.revision
-            if not saved.finished:
-                self._resume = saved
-        self._latest_created = parse_time(saved.created_at)
+        if saved.plan_id is not None and saved.revision is not None and not saved.finished:
+            self._resume = saved
         log.info("restored state: at %s facing %s, plan %s %d/%d directions done", list(self.cell),
                  self.heading.name, saved.plan_id, saved.done, saved.moves)
 
@@ -152,9 +153,11 @@ class RobotService:
 
     # -- intake ------------------------------------------------------------------------------
     #
-    #   MQTT plan / blob document --> submit_payload (O(1): newest wins) --> intake task
-    #       --> thread: bounded parse, signature, the robot's course --> loop: replay, start cell
-    #   MQTT cmd --> command() at once, never behind a plan
+    #   MQTT plan (bytes) --> submit_payload (O(1); at most MAX_PENDING wait) --> intake task
+    #       --> checker process: bounded parse, signature, the robot's course, the walk
+    #       --> loop: replay, robot id, start cell --> the executor
+    #   blob document (decoded by the poller) --> the same, checked in a thread
+    #   MQTT cmd (a connection of its own) --> command() at once, never behind a plan
     #
     def submit_payload(self, payload: bytes | Any, source: str) -> None:
         """Queue a plan document (raw bytes or decoded JSON) for checking off the control loop.
@@ -187,10 +190,16 @@ class RobotService:
             self._intake_wake.clear()
             while self._incoming:
                 payload, source = self._incoming.popleft()
-                here = self.next_cell if self.state == "driving" else self.cell
                 self._checking = True
                 try:
-                    plan, start = await self._check_elsewhere(payload, here)
+                    for _ in range(3):  # a plan with no start of its own starts where the robot is
+                        here = self.next_cell if self.state == "driving" else self.cell
+                        plan, start = await self._check_elsewhere(payload, here)
+                        now = self.next_cell if self.state == "driving" else self.cell
+                        if plan.start is not None or start is None or start == now:
+                            break
+                    else:
+                        raise PlanError("the robot kept moving while the plan was checked; send it again")
                 except PlanError as exc:
                     self._event("plan_rejected", source=source, reason=str(exc))
                     continue

@@ -3,6 +3,7 @@ the robot stays on its own course, replays are refused, and robot text stays tex
 
 from __future__ import annotations
 
+import asyncio
 import json
 import socket
 import subprocess
@@ -357,3 +358,21 @@ def test_the_robots_course_comes_from_its_configuration_or_the_flag(tmp_path: Pa
     assert load_runtime_config(str(toml), course_file=str(other)).course.obstacles == frozenset()  # type: ignore[union-attr]
     with pytest.raises(ConfigError, match="not a free cell"):
         RuntimeConfig(course=COURSE, start_cell=(1, 1))
+
+
+@pytest.mark.parametrize("delay_ms", [0, 1, 3, 10, 30])
+async def test_a_cancelled_link_stops_whenever_the_cancel_lands(broker: int, delay_ms: int) -> None:
+    """Regression: a cancel that aiomqtt turned into an MqttError while connecting was taken for a
+    lost connection, and the link reconnected forever instead of stopping."""
+    from gridcourier.runtime.mqtt_link import MqttLink
+
+    async def nothing(name: str, payload: bytes) -> None:
+        return None
+
+    for _ in range(5):
+        link = MqttLink(f"mqtt://127.0.0.1:{broker}", "cancel-bot", nothing)
+        task = asyncio.create_task(link.run())
+        await asyncio.sleep(delay_ms / 1000)
+        task.cancel()
+        done, _ = await asyncio.wait([task], timeout=10)
+        assert done, f"the link did not stop after a cancel {delay_ms} ms in"
