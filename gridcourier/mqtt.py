@@ -55,13 +55,12 @@ async def connection(address: BrokerAddress, tls: ssl.SSLContext | None = None, 
     try:
         async with client(address, tls, logger=logger, **options) as connected:
             try:
-                checkpoint()  # the same for a cancel that lands with the CONNACK
                 yield connected
             except asyncio.CancelledError:
                 cancelled = True
                 raise
     except aiomqtt.MqttError:
-        if cancelled or _cancelling():
+        if cancelled:
             raise asyncio.CancelledError from None
         raise
 
@@ -69,9 +68,11 @@ async def connection(address: BrokerAddress, tls: ssl.SSLContext | None = None, 
 def checkpoint() -> None:
     """Raise CancelledError if the current task has a cancel pending.
 
-    Call it after each awaited aiomqtt publish or subscribe: on Python 3.11 ``asyncio.wait_for``
-    (which aiomqtt awaits its acknowledgements through) loses a cancel that lands as the
-    acknowledgement arrives, and the task would carry on as if it had not been stopped.
+    Call it after each awaited aiomqtt publish or subscribe in a long-lived session: on Python
+    3.11 ``asyncio.wait_for`` (which aiomqtt awaits its acknowledgements through) loses a cancel
+    that lands as the acknowledgement arrives, and the task would carry on as if it had not been
+    stopped. Not for cleanup that runs while a cancel is being handled (a goodbye), and not in a
+    task that waits on a TaskGroup: 3.11 leaves such a task's cancel count raised when a child fails.
     """
     if _cancelling():
         raise asyncio.CancelledError

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import aiomqtt
 
 from gridcourier.mqtt import Backoff, checkpoint, connection, keep_connected
+from gridcourier.mqtt import client as mqtt_client
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
 from gridcourier.runtime.discovery import discovery_messages
@@ -137,18 +138,24 @@ class MqttLink:
         await client.subscribe(topic(self.robot_id, "plan"), qos=1)
         checkpoint()
         self._mark("main", True)
+        # Two tasks awaited by hand, not a TaskGroup: on Python 3.11 a TaskGroup whose child fails
+        # while the parent waits in __aexit__ leaves the parent's cancel count raised, and
+        # checkpoint() would then take the next connection for a cancelled one and stop the link.
+        receive = asyncio.create_task(self._receive(client, {topic(self.robot_id, "plan"): "plan"}))
+        transmit = asyncio.create_task(self._transmit(client))
         try:
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._receive(client, {topic(self.robot_id, "plan"): "plan"}))
-                tg.create_task(self._transmit(client))
-        except BaseExceptionGroup as group:
-            errors = group.subgroup(aiomqtt.MqttError)
-            if errors is not None:
-                raise errors.exceptions[0] from None
-            raise
+            done, _ = await asyncio.wait({receive, transmit}, return_when=asyncio.FIRST_EXCEPTION)
         finally:
             self.connected = False
             self._mark("main", False)
+            receive.cancel()
+            transmit.cancel()
+            await asyncio.gather(receive, transmit, return_exceptions=True)
+        for task in done:
+            error = task.exception()
+            if error is not None:
+                raise error
+        raise aiomqtt.MqttError("the connection's tasks ended")
 
     async def _receive(self, client: aiomqtt.Client, mine: dict[str, str]) -> None:
         async for msg in client.messages:
@@ -175,8 +182,10 @@ class MqttLink:
     async def goodbye(self) -> None:
         """Publish ``offline`` on a clean exit (best effort, short timeout)."""
         try:
-            async with asyncio.timeout(2.0), connection(self.address, self.tls_context,
-                                                        logger=log) as client:
+            # the plain client, not connection(): this runs while the service's own cancel is
+            # being handled, and connection() would take that cancel for a new one
+            async with asyncio.timeout(2.0), mqtt_client(self.address, self.tls_context,
+                                                         logger=log) as client:
                 await client.publish(topic(self.robot_id, "availability"), b"offline", qos=1,
                                      retain=True)
         except (aiomqtt.MqttError, TimeoutError, OSError) as exc:
