@@ -17,7 +17,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-#: (script, arguments for --quick, what it needs beyond the project: a tool or a module)
+#: (script, arguments for --quick, what it needs beyond the project: a tool or a module);
+#: every bench_*.py is listed (tests/test_bench_common.py checks)
 BENCHMARKS: list[tuple[str, list[str], str | None]] = [
     ("bench_qlearning.py", ["--seeds", "3"], None),
     ("bench_paper.py", ["--seeds", "3"], "torch"),
@@ -25,6 +26,7 @@ BENCHMARKS: list[tuple[str, list[str], str | None]] = [
     ("bench_drive.py", ["--seeds", "5"], None),
     ("bench_loop.py", ["--plans", "20", "--requests", "500"], "mosquitto"),
     ("bench_runtime.py", ["--seconds", "10", "--estops", "20"], "mosquitto"),
+    ("bench_flood.py", ["--trials", "5"], "mosquitto"),
     ("bench_console.py", ["--presses", "50", "--dqn-seconds", "5"], "textual"),
     ("bench_soak.py", ["--minutes", "2", "--restart-every", "30"], "mosquitto"),
 ]

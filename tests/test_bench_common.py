@@ -26,3 +26,11 @@ def test_p99_of_100_samples_is_not_the_maximum_and_p50_is_the_middle() -> None:
     values = list(range(1, 101))
     assert percentile(values, 0.5) == 50.5
     assert 99 < percentile(values, 0.99) < 100
+
+
+def test_run_all_names_every_benchmark() -> None:
+    import run_all
+
+    listed = {script for script, _, _ in run_all.BENCHMARKS}
+    present = {p.name for p in (Path(__file__).resolve().parents[1] / "bench").glob("bench_*.py")}
+    assert listed == present
