@@ -151,6 +151,9 @@ class PlanChecker:
             log.error("the plan checker's process died; starting it again")
             self.close()
             raise PlanError("the plan could not be checked (its checker process died)") from None
+        except Exception as exc:  # the boundary: whatever went wrong there, the robot goes on
+            log.exception("the plan checker failed")
+            raise PlanError(f"the plan could not be checked ({type(exc).__name__})") from None
         if answer[0] == "error":
             raise PlanError(answer[1])
         if answer[0] == "resume":
