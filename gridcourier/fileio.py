@@ -46,20 +46,3 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` as UTF-8 to ``path`` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def read_limited(path: str | os.PathLike[str], what: str, max_bytes: int,
-                 error: type[Exception]) -> bytes:
-    """Read a whole file of at most ``max_bytes``; any problem raises ``error`` naming the file."""
-    p = Path(path)
-    try:
-        size = p.stat().st_size
-        if size > max_bytes:
-            raise error(f"{what} file {str(p)!r} is {size} bytes; the most is {max_bytes}")
-        return p.read_bytes()
-    except FileNotFoundError as exc:
-        raise error(f"{what} file {str(p)!r} does not exist") from exc
-    except IsADirectoryError as exc:
-        raise error(f"{what} file {str(p)!r} is a directory") from exc
-    except OSError as exc:
-        raise error(f"cannot read {what} file {str(p)!r}: {exc.strerror}") from exc
