@@ -45,3 +45,9 @@ echo "installing the tests' system tools:${missing_pkgs}"
 export DEBIAN_FRONTEND=noninteractive
 # shellcheck disable=SC2086
 apt-get update -q && apt-get install -y -q --no-install-recommends $missing_pkgs || exit 1
+for tool in $missing_tools; do  # never half a suite: each must be there now
+    if ! command -v "$tool" >/dev/null 2>&1 && [ ! -x "/usr/sbin/$tool" ]; then
+        echo "installed${missing_pkgs}, but $tool is still not on PATH" >&2
+        exit 1
+    fi
+done
