@@ -40,15 +40,12 @@ sys.path.insert(0, str(ROOT))
 from common import machine  # noqa: E402
 from common import percentile as pct  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
+from robots import start_on_broker  # noqa: E402
 
 from gridcourier.grid import Direction  # noqa: E402
-from gridcourier.launch.robot import assemble  # noqa: E402
 from gridcourier.mqtt import connection  # noqa: E402
 from gridcourier.mqtt_url import BrokerAddress  # noqa: E402
 from gridcourier.protocol import MAX_PLAN_BYTES, Plan, topic  # noqa: E402
-from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
-from gridcourier.runtime.config import RuntimeConfig  # noqa: E402
-from gridcourier.runtime.sim import SimRobot  # noqa: E402
 
 ROBOT = "flood"
 
@@ -96,15 +93,8 @@ async def sender(port: int, kind: str) -> None:
 
 async def run(port: int, kind: str, trials: int) -> tuple[list[float], list[float]]:
     """E-stop latencies and PID period errors over ``trials``, each behind the flood ``kind``."""
-    config = RuntimeConfig(robot_id=ROBOT, mqtt_url=f"mqtt://127.0.0.1:{port}", telemetry_hz=10)
-    clock = MonotonicClock()
-    sim = SimRobot(clock, seed=0)
-    robot = assemble(config, sim, clock)
-    service, link = robot.service, robot.link
-    assert link is not None
-    service.controller.record_periods = True
-    task = asyncio.create_task(service.run(robot.tasks))
-    await asyncio.wait_for(link.subscribed.wait(), 10)
+    on = await start_on_broker(port, ROBOT, record_periods=True)
+    service, sim, task = on.service, on.sim, on.task
     child = await asyncio.create_subprocess_exec(sys.executable, __file__, "--sender", str(port), kind,
                                                  stdin=asyncio.subprocess.PIPE,
                                                  stdout=asyncio.subprocess.PIPE)

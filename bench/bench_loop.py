@@ -33,27 +33,17 @@ from common import machine  # noqa: E402
 from common import percentile as pct  # noqa: E402
 from http_fixture import Reply, Script, http_server  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
+from robots import start_on_broker  # noqa: E402
 
-from gridcourier.launch.robot import assemble  # noqa: E402
 from gridcourier.mqtt_url import SOCKET_OPTIONS  # noqa: E402
 from gridcourier.protocol import Plan, topic  # noqa: E402
-from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
-from gridcourier.runtime.config import RuntimeConfig  # noqa: E402
-from gridcourier.runtime.sim import SimRobot  # noqa: E402
 
 PLAN = b'{"array": ["2", "2", "3"]}'
 
 
 async def publish_to_motor(port: int, plans: int) -> tuple[list[float], list[float]]:
-    config = RuntimeConfig(robot_id="bench", mqtt_url=f"mqtt://127.0.0.1:{port}")
-    clock = MonotonicClock()
-    sim = SimRobot(clock, seed=0)
-    robot_ = assemble(config, sim, clock)
-    service, link = robot_.service, robot_.link
-    assert link is not None
-    task = asyncio.create_task(service.run(robot_.tasks))
-    while not link.connected:
-        await asyncio.sleep(0.01)
+    on = await start_on_broker(port, "bench")
+    service, sim, task = on.service, on.sim, on.task
     loop = asyncio.get_running_loop()
     lat, rtt = [], []
     async with aiomqtt.Client("127.0.0.1", port, socket_options=SOCKET_OPTIONS) as client:

@@ -25,12 +25,10 @@ import aiomqtt  # noqa: E402
 from common import machine  # noqa: E402
 from common import percentile as pct  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
+from robots import start_on_broker  # noqa: E402
 
-from gridcourier.launch.robot import assemble  # noqa: E402
 from gridcourier.mqtt_url import SOCKET_OPTIONS  # noqa: E402
 from gridcourier.protocol import Plan, topic  # noqa: E402
-from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
-from gridcourier.runtime.config import RuntimeConfig  # noqa: E402
 from gridcourier.runtime.mqtt_link import MqttLink  # noqa: E402
 from gridcourier.runtime.service import RobotService  # noqa: E402
 from gridcourier.runtime.sim import SimRobot  # noqa: E402
@@ -53,17 +51,8 @@ async def bare_loop(seconds: float) -> list[float]:
 
 async def start_robot(port: int, robot: str
                       ) -> tuple[RobotService, SimRobot, MqttLink, asyncio.Task[None]]:
-    config = RuntimeConfig(robot_id=robot, mqtt_url=f"mqtt://127.0.0.1:{port}", telemetry_hz=20)
-    clock = MonotonicClock()
-    sim = SimRobot(clock, seed=0)
-    robot_ = assemble(config, sim, clock)
-    service, link = robot_.service, robot_.link
-    assert link is not None
-    service.controller.record_periods = True
-    task = asyncio.create_task(service.run(robot_.tasks))
-    while not link.connected:
-        await asyncio.sleep(0.01)
-    return service, sim, link, task
+    on = await start_on_broker(port, robot, telemetry_hz=20, record_periods=True)
+    return on.service, on.sim, on.link, on.task
 
 
 async def pid_timing(port: int, seconds: float) -> list[float]:

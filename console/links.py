@@ -16,7 +16,7 @@ import aiomqtt
 import httpx
 
 from gridcourier.errors import GridcourierError, PlanError
-from gridcourier.mqtt import Backoff, checkpoint, connection, keep_connected
+from gridcourier.mqtt import Backoff, connection, keep_connected, subscribe
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import Command, Plan, RobotReport, check_robot_id, parse_robot_message, topic
 
@@ -128,8 +128,7 @@ class RobotWatcher:
 
     async def _listen(self, client: aiomqtt.Client) -> None:
         for name in WATCHED_TOPICS:
-            await client.subscribe(f"gridcourier/+/{name}", qos=1 if name != "telemetry" else 0)
-            checkpoint()
+            await subscribe(client, f"gridcourier/+/{name}", qos=1 if name != "telemetry" else 0)
         self._client = client
         self.on_link(True, str(self.address))
         async for msg in client.messages:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gridcourier.errors import CourseError
+from gridcourier.untrusted import first_repeated
 
 Cell = tuple[int, int]
 
@@ -218,8 +219,6 @@ class Course:
         cells = [_cell(c, "obstacle") for c in obstacles]
         unique = frozenset(cells)
         if len(unique) != len(cells):
-            seen: set[Cell] = set()
-            twice = next(c for c in cells if c in seen or seen.add(c))  # type: ignore[func-returns-value]
-            raise CourseError(f"obstacle {list(twice)} is listed twice")
+            raise CourseError(f"obstacle {list(first_repeated(cells) or ())} is listed twice")
         return cls(rows=rows, cols=cols, source=data["source"], destination=data["destination"],
                    obstacles=unique, name=data.get("name"))

@@ -68,7 +68,8 @@ async def connection(address: BrokerAddress, tls: ssl.SSLContext | None = None, 
 def checkpoint() -> None:
     """Raise CancelledError if the current task has a cancel pending.
 
-    Call it after each awaited aiomqtt publish or subscribe in a long-lived session: on Python
+    :func:`publish` and :func:`subscribe` call it after each awaited aiomqtt call in a long-lived
+    session: on Python
     3.11 ``asyncio.wait_for`` (which aiomqtt awaits its acknowledgements through) loses a cancel
     that lands as the acknowledgement arrives, and the task would carry on as if it had not been
     stopped. Not for cleanup that runs while a cancel is being handled (a goodbye), and not in a
@@ -76,6 +77,18 @@ def checkpoint() -> None:
     """
     if _cancelling():
         raise asyncio.CancelledError
+
+
+async def publish(client: aiomqtt.Client, topic: str, payload: bytes | str, **options: Any) -> None:
+    """``client.publish`` in a long-lived session, then :func:`checkpoint` (a lost cancel raised)."""
+    await client.publish(topic, payload, **options)
+    checkpoint()
+
+
+async def subscribe(client: aiomqtt.Client, topic: str, **options: Any) -> None:
+    """``client.subscribe`` in a long-lived session, then :func:`checkpoint`."""
+    await client.subscribe(topic, **options)
+    checkpoint()
 
 
 def _cancelling() -> bool:

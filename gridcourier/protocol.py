@@ -340,12 +340,8 @@ class _RobotMessage:
 
     def to_json(self) -> str:
         """The message as compact JSON, with its version and kind."""
-        if self.KIND == "telemetry" and getattr(self, "pose", None) is not None:
-            x, y, deg = self.pose  # type: ignore[attr-defined]
-            body = self.fields() | {"pose": {"x": x, "y": y, "heading_deg": deg}}
-        else:
-            body = self.fields()
-        return json.dumps({"version": PROTOCOL_VERSION, "kind": self.KIND, **body}, separators=(",", ":"))
+        return json.dumps({"version": PROTOCOL_VERSION, "kind": self.KIND, **self.fields()},
+                          separators=(",", ":"))
 
     @classmethod
     def from_dict(cls, data: object) -> Any:
@@ -389,6 +385,13 @@ class Telemetry(_RobotMessage):
     moves: int | None = None
     """Directions in the plan."""
     plan_id: str | None = None
+
+    def fields(self) -> dict[str, Any]:
+        """As the base, with the pose as the ``{x, y, heading_deg}`` object it travels as."""
+        out = super().fields()
+        if self.pose is not None:
+            out["pose"] = dict(zip(("x", "y", "heading_deg"), self.pose, strict=True))
+        return out
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -469,9 +472,7 @@ def parse_robot_message(name: str, payload: bytes) -> RobotReport:
     if kind is None:
         raise PlanError(f"{name!r:.40} is not a robot topic")
     data = load_json(payload, f"{name} message", max_bytes=MAX_MESSAGE_BYTES, max_depth=4)
-    if isinstance(data, Mapping) and name == "event" and not isinstance(data.get("event"), str):
-        raise PlanError("event message has no 'event' name")
-    result: RobotReport = kind.from_dict(data)
+    result: RobotReport = kind.from_dict(data)  # an event without a known name: RobotEvent refuses it
     return result
 
 

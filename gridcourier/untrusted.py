@@ -18,13 +18,14 @@ decoded: plans are parsed in a process of their own (:mod:`gridcourier.runtime.i
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import stat
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Hashable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from gridcourier.errors import GridcourierError, PlanError
 
@@ -33,6 +34,9 @@ MAX_INT_DIGITS = 18
 
 #: Default nesting depth; the deepest real document (a plan's course obstacles) needs 4.
 MAX_DEPTH = 16
+
+
+T = TypeVar("T", bound=Hashable)
 
 
 class _Refused(ValueError):
@@ -56,12 +60,21 @@ def _constant(name: str) -> float:
     raise _Refused(f"{name} (not a JSON number)")
 
 
+def first_repeated(items: Iterable[T]) -> T | None:
+    """The first item that stands twice in ``items``, None when every item is unique."""
+    seen: set[T] = set()
+    for item in items:
+        if item in seen:
+            return item
+        seen.add(item)
+    return None
+
+
 def _pairs(pairs: Sequence[tuple[str, Any]]) -> dict[str, Any]:
     out = dict(pairs)
     if len(out) != len(pairs):
-        seen: set[str] = set()
-        duplicate = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
-        raise _Refused(f"duplicate key {duplicate[:40]!r}")
+        duplicate = first_repeated(k for k, _ in pairs)
+        raise _Refused(f"duplicate key {str(duplicate)[:40]!r}")
     return out
 
 
@@ -107,8 +120,6 @@ def load_json(data: bytes | str, what: str, *, max_bytes: int, max_depth: int = 
 
 
 def _decoder(text: str) -> Any:
-    import json
-
     return json.loads(text, parse_int=_int, parse_float=_float, parse_constant=_constant,
                       object_pairs_hook=_pairs)
 

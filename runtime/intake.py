@@ -23,6 +23,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -120,6 +121,30 @@ def _work(payload: bytes, here: Cell, resume: tuple[str, int] | None) -> tuple[A
     return ("ok", fields, bytes(plan.directions))
 
 
+def _start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker with a real standard error.
+
+    The tracker hands ``sys.stderr``'s descriptor to its own process; inside a Textual app (the
+    console, a test driving it) ``sys.stderr`` is a capture whose ``fileno()`` is -1, and the start
+    fails with "bad value(s) in fds_to_keep". The real stream stands in for that moment only.
+    """
+    from multiprocessing import resource_tracker
+
+    stream = sys.stderr
+    try:
+        usable = stream is not None and stream.fileno() >= 0
+    except (AttributeError, OSError, ValueError):
+        usable = False
+    if usable or sys.__stderr__ is None:
+        resource_tracker.ensure_running()
+        return
+    sys.stderr = sys.__stderr__
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        sys.stderr = stream
+
+
 class PlanChecker:
     """Checks plan documents in one worker process; ``await check(...)`` from the loop."""
 
@@ -133,6 +158,7 @@ class PlanChecker:
 
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
+            _start_resource_tracker()
             self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                              initializer=_start_worker, initargs=(self.key, self.course))
         return self._pool

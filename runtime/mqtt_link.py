@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import aiomqtt
 
-from gridcourier.mqtt import Backoff, checkpoint, connection, keep_connected
+from gridcourier.mqtt import Backoff, connection, keep_connected, publish, subscribe
 from gridcourier.mqtt import client as mqtt_client
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
@@ -118,8 +118,7 @@ class MqttLink:
 
     async def _command_session(self) -> None:
         async with connection(self.address, self.tls_context, logger=log, keepalive=10) as client:
-            await client.subscribe(topic(self.robot_id, "cmd"), qos=1)
-            checkpoint()
+            await subscribe(client, topic(self.robot_id, "cmd"), qos=1)
             self._mark("commands", True)
             try:
                 await self._receive(client, {topic(self.robot_id, "cmd"): "cmd"})
@@ -130,13 +129,10 @@ class MqttLink:
         """Announce, subscribe, then receive and transmit until the connection fails."""
         self.connected = True
         log.info("MQTT connected to %s as %s", self.address, self.robot_id)
-        await client.publish(topic(self.robot_id, "availability"), b"online", qos=1, retain=True)
-        checkpoint()
+        await publish(client, topic(self.robot_id, "availability"), b"online", qos=1, retain=True)
         for config_topic, payload in discovery_messages(self.robot_id):
-            await client.publish(config_topic, payload.encode(), qos=1, retain=True)
-            checkpoint()
-        await client.subscribe(topic(self.robot_id, "plan"), qos=1)
-        checkpoint()
+            await publish(client, config_topic, payload.encode(), qos=1, retain=True)
+        await subscribe(client, topic(self.robot_id, "plan"), qos=1)
         self._mark("main", True)
         # Two tasks awaited by hand, not a TaskGroup: on Python 3.11 a TaskGroup whose child fails
         # while the parent waits in __aexit__ leaves the parent's cancel count raised, and
@@ -172,9 +168,9 @@ class MqttLink:
         while True:
             while self._kept:
                 item = self._kept[0]
-                await client.publish(topic(self.robot_id, item.name), item.payload.encode(),
-                                     qos=item.qos, retain=item.retain)
-                checkpoint()  # a cancel that lands as the PUBACK arrives is lost inside the publish
+                # a cancel that lands as the PUBACK arrives is lost inside aiomqtt; publish() raises it
+                await publish(client, topic(self.robot_id, item.name), item.payload.encode(),
+                              qos=item.qos, retain=item.retain)
                 self._kept.popleft()
             self._wake.clear()
             await self._wake.wait()

@@ -486,7 +486,7 @@ class RobotService:
 
     def _event(self, event: str, **fields: Any) -> None:
         report = RobotEvent(event=event, robot_id=self.config.robot_id, **fields)
-        record = {"event": event, **report.fields()}
+        record = report.fields()
         del record["robot_id"]
         self.events.append(record)
         log.info("event %s %s", event, fields)

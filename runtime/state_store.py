@@ -60,11 +60,8 @@ class SavedState:
 
     @classmethod
     def from_json(cls, text: str | bytes) -> SavedState:
-        """Read the file's JSON (bounded); ValueError naming the problem."""
-        try:
-            data = load_json(text, "state", max_bytes=MAX_STATE_BYTES, max_depth=2, error=ConfigError)
-        except ConfigError as exc:
-            raise ValueError(str(exc)) from None
+        """Read the file's JSON (bounded); ValueError (ConfigError is one) naming the problem."""
+        data = load_json(text, "state", max_bytes=MAX_STATE_BYTES, max_depth=2, error=ConfigError)
         if not isinstance(data, dict) or data.get("version") != STATE_VERSION:
             raise ValueError("not a version 1 runtime state")
         cell = data.get("cell")

@@ -5,12 +5,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import AsyncIterator, Coroutine
+from dataclasses import dataclass
 from typing import Any
 
 from gridcourier.launch.robot import Robot, assemble
 from gridcourier.mqtt import Backoff
 from gridcourier.runtime.clock import MonotonicClock
 from gridcourier.runtime.config import RuntimeConfig
+from gridcourier.runtime.mqtt_link import MqttLink
 from gridcourier.runtime.service import RobotService
 from gridcourier.runtime.sim import SimRobot
 
@@ -30,17 +32,51 @@ def make_robot(robot: str = "courier-1", mqtt_url: str | None = None, *, seed: i
     return linked.service, linked.tasks
 
 
+@dataclass
+class OnBroker:
+    """A robot running on a broker: its service, simulated hardware, link and task."""
+
+    service: RobotService
+    sim: SimRobot
+    link: MqttLink
+    task: asyncio.Task[None]
+
+
+async def start_on_broker(port: int, robot: str, *, seed: int = 0, telemetry_hz: float = 10,
+                          record_periods: bool = False, timeout_s: float = 10) -> OnBroker:
+    """A real-time simulated robot on the broker at ``port``, running, with both of its connections
+    subscribed (so a plan or a command sent now is heard). Tests and benchmarks start robots here."""
+    clock = MonotonicClock()
+    sim = SimRobot(clock, seed=seed)
+    config = RuntimeConfig(robot_id=robot, mqtt_url=f"mqtt://127.0.0.1:{port}", telemetry_hz=telemetry_hz)
+    linked = assemble(config, sim, clock)
+    assert linked.link is not None
+    linked.service.controller.record_periods = record_periods
+    task = asyncio.create_task(linked.service.run(linked.tasks))
+    await asyncio.wait_for(linked.link.subscribed.wait(), timeout_s)
+    return OnBroker(linked.service, sim, linked.link, task)
+
+
 def has_event(service: RobotService, *names: str) -> bool:
     """Whether ``service`` has reported any of the events ``names``."""
     return any(e["event"] in names for e in service.events)
 
 
 @contextlib.asynccontextmanager
-async def running(services: list[tuple[RobotService, list[Any]]]) -> AsyncIterator[list[RobotService]]:
-    """Run each service with its extra tasks inside the block; stop them all after it."""
-    tasks = [asyncio.create_task(s.run(extra)) for s, extra in services]
+async def running(services: list[tuple[RobotService, list[Any]] | Robot],
+                  timeout_s: float = 10) -> AsyncIterator[list[RobotService]]:
+    """Run each service with its extra tasks inside the block; stop them all after it.
+
+    A :class:`Robot` with an MQTT link is waited for until both its connections are subscribed,
+    so a plan or a command sent inside the block is heard.
+    """
+    pairs = [(s.service, s.tasks) if isinstance(s, Robot) else s for s in services]
+    tasks = [asyncio.create_task(s.run(extra)) for s, extra in pairs]
     try:
-        yield [s for s, _ in services]
+        for robot in services:
+            if isinstance(robot, Robot) and robot.link is not None:
+                await asyncio.wait_for(robot.link.subscribed.wait(), timeout_s)
+        yield [s for s, _ in pairs]
     finally:
         for t in tasks:
             t.cancel()

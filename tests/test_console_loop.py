@@ -14,7 +14,7 @@ import pytest
 from blob_fixture import blob_server
 from console_helpers import text_of, train, wait_for
 from mosquitto import free_port
-from robots import has_event, make_linked, make_robot, running
+from robots import has_event, make_linked, running
 
 from gridcourier.console.app import ConsoleApp
 from gridcourier.console.settings import ConsoleSettings
@@ -28,7 +28,7 @@ OPEN = Course(rows=3, cols=4, source=(0, 0), destination=(0, 3), name="open")
 
 def robots(url: str, *names: str) -> contextlib.AbstractAsyncContextManager[list[RobotService]]:
     """Simulated robot services on the broker, running beside the console in its loop."""
-    return running([make_robot(name, url) for name in names])
+    return running([make_linked(name, url) for name in names])
 
 
 async def retained_plan(url_port: int, robot: str) -> dict[str, Any]:

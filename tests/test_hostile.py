@@ -252,9 +252,10 @@ async def test_the_watcher_drops_bad_messages_and_stays_connected(broker: int) -
 
 async def test_an_estop_key_press_sends_even_when_the_watcher_is_down(broker: int) -> None:
     url = f"mqtt://127.0.0.1:{broker}"
-    robot, tasks = make_robot("courier-1", url)
+    linked = make_linked("courier-1", url)
+    robot = linked.service
     app = ConsoleApp(COURSE, settings=ConsoleSettings(mqtt=url), torch_present=False)
-    async with running([(robot, tasks)]), app.run_test(size=(100, 30)) as pilot:
+    async with running([linked]), app.run_test(size=(100, 30)) as pilot:
         await wait_for(pilot, lambda: app.watcher is not None and app.watcher.connected, 10, "connected")
         app.workers.cancel_group(app, "watch")          # the watcher's link is gone
         app.watcher = None

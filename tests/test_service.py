@@ -8,30 +8,17 @@ from typing import Any
 
 import aiomqtt
 import pytest
+from robots import start_on_broker
 
 from gridcourier.grid import Course
-from gridcourier.launch.robot import assemble
 from gridcourier.protocol import Plan, topic
-from gridcourier.runtime.clock import MonotonicClock
-from gridcourier.runtime.config import RuntimeConfig
 from gridcourier.runtime.service import RobotService
 from gridcourier.runtime.sim import SimRobot
 
 
 async def start_robot(port: int, robot: str = "r1") -> tuple[RobotService, SimRobot, asyncio.Task[None]]:
-    config = RuntimeConfig(robot_id=robot, mqtt_url=f"mqtt://127.0.0.1:{port}", telemetry_hz=10)
-    clock = MonotonicClock()
-    sim = SimRobot(clock, seed=1)
-    robot_ = assemble(config, sim, clock)
-    service, link = robot_.service, robot_.link
-    assert link is not None
-    task = asyncio.create_task(service.run(robot_.tasks))
-    for _ in range(200):
-        if link.connected:
-            break
-        await asyncio.sleep(0.02)
-    assert link.connected
-    return service, sim, task
+    on = await start_on_broker(port, robot, seed=1)
+    return on.service, on.sim, on.task
 
 
 async def collect(client: aiomqtt.Client, until: Any, timeout_s: float) -> list[tuple[str, Any]]:
