@@ -32,9 +32,10 @@ from textual.css.query import NoMatches
 from textual.screen import Screen
 from textual.widgets import Footer, Header, TabbedContent, TabPane
 
-from gridcourier.console.course_files import CourseFilesApp
 from gridcourier.console.course_grid import CourseGrid
 from gridcourier.console.help_screen import HelpScreen
+from gridcourier.console.jobs_app import JobsApp
+from gridcourier.console.jobs_panel import JobsPanel
 from gridcourier.console.links import PublishError, RobotWatcher, send_command
 from gridcourier.console.messages import (
     LinkChanged,
@@ -47,7 +48,7 @@ from gridcourier.console.messages import (
 from gridcourier.console.operator import NotNow, Operator, run_training
 from gridcourier.console.palette import palette_actions
 from gridcourier.console.result_panel import ResultPanel
-from gridcourier.console.robots import RobotBook, RobotView
+from gridcourier.console.robots import RobotBook
 from gridcourier.console.settings import ConsoleSettings, save_settings
 from gridcourier.console.settings_dialog import SettingsDialog
 from gridcourier.console.status_line import StatusLine
@@ -57,6 +58,7 @@ from gridcourier.errors import GridcourierError
 from gridcourier.grid import Cell, Course
 from gridcourier.protocol import Plan, RobotEvent, RobotReport
 from gridcourier.rl.generate import random_course
+from gridcourier.rl.qlearning import QConfig
 from gridcourier.rl.training import Cancel, Progress, TrainResult
 
 log = logging.getLogger(__name__)
@@ -64,7 +66,7 @@ log = logging.getLogger(__name__)
 TORCH_MISSING = "torch is not installed here, so DQN is unavailable (pip install 'gridcourier[dqn]')"
 
 
-class ConsoleApp(CourseFilesApp):
+class ConsoleApp(JobsApp):
     """The gridcourier operator console."""
 
     TITLE = "gridcourier"
@@ -92,6 +94,10 @@ class ConsoleApp(CourseFilesApp):
         Binding("ctrl+s", "save", "Save", show=False),
         Binding("ctrl+e", "export", "Export", show=False),
         Binding("ctrl+r", "replan", "Replan", show=False),
+        Binding("g", "goto", "Go to", show=False),
+        Binding("a", "new_job", "Job", show=False),
+        Binding("f", "confirm", "Confirm", show=False),
+        Binding("ctrl+x", "cancel_job", "Cancel job", show=False),
         Binding("question_mark", "help", "Help"),
         Binding("escape", "focus_grid", "Grid", show=False),
         Binding("ctrl+q", "quit", "Quit"),
@@ -150,6 +156,8 @@ class ConsoleApp(CourseFilesApp):
                     yield ResultPanel(id="result")
                 with TabPane("Robot", id="tab-robot"), VerticalScroll():
                     yield TelemetryPanel(id="telemetry")
+                with TabPane("Jobs", id="tab-jobs"), VerticalScroll():
+                    yield JobsPanel(id="jobs")
         yield StatusLine(id="status")
         yield Footer()
 
@@ -172,7 +180,9 @@ class ConsoleApp(CourseFilesApp):
         d = self.draft
         name = f" {d.name!r}" if d.name else ""
         r, c = self.grid.cursor
-        parts = [f"{d.rows}x{d.cols}{name}", f"[{r},{c}]", self.link_text, f"robot {self.settings.robot}"]
+        place = d.place_at.get((r, c))
+        here = f"[{r},{c}] {place}" if place else f"[{r},{c}]"
+        parts = [f"{d.rows}x{d.cols}{name}", here, self.link_text, f"robot {self.settings.robot}"]
         if self.blob_url:
             parts.append(f"blob {self.blob_url}")
         self.query_one("#status", StatusLine).show("  ".join(parts))
@@ -366,15 +376,15 @@ class ConsoleApp(CourseFilesApp):
         msg = event.data
         self.book.apply(event.robot_id, msg, self.clock())
         if event.robot_id == self.settings.robot:
-            if isinstance(msg, RobotEvent) and msg.event in ("plan_rejected", "fault"):
+            if isinstance(msg, RobotEvent) and msg.event in ("plan_rejected", "fault", "job_rejected"):
                 self.notify(f"{event.robot_id}: {msg.event}: {msg.reason}", severity="error")
+            if isinstance(msg, RobotEvent) and msg.event == "arrived_at":
+                then = "f confirms" if msg.waiting == "confirm" else "it goes on after its wait"
+                self.notify(f"{event.robot_id} arrived at {msg.place} (stop {(msg.stop or 0) + 1} of "
+                            f"{msg.stops}): {then}")
             if isinstance(msg, RobotEvent) and msg.event == "arrived":
                 self.notify(f"{event.robot_id} arrived at {list(msg.cell) if msg.cell else '?'}")
             self._robot_dirty = True
-
-    def watched(self) -> RobotView | None:
-        """The robot being watched, if it has been seen."""
-        return self.book.robots.get(self.settings.robot)
 
     def _redraw_robot(self) -> None:
         # NoMatches: the panels are not composed yet, or are being torn down at exit
@@ -385,6 +395,7 @@ class ConsoleApp(CourseFilesApp):
         view = self.watched()
         self.query_one("#telemetry", TelemetryPanel).show(view, self.clock(), len(self.book.robots) - 1
                                                            if view else len(self.book.robots))
+        self.query_one("#jobs", JobsPanel).show(view, self.sent_jobs, self.clock())
         if self._robot_dirty:
             self._robot_dirty = False
             robot = (view.cell, view.heading) if view and view.cell is not None and view.heading is not None \
@@ -423,6 +434,18 @@ class ConsoleApp(CourseFilesApp):
             self.notify(f"{command} NOT sent: {exc}", severity="error")
             return
         self.notify(f"{command} sent to {self.settings.robot}")
+
+    def jobs_changed(self) -> None:
+        """Show the jobs view."""
+        self.query_one("#side", TabbedContent).active = "tab-jobs"
+        self._redraw_robot()
+
+    def learner_config(self) -> QConfig:
+        """The Q panel's configuration."""
+        config = self.panel("q").config()
+        if not isinstance(config, QConfig):
+            raise GridcourierError("the Q-learning panel's configuration is not a Q-learning one")
+        return config
 
     # -- settings, help, palette --------------------------------------------------------------
     def action_settings(self) -> None:

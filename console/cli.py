@@ -8,9 +8,11 @@ import json
 import os
 import uuid
 from dataclasses import replace
+from typing import Any
 
 from gridcourier.errors import ConfigError, PlanError
-from gridcourier.protocol import CONTENT_ID_PREFIX, load_plan, utc_now_iso
+from gridcourier.grid import Cell, Course
+from gridcourier.protocol import CONTENT_ID_PREFIX, course_reference, load_plan, utc_now_iso
 
 
 def cmd_publish(args: argparse.Namespace) -> int:
@@ -25,8 +27,9 @@ def cmd_publish(args: argparse.Namespace) -> int:
 
         course = load_course(args.course)
         start = plan.start_on(course)
-        if plan.course is None:
-            plan = replace(plan, course=course, start=start)
+        if plan.course is None and plan.course_digest is None:
+            floor, digest = course_reference(course)
+            plan = replace(plan, course=floor, course_digest=digest, start=start)
     robot = args.robot or plan.robot_id or "courier-1"
     if plan.robot_id != robot:
         plan = replace(plan, robot_id=robot)
@@ -82,9 +85,65 @@ def cmd_robot_command(args: argparse.Namespace) -> int:
     if not args.mqtt:
         raise ConfigError("cmd needs a broker: give --mqtt URL or set GRIDCOURIER_MQTT")
     robot = args.robot or "courier-1"
-    asyncio.run(send_command(args.mqtt, robot, args.command))
-    print(json.dumps({"robot_id": robot, "command": args.command, "sent": True}))
+    job_id, stop = getattr(args, "job", None), getattr(args, "stop", None)
+    asyncio.run(send_command(args.mqtt, robot, args.command, job_id=job_id, stop=stop))
+    print(json.dumps({"robot_id": robot, "command": args.command, "sent": True}
+                     | ({"job_id": job_id} if job_id else {}) | ({"stop": stop} if stop is not None else {})))
     return 0
+
+
+def cmd_deliver(args: argparse.Namespace) -> int:
+    """``gridcourier deliver``: learn each leg of a delivery and send the job to the robot."""
+    from gridcourier.console.deliveries import plan_job, stop_requests
+    from gridcourier.console.links import follow_job, publish_job, robot_state
+    from gridcourier.places import resolve_where
+    from gridcourier.protocol import RobotEvent
+    from gridcourier.rl.cli import run_training
+    from gridcourier.rl.course import load_course
+
+    if not args.mqtt:
+        raise ConfigError("deliver needs a broker: give --mqtt URL or set GRIDCOURIER_MQTT")
+    robot = args.robot or "courier-1"
+    course = load_course(args.course)
+    requests = stop_requests(course, args.stops, args.wait)
+    if args.start is not None:
+        start, origin = resolve_where(course, args.start, "--from"), "--from"
+    else:
+        state = asyncio.run(robot_state(args.mqtt, robot))
+        if state is not None and state.cell is not None and course.is_free(state.cell):
+            start, origin = state.cell, "robot state"
+        else:
+            start, origin = course.source, "course source"
+
+    def learn(leg: Course) -> list[Cell] | None:
+        result, _ = run_training(leg, args.algo, args.seed, None, False)
+        return result.path
+
+    job = plan_job(course, start, requests, learn, robot_id=robot)
+    if args.key_file:
+        from gridcourier.signing import load_key, sign
+
+        job = sign(job, load_key(args.key_file))
+    summary: dict[str, Any] = {"job_id": job.job_id, "robot_id": robot, "start": list(start),
+                               "start_from": origin,
+               "stops": [{"where": r.where, "cell": list(r.cell), "name": r.name,
+                          "wait": "confirm" if r.wait == "confirm" else r.wait_s,
+                          "moves": len(stop.directions)}
+                         for r, stop in zip(requests, job.stops, strict=True)],
+               "moves": sum(len(s.directions) for s in job.stops), "signed": job.signature is not None}
+    if not args.follow:
+        asyncio.run(publish_job(job, args.mqtt, robot))
+        print(json.dumps(summary) if args.json else
+              f"job {job.job_id}: {len(job.stops)} stops, {summary['moves']} moves, sent to {robot}")
+        return 0
+    print(json.dumps(summary | {"event": "sent"}), flush=True)
+
+    def show(event: RobotEvent) -> None:
+        print(event.to_json(), flush=True)
+
+    end = asyncio.run(follow_job(args.mqtt, robot, job.job_id, show,
+                                 ready=lambda: publish_job(job, args.mqtt, robot), timeout_s=args.timeout))
+    return 0 if end.event == "job_done" else 1
 
 
 def cmd_forget(args: argparse.Namespace) -> int:
@@ -100,4 +159,62 @@ def cmd_forget(args: argparse.Namespace) -> int:
     topics = retained_topics(args.robot)
     asyncio.run(clear_retained(args.mqtt, topics))
     print(json.dumps({"robot_id": args.robot, "cleared": topics}))
+    return 0
+
+
+def _trail(path: str) -> list[tuple[float, float]]:
+    """A trail file: a JSON list of ``[row, col]`` cells, or of ``{"x", "y"}`` poses (cell units)."""
+    from gridcourier.untrusted import load_json_file
+
+    data = load_json_file(path, "trail", max_bytes=16_000_000, max_depth=3)
+    points: list[tuple[float, float]] = []
+    if not isinstance(data, list):
+        raise PlanError("a trail must be a JSON list of [row, col] cells or {\"x\", \"y\"} poses")
+    for item in data:
+        if (isinstance(item, list) and len(item) == 2
+                and all(isinstance(v, int) and not isinstance(v, bool) for v in item)):
+            points.append((item[0] + 0.5, item[1] + 0.5))
+        elif (isinstance(item, dict) and all(isinstance(item.get(k), (int, float))
+                                             and not isinstance(item.get(k), bool) for k in ("x", "y"))):
+            points.append((float(item["y"]), float(item["x"])))
+        else:
+            raise PlanError(f"trail entry {item!r:.60} is neither [row, col] nor {{\"x\", \"y\"}}")
+    return points
+
+
+def cmd_course_export(args: argparse.Namespace) -> int:
+    """``gridcourier course export``: the course, its route, stops and trail as PNG or SVG."""
+    from pathlib import Path
+
+    from gridcourier.console.export import export_svg
+    from gridcourier.fileio import atomic_write_bytes
+    from gridcourier.grid import directions_to_cells
+    from gridcourier.places import resolve_where, split_stops
+    from gridcourier.rl.course import load_course
+
+    course = load_course(args.course)
+    route = []
+    if args.plan:
+        plan = load_plan(args.plan)
+        route = directions_to_cells(plan.start_on(course), plan.directions)
+    stops = [(where, resolve_where(course, where, "stop")) for where in split_stops(args.stops)] \
+        if args.stops else []
+    trail = _trail(args.trail) if args.trail else []
+    out = Path(args.out)
+    if out.suffix.lower() == ".svg":
+        cells = [(int(r), int(c)) for r, c in trail]
+        export_svg(out, course, route, cells)
+        summary: dict[str, Any] = {"out": str(out), "format": "svg"}
+    elif out.suffix.lower() == ".png":
+        from gridcourier.rl.picture import draw_course
+
+        picture = draw_course(course, route=route, stops=stops, trail=trail,
+                              course_dir=Path(args.course).parent)
+        atomic_write_bytes(out, picture.png)
+        summary = {"out": str(out), "format": "png", "width": picture.width, "height": picture.height,
+                   "px_per_cell": picture.px_per_cell, "floor_plan": picture.floor_plan}
+    else:
+        raise PlanError(f"cannot tell the picture format of {out.name!r}: name it .png or .svg")
+    summary |= {"route_moves": max(0, len(route) - 1), "stops": len(stops)}
+    print(json.dumps(summary) if args.json else f"exported {out}")
     return 0

@@ -7,6 +7,8 @@ changes through :meth:`course_replaced` and supplies what an export draws.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from textual.app import App
 from textual.notifications import SeverityLevel
 
@@ -17,6 +19,7 @@ from gridcourier.console.literal import literal
 from gridcourier.console.new_course_dialog import NewCourse, NewCourseDialog
 from gridcourier.console.path_dialog import PathDialog
 from gridcourier.errors import GridcourierError
+from gridcourier.fileio import atomic_write_bytes
 from gridcourier.grid import Cell, Course
 from gridcourier.rl.course import load_course, save_course
 from gridcourier.rl.generate import random_course
@@ -122,7 +125,7 @@ class CourseFilesApp(App[None]):
         self.notify(f"saved {path}")
 
     def action_export(self) -> None:
-        """Export the course, the plan's path and the driven trail as SVG."""
+        """Export the course, the plan's path and the driven trail as SVG, or PNG (over the floor plan)."""
         default = f"{self.draft.name or 'course'}-run.svg"
 
         def chosen(path: str | None) -> None:
@@ -130,11 +133,19 @@ class CourseFilesApp(App[None]):
                 return
             try:
                 plan, trail = self.export_layers()
-                export_svg(path, self.draft.course(), plan, trail)
+                if path.lower().endswith(".png"):
+                    from gridcourier.rl.picture import draw_course
+
+                    here = Path(self.course_path).parent if self.course_path else None
+                    picture = draw_course(self.draft.course(), route=plan, course_dir=here,
+                                          trail=[(r + 0.5, c + 0.5) for r, c in trail])
+                    atomic_write_bytes(path, picture.png)
+                else:
+                    export_svg(path, self.draft.course(), plan, trail)
             except (GridcourierError, OSError) as exc:
                 self.notify(f"not exported: {exc}", severity="error")
                 return
             self.notify(f"exported {path}")
 
-        self.push_screen(PathDialog("Export SVG to", default), chosen)
+        self.push_screen(PathDialog("Export to (.svg or .png)", default), chosen)
 

@@ -3,9 +3,12 @@
 Each cell is two terminal columns and has its own glyph, so the grid reads the same without colour
 (``NO_COLOR``, monochrome terminals, screen captures)::
 
-    ·  free      ██ obstacle    S  source     D  destination
+    ·  free      ██ obstacle    S  source     D  destination    ◆  a named place
     →↑←↓ path (the move out of the cell)       •  driven trail
     ▶▲◀▼ the robot and its heading             the cursor is drawn in reverse video
+
+A place shows as ``◆`` followed by its name's first letter (``◆k`` kitchen); the status line names
+the place under the cursor.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ STYLES = {
     "path": Style(color="yellow", bold=True),
     "trail": Style(color="cyan"),
     "robot": Style(color="magenta", bold=True),
+    "place": Style(color="bright_blue", bold=True),
 }
 CURSOR = Style(reverse=True)
 
@@ -132,6 +136,10 @@ class CourseGrid(ScrollView, can_focus=True):
             return GLYPHS["destination"], STYLES["destination"]
         if cell in d.obstacles:
             return GLYPHS["obstacle"], STYLES["obstacle"]
+        place = d.place_at.get(cell)
+        if place is not None:
+            return "◆" + (place[0] if place[0].isprintable() and len(place[0].encode()) == 1 else " "), \
+                STYLES["place"]
         direction = o.path.get(cell)
         if direction is not None:
             return PATH_GLYPHS[direction], STYLES["path"]

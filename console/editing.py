@@ -49,6 +49,11 @@ class CourseDraft:
         self.source, self.destination = course.source, course.destination
         self._obstacles: set[Cell] = set(course.obstacles)
         self.name = course.name
+        self.places = dict(course.places)
+        """Named places (name to cell); kept free: a place cannot be blocked."""
+        self.place_at = {cell: name for name, cell in course.places}
+        """The place on each named cell."""
+        self.frame = course.frame
 
     # -- reading -------------------------------------------------------------------------------
     @property
@@ -59,7 +64,8 @@ class CourseDraft:
     def snapshot(self) -> Course:
         """The draft as a course, checked for structure only (it may be unsolvable)."""
         return Course(rows=self.rows, cols=self.cols, source=self.source, destination=self.destination,
-                      obstacles=frozenset(self._obstacles), name=self.name)
+                      obstacles=frozenset(self._obstacles), name=self.name, places=tuple(self.places.items()),
+                      frame=self.frame)
 
     def course(self) -> Course:
         """The draft as a validated, solvable course (CourseError naming the problem otherwise)."""
@@ -90,6 +96,8 @@ class CourseDraft:
         if cell in (self.source, self.destination):
             what = "source" if cell == self.source else "destination"
             raise CourseError(f"cell {list(cell)} is the {what}; move it before blocking the cell")
+        if cell in self.place_at:
+            raise CourseError(f"cell {list(cell)} is the place {self.place_at[cell]!r}; a place stays free")
         blocked = cell not in self._obstacles
         self._do(Change(added=frozenset({cell})) if blocked else Change(removed=frozenset({cell})))
         return blocked

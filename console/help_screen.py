@@ -19,6 +19,7 @@ KEYS: list[tuple[str, list[tuple[str, str]]]] = [
         ("n", "new course: rows, cols, density (0: empty), seed"),
         ("u / y", "undo / redo"),
         ("ctrl+o / ctrl+s", "open / save a course (.json or .txt map)"),
+        ("g", "go to a place (by name) or ROW,COL"),
     ]),
     ("Training", [
         ("1 / 2", "train Q-learning / DQN on the course"),
@@ -31,8 +32,13 @@ KEYS: list[tuple[str, list[tuple[str, str]]]] = [
         ("x / e / r", "stop / e-stop / resume the robot"),
         ("t", "watch the next robot on the broker"),
         ("ctrl+r", "replan from the robot's next cell, publish it"),
-        ("ctrl+e", "export course, path and driven trail as SVG"),
+        ("ctrl+e", "export course, path and driven trail (.svg, or .png over the floor plan)"),
         ("o", "connection settings (broker, robot, jsonblob)"),
+    ]),
+    ("Deliveries", [
+        ("a", "new job: stops (places or ROW,COL) and the wait at each"),
+        ("f", "confirm the stop the robot waits at"),
+        ("ctrl+x", "cancel the robot's current job"),
     ]),
     ("App", [
         ("?", "this help"),

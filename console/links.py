@@ -9,16 +9,28 @@ connects later still gets it. To a jsonblob-style server it is POSTed to the col
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from collections.abc import Callable
+from typing import Any
 
 import aiomqtt
 import httpx
 
 from gridcourier.errors import NetworkError, PlanError
+from gridcourier.jobs import Job
 from gridcourier.mqtt import Backoff, connection, keep_connected, subscribe
 from gridcourier.mqtt_url import BrokerAddress
-from gridcourier.protocol import Command, Plan, RobotReport, check_robot_id, parse_robot_message, topic
+from gridcourier.protocol import (
+    Command,
+    Plan,
+    RobotEvent,
+    RobotReport,
+    RobotState,
+    check_robot_id,
+    parse_robot_message,
+    topic,
+)
 
 log = logging.getLogger(__name__)
 
@@ -47,11 +59,83 @@ async def publish_mqtt(plan: Plan, url: str, robot_id: str, *, timeout_s: float 
     log.info("plan %s published to %s for %s", plan.plan_id, address, robot_id)
 
 
+async def publish_job(job: Job, url: str, robot_id: str, *, timeout_s: float = 5.0,
+                      ca_file: str | None = None) -> None:
+    """Publish ``job`` as the robot's retained job."""
+    address = await _publish_once(url, robot_id, "job", job.to_json(), retain=True, what="publish to",
+                                  timeout_s=timeout_s, ca_file=ca_file)
+    log.info("job %s published to %s for %s", job.job_id, address, robot_id)
+
+
 async def send_command(url: str, robot_id: str, name: str, *, timeout_s: float = 5.0,
-                       ca_file: str | None = None) -> None:
-    """Send ``name`` (stop, resume, estop) to ``robot_id`` on its own connection (QoS 1)."""
-    await _publish_once(url, robot_id, "cmd", Command(command=name).to_json(), retain=False,
+                       ca_file: str | None = None, job_id: str | None = None,
+                       stop: int | None = None) -> None:
+    """Send ``name`` (stop, resume, estop, confirm, cancel) to ``robot_id`` (QoS 1); ``job_id`` and
+    ``stop`` say which job and stop a confirm or cancel is meant for."""
+    command = Command(command=name, job_id=job_id, stop=stop)
+    await _publish_once(url, robot_id, "cmd", command.to_json(), retain=False,
                         what=f"send {name} through", timeout_s=timeout_s, ca_file=ca_file)
+
+
+async def robot_state(url: str, robot_id: str, *, timeout_s: float = 2.0,
+                      ca_file: str | None = None) -> RobotState | None:
+    """The robot's retained state, None when the broker holds none (or it is unreadable)."""
+    address = BrokerAddress.parse(url)
+    try:
+        async with connection(address, address.tls_context(ca_file), logger=log, timeout=timeout_s) as client:
+            await subscribe(client, topic(robot_id, "state"), qos=1)
+            async with asyncio.timeout(timeout_s):
+                async for msg in client.messages:
+                    payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
+                    if not payload:
+                        return None
+                    report = parse_robot_message("state", payload)
+                    return report if isinstance(report, RobotState) else None
+    except TimeoutError:
+        return None
+    except PlanError as exc:
+        log.warning("robot %s's retained state is unreadable: %s", robot_id, exc)
+        return None
+    except aiomqtt.MqttError as exc:
+        raise PublishError(f"cannot read the state of {robot_id} from {address}: {exc}") from exc
+    return None
+
+
+#: Events that end a job, as ``follow_job`` waits for them.
+JOB_ENDS = ("job_done", "job_cancelled", "job_rejected")
+
+
+async def follow_job(url: str, robot_id: str, job_id: str, on_event: Callable[[RobotEvent], None], *,
+                     ready: Callable[[], Any] | None = None, timeout_s: float = 3600.0,
+                     ca_file: str | None = None) -> RobotEvent:
+    """Hand every event of job ``job_id`` (its legs' too) to ``on_event`` until one ends it; return it.
+
+    ``ready`` is awaited once the events are subscribed (so none is missed), to publish the job."""
+    address = BrokerAddress.parse(url)
+    try:
+        async with connection(address, address.tls_context(ca_file), logger=log, timeout=10) as client:
+            await subscribe(client, topic(robot_id, "event"), qos=1)
+            if ready is not None:
+                await ready()
+            async with asyncio.timeout(timeout_s):
+                async for msg in client.messages:
+                    payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
+                    try:
+                        report = parse_robot_message("event", payload)
+                    except PlanError as exc:
+                        log.warning("unreadable event from %s: %s", robot_id, exc)
+                        continue
+                    if not isinstance(report, RobotEvent) or not (
+                            report.job_id == job_id or (report.plan_id or "").startswith(job_id + "/")):
+                        continue
+                    on_event(report)
+                    if report.event in JOB_ENDS:
+                        return report
+    except TimeoutError:
+        raise PublishError(f"job {job_id} did not end within {timeout_s:g} s") from None
+    except aiomqtt.MqttError as exc:
+        raise PublishError(f"lost {address} while following job {job_id}: {exc}") from exc
+    raise PublishError(f"lost {address} while following job {job_id}")
 
 
 async def clear_retained(url: str, topics: list[str], *, timeout_s: float = 5.0,
@@ -159,13 +243,16 @@ class RobotWatcher:
                 self.dropped += 1
                 log.exception("dropped a message on %r", str(msg.topic)[:100])
 
-    async def command(self, robot_id: str, name: str) -> None:
-        """Send ``name`` (stop, resume, estop) to ``robot_id``; PublishError if not connected."""
+    async def command(self, robot_id: str, name: str, *, job_id: str | None = None,
+                      stop: int | None = None) -> None:
+        """Send ``name`` (stop, resume, estop; confirm or cancel of ``job_id``, at ``stop``) to
+        ``robot_id``; PublishError if not connected."""
         client = self._client
         if client is None:
             raise PublishError(f"cannot send {name}: not connected to {self.address}")
+        command = Command(command=name, job_id=job_id, stop=stop)
         try:
-            await client.publish(topic(robot_id, "cmd"), Command(command=name).to_json(), qos=1)
+            await client.publish(topic(robot_id, "cmd"), command.to_json(), qos=1)
         except aiomqtt.MqttError as exc:
             raise PublishError(f"cannot send {name} to {robot_id}: {exc}") from exc
 

@@ -26,7 +26,11 @@ def palette_actions(app: ConsoleApp) -> list[tuple[str, str, Callable[[], Any]]]
         ("Save course", "ctrl+s", app.action_save),
         ("Undo", "u", app.action_undo),
         ("Redo", "y", app.action_redo),
-        ("Export SVG", "course, path and trail (ctrl+e)", app.action_export),
+        ("Export picture", "course, path and trail as SVG or PNG (ctrl+e)", app.action_export),
+        ("Go to", "a place or ROW,COL (g)", app.action_goto),
+        ("New job", "a delivery of stops to the robot (a)", app.action_new_job),
+        ("Confirm stop", "the robot's job goes on (f)", app.action_confirm),
+        ("Cancel job", "the robot's current job (ctrl+x)", app.action_cancel_job),
         ("Settings", "broker, robot, jsonblob, key (o)", app.action_settings),
         ("Help", "every key (?)", app.action_help),
     ]

@@ -14,6 +14,20 @@ SERIES_LEN = 120
 TRAIL_LEN = 2000
 
 
+@dataclass(frozen=True)
+class JobStatus:
+    """A robot's current job, as its retained state shows it."""
+
+    job_id: str
+    stop: int
+    stops: int
+    place: str
+    waiting: str | None
+    """``confirm`` or ``time`` while it waits at the stop; None while it drives there."""
+    wait_left_s: float | None
+    queued: int
+
+
 @dataclass
 class RobotView:
     """One robot as the console sees it."""
@@ -41,6 +55,10 @@ class RobotView:
     duty_right: deque[float] = field(default_factory=lambda: deque(maxlen=SERIES_LEN))
     pid_error: deque[float] = field(default_factory=lambda: deque(maxlen=SERIES_LEN))
     events: deque[RobotEvent] = field(default_factory=lambda: deque(maxlen=50))
+    job: JobStatus | None = None
+    """The robot's current job, from its retained state."""
+    jobs_ended: deque[tuple[str, str, float]] = field(default_factory=lambda: deque(maxlen=20))
+    """``(job_id, job_done | job_cancelled | job_rejected, console time)``, newest last."""
 
     def age_s(self, now: float) -> float | None:
         """Seconds since the last message, None if none came."""
@@ -88,8 +106,13 @@ class RobotView:
             self.fault = msg.fault
             if msg.signed_plans is not None:
                 self.signed_plans = msg.signed_plans
+            self.job = None if msg.job_id is None else JobStatus(
+                msg.job_id, msg.stop or 0, msg.stops or 0, msg.place or "?", msg.waiting, msg.wait_left_s,
+                msg.jobs_queued or 0)
         else:
             self.events.append(msg)
+            if msg.event in ("job_done", "job_cancelled", "job_rejected") and msg.job_id:
+                self.jobs_ended.append((msg.job_id, msg.event, now))
 
     def reset_trail(self) -> None:
         """Forget the trail (a new plan starts a new one)."""

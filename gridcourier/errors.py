@@ -29,3 +29,7 @@ class MissingDependencyError(GridcourierError, ImportError):
 
 class NetworkError(GridcourierError, ConnectionError):
     """A broker or server could not be reached, or refused what was sent (not bad input)."""
+
+
+class MapError(CourseError):
+    """A floor-plan file (map YAML, PGM or PNG image, places file) is malformed or out of limits."""

@@ -15,12 +15,16 @@ the destination can be reached is a search problem and lives in :mod:`rl.course`
 from __future__ import annotations
 
 import enum
+import functools
+import hashlib
 import itertools
+import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from gridcourier.errors import CourseError
+from gridcourier.places import MAX_PLACES, MapFrame, check_place_name, read_places
 from gridcourier.untrusted import first_repeated
 
 Cell = tuple[int, int]
@@ -126,6 +130,10 @@ class Course:
     """Cells the robot may not enter."""
     name: str | None = None
     """Optional human-readable name."""
+    places: tuple[tuple[str, Cell], ...] = ()
+    """Named free cells (``("kitchen", (3, 4))``), in the order they were given."""
+    frame: MapFrame | None = None
+    """Where the grid lies in a floor plan's frame (metres), for an imported course."""
 
     def __post_init__(self) -> None:
         for attr in ("rows", "cols"):
@@ -148,6 +156,36 @@ class Course:
                 raise CourseError(f"obstacle {list(cell)} is outside the {self.rows}x{self.cols} grid")
         if self.name is not None and (not isinstance(self.name, str) or len(self.name) > 200):
             raise CourseError(f"name must be a string of at most 200 characters, got {self.name!r:.60}")
+        if self.frame is not None and not isinstance(self.frame, MapFrame):
+            raise CourseError(f"frame must be a MapFrame, got {type(self.frame).__name__}")
+        places = tuple((check_place_name(n), _cell(c, f"place {n!r}")) for n, c in self.places)
+        if len(places) > MAX_PLACES:
+            raise CourseError(f"{len(places)} places; the most is {MAX_PLACES}")
+        seen: set[str] = set()
+        for place, cell in places:
+            if place in seen:
+                raise CourseError(f"place {place!r} is named twice")
+            seen.add(place)
+            if not self.in_bounds(cell) or cell in obstacles:
+                raise CourseError(f"place {place!r} at {list(cell)} is not a free cell of the course")
+        object.__setattr__(self, "places", places)
+
+    def place_map(self) -> dict[str, Cell]:
+        """The named places, name to cell."""
+        return dict(self.places)
+
+    def grid_only(self) -> Course:
+        """This course without its places and map frame: what a robot needs to check a route."""
+        if not self.places and self.frame is None:
+            return self
+        return self.with_changes(places=(), frame=None)
+
+    @functools.cached_property
+    def digest(self) -> str:
+        """``sha256:<hex>`` of the floor (size and obstacles): equal exactly when the floors are."""
+        floor = {"rows": self.rows, "cols": self.cols, "obstacles": sorted(self.obstacles)}
+        text = json.dumps(floor, separators=(",", ":"))
+        return "sha256:" + hashlib.sha256(text.encode("ascii")).hexdigest()[:32]
 
     def in_bounds(self, cell: Cell) -> bool:
         """Whether ``cell`` lies on the grid."""
@@ -180,6 +218,8 @@ class Course:
             "destination": self.destination,
             "obstacles": self.obstacles,
             "name": self.name,
+            "places": self.places,
+            "frame": self.frame,
         }
         data.update(changes)
         return Course(**data)
@@ -195,6 +235,10 @@ class Course:
         }
         if self.name is not None:
             data["name"] = self.name
+        if self.places:
+            data["places"] = {name: list(cell) for name, cell in self.places}
+        if self.frame is not None:
+            data["map"] = self.frame.to_dict()
         return data
 
     @classmethod
@@ -205,7 +249,8 @@ class Course:
         missing = [k for k in ("rows", "cols", "source", "destination") if k not in data]
         if missing:
             raise CourseError(f"course is missing field {missing[0]!r:.60}")
-        unknown = sorted(set(data) - {"rows", "cols", "source", "destination", "obstacles", "name"})
+        unknown = sorted(set(data) - {"rows", "cols", "source", "destination", "obstacles", "name", "places",
+                                      "map"})
         if unknown:
             raise CourseError(f"course has unknown field {unknown[0]!r:.60}")
         rows, cols = _side(data["rows"], "rows"), _side(data["cols"], "cols")
@@ -220,5 +265,14 @@ class Course:
         unique = frozenset(cells)
         if len(unique) != len(cells):
             raise CourseError(f"obstacle {list(first_repeated(cells) or ())} is listed twice")
-        return cls(rows=rows, cols=cols, source=data["source"], destination=data["destination"],
-                   obstacles=unique, name=data.get("name"))
+        frame = MapFrame.from_dict(data["map"]) if data.get("map") is not None else None
+        course = cls(rows=rows, cols=cols, source=data["source"], destination=data["destination"],
+                     obstacles=unique, name=data.get("name"), frame=frame)
+        if data.get("places"):
+            # a course file lists its places by cell; metres were turned into cells at import
+            places = data["places"]
+            if not isinstance(places, Mapping) or not all(
+                    isinstance(v, list) for v in places.values()):
+                raise CourseError("course places must be an object of name: [row, col]")
+            course = course.with_changes(places=read_places(places, course, None))
+        return course

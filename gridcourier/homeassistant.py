@@ -61,4 +61,4 @@ def retained_topics(robot_id: str, prefix: str = PREFIX) -> list[str]:
     """Every retained topic a robot leaves on its broker: what to clear (an empty retained
     message each) when it is removed or renamed, so no dashboard keeps showing it."""
     return [device_topic(robot_id, prefix), *legacy_topics(robot_id, prefix),
-            *(topic(robot_id, name) for name in ("availability", "state", "plan"))]
+            *(topic(robot_id, name) for name in ("availability", "state", "plan", "job"))]

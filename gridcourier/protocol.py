@@ -41,8 +41,13 @@ MAX_PLAN_BYTES = 1_000_000
 #: Deepest nesting in a plan document (``{"course": {"obstacles": [[r, c]]}}`` is 4).
 MAX_PLAN_DEPTH = 6
 
-_PLAN_FIELDS = {"array", "version", "plan_id", "revision", "robot_id", "course", "start",
+_PLAN_FIELDS = {"array", "version", "plan_id", "revision", "robot_id", "course", "course_digest", "start",
                 "heading", "algo", "created_at", "signature"}
+
+#: A plan carries its course when the course has at most this many obstacles (about 0.5 MB of
+#: JSON); past that (a building's floor plan) it carries the course's digest, and the robot checks
+#: the route against the course installed on it.
+MAX_PLAN_COURSE_OBSTACLES = 40_000
 
 
 def utc_now_iso() -> str:
@@ -75,6 +80,8 @@ class Plan:
     """The robot the plan is for; None for any."""
     course: Course | None = None
     """The course the plan was made for, so the robot can check it."""
+    course_digest: str | None = None
+    """:attr:`Course.digest` of that course, sent instead of the course when it is large."""
     start: Cell | None = None
     """The cell the path starts from; the course's source when omitted."""
     heading: Direction | None = None
@@ -103,7 +110,9 @@ class Plan:
         ``train``/``path`` commands and the demo all make their plans here.
         """
         directions = tuple(cells_to_directions(path))
-        return cls(directions=directions, robot_id=robot_id, course=course, start=course.source,
+        floor, digest = course_reference(course)
+        return cls(directions=directions, robot_id=robot_id, course=floor, course_digest=digest,
+                   start=path[0] if path else course.source,
                    heading=directions[0] if directions else None, algo=algo, created_at=utc_now_iso())
 
     @property
@@ -134,6 +143,8 @@ class Plan:
             data["robot_id"] = self.robot_id
         if self.course is not None:
             data["course"] = self.course.to_dict()
+        if self.course_digest is not None:
+            data["course_digest"] = self.course_digest
         if self.start is not None:
             data["start"] = list(self.start)
         if self.heading is not None:
@@ -180,6 +191,7 @@ class Plan:
             revision=integer_field(data.get("revision", 1), "revision"),
             robot_id=text_field(data.get("robot_id"), "robot_id"),
             course=course,
+            course_digest=digest_field(data.get("course_digest")),
             start=start,
             heading=parsed_heading,
             algo=text_field(data.get("algo"), "algo"),
@@ -193,6 +205,23 @@ class Plan:
         return cls.from_dict(load_json(text, "plan", max_bytes=MAX_PLAN_BYTES, max_depth=MAX_PLAN_DEPTH))
 
 
+def course_reference(course: Course) -> tuple[Course | None, str | None]:
+    """How a plan or a job names ``course``: the floor itself when it is small, else its digest."""
+    if len(course.obstacles) > MAX_PLAN_COURSE_OBSTACLES:
+        return None, course.digest
+    return course.grid_only(), None
+
+
+def digest_field(value: object) -> str | None:
+    """A ``course_digest`` field read: None, or ``sha256:`` and 32 hex digits."""
+    if value is None:
+        return None
+    if (not isinstance(value, str) or not value.startswith("sha256:") or len(value) != 39
+            or any(c not in "0123456789abcdef" for c in value[7:])):
+        raise PlanError(f"course_digest must be sha256:<32 hex digits>, got {value!r:.60}")
+    return value
+
+
 def content_id(data: Mapping[str, Any]) -> str:
     """The id of a plan that came without one: a digest of what it asks the robot to do.
 
@@ -200,7 +229,10 @@ def content_id(data: Mapping[str, Any]) -> str:
     the same id, so the robot knows it has driven it already; a random id would make it look new.
     """
     keys = ("array", "robot_id", "course", "start", "heading", "revision", "created_at")
-    body = json.dumps({k: data.get(k) for k in keys}, sort_keys=True, separators=(",", ":"),
+    fields = {k: data.get(k) for k in keys}
+    if data.get("course_digest") is not None:
+        fields["course_digest"] = data["course_digest"]
+    body = json.dumps(fields, sort_keys=True, separators=(",", ":"),
                       ensure_ascii=True, default=str)
     return CONTENT_ID_PREFIX + hashlib.sha256(body.encode("ascii")).hexdigest()[:30]
 
@@ -211,14 +243,16 @@ CONTENT_ID_PREFIX = "c-"
 
 # -- robot messages --------------------------------------------------------------------------
 #: Topic names under ``gridcourier/<robot-id>/``.
-TOPICS = ("plan", "telemetry", "state", "availability", "cmd", "event")
+TOPICS = ("plan", "telemetry", "state", "availability", "cmd", "event", "job")
 
-#: Commands a robot accepts on its ``cmd`` topic.
-COMMANDS = ("stop", "resume", "estop")
+#: Commands a robot accepts on its ``cmd`` topic: ``confirm`` lets a job go on from the stop it
+#: waits at, ``cancel`` ends the job (and the queue behind it with ``"all": true``).
+COMMANDS = ("stop", "resume", "estop", "confirm", "cancel")
 
 #: Events a robot reports on its ``event`` topic.
 EVENTS = ("plan_accepted", "plan_rejected", "move_done", "arrived", "fault", "stopped",
-          "command_rejected")
+          "command_rejected", "job_accepted", "job_rejected", "arrived_at", "waiting", "job_done",
+          "job_cancelled")
 
 MAX_MESSAGE_BYTES = 64_000
 
@@ -250,6 +284,10 @@ class Command:
 
     command: str
     id: str | None = None
+    job_id: str | None = None
+    """``confirm``/``cancel``: the job meant; refused when the robot's current job is another."""
+    stop: int | None = None
+    """``confirm``: the stop (0-based) meant; refused when the job waits at another."""
 
     @classmethod
     def from_json(cls, payload: bytes | str) -> Command:
@@ -265,13 +303,18 @@ class Command:
         if not isinstance(data, Mapping) or data.get("command") not in COMMANDS:
             got = data.get("command") if isinstance(data, Mapping) else data
             raise PlanError(f"command must be one of {', '.join(COMMANDS)}, got {got!r:.60}")
-        return cls(command=data["command"], id=text_field(data.get("id"), "id"))
+        stop = data.get("stop")
+        if stop is not None and (isinstance(stop, bool) or not isinstance(stop, int) or not 0 <= stop < 1000):
+            raise PlanError(f"command stop must be a stop number, got {stop!r:.40}")
+        return cls(command=data["command"], id=text_field(data.get("id"), "id"),
+                   job_id=text_field(data.get("job_id"), "job_id"), stop=stop)
 
     def to_json(self) -> str:
         """As JSON."""
         data: dict[str, Any] = {"command": self.command, "version": PROTOCOL_VERSION}
-        if self.id is not None:
-            data["id"] = self.id
+        for name in ("id", "job_id", "stop"):
+            if getattr(self, name) is not None:
+                data[name] = getattr(self, name)
         return json.dumps(data)
 
 
@@ -406,7 +449,8 @@ class RobotState(_RobotMessage):
     FIELDS: ClassVar[dict[str, str]] = {
         "robot_id": "text", "ts": "time", "state": "state", "cell": "cell", "heading": "heading",
         "plan_id": "text", "revision": "int", "move": "int", "moves": "int", "fault": "text",
-        "signed_plans": "bool", "backend": "text", "state_problem": "text"}
+        "signed_plans": "bool", "backend": "text", "state_problem": "text", "job_id": "text", "stop": "int",
+        "stops": "int", "place": "text", "waiting": "text", "wait_left_s": "float", "jobs_queued": "int"}
 
     robot_id: str | None = None
     ts: str | None = None
@@ -424,6 +468,20 @@ class RobotState(_RobotMessage):
     backend: str | None = None
     state_problem: str | None = None
     """Why the crash-safe state file could not be used, when it could not."""
+    job_id: str | None = None
+    """The job being done, if any."""
+    stop: int | None = None
+    """The stop (0-based) the job is driving to or waiting at."""
+    stops: int | None = None
+    """Stops in the job."""
+    place: str | None = None
+    """That stop's place name, else ``ROW,COL``."""
+    waiting: str | None = None
+    """``confirm`` or ``time`` while the job waits at its stop."""
+    wait_left_s: float | None = None
+    """Seconds left of a timed wait."""
+    jobs_queued: int | None = None
+    """Jobs waiting behind the current one."""
 
     def fields(self) -> dict[str, Any]:
         """As the base, but ``plan_id``, ``revision`` and ``fault`` are sent even when null."""
@@ -439,7 +497,8 @@ class RobotEvent(_RobotMessage):
         "robot_id": "text", "ts": "time", "event": "text", "plan_id": "text", "revision": "int",
         "source": "text",
         "reason": "text", "moves": "int", "move": "int", "cell": "cell", "heading": "heading",
-        "resumed_from": "int"}
+        "resumed_from": "int", "job_id": "text", "stop": "int", "stops": "int", "place": "text",
+        "waiting": "text"}
 
     event: str
     robot_id: str | None = None
@@ -456,6 +515,14 @@ class RobotEvent(_RobotMessage):
     heading: Direction | None = None
     resumed_from: int | None = None
     """Directions already done when a restart took the plan up again."""
+    job_id: str | None = None
+    stop: int | None = None
+    """The stop (0-based) of the job the event is about."""
+    stops: int | None = None
+    place: str | None = None
+    """That stop's place name, else ``ROW,COL``."""
+    waiting: str | None = None
+    """``confirm`` or ``time``: what the robot waits for at the stop."""
 
     def __post_init__(self) -> None:
         if self.event not in EVENTS:

@@ -17,45 +17,68 @@ import os
 import stat
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, Protocol, TypeVar
 
 from gridcourier.errors import ConfigError, PlanError
-from gridcourier.protocol import Plan, parse_time
+from gridcourier.protocol import parse_time
 from gridcourier.untrusted import read_bounded
+
+
+class Signable(Protocol):
+    """What can be signed: a plan or a job (a frozen dataclass with these)."""
+
+    @property
+    def signature(self) -> str | None: ...
+
+    @property
+    def created_at(self) -> str | None: ...
+
+    def to_dict(self) -> dict[str, Any]: ...
+
+
+S = TypeVar("S", bound=Signable)
+
+
+def _what(document: Signable) -> str:
+    return "job" if type(document).__name__ == "Job" else "plan"
 
 SCHEME = "hmac-sha256"
 #: Shortest key accepted, in bytes.
 MIN_KEY_BYTES = 16
 
 
-def canonical(plan: Plan) -> bytes:
+def canonical(plan: Signable) -> bytes:
     """The bytes that are signed."""
     data = plan.to_dict()
     data.pop("signature", None)
     return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True).encode("ascii")
 
 
-def signature_of(plan: Plan, key: bytes) -> str:
+def signature_of(plan: Signable, key: bytes) -> str:
     """The signature ``plan`` should carry under ``key``."""
     return f"{SCHEME}:{hmac.new(key, canonical(plan), hashlib.sha256).hexdigest()}"
 
 
-def sign(plan: Plan, key: bytes) -> Plan:
-    """``plan`` with its signature."""
-    return replace(plan, signature=signature_of(plan, key))
+def sign(plan: S, key: bytes) -> S:
+    """``plan`` (or a job) with its signature."""
+    signed: S = replace(plan, signature=signature_of(plan, key))  # type: ignore[type-var]
+    return signed
 
 
-def verify(plan: Plan, key: bytes) -> None:
-    """Raise PlanError unless ``plan`` carries a good signature under ``key``."""
+def verify(plan: Signable, key: bytes) -> None:
+    """Raise PlanError unless ``plan`` (or a job) carries a good signature under ``key``."""
+    what = _what(plan)
     if not plan.signature:
-        raise PlanError("plan is not signed, and this robot accepts only signed plans")
+        raise PlanError(f"{what} is not signed, and this robot accepts only signed {what}s")
     if not plan.signature.startswith(f"{SCHEME}:"):
-        raise PlanError(f"plan signature must start with {SCHEME}:")
+        raise PlanError(f"{what} signature must start with {SCHEME}:")
     # compared as bytes: compare_digest refuses a str with non-ASCII characters (a TypeError)
     given = plan.signature.encode("utf-8", "surrogatepass")
     if not hmac.compare_digest(given, signature_of(plan, key).encode("ascii")):
-        raise PlanError("plan signature does not match: changed after signing, or signed with another key")
+        raise PlanError(f"{what} signature does not match: changed after signing, or signed with another key")
     if plan.created_at is None or parse_time(plan.created_at) is None:
-        raise PlanError("signed plan has no readable created_at, so a replay of it could not be told apart")
+        raise PlanError(f"signed {what} has no readable created_at, so a replay of it could not be "
+                        "told apart")
 
 
 def check_private(path: str | os.PathLike[str], what: str) -> None:

@@ -20,7 +20,7 @@ from gridcourier.errors import GridcourierError, NetworkError
 Handler = Callable[[argparse.Namespace], int]
 
 #: Optional third-party packages, with the extra that installs each.
-OPTIONAL_PACKAGES = {"numpy": "rl", "torch": "dqn", "textual": "console", "pigpio": "all",
+OPTIONAL_PACKAGES = {"numpy": "rl", "PIL": "rl", "torch": "dqn", "textual": "console", "pigpio": "all",
                      "aiomqtt": "all", "httpx": "all", "starlette": "server", "uvicorn": "server",
                      "amqtt": "demo"}
 
@@ -71,6 +71,33 @@ def _add_course_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     show.add_argument("plan", metavar="PLAN", nargs="?", help="plan file whose path to draw")
     show.add_argument("--json", action="store_true", help="print the course and path as JSON")
     show.set_defaults(handler=_lazy("gridcourier.rl.cli:cmd_course_show"))
+    imp = course_sub.add_parser("import", help="make a course from a floor plan (ROS map YAML, PGM or PNG)")
+    imp.add_argument("map", metavar="MAP",
+                     help="a map_server YAML, or a PGM/PNG image (then give --resolution)")
+    imp.add_argument("--cell", type=float, required=True, metavar="METRES", help="side of one course cell")
+    imp.add_argument("--robot-radius", type=float, default=0.0, metavar="METRES",
+                     help="inflate obstacles by the robot's radius (default 0)")
+    imp.add_argument("--margin", type=float, default=0.0, metavar="METRES",
+                     help="and by this much more clearance (default 0)")
+    imp.add_argument("--out", required=True, metavar="COURSE", help="write the course here (JSON)")
+    imp.add_argument("--resolution", type=float, metavar="METRES", help="metres per pixel of a bare image")
+    imp.add_argument("--origin", metavar="X,Y,YAW", help="a bare image's lower-left pose (default 0,0,0)")
+    imp.add_argument("--places", metavar="FILE", help="named places (JSON or TOML): metres or cells")
+    imp.add_argument("--source", metavar="WHERE", help="start: a place or ROW,COL (default: near the origin)")
+    imp.add_argument("--destination", metavar="WHERE",
+                     help="goal: a place or ROW,COL (default: the free cell farthest from the start)")
+    imp.add_argument("--name", help="course name (default: the map's file name)")
+    imp.add_argument("--json", action="store_true", help="print a one-object summary")
+    imp.set_defaults(handler=_lazy("gridcourier.rl.cli:cmd_course_import"))
+    export = course_sub.add_parser("export", help="draw a course (its floor plan too) as PNG or SVG")
+    export.add_argument("course", metavar="COURSE", help="course file")
+    export.add_argument("out", metavar="OUT", help="picture to write: .png or .svg")
+    export.add_argument("--plan", metavar="PLAN", help="draw this plan's route")
+    export.add_argument("--stops", metavar="WHERE,WHERE,...", help="mark these stops (places or ROW,COL)")
+    export.add_argument("--trail", metavar="FILE",
+                        help="draw a driven trail: a JSON list of [row, col] cells or [x, y] poses")
+    export.add_argument("--json", action="store_true", help="print a one-object summary")
+    export.set_defaults(handler=_lazy("gridcourier.console.cli:cmd_course_export"))
 
 
 def _add_train_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
@@ -84,6 +111,10 @@ def _add_train_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     train.add_argument("--robot", metavar="ID", help="robot id to put in the plan")
     train.add_argument("--max-steps", type=int, help="budget of environment steps")
     train.add_argument("--progress", action="store_true", help="report progress on stderr")
+    train.add_argument("--from", dest="start", metavar="WHERE",
+                       help="start here: a place name or ROW,COL (default: the course's source)")
+    train.add_argument("--to", dest="goal", metavar="WHERE",
+                       help="end here: a place name or ROW,COL (default: the course's destination)")
     train.set_defaults(handler=_lazy("gridcourier.rl.cli:cmd_train"))
     path = sub.add_parser("path", help="re-derive the plan from a saved model, without training")
     path.add_argument("model", metavar="MODEL", help="model file written by train --model")
@@ -146,10 +177,32 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                               "(write token from $GRIDCOURIER_BLOB_TOKEN)")
     publish.add_argument("--key-file", metavar="PATH", help="sign the plan with this key (HMAC-SHA256)")
     publish.set_defaults(handler=_lazy("gridcourier.console.cli:cmd_publish"))
-    cmd = sub.add_parser("cmd", help="send a robot stop, estop or resume over MQTT")
-    cmd.add_argument("command", choices=("stop", "estop", "resume"), help="what the robot should do")
+    cmd = sub.add_parser("cmd", help="send stop, estop or resume, or a job's confirm or cancel (MQTT)")
+    cmd.add_argument("command", choices=("stop", "estop", "resume", "confirm", "cancel"),
+                     help="what the robot should do")
     cmd.add_argument("--mqtt", metavar="URL", help="broker, mqtt[s]://[user:pass@]host[:port] (required)")
     cmd.add_argument("--robot", metavar="ID", help="robot id (default courier-1)")
+    cmd.add_argument("--job", metavar="ID", help="confirm/cancel: only if this is the robot's current job")
+    cmd.add_argument("--stop", type=int, metavar="N",
+                     help="confirm: only if the job waits at stop N (0-based)")
+    deliver = sub.add_parser("deliver", help="plan a delivery of stops on a course and send it to a robot")
+    deliver.add_argument("course", metavar="COURSE", help="course file (its places name the stops)")
+    deliver.add_argument("--stops", required=True, metavar="WHERE,WHERE,...",
+                         help="stops in order: place names or ROW,COL cells")
+    deliver.add_argument("--wait", default="confirm", metavar="confirm|SECONDS",
+                         help="at each stop: wait for a confirm command (default) or this many seconds")
+    deliver.add_argument("--mqtt", metavar="URL", help="broker, mqtt[s]://[user:pass@]host[:port] (required)")
+    deliver.add_argument("--robot", metavar="ID", help="robot id (default courier-1)")
+    deliver.add_argument("--from", dest="start", metavar="WHERE",
+                         help="where the robot is (default: its retained state, else the course's source)")
+    deliver.add_argument("--algo", choices=("q", "dqn"), default="q", help="learner for the legs")
+    deliver.add_argument("--seed", type=int, default=0, help="random seed")
+    deliver.add_argument("--key-file", metavar="PATH", help="sign the job with this key (HMAC-SHA256)")
+    deliver.add_argument("--follow", action="store_true",
+                         help="stay until the job ends, printing each of its events as a JSON line")
+    deliver.add_argument("--timeout", type=float, default=3600.0, help="seconds --follow waits at most")
+    deliver.add_argument("--json", action="store_true", help="print a one-object summary")
+    deliver.set_defaults(handler=_lazy("gridcourier.console.cli:cmd_deliver"))
     cmd.set_defaults(handler=_lazy("gridcourier.console.cli:cmd_robot_command"))
     forget = sub.add_parser("forget", help="clear a removed robot's retained topics (Home Assistant too)")
     forget.add_argument("--mqtt", metavar="URL", help="broker, mqtt[s]://[user:pass@]host[:port] (required)")

@@ -7,11 +7,12 @@ import json
 import sys
 from typing import Any
 
-from gridcourier.errors import ModelError
+from gridcourier.errors import MapError, ModelError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.grid import Cell, Course, directions_to_cells
+from gridcourier.places import resolve_where
 from gridcourier.protocol import Plan, load_plan
-from gridcourier.rl.course import course_json, load_course, render_map, save_course
+from gridcourier.rl.course import course_json, load_course, render_map, require_solvable, save_course
 from gridcourier.rl.generate import random_course
 from gridcourier.rl.training import Progress, TrainResult
 
@@ -46,9 +47,19 @@ def run_training(course: Course, algo: str, seed: int, max_steps: int | None,
     return dqn.train(course, dqn.DQNConfig(**extra), on_progress=callback)
 
 
+def with_ends(course: Course, start: str | None, goal: str | None) -> Course:
+    """``course`` with its source and destination moved to ``start`` and ``goal`` (place names or
+    ``ROW,COL``), checked to be connected."""
+    if start is None and goal is None:
+        return course
+    source = resolve_where(course, start, "--from") if start is not None else course.source
+    destination = resolve_where(course, goal, "--to") if goal is not None else course.destination
+    return require_solvable(course.with_changes(source=source, destination=destination))
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """``gridcourier train``: learn a path and write its plan."""
-    course = load_course(args.course)
+    course = with_ends(load_course(args.course), getattr(args, "start", None), getattr(args, "goal", None))
     result, model = run_training(course, args.algo, args.seed, args.max_steps, args.progress)
     if args.model:
         model.save(args.model)
@@ -133,4 +144,39 @@ def cmd_course_show(args: argparse.Namespace) -> int:
         print(json.dumps({"course": course.to_dict(), "path": [list(c) for c in cells]}))
     else:
         sys.stdout.write(render_map(course, cells))
+    return 0
+
+
+def _origin(text: str | None) -> tuple[float, float, float]:
+    if text is None:
+        return (0.0, 0.0, 0.0)
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3):
+        raise MapError(f"--origin must be X,Y or X,Y,YAW in metres and radians, got {text!r:.40}")
+    return (values[0], values[1], values[2] if len(values) == 3 else 0.0)
+
+
+def cmd_course_import(args: argparse.Namespace) -> int:
+    """``gridcourier course import``: a floor plan becomes a course (with its places)."""
+    from pathlib import Path
+
+    from gridcourier.rl.floorplan import import_map, read_places_file
+
+    places = read_places_file(args.places) if args.places else None
+    report = import_map(args.map, cell_m=args.cell, robot_radius_m=args.robot_radius, margin_m=args.margin,
+                        resolution_m=args.resolution, origin=_origin(args.origin), places=places,
+                        source=args.source, destination=args.destination, name=args.name,
+                        course_dir=Path(args.out).parent)
+    course = require_solvable(report.course)
+    save_course(args.out, course)
+    summary = report.summary()
+    if args.json:
+        print(json.dumps(summary | {"out": args.out}))
+    else:
+        print(f"{args.map}: {course.rows}x{course.cols} cells of {args.cell:g} m, {summary['free']} free, "
+              f"{len(course.places)} places -> {args.out}", file=sys.stderr)
     return 0

@@ -34,6 +34,7 @@ from typing import Any
 from gridcourier.errors import PlanError
 from gridcourier.fields import check_fits, check_on_grid, same_map
 from gridcourier.grid import Cell, Course, Direction
+from gridcourier.jobs import Job, Stop
 from gridcourier.protocol import Plan
 from gridcourier.signing import verify
 
@@ -51,6 +52,9 @@ def check_route(plan: Plan, start: Cell, route: Sequence[int], key: bytes | None
     the robot's known grid: its own ``course``, else the plan's, else at least on some grid."""
     if key is not None:
         verify(plan, key)
+    if plan.course_digest is not None and course is not None and plan.course_digest != course.digest:
+        raise PlanError(f"plan was made for another course (digest {plan.course_digest}) than this "
+                        f"robot's ({course.digest})")
     if course is not None:
         if plan.course is not None and not same_map(plan.course, course):
             raise PlanError(f"plan was made for another course ({plan.course.rows}x{plan.course.cols}, "
@@ -72,6 +76,40 @@ def parse_and_check(payload: bytes | Any, here: Cell, key: bytes | None, course:
         return plan, True
     check_route(plan, plan.start if plan.start is not None else here, plan.directions, key, course)
     return plan, False
+
+
+def parse_and_check_job(payload: bytes | Any, key: bytes | None, course: Course | None) -> Job:
+    """The job in ``payload``: signed as ``key`` requires, made for the robot's course, and every
+    leg on it (or at least on some grid, for a robot that knows no course)."""
+    job = Job.from_json(payload) if isinstance(payload, (bytes, str)) else Job.from_dict(payload)
+    if key is not None:
+        verify(job, key)
+    if course is not None and job.course_digest is not None and job.course_digest != course.digest:
+        raise PlanError(f"job was made for another course (digest {job.course_digest}) than this robot's "
+                        f"({course.digest})")
+    for i, stop in enumerate(job.stops):
+        try:
+            if course is not None:
+                check_fits(course, job.leg_start(i), stop.directions)
+            else:
+                check_on_grid(job.leg_start(i), stop.directions)
+        except PlanError as exc:
+            raise PlanError(f"job stop {i} ({stop.label}): {exc}") from None
+    return job
+
+
+def _compact_job(job: Job) -> tuple[Any, ...]:
+    fields = {"job_id": job.job_id, "start": job.start, "robot_id": job.robot_id,
+              "course_digest": job.course_digest, "created_at": job.created_at, "signature": job.signature}
+    stops = [(s.cell, s.wait, s.wait_s, s.name, bytes(s.directions)) for s in job.stops]
+    return ("ok", fields, stops)
+
+
+def _job_from_compact(answer: tuple[Any, ...]) -> Job:
+    stops = tuple(Stop(cell=cell, wait=wait, wait_s=wait_s, name=name,
+                       directions=tuple(map(_DIRECTIONS.__getitem__, moves)))
+                  for cell, wait, wait_s, name, moves in answer[2])
+    return Job(stops=stops, **answer[1])
 
 
 # -- the worker process ------------------------------------------------------------------------
@@ -116,9 +154,18 @@ def _work(payload: bytes, here: Cell, resume: tuple[str, int] | None) -> tuple[A
     if resuming:
         return ("resume",)
     fields = {"plan_id": plan.plan_id, "revision": plan.revision, "robot_id": plan.robot_id,
+              "course_digest": plan.course_digest,
               "start": plan.start, "heading": plan.heading, "algo": plan.algo,
               "created_at": plan.created_at, "signature": plan.signature}
     return ("ok", fields, bytes(plan.directions))
+
+
+def _work_job(payload: bytes) -> tuple[Any, ...]:
+    """In the worker: a job's compact form, or the reason it is refused."""
+    try:
+        return _compact_job(parse_and_check_job(payload, _worker_key, _worker_course))
+    except PlanError as exc:
+        return ("error", str(exc))
 
 
 def _start_resource_tracker() -> None:
@@ -187,6 +234,22 @@ class PlanChecker:
         directions = tuple(map(_DIRECTIONS.__getitem__, answer[2]))
         return Plan(directions=directions, **answer[1])
 
+    async def check_job(self, payload: bytes) -> Job:
+        """The checked job; PlanError with the reason otherwise."""
+        loop = asyncio.get_running_loop()
+        try:
+            answer = await loop.run_in_executor(self._executor(), _work_job, payload)
+        except BrokenProcessPool:
+            log.error("the plan checker's process died; starting it again")
+            self.close()
+            raise PlanError("the job could not be checked (its checker process died)") from None
+        except Exception as exc:  # the boundary: whatever went wrong there, the robot goes on
+            log.exception("the job checker failed")
+            raise PlanError(f"the job could not be checked ({type(exc).__name__})") from None
+        if answer[0] == "error":
+            raise PlanError(answer[1])
+        return _job_from_compact(answer)
+
     def close(self) -> None:
         """Stop the worker."""
         if self._pool is not None:
@@ -208,3 +271,7 @@ class ThreadChecker(PlanChecker):
         plan, resuming = await asyncio.to_thread(parse_and_check, payload, here, self.key, self.course,
                                                  resume)
         return None if resuming else plan
+
+    async def check_job(self, payload: bytes) -> Job:
+        """As :meth:`PlanChecker.check_job`, in a thread."""
+        return await asyncio.to_thread(parse_and_check_job, payload, self.key, self.course)

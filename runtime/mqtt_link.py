@@ -182,11 +182,13 @@ class MqttLink:
                      self.previous_id, self.robot_id)
             self.previous_id = None
         await subscribe(client, topic(self.robot_id, "plan"), qos=1)
+        await subscribe(client, topic(self.robot_id, "job"), qos=1)
         self._mark("main", True)
         # Two tasks awaited by hand, not a TaskGroup: on Python 3.11 a TaskGroup whose child fails
         # while the parent waits in __aexit__ leaves the parent's cancel count raised, and
         # checkpoint() would then take the next connection for a cancelled one and stop the link.
-        receive = asyncio.create_task(self._receive(client, {topic(self.robot_id, "plan"): "plan"}))
+        receive = asyncio.create_task(self._receive(client, {topic(self.robot_id, "plan"): "plan",
+                                                             topic(self.robot_id, "job"): "job"}))
         transmit = asyncio.create_task(self._transmit(client))
         try:
             done, _ = await asyncio.wait({receive, transmit}, return_when=asyncio.FIRST_EXCEPTION)

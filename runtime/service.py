@@ -41,6 +41,8 @@ from gridcourier.runtime.control import DriveController, EStopError, StallError
 from gridcourier.runtime.drive import Progress, execute_plan
 from gridcourier.runtime.hardware import Clock, Hardware
 from gridcourier.runtime.intake import PlanChecker, check_route, parse_and_check
+from gridcourier.runtime.job_store import JobStore
+from gridcourier.runtime.jobs import JobRunner
 from gridcourier.runtime.odometry import Pose
 from gridcourier.runtime.state_store import SavedState, StateStore
 from gridcourier.runtime.systemd import notify, watchdog_interval_s
@@ -121,6 +123,34 @@ class RobotService:
             log.warning("plans must be signed, but there is no state file: after a restart this robot "
                         "cannot tell a replayed signed plan from a new one (set state_file)")
         self._restore(saved)
+        job_store = JobStore(config.state_file) if config.state_file else None
+        self.jobs = JobRunner(self, clock, job_store, self._writer, self._checker.check_job)
+        """The delivery queue: jobs of stops, each leg driven as a plan."""
+        self.jobs.resume_leg(saved)
+
+    # -- what the job runner needs (runtime.jobs.JobHost) ---------------------------------------
+    @property
+    def robot_id(self) -> str:
+        """This robot's id."""
+        return self.config.robot_id
+
+    @property
+    def latest_created(self) -> datetime | None:
+        """``created_at`` of the newest plan taken (older jobs and plans are replays)."""
+        return self._latest_created
+
+    def report(self, event: str, **fields: Any) -> None:
+        """Publish an event (and keep it in :attr:`events`)."""
+        self._event(event, **fields)
+
+    def halt(self) -> None:
+        """Stop the motors and drop the plan, and be idle (a job's cancel)."""
+        self._stop_requested = True
+        self._pending = None
+        self.controller.emergency_stop()
+        self.controller.resume()
+        if self.state not in ("estop", "fault"):
+            self.state = "idle"
 
     def _controller(self) -> DriveController:
         """The encoder-PID controller, its pose at the robot's cell and heading, the button wired."""
@@ -239,26 +269,34 @@ class RobotService:
                                                  resume)
         return plan, None if resuming else (plan.start if plan.start is not None else here)
 
-    def check_plan(self, plan: Plan, start: Cell, directions: Sequence[int] | None = None) -> None:
+    def check_plan(self, plan: Plan, start: Cell, directions: Sequence[int] | None = None, *,
+                   trusted: bool = False) -> None:
         """PlanError unless ``plan`` is signed as required and ``directions`` (default: the plan's)
-        from ``start`` stay on the robot's known grid: its own course, else the plan's."""
-        check_route(plan, start, plan.directions if directions is None else directions, self._key,
-                    self.course)
+        from ``start`` stay on the robot's known grid: its own course, else the plan's.
+        ``trusted``: a leg of a job, whose signature was checked on the whole job."""
+        check_route(plan, start, plan.directions if directions is None else directions,
+                    None if trusted else self._key, self.course)
 
-    def submit_plan(self, plan: Plan, source: str, *, checked_from: Cell | None = None) -> bool:
+    def submit_plan(self, plan: Plan, source: str, *, checked_from: Cell | None = None,
+                    trusted: bool = False) -> bool:
         """Validate ``plan`` against the robot's position; queue it if good. Returns acceptance.
 
         ``checked_from``: :meth:`check_plan` has passed already from this start cell (the intake
-        ran it off the loop); it runs again here only if the robot has moved since.
+        ran it off the loop); it runs again here only if the robot has moved since. ``trusted``: a
+        leg of the current job (:mod:`runtime.jobs`), signed as part of it.
         """
         here = self.next_cell if self.state == "driving" else self.cell
         start = plan.start if plan.start is not None else here
+        if not trusted and self.jobs.current is not None:
+            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
+                        reason=f"the robot is doing job {self.jobs.current.job_id}: cancel it first")
+            return False
         resume = self._resume
         if resume is not None and (plan.plan_id, plan.revision) == (resume.plan_id, resume.revision):
-            return self._resume_plan(plan, resume, source)
+            return self._resume_plan(plan, resume, source, trusted)
         if checked_from != start:
             try:
-                self.check_plan(plan, start)
+                self.check_plan(plan, start, trusted=trusted)
             except PlanError as exc:
                 self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
                 return False
@@ -308,14 +346,14 @@ class RobotService:
         self._pending, self._pending_offset = plan, offset
         self._wake.set()
 
-    def _resume_plan(self, plan: Plan, saved: SavedState, source: str) -> bool:
+    def _resume_plan(self, plan: Plan, saved: SavedState, source: str, trusted: bool = False) -> bool:
         """The plan a restart interrupted: drive only the directions not yet done, from here."""
         if saved.done >= len(plan.directions) or saved.moves != len(plan.directions):
             self._resume = None
             return False
         rest = replace(plan, directions=plan.directions[saved.done:], start=self.cell, course=None)
         try:  # the signature covers the whole plan; the route left must fit from where the robot is
-            self.check_plan(plan, self.cell, rest.directions)
+            self.check_plan(plan, self.cell, rest.directions, trusted=trusted)
         except PlanError as exc:
             self._resume = None
             self._event("plan_rejected", plan_id=plan.plan_id, source=source,
@@ -332,11 +370,16 @@ class RobotService:
             if not payload:
                 return  # a cleared retained plan
             self.submit_payload(payload, "mqtt")
+        elif name == "job":
+            if payload:  # empty: a cleared retained job
+                self.jobs.submit_payload(payload)
         elif name == "cmd":
             try:
-                self.command(Command.from_json(payload).command)
+                cmd = Command.from_json(payload)
             except PlanError as exc:
                 self._event("command_rejected", reason=str(exc))
+                return
+            self.command_message(cmd)
 
     def _latch_estop(self, reason: str) -> None:
         """The e-stop is latched (the controller has zeroed the motors): drop what was to come."""
@@ -373,6 +416,13 @@ class RobotService:
                 self.state = "idle"
             self._wake.set()
 
+    def command_message(self, cmd: Command) -> None:
+        """A parsed command: the job's (``confirm``, ``cancel``) or the robot's."""
+        if cmd.command in ("confirm", "cancel"):
+            self.jobs.command(cmd)
+        else:
+            self.command(cmd.command)
+
     # -- the tasks ---------------------------------------------------------------------------
     async def run(self, extra: list[Any] | None = None) -> None:
         """Run every task until cancelled; the motors are stopped however it ends."""
@@ -387,6 +437,7 @@ class RobotService:
                 tg.create_task(self._intake(), name="intake")
                 tg.create_task(self._telemetry(), name="telemetry")
                 tg.create_task(self._state_loop(), name="state")
+                tg.create_task(self.jobs.run(), name="jobs")
                 interval = watchdog_interval_s()
                 if interval:
                     tg.create_task(self._watchdog(interval), name="watchdog")
@@ -438,21 +489,25 @@ class RobotService:
         except EStopError:
             self.next_cell = self.cell
             self._save(plan, self.move_index, finished=True)
+            self.jobs.plan_ended(plan, False, self.move_index)
             return  # the stop or e-stop command has set the state (and a resume may follow it)
         except StallError as exc:
             self.next_cell = self.cell
             self._save(plan, self.move_index, finished=True)
             self.state, self.fault = "fault", str(exc)
             self._event("fault", reason=str(exc), plan_id=plan.plan_id)
+            self.jobs.plan_ended(plan, False, self.move_index)
             return
         if not completed:
             log.info("plan %s replaced or stopped at %s", plan.plan_id, list(self.cell))
+            self.jobs.plan_ended(plan, False, self.move_index)
             self._wake.set()
             return
         self.state = "idle"
         self._save(plan, self.moves_total, finished=True)
         self._event("arrived", plan_id=plan.plan_id, revision=plan.revision, cell=self.cell,
                     heading=self.heading)
+        self.jobs.plan_ended(plan, True, self.moves_total)
 
     async def _telemetry(self) -> None:
         period = 1.0 / self.config.telemetry_hz
@@ -488,6 +543,11 @@ class RobotService:
             return f"fault: {self.fault}"[:200]
         if self.state == "estop":
             return f"e-stop {where}; resume to go on"
+        status = self.jobs.status_fields()
+        if status.get("waiting") == "confirm":
+            return f"job: waiting for a confirmation at {status['place']}, {where}"[:200]
+        if status.get("waiting") == "time":
+            return f"job: waiting {status.get('wait_left_s', 0):.0f} s at {status['place']}, {where}"[:200]
         return f"{self.state} {where}"
 
     async def _watchdog(self, interval_s: float) -> None:
@@ -521,8 +581,13 @@ class RobotService:
                           heading=self.heading, plan_id=self.plan.plan_id if self.plan else None,
                           revision=self.plan.revision if self.plan else None, move=self.move_index,
                           moves=self.moves_total, fault=self.fault, signed_plans=self._key is not None,
-                          backend=self.config.backend,
-                          state_problem=self.store.problem if self.store else None)
+                          backend=self.config.backend, state_problem=self._state_problem(),
+                          **self.jobs.status_fields())
+
+    def _state_problem(self) -> str | None:
+        problems = [p for p in (self.store.problem if self.store else None,
+                                self.jobs.store.problem if self.jobs.store else None) if p]
+        return "; ".join(problems) or None
 
     def _event(self, event: str, **fields: Any) -> None:
         report = RobotEvent(event=event, robot_id=self.config.robot_id, ts=utc_now_iso(), **fields)

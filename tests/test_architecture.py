@@ -40,7 +40,7 @@ MAY_IMPORT: dict[str, set[str]] = {
 #: floor -> third-party packages it may import anywhere in it.
 THIRD_PARTY: dict[str, set[str]] = {
     GROUND: {"aiomqtt"},
-    "rl": {"numpy", "torch"},
+    "rl": {"numpy", "torch", "PIL"},
     "runtime": {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio"},
     "console": {"textual", "rich", "aiomqtt", "httpx", "textual_serve"},
     "hub": {"starlette", "uvicorn", "amqtt"},
@@ -49,7 +49,7 @@ THIRD_PARTY: dict[str, set[str]] = {
 
 #: I/O libraries with one owning module per floor, so swapping one touches one file.
 OWNED = {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio", "starlette", "uvicorn", "amqtt", "torch",
-         "textual_serve"}
+         "textual_serve", "PIL"}
 
 _MODULE_STRING = re.compile(r"^gridcourier(\.\w+)+(:\w+)?$")
 

@@ -191,7 +191,8 @@ async def test_help_screen_lists_every_binding_and_palette_has_the_actions() -> 
                 assert shown in listed, key
         await pilot.press("escape")
         titles = [c.title for c in app.get_system_commands(app.screen)]
-        for title in ("Train Q-learning", "Train DQN", "Publish plan", "E-stop robot", "Export SVG"):
+        for title in ("Train Q-learning", "Train DQN", "Publish plan", "E-stop robot", "Export picture",
+                          "New job", "Confirm stop", "Go to"):
             assert title in titles
 
 

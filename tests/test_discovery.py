@@ -66,7 +66,7 @@ def test_ids_that_look_alike_stay_apart() -> None:
     assert node_id("a.b") == "gridcourier_a_2e_b"
     assert removal_messages("a.b") == [("homeassistant/device/gridcourier_a_2e_b/config", ""),
                                        ("gridcourier/a.b/availability", ""), ("gridcourier/a.b/state", ""),
-                                       ("gridcourier/a.b/plan", "")]
+                                       ("gridcourier/a.b/plan", ""), ("gridcourier/a.b/job", "")]
 
 
 def decode(node: str) -> str:

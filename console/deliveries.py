@@ -1,0 +1,81 @@
+"""Deliveries from the operator's side: stops named on a course become a job of learned legs.
+
+Each leg is learned by the same learner and configuration as any plan (Q-learning by default) on
+the course with its source and destination moved to the leg's ends; no planner's answer is used.
+A leg the learner cannot finish makes the whole job fail, naming the stop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from gridcourier.errors import CourseError
+from gridcourier.grid import Cell, Course
+from gridcourier.jobs import Job, Stop
+from gridcourier.places import resolve_where, split_stops
+from gridcourier.protocol import utc_now_iso
+from gridcourier.rl.course import require_solvable
+
+#: A learner: the cells of a path from the course's source to its destination, or None.
+Learner = Callable[[Course], "list[Cell] | None"]
+
+
+@dataclass(frozen=True)
+class StopRequest:
+    """A stop asked for: what the operator wrote, the cell it names, and how to wait there."""
+
+    where: str
+    cell: Cell
+    name: str | None
+    wait: str = "confirm"
+    wait_s: float = 0.0
+
+
+def parse_wait(text: str) -> tuple[str, float]:
+    """``confirm`` or a number of seconds (``30``, ``2.5``)."""
+    if text.strip().lower() == "confirm":
+        return "confirm", 0.0
+    try:
+        seconds = float(text)
+    except ValueError:
+        raise CourseError(f"--wait must be confirm or a number of seconds, got {text!r:.40}") from None
+    if not 0 <= seconds <= 86_400:
+        raise CourseError(f"--wait must be 0 to 86400 seconds, got {text!r:.40}")
+    return "time", seconds
+
+
+def stop_requests(course: Course, stops: str | Sequence[str], wait: str = "confirm") -> list[StopRequest]:
+    """The stops of ``"kitchen,4,9,lab"`` (or a list of WHEREs) on ``course``, each checked."""
+    kind, seconds = parse_wait(wait)
+    wheres = split_stops(stops) if isinstance(stops, str) else list(stops)
+    if not wheres:
+        raise CourseError("a job needs at least one stop")
+    names = {cell: name for name, cell in course.places}
+    out = []
+    for i, where in enumerate(wheres):
+        cell = resolve_where(course, where, f"stop {i + 1}")
+        out.append(StopRequest(where, cell, names.get(cell), kind, seconds))
+    return out
+
+
+def plan_job(course: Course, start: Cell, requests: Sequence[StopRequest], learner: Learner, *,
+             robot_id: str | None) -> Job:
+    """Learn each leg (``start`` to the first stop, then stop to stop) and make the job."""
+    legs: list[tuple[Stop, list[Cell]]] = []
+    here = start
+    for i, request in enumerate(requests):
+        if request.cell == here:
+            cells = [here]
+        else:
+            leg = require_solvable(course.with_changes(source=here, destination=request.cell))
+            path = learner(leg)
+            if path is None:
+                raise CourseError(f"the learner found no path to stop {i + 1} ({request.where}) "
+                                  f"from {list(here)}")
+            cells = path
+        stop = Stop(cell=request.cell, directions=(), wait=request.wait, wait_s=request.wait_s,
+                    name=request.name)
+        legs.append((stop, cells))
+        here = request.cell
+    return Job.for_legs(course, start, legs, robot_id=robot_id, created_at=utc_now_iso())

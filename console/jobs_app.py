@@ -1,0 +1,196 @@
+"""The deliveries side of the console: go to a place, plan and send a job, confirm, cancel.
+
+A base class of :class:`console.app.ConsoleApp` (as :mod:`console.course_files` is), so the app
+module keeps to training, publishing and robots. Legs are learned in a worker thread with the
+Q-learning panel's configuration; the job goes out on an async worker; both only post messages.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from functools import partial
+
+from textual import work
+from textual.message import Message
+
+from gridcourier.console.course_files import CourseFilesApp
+from gridcourier.console.deliveries import StopRequest, plan_job, stop_requests
+from gridcourier.console.job_dialog import JobDialog
+from gridcourier.console.jobs_panel import SentJob
+from gridcourier.console.links import PublishError, RobotWatcher, publish_job, send_command
+from gridcourier.console.path_dialog import PathDialog
+from gridcourier.console.robots import RobotBook, RobotView
+from gridcourier.console.settings import ConsoleSettings
+from gridcourier.errors import GridcourierError
+from gridcourier.grid import Cell, Course
+from gridcourier.jobs import Job
+from gridcourier.places import resolve_where
+from gridcourier.rl.qlearning import QConfig
+
+log = logging.getLogger(__name__)
+
+
+class JobPlanned(Message):
+    """Every leg of a job was learned; the job is ready to send."""
+
+    def __init__(self, job: Job, stops: tuple[str, ...]) -> None:
+        super().__init__()
+        self.job = job
+        self.stops = stops
+
+
+class JobFailed(Message):
+    """A job could not be planned or sent."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__()
+        self.reason = reason
+
+
+class JobsApp(CourseFilesApp):
+    """Places and deliveries."""
+
+    settings: ConsoleSettings
+    book: RobotBook
+    watcher: RobotWatcher | None
+    clock: Callable[[], float]
+
+    def __init__(self, course: Course, course_path: str | None) -> None:
+        super().__init__(course, course_path)
+        self.sent_jobs: list[SentJob] = []
+        """Jobs sent from this console, oldest first."""
+        self._last_job = ("", "confirm")
+
+    def watched(self) -> RobotView | None:
+        """The robot being watched, if it has been seen."""
+        return self.book.robots.get(self.settings.robot)
+
+    def jobs_changed(self) -> None:
+        """Hook: redraw the jobs view."""
+
+    def learner_config(self) -> QConfig:
+        """Hook: the Q-learning configuration legs are learned with (the Q panel's)."""
+        return QConfig()
+
+    # -- places ---------------------------------------------------------------------------------
+    def action_goto(self) -> None:
+        """Move the cursor to a place (by name) or a cell (ROW,COL)."""
+
+        def chosen(where: str | None) -> None:
+            if not where:
+                return
+            try:
+                cell = resolve_where(self.draft.snapshot(), where)
+            except GridcourierError as exc:
+                self.notify(str(exc), severity="warning")
+                return
+            self.grid.move_cursor(cell)
+            self.grid.focus()
+
+        self.push_screen(PathDialog("Go to a place or ROW,COL"), chosen)
+
+    # -- jobs -------------------------------------------------------------------------------------
+    def _job_start(self, course: Course) -> Cell:
+        """Where the job begins: the watched robot's cell (if it is a free cell), else the source."""
+        view = self.watched()
+        if view is not None and view.cell is not None and course.is_free(view.cell):
+            return view.cell
+        return course.source
+
+    def action_new_job(self) -> None:
+        """Ask for stops and a wait; learn the legs; send the job to the watched robot."""
+        if not self.settings.mqtt:
+            self.notify("cannot send a job: no broker configured (o)", severity="error")
+            return
+
+        def chosen(answer: tuple[str, str] | None) -> None:
+            if answer is None:
+                return
+            self._last_job = answer
+            try:
+                course = self.draft.course()
+                requests = stop_requests(course, answer[0], answer[1])
+                config = self.learner_config()
+            except GridcourierError as exc:
+                self.notify(str(exc), severity="error")
+                return
+            start = self._job_start(course)
+            self.notify(f"learning {len(requests)} legs from {list(start)}")
+            work = partial(self._plan_thread, course, start, requests, config, self.settings.robot)
+            self.run_worker(work, thread=True, group="job", name="plan-job", exit_on_error=False)
+
+        self.push_screen(JobDialog(list(self.draft.places), *self._last_job), chosen)
+
+    def _plan_thread(self, course: Course, start: Cell, requests: list[StopRequest], config: QConfig,
+                     robot: str) -> None:
+        from gridcourier.rl import qlearning
+
+        def learn(leg: Course) -> list[Cell] | None:
+            result, _ = qlearning.train(leg, config)
+            return result.path
+
+        try:
+            job = plan_job(course, start, requests, learn, robot_id=robot)
+        except GridcourierError as exc:
+            self.post_message(JobFailed(str(exc)))
+            return
+        except Exception as exc:  # a planning thread must report, not vanish
+            log.exception("planning a job failed")
+            self.post_message(JobFailed(f"{type(exc).__name__}: {exc}"))
+            return
+        self.post_message(JobPlanned(job, tuple(r.where for r in requests)))
+
+    def on_job_planned(self, event: JobPlanned) -> None:
+        """Send the planned job."""
+        self._send_job(event.job, event.stops)
+
+    def on_job_failed(self, event: JobFailed) -> None:
+        """Say why."""
+        self.notify(f"job not sent: {event.reason}", severity="error")
+
+    @work(group="job-send", exit_on_error=False)
+    async def _send_job(self, job: Job, stops: tuple[str, ...]) -> None:
+        robot = job.robot_id or self.settings.robot
+        try:
+            await publish_job(job, self.settings.mqtt, robot, timeout_s=5.0,
+                              ca_file=self.settings.ca_file or None)
+        except (PublishError, GridcourierError) as exc:
+            self.notify(f"job NOT sent: {exc}", severity="error")
+            return
+        self.sent_jobs.append(SentJob(job.job_id, robot, stops, sum(len(s.directions) for s in job.stops),
+                                      self.clock()))
+        del self.sent_jobs[:-50]
+        self.notify(f"job of {len(job.stops)} stops sent to {robot}")
+        self.jobs_changed()
+
+    def action_confirm(self) -> None:
+        """Confirm the stop the watched robot's job waits at."""
+        view = self.watched()
+        job = view.job if view is not None else None
+        if job is None or job.waiting != "confirm":
+            self.notify("the robot is not waiting for a confirmation", severity="warning")
+            return
+        self._job_command("confirm", job.job_id, job.stop)
+
+    def action_cancel_job(self) -> None:
+        """Cancel the watched robot's current job."""
+        view = self.watched()
+        if view is None or view.job is None:
+            self.notify("the robot has no job", severity="warning")
+            return
+        self._job_command("cancel", view.job.job_id, None)
+
+    @work(group="command", exit_on_error=False)
+    async def _job_command(self, name: str, job_id: str, stop: int | None) -> None:
+        robot = self.settings.robot
+        try:
+            if self.watcher is not None and self.watcher.connected:
+                await self.watcher.command(robot, name, job_id=job_id, stop=stop)
+            else:
+                await send_command(self.settings.mqtt, robot, name, timeout_s=2.0, job_id=job_id, stop=stop,
+                                   ca_file=self.settings.ca_file or None)
+        except (PublishError, GridcourierError) as exc:
+            self.notify(f"{name} NOT sent: {exc}", severity="error")
+            return
+        self.notify(f"{name} sent to {robot}")

@@ -1,0 +1,85 @@
+"""The jobs view: what the watched robot is delivering, what this console sent, what has ended."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from textual.app import ComposeResult
+from textual.containers import Vertical
+from textual.widgets import Static
+
+from gridcourier.console.literal import literal
+from gridcourier.console.robots import RobotView
+
+
+@dataclass(frozen=True)
+class SentJob:
+    """A job this console planned and sent."""
+
+    job_id: str
+    robot_id: str
+    stops: tuple[str, ...]
+    """Each stop as the operator named it."""
+    moves: int
+    at: float
+    """Console clock time it was sent."""
+
+
+def _short(job_id: str) -> str:
+    return literal(job_id[:12], oneline=True)
+
+
+def describe_jobs(view: RobotView | None, sent: list[SentJob], now: float) -> str:
+    """The panel's text."""
+    lines = []
+    job = view.job if view is not None else None
+    if view is None:
+        lines.append("no robot seen yet")
+    elif job is None:
+        lines.append(f"{literal(view.robot_id, oneline=True, limit=64)}: no job")
+    else:
+        place = literal(job.place, oneline=True, limit=40)
+        lines.append(f"{literal(view.robot_id, oneline=True, limit=64)}: job {_short(job.job_id)}")
+        lines.append(f"stop {job.stop + 1} of {job.stops}: {place}")
+        if job.waiting == "confirm":
+            lines.append("WAITING for confirmation (f confirms)")
+        elif job.waiting == "time":
+            lines.append(f"waiting {job.wait_left_s or 0:.0f} s more")
+        else:
+            lines.append(f"driving there ({view.state})")
+        if job.queued:
+            lines.append(f"{job.queued} more job{'s' if job.queued > 1 else ''} queued on the robot")
+    ended = {job_id: event for job_id, event, _ in (view.jobs_ended if view else ())}
+    mine = [j for j in sent if view is None or j.robot_id == view.robot_id]
+    if mine:
+        lines.append("")
+        lines.append("sent from here:")
+        for j in mine[-8:]:
+            if j.job_id in ended:
+                status = ended[j.job_id].removeprefix("job_")
+            elif job is not None and job.job_id == j.job_id:
+                status = "current"
+            else:
+                status = "queued"
+            stops = literal(" > ".join(j.stops), oneline=True, limit=40)
+            lines.append(f" {_short(j.job_id)} {status:9} {stops} ({j.moves} moves, {now - j.at:.0f}s ago)")
+    lines.append("")
+    lines.append("a new job  f confirm  ctrl+x cancel job")
+    return "\n".join(lines)
+
+
+class JobsPanel(Vertical):
+    """The robot's deliveries."""
+
+    DEFAULT_CSS = """
+    JobsPanel { height: auto; padding: 0 1; }
+    JobsPanel #jobs-status { height: auto; }
+    """
+
+    def compose(self) -> ComposeResult:
+        """One text block."""
+        yield Static(describe_jobs(None, [], 0.0), id="jobs-status", markup=False)
+
+    def show(self, view: RobotView | None, sent: list[SentJob], now: float) -> None:
+        """Redraw."""
+        self.query_one("#jobs-status", Static).update(describe_jobs(view, sent, now))

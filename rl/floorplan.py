@@ -1,0 +1,248 @@
+"""A floor plan becomes a course: inflate the obstacles by the robot, then reduce pixels to cells.
+
+::
+
+    map pixels:  free / occupied / unknown        (rl.mapfile.occupancy; unknown counts as occupied)
+        |  inflate by robot radius + margin      (a disc, as Nav2's inflation layer: a pixel is
+        v                                          blocked when the robot centred on it would touch)
+    safe pixels: where the robot's centre may be
+        |  cells of --cell metres, anchored at the map's origin (its lower-left corner)
+        v
+    course:      a cell is free only if every pixel it touches is safe, so the robot fits
+                 anywhere in it; cells past the image's edge are unknown, so blocked
+
+Two operations run over the whole map, each O(pixels x radius) in numpy: the inflation (a disc
+is a stack of horizontal runs, each a sliding-window sum) and the reduction (an integral image).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gridcourier.errors import CourseError, MapError
+from gridcourier.grid import MAX_SIDE, Cell, Course
+from gridcourier.places import MapFrame, read_places, resolve_where
+from gridcourier.rl.mapfile import MapInfo, occupancy, read_image, read_map_yaml
+from gridcourier.untrusted import load_json, read_bounded
+
+#: Largest places file read, in bytes.
+MAX_PLACES_BYTES = 1_000_000
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImportReport:
+    """What an import did, for ``--json`` and the log."""
+
+    course: Course
+    pixels: tuple[int, int]
+    """The image's ``(width, height)``."""
+    inflation_px: int
+    """The inflation radius, in pixels."""
+    seconds: float
+
+    def summary(self) -> dict[str, Any]:
+        """One JSON object."""
+        c = self.course
+        return {"rows": c.rows, "cols": c.cols, "free": c.rows * c.cols - len(c.obstacles),
+                "blocked": len(c.obstacles), "cell_m": c.frame.cell_m if c.frame else None,
+                "pixels": list(self.pixels), "inflation_px": self.inflation_px,
+                "source": list(c.source), "destination": list(c.destination),
+                "places": {n: list(cell) for n, cell in c.places}, "seconds": round(self.seconds, 3)}
+
+
+def inflate(blocked: np.ndarray, radius_px: float) -> np.ndarray:
+    """``blocked`` grown by a disc of ``radius_px`` pixels (pixel centres within the radius)."""
+    reach = math.floor(radius_px + 1e-9)
+    if reach <= 0:
+        return blocked.copy()
+    height, width = blocked.shape
+    out = np.zeros_like(blocked)
+    # prefix sums along each row, padded so that a window can run past either edge
+    padded = np.zeros((height, width + 2 * reach + 1), dtype=np.int32)
+    padded[:, reach + 1:reach + 1 + width] = blocked
+    prefix = np.cumsum(padded, axis=1, dtype=np.int32)
+    for dy in range(-reach, reach + 1):
+        half = math.floor(math.sqrt(max(radius_px * radius_px - dy * dy, 0.0)) + 1e-9)
+        # run of half-width `half` around each pixel: prefix[x + half + 1] - prefix[x - half]
+        lo = reach - half
+        run = prefix[:, lo + 2 * half + 1:lo + 2 * half + 1 + width] - prefix[:, lo:lo + width]
+        hit = run > 0
+        if dy >= 0:
+            out[dy:, :] |= hit[:height - dy, :]
+        else:
+            out[:dy, :] |= hit[-dy:, :]
+    return out
+
+
+def _edges(count: int, per_cell: float, pixels: int) -> tuple[np.ndarray, np.ndarray]:
+    """First and one-past-last pixel each cell touches (a pixel on a boundary counts for both)."""
+    index = np.arange(count, dtype=np.float64)
+    start = np.floor(index * per_cell + 1e-9).astype(np.int64)
+    end = np.ceil((index + 1) * per_cell - 1e-9).astype(np.int64)
+    return np.clip(start, 0, pixels), np.clip(end, 0, pixels)
+
+
+def reduce_to_cells(unsafe: np.ndarray, resolution_m: float, cell_m: float) -> np.ndarray:
+    """Blocked cells (row 0 at the top) of a grid anchored at the image's lower-left corner."""
+    height, width = unsafe.shape
+    per_cell = cell_m / resolution_m
+    cols = math.ceil(width / per_cell - 1e-9)
+    rows = math.ceil(height / per_cell - 1e-9)
+    if rows > MAX_SIDE or cols > MAX_SIDE:
+        raise MapError(f"at {cell_m:g} m cells the map is {rows}x{cols} cells; the most is {MAX_SIDE} a side "
+                       "(use larger cells)")
+    # pixels counted from the bottom row, padded past the top and the right edge with unknown
+    span_y, span_x = math.ceil(rows * per_cell) + 1, math.ceil(cols * per_cell) + 1
+    grid = np.ones((span_y, span_x), dtype=np.int32)
+    grid[:height, :width] = unsafe[::-1, :]
+    integral = np.zeros((span_y + 1, span_x + 1), dtype=np.int64)
+    integral[1:, 1:] = grid.cumsum(axis=0).cumsum(axis=1)
+    y0, y1 = _edges(rows, per_cell, span_y)
+    x0, x1 = _edges(cols, per_cell, span_x)
+    counts = (integral[np.ix_(y1, x1)] - integral[np.ix_(y0, x1)] - integral[np.ix_(y1, x0)]
+              + integral[np.ix_(y0, x0)])
+    return (counts > 0)[::-1, :]
+
+
+def _region_from(open_: bytearray, width: int, start: int) -> list[int]:
+    """The cells reachable from ``start``, nearest first (flat indices of a grid padded with a blocked
+    border, so no move needs a bounds check); they are marked closed in ``open_``."""
+    open_[start] = 0
+    order, head = [start], 0
+    while head < len(order):
+        i = order[head]
+        head += 1
+        for j in (i - width, i + width, i - 1, i + 1):
+            if open_[j]:
+                open_[j] = 0
+                order.append(j)
+    return order
+
+
+def _padded(free: np.ndarray) -> tuple[bytearray, int]:
+    rows, cols = free.shape
+    pad = np.zeros((rows + 2, cols + 2), dtype=np.uint8)
+    pad[1:-1, 1:-1] = free
+    return bytearray(pad.tobytes()), cols + 2
+
+
+def default_ends(blocked: np.ndarray, frame: MapFrame, source: Cell | None = None) -> tuple[Cell, Cell]:
+    """A source and destination for a map: unless ``source`` is given, the free cell nearest the map
+    frame's ``(0, 0)`` (where a mapping run usually began) in the largest free region; and the cell of
+    its region farthest (in moves) from it."""
+    rows = blocked.shape[0]
+    free = ~blocked
+    total = int(free.sum())
+    if total < 2:
+        raise MapError("the map has fewer than two free cells the robot fits in (check --cell, "
+                       "--robot-radius and --margin, or the map's thresholds)")
+    open_, width = _padded(free)
+
+    def flat(cell: Cell) -> int:
+        return (cell[0] + 1) * width + cell[1] + 1
+
+    if source is not None:
+        region = _region_from(open_, width, flat(source))
+    else:
+        target = frame.cell_at(0.0, 0.0, rows)
+        cells = np.argwhere(free)
+        order = np.argsort(np.abs(cells[:, 0] - target[0]) + np.abs(cells[:, 1] - target[1]), kind="stable")
+        region, left = [], total
+        for index in order:  # nearest first; a closet by the origin loses to the building around it
+            start = flat((int(cells[index][0]), int(cells[index][1])))
+            if not open_[start]:
+                continue
+            found = _region_from(open_, width, start)
+            left -= len(found)
+            if len(found) > len(region):
+                region = found
+            if len(region) >= left:
+                break
+    def cell(i: int) -> Cell:
+        r, c = divmod(i, width)
+        return (r - 1, c - 1)
+
+    if len(region) < 2:
+        raise MapError(f"the source {list(cell(region[0]))} is shut in: no other free cell can be reached")
+    return cell(region[0]), cell(region[-1])
+
+
+def read_places_file(path: str | os.PathLike[str]) -> Any:
+    """A places file's document: JSON, or TOML (``.toml``) with one table per place."""
+    p = Path(path)
+    raw = read_bounded(p, "places", MAX_PLACES_BYTES, MapError)
+    if p.suffix == ".toml":
+        import tomllib
+
+        try:
+            return tomllib.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise MapError(f"{p.name} is not a TOML places file: {exc}") from exc
+    return load_json(raw, f"places file {p.name}", max_bytes=MAX_PLACES_BYTES, max_depth=3, error=MapError)
+
+
+def import_map(map_path: str | os.PathLike[str], *, cell_m: float, robot_radius_m: float = 0.0,
+               margin_m: float = 0.0, resolution_m: float | None = None,
+               origin: tuple[float, float, float] = (0.0, 0.0, 0.0), places: Any = None,
+               source: str | None = None, destination: str | None = None, name: str | None = None,
+               course_dir: str | os.PathLike[str] | None = None) -> ImportReport:
+    """Read a map (a ROS map YAML, or a bare PGM/PNG with ``resolution_m``) and make its course.
+
+    ``places``: a places document (:func:`gridcourier.places.read_places`); ``source`` and
+    ``destination``: a place name or ``ROW,COL`` (else :func:`default_ends`); ``course_dir``: where
+    the course will be written, so the image is recorded relative to it.
+    """
+    begun = time.perf_counter()
+    for label, value in (("--cell", cell_m), ("--robot-radius", robot_radius_m), ("--margin", margin_m)):
+        if not math.isfinite(value) or value < 0 or (label == "--cell" and value <= 0) or value > 100:
+            raise MapError(f"{label} must be a number of metres (above 0 for --cell, at most 100), "
+                           f"got {value}")
+    path = Path(map_path)
+    if path.suffix.lower() in (".yaml", ".yml"):
+        info = read_map_yaml(path)
+    else:
+        if resolution_m is None:
+            raise MapError(f"{path.name} is an image without a map YAML: give its --resolution "
+                           "(metres per pixel)")
+        info = MapInfo(image=path, resolution_m=resolution_m, origin=origin)
+    image = read_image(info.image)
+    free, _ = occupancy(image, info)
+    radius_px = (robot_radius_m + margin_m) / info.resolution_m
+    if radius_px > 500:
+        raise MapError(f"robot radius plus margin is {radius_px:.0f} pixels at {info.resolution_m:g} m; "
+                       "the most is 500")
+    unsafe = inflate(~free, radius_px)  # unknown is an obstacle: everything not free is inflated
+    blocked = reduce_to_cells(unsafe, info.resolution_m, cell_m)
+    image_ref = str(info.image.resolve())
+    if course_dir is not None:
+        image_ref = os.path.relpath(info.image.resolve(), Path(course_dir).resolve())
+    frame = MapFrame(cell_m=cell_m, origin=info.origin, image=image_ref, resolution_m=info.resolution_m)
+    rows, cols = blocked.shape
+    obstacles = frozenset((int(r), int(c)) for r, c in np.argwhere(blocked))
+    # a provisional course (ends anywhere free) to resolve places and the ends against
+    free_cells = np.argwhere(~blocked)
+    if len(free_cells) == 0:
+        raise MapError("no cell of the map is free for the robot (check --cell, --robot-radius and --margin)")
+    anywhere = (int(free_cells[0][0]), int(free_cells[0][1]))
+    course = Course(rows=rows, cols=cols, source=anywhere, destination=anywhere, obstacles=obstacles,
+                    name=name or path.stem, frame=frame)
+    if places is not None:
+        course = course.with_changes(places=read_places(places, course, frame))
+    try:
+        src = resolve_where(course, source, "source") if source is not None else None
+        dst = resolve_where(course, destination, "destination") if destination is not None else None
+    except CourseError as exc:
+        raise MapError(str(exc)) from exc
+    if src is None or dst is None:
+        default_src, far = default_ends(blocked, frame, src)
+        src, dst = src or default_src, dst or far
+    course = course.with_changes(source=src, destination=dst)
+    return ImportReport(course=course, pixels=(free.shape[1], free.shape[0]),
+                        inflation_px=math.floor(radius_px + 1e-9), seconds=time.perf_counter() - begun)

@@ -1,0 +1,285 @@
+"""Floor plans become courses: maps the tests draw (rooms, corridors, doors, unknown space) in every
+format map_server reads, the inflation rule, the frame, and one line for each bad map."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from gridcourier.errors import MapError
+from gridcourier.grid import Course
+from gridcourier.places import MapFrame
+from gridcourier.rl.bfs import shortest_length
+from gridcourier.rl.course import load_course
+from gridcourier.rl.floorplan import import_map, inflate, reduce_to_cells
+from gridcourier.rl.mapfile import parse_map_yaml
+
+EXE = str(Path(sys.executable).parent / "gridcourier")
+RES = 0.05  # metres per pixel
+FREE, WALL, UNKNOWN = 254, 0, 205
+
+
+def building(door_m: float, *, width_m: float = 6.0, height_m: float = 3.0) -> np.ndarray:
+    """Two rooms side by side, an outer wall, a dividing wall with one door of ``door_m``, and an
+    unknown strip along the bottom (a place the mapping run never saw)."""
+    w, h = round(width_m / RES), round(height_m / RES)
+    img = np.full((h, w), FREE, dtype=np.uint8)
+    t = 2  # wall thickness: 0.1 m
+    img[:t, :] = img[-t:, :] = img[:, :t] = img[:, -t:] = WALL
+    mid = w // 2
+    img[:, mid - 1:mid + 1] = WALL
+    door = round(door_m / RES)
+    top = h // 2 - door // 2
+    img[top:top + door, mid - 1:mid + 1] = FREE
+    img[-12:-t, t:w // 4] = UNKNOWN
+    return img
+
+
+def write_map(folder: Path, img: np.ndarray, *, kind: str = "P5", yaml_extra: str = "",
+              origin: str = "[-1.0, -2.0, 0.0]", negate: int = 0) -> Path:
+    """The map as ``map.yaml`` beside its image, in the format ``kind``."""
+    h, w = img.shape
+    if kind == "P5":
+        name, data = "map.pgm", b"P5\n# CREATOR: the tests\n%d %d\n255\n" % (w, h) + img.tobytes()
+    elif kind == "P2":
+        rows = "\n".join(" ".join(str(v) for v in row) for row in img)
+        name, data = "map.pgm", f"P2\n# an ASCII map\n{w} # width\n{h}\n# max:\n255\n{rows}\n".encode()
+    elif kind == "P5-16":
+        name = "map.pgm"
+        data = b"P5\n%d %d\n65535\n" % (w, h) + (img.astype(">u2") * 257).tobytes()
+    elif kind in ("PNG", "PNG-RGBA"):
+        name = "map.png"
+        picture = Image.fromarray(img, mode="L")
+        if kind == "PNG-RGBA":
+            picture = picture.convert("RGBA")
+        out = io.BytesIO()
+        picture.save(out, format="PNG", optimize=True)
+        data = out.getvalue()
+    else:
+        raise AssertionError(kind)
+    (folder / name).write_bytes(data)
+    yaml = folder / "map.yaml"
+    yaml.write_text(f"# a map_server map\nimage: {name}\nresolution: {RES}\norigin: {origin}\n"
+                    f"negate: {negate}\noccupied_thresh: 0.65\nfree_thresh: 0.196  # ROS's defaults\n"
+                    f"{yaml_extra}")
+    return yaml
+
+
+def cell_of(course: Course, x: float, y: float) -> tuple[int, int]:
+    assert course.frame is not None
+    return course.frame.cell_at(x, y, course.rows)
+
+
+# in the map's frame (origin [-1, -2]): the left room's centre and the right room's
+LEFT_ROOM, RIGHT_ROOM = (-1.0 + 1.5, -2.0 + 1.5), (-1.0 + 4.5, -2.0 + 1.5)
+
+
+def rooms_connected(course: Course) -> bool:
+    a, b = cell_of(course, *LEFT_ROOM), cell_of(course, *RIGHT_ROOM)
+    return shortest_length(course.with_changes(source=a, destination=b)) is not None
+
+
+@pytest.mark.parametrize(("door_m", "radius_m", "margin_m", "open_"), [
+    (0.8, 0.15, 0.05, True),    # 0.8 m door, 0.4 m robot with its margin: it passes
+    (0.35, 0.15, 0.05, False),  # narrower than the robot plus margin: closed
+    (0.35, 0.0, 0.0, True),     # the same door for a point robot: open (the inflation closed it)
+    (0.5, 0.2, 0.05, False),    # narrower than the robot alone
+])
+def test_a_door_narrower_than_the_robot_plus_margin_is_closed(tmp_path: Path, door_m: float,
+                                                              radius_m: float, margin_m: float,
+                                                              open_: bool) -> None:
+    yaml = write_map(tmp_path, building(door_m))
+    course = import_map(yaml, cell_m=0.1, robot_radius_m=radius_m, margin_m=margin_m).course
+    assert rooms_connected(course) is open_
+
+
+def test_a_free_cell_keeps_the_robot_clear_of_every_wall_and_unknown_pixel(tmp_path: Path) -> None:
+    img = building(0.8)
+    radius = 0.15 + 0.05
+    report = import_map(write_map(tmp_path, img), cell_m=0.1, robot_radius_m=0.15, margin_m=0.05)
+    course = report.course
+    blocked_px = np.argwhere(img != FREE)  # walls and unknown, in pixels (row 0 at the top)
+    h = img.shape[0]
+    # every free cell: its whole square is at least `radius` from the centre of any non-free pixel
+    free = [(r, c) for r in range(course.rows) for c in range(course.cols) if course.is_free((r, c))]
+    for r, c in free[::7]:
+        x0, x1 = c * 0.1, (c + 1) * 0.1                      # metres from the image's left edge
+        y0, y1 = (course.rows - r - 1) * 0.1, (course.rows - r) * 0.1  # from its bottom edge
+        px = (blocked_px[:, 1] + 0.5) * RES
+        py = (h - blocked_px[:, 0] - 0.5) * RES
+        dx = np.maximum(np.maximum(x0 - px, 0), px - x1)
+        dy = np.maximum(np.maximum(y0 - py, 0), py - y1)
+        assert np.sqrt(dx * dx + dy * dy).min() > radius - RES, (r, c)
+    # the unknown strip and what lies past the image are not free
+    assert not course.is_free(cell_of(course, -1.0 + 0.5, -2.0 + 0.3))
+    assert report.summary()["inflation_px"] == 4
+
+
+@pytest.mark.parametrize("kind", ["P2", "P5-16", "PNG", "PNG-RGBA"])
+def test_every_image_format_gives_the_same_course(tmp_path: Path, kind: str) -> None:
+    img = building(0.8)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    ref = import_map(write_map(tmp_path / "a", img), cell_m=0.1, robot_radius_m=0.1).course
+    other = import_map(write_map(tmp_path / "b", img, kind=kind), cell_m=0.1, robot_radius_m=0.1).course
+    assert other.obstacles == ref.obstacles and (other.rows, other.cols) == (ref.rows, ref.cols)
+
+
+def test_negate_scale_and_raw_modes_read_as_map_server_reads_them(tmp_path: Path) -> None:
+    img = building(0.8)
+    plain = import_map(write_map(tmp_path, img), cell_m=0.1).course
+    negated = import_map(write_map(tmp_path, 255 - img, negate=1), cell_m=0.1).course
+    assert negated.obstacles == plain.obstacles
+    # scale: a shade between the thresholds is a probability, so not free; raw: 0 free, 100 occupied
+    grey = img.copy()
+    grey[40:44, 10:14] = 150  # occupancy 0.41: between free_thresh and occupied_thresh
+    scaled = import_map(write_map(tmp_path, grey, yaml_extra="mode: scale\n"), cell_m=0.1).course
+    assert len(scaled.obstacles) > len(plain.obstacles)
+    raw = np.where(img == FREE, 0, np.where(img == WALL, 100, 255)).astype(np.uint8)
+    from_raw = import_map(write_map(tmp_path, raw, yaml_extra="mode: raw\n"), cell_m=0.1).course
+    assert from_raw.obstacles == plain.obstacles
+
+
+def test_cells_map_back_to_metres_in_the_maps_frame(tmp_path: Path) -> None:
+    yaml = write_map(tmp_path, building(0.8), origin="[-1.0, -2.0, 0.0]")
+    places = {"left": {"x": LEFT_ROOM[0], "y": LEFT_ROOM[1]}, "desk": {"cell": [5, 40]}}
+    course = import_map(yaml, cell_m=0.1, places=places, source="left", destination="desk").course
+    image = str((tmp_path / "map.pgm").resolve())
+    assert course.frame == MapFrame(cell_m=0.1, origin=(-1.0, -2.0, 0.0), image=image, resolution_m=RES)
+    left = course.place_map()["left"]
+    x, y = course.frame.centre_of(left, course.rows)
+    assert abs(x - LEFT_ROOM[0]) <= 0.05 + 1e-9 and abs(y - LEFT_ROOM[1]) <= 0.05 + 1e-9
+    assert (course.source, course.destination) == (left, (5, 40))
+    # a rotated frame: the same point in and out
+    turned = MapFrame(cell_m=0.25, origin=(3.0, -1.0, math.pi / 6))
+    for cell in [(0, 0), (7, 3), (19, 11)]:
+        assert turned.cell_at(*turned.centre_of(cell, 20), 20) == cell
+
+
+def test_the_course_file_keeps_places_and_frame_and_plans_leave_them_out(tmp_path: Path) -> None:
+    yaml = write_map(tmp_path, building(0.8))
+    out = tmp_path / "office.json"
+    places = tmp_path / "places.toml"
+    places.write_text(f'[left]\nx = {LEFT_ROOM[0]}\ny = {LEFT_ROOM[1]}\n\n["lab 2"]\ncell = [10, 45]\n')
+    done = subprocess.run([EXE, "course", "import", str(yaml), "--cell", "0.1", "--robot-radius", "0.15",
+                           "--margin", "0.05", "--places", str(places), "--out", str(out), "--json"],
+                          capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["places"] == {"left": list(cell_of(load_course(out), *LEFT_ROOM)), "lab 2": [10, 45]}
+    course = load_course(out)
+    assert course.frame is not None and course.frame.image == "map.pgm"  # beside the course: relative
+    trained = subprocess.run([EXE, "train", str(out), "--algo", "q", "--from", "left", "--to", "lab 2",
+                              "--json", "--out", str(tmp_path / "plan.json")],
+                             capture_output=True, text=True, check=False)
+    assert trained.returncode == 0, trained.stderr
+    assert json.loads(trained.stdout)["optimal"] is True
+    plan = json.loads((tmp_path / "plan.json").read_text())
+    assert plan["start"] == summary["places"]["left"]
+    assert "places" not in plan["course"] and "map" not in plan["course"]
+    picture = subprocess.run([EXE, "course", "export", str(out), str(tmp_path / "run.png"), "--plan",
+                              str(tmp_path / "plan.json"), "--stops", "left,lab 2", "--json"],
+                             capture_output=True, text=True, check=False)
+    assert picture.returncode == 0, picture.stderr
+    shown = json.loads(picture.stdout)
+    with Image.open(tmp_path / "run.png") as png:
+        assert png.size == (shown["width"], shown["height"]) == (120, 60)  # the map's own pixels
+    assert shown["floor_plan"] is True and shown["route_moves"] == len(plan["array"])
+
+
+def test_inflation_is_the_disc_of_the_radius() -> None:
+    rng = np.random.default_rng(4)
+    for radius in (0.0, 1.0, 1.5, 2.0, 3.7):
+        grid = rng.random((23, 31)) < 0.03
+        got = inflate(grid, radius)
+        want = np.zeros_like(grid)
+        for y, x in np.argwhere(grid):
+            yy, xx = np.ogrid[:23, :31]
+            want |= (yy - y) ** 2 + (xx - x) ** 2 <= radius * radius + 1e-9
+        assert (got == want).all(), radius
+
+
+def test_cells_that_do_not_divide_the_pixels_are_blocked_if_any_pixel_they_touch_is() -> None:
+    unsafe = np.zeros((11, 10), dtype=bool)
+    unsafe[10, 4] = True  # bottom row, fifth column
+    blocked = reduce_to_cells(unsafe, 0.1, 0.25)  # 2.5 pixels a cell: 5 rows (the top one partly off) x 4
+    assert blocked.shape == (5, 4)
+    # pixel column 4 (4-5) touches cell 1 (2.5-5), not cell 2 (5-7.5); the grid is anchored at the
+    # bottom-left, so the bottom pixel row is in the bottom cell row
+    assert blocked[4, 1] and not blocked[4, 2] and not blocked[3, 1]
+    assert blocked[0].all()  # the top cell row reaches past the image: unknown
+
+
+@pytest.mark.parametrize(("setup", "message"), [
+    (lambda d: (d / "map.pgm").unlink(), "map image file '.*map.pgm' does not exist"),
+    (lambda d: (d / "map.yaml").write_text("image: map.pgm\nresolution: 0.05\nfree_thresh: 0.7\n"),
+     "thresholds must satisfy 0 <= free_thresh < occupied_thresh <= 1"),
+    (lambda d: (d / "map.pgm").write_bytes((d / "map.pgm").read_bytes()[:-100]), "map.pgm is truncated"),
+    (lambda d: (d / "map.yaml").write_text("name: a robot\nspeed: 3\n"),
+     "is not a ROS map YAML: it has no 'image'"),
+    (lambda d: (d / "map.yaml").write_text("image: map.pgm\nresolution:\n  x: 1\n"), "is not 'key: value'"),
+    (lambda d: (d / "map.yaml").write_text("image: map.pgm\nresolution: &a 0.05\n"), "must be a plain value"),
+    (lambda d: (d / "map.pgm").write_bytes(b"GIF89a" + b"\0" * 50), "neither a PGM"),
+    (lambda d: (d / "map.pgm").write_bytes(b"P5\n99999 99999\n255\n"), "the most is 25,000,000 pixels"),
+    (lambda d: (d / "map.pgm").write_bytes(b"P5\n4 4\n255\n" + bytes([0, 255, 9, 255] * 3)),
+     "truncated: 4x4 needs 16 bytes"),
+    (lambda d: (d / "map.yaml").write_text("image: map.pgm\nresolution: -1\n"), "resolution must be between"),
+    (lambda d: (d / "map.yaml").write_text("image: map.pgm\nresolution: 0.05\nmode: fancy\n"),
+     "mode must be one of"),
+    (lambda d: (d / "map.yaml").write_bytes(b"image: \xff\n"), "not UTF-8"),
+])
+def test_a_bad_map_is_one_line_and_exit_status_2(tmp_path: Path, setup: object, message: str) -> None:
+    write_map(tmp_path, building(0.8))
+    setup(tmp_path)  # type: ignore[operator]
+    done = subprocess.run([EXE, "course", "import", str(tmp_path / "map.yaml"), "--cell", "0.1", "--out",
+                           str(tmp_path / "c.json")], capture_output=True, text=True, check=False)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr, done.stderr
+    import re
+
+    assert re.search(message, done.stderr), done.stderr
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_bad_import_arguments_are_one_line(tmp_path: Path) -> None:
+    yaml = write_map(tmp_path, building(0.8))
+    cases = [(["--cell", "0.001"], "the most is 1024 a side"),
+             (["--cell", "0.1", "--robot-radius", "-1"], "--robot-radius must be"),
+             (["--cell", "0.1", "--robot-radius", "2"],
+              "fewer than two free cells|no cell of the map is free"),
+             (["--cell", "0.1", "--source", "kitchen"], "neither ROW,COL nor a place"),
+             (["--cell", "0.1", "--source", "0,0"], "source \\[0, 0\\] is on an obstacle")]
+    import re
+
+    for extra, message in cases:
+        done = subprocess.run([EXE, "course", "import", str(yaml), *extra, "--out",
+                               str(tmp_path / "c.json")], capture_output=True, text=True, check=False)
+        assert done.returncode == 2 and done.stderr.count("\n") == 1, (extra, done.stderr)
+        assert re.search(message, done.stderr), (extra, done.stderr)
+    bare = subprocess.run([EXE, "course", "import", str(tmp_path / "map.pgm"), "--cell", "0.1", "--out",
+                           str(tmp_path / "c.json")], capture_output=True, text=True, check=False)
+    assert bare.returncode == 2 and "give its --resolution" in bare.stderr
+
+
+def test_a_bare_image_with_a_resolution_and_origin_imports(tmp_path: Path) -> None:
+    write_map(tmp_path, building(0.8))
+    report = import_map(tmp_path / "map.pgm", cell_m=0.1, resolution_m=RES, origin=(-1.0, -2.0, 0.0))
+    assert rooms_connected(report.course)
+
+
+def test_the_yaml_reader_takes_map_servers_subset_only() -> None:
+    data = parse_map_yaml("image: 'my map.pgm'  # quoted\nresolution: 0.05\norigin: [-1, 2.5, 0]\n"
+                          "negate: no\n---\n")
+    assert data == {"image": "my map.pgm", "resolution": 0.05, "origin": [-1, 2.5, 0], "negate": False}
+    with pytest.raises(MapError, match="given twice"):
+        parse_map_yaml("image: a\nimage: b\n")
+    with pytest.raises(MapError, match="unclosed list"):
+        parse_map_yaml("origin: [1, 2\n")
