@@ -27,16 +27,22 @@ from textual import events  # noqa: E402
 
 from gridcourier.console.app import ConsoleApp  # noqa: E402
 from gridcourier.console.settings import ConsoleSettings  # noqa: E402
+from gridcourier.grid import Course  # noqa: E402
 from gridcourier.rl.generate import random_course  # noqa: E402
 
 
-async def keypress_to_repaint(side: int, presses: int) -> list[float]:
+async def keypress_to_repaint(side: int, presses: int, course: Course | None = None,
+                              keys: list[str] | None = None) -> list[float]:
     """Milliseconds from a key event reaching the app to the repaint's terminal bytes being rendered.
 
     The headless driver draws nothing, so the app's display hook is wrapped: it renders each
-    screen update to the escape sequences a terminal would get, and stamps the time.
+    screen update to the escape sequences a terminal would get, and stamps the time. ``course``
+    and ``keys`` (default: a random ``side`` square and a round of moves and toggles, checked to
+    have been applied) let another benchmark press its own keys on its own course.
     """
-    app = ConsoleApp(random_course(side, side, 0.25, seed=1), settings=ConsoleSettings(), torch_present=True)
+    edit = keys is None
+    app = ConsoleApp(course or random_course(side, side, 0.25, seed=1), settings=ConsoleSettings(),
+                     torch_present=True)
     times: list[float] = []
     painted: list[float] = []
 
@@ -47,22 +53,24 @@ async def keypress_to_repaint(side: int, presses: int) -> list[float]:
 
     async with app.run_test(size=(120, 40)) as pilot:
         await pilot.pause()
-        home = (side // 2, side // 2)  # away from the source, so every toggle is taken
+        home = (app.draft.rows // 2, app.draft.cols // 2)  # away from the source: every toggle is taken
         app.grid.move_cursor(home)
         await pilot.pause()
         app._display = display  # type: ignore[method-assign]
-        keys = ["l", "j", "space", "h", "k", "space"]
+        keys = keys or ["l", "j", "space", "h", "k", "space"]
         for i in range(presses):
             key = keys[i % len(keys)]
             painted.clear()
             t0 = time.perf_counter()
-            app.post_message(events.Key(key, " " if key == "space" else key))
+            app.post_message(events.Key(key, " " if key == "space" else key if len(key) == 1 else None))
             deadline = t0 + 2
             while not painted and time.perf_counter() < deadline:
                 await asyncio.sleep(0)
             if painted:
                 times.append((painted[0] - t0) * 1000)
             await pilot.pause(0.02)
+        if not edit:
+            return times
         # the keys really edited: each round of six toggles two cells
         r, c = home
         after = [(r, c), (r, c + 1), (r + 1, c + 1), (r + 1, c + 1), (r + 1, c), (r, c)][presses % len(keys)]

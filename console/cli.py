@@ -101,13 +101,17 @@ def cmd_deliver(args: argparse.Namespace) -> int:
     from gridcourier.rl.cli import run_training
     from gridcourier.rl.course import load_course
 
-    if not args.mqtt:
-        raise ConfigError("deliver needs a broker: give --mqtt URL or set GRIDCOURIER_MQTT")
+    if not args.mqtt and not args.out:
+        raise ConfigError("deliver needs a broker (--mqtt URL or GRIDCOURIER_MQTT) or a file (--out)")
+    if args.follow and not args.mqtt:
+        raise ConfigError("deliver --follow needs a broker: give --mqtt URL")
     robot = args.robot or "courier-1"
     course = load_course(args.course)
     requests = stop_requests(course, args.stops, args.wait)
     if args.start is not None:
         start, origin = resolve_where(course, args.start, "--from"), "--from"
+    elif not args.mqtt:
+        start, origin = course.source, "course source"
     else:
         state = asyncio.run(robot_state(args.mqtt, robot))
         if state is not None and state.cell is not None and course.is_free(state.cell):
@@ -131,6 +135,15 @@ def cmd_deliver(args: argparse.Namespace) -> int:
                           "moves": len(stop.directions)}
                          for r, stop in zip(requests, job.stops, strict=True)],
                "moves": sum(len(s.directions) for s in job.stops), "signed": job.signature is not None}
+    if args.out:
+        from gridcourier.fileio import atomic_write_text
+
+        atomic_write_text(args.out, job.to_json() + "\n")
+        summary["out"] = args.out
+    if not args.mqtt:
+        print(json.dumps(summary) if args.json else
+              f"job {job.job_id}: {summary['moves']} moves -> {args.out}")
+        return 0
     if not args.follow:
         asyncio.run(publish_job(job, args.mqtt, robot))
         print(json.dumps(summary) if args.json else
@@ -189,16 +202,25 @@ def cmd_course_export(args: argparse.Namespace) -> int:
     from gridcourier.console.export import export_svg
     from gridcourier.fileio import atomic_write_bytes
     from gridcourier.grid import directions_to_cells
+    from gridcourier.jobs import load_job
     from gridcourier.places import resolve_where, split_stops
     from gridcourier.rl.course import load_course
 
     course = load_course(args.course)
-    route = []
+    route: list[Cell] = []
     if args.plan:
         plan = load_plan(args.plan)
         route = directions_to_cells(plan.start_on(course), plan.directions)
     stops = [(where, resolve_where(course, where, "stop")) for where in split_stops(args.stops)] \
         if args.stops else []
+    if getattr(args, "job", None):
+        job = load_job(args.job)
+        for i, stop in enumerate(job.stops):
+            if course.walk_error(job.leg_start(i), stop.directions) is not None:
+                raise PlanError(f"job stop {i} ({stop.label}) does not fit {Path(args.course).name}")
+            leg = directions_to_cells(job.leg_start(i), stop.directions)
+            route.extend(leg if not route else leg[1:])
+            stops.append((stop.label, stop.cell))
     trail = _trail(args.trail) if args.trail else []
     out = Path(args.out)
     if out.suffix.lower() == ".svg":

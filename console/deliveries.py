@@ -68,7 +68,12 @@ def plan_job(course: Course, start: Cell, requests: Sequence[StopRequest], learn
         if request.cell == here:
             cells = [here]
         else:
-            leg = require_solvable(course.with_changes(source=here, destination=request.cell))
+            try:
+                leg = require_solvable(course.with_changes(source=here, destination=request.cell))
+            except CourseError:
+                came_from = requests[i - 1].where if i else "the start"
+                raise CourseError(f"stop {i + 1} ({request.where}) cannot be reached from {came_from} "
+                                  f"{list(here)}: no path (a door narrower than the robot?)") from None
             path = learner(leg)
             if path is None:
                 raise CourseError(f"the learner found no path to stop {i + 1} ({request.where}) "

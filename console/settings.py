@@ -125,7 +125,7 @@ def save_settings(settings: ConsoleSettings, path: Path | None = None) -> Path:
     """Write ``settings`` atomically; returns the file written."""
     path = path or config_path()
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, settings.to_toml())
+    atomic_write_text(path, settings.to_toml(), private=True)
     return path
 
 

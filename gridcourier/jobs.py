@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from gridcourier.errors import PlanError
@@ -36,7 +38,7 @@ from gridcourier.protocol import (
     course_reference,
     digest_field,
 )
-from gridcourier.untrusted import load_json
+from gridcourier.untrusted import load_json, read_bounded
 
 #: Most stops one job may have.
 MAX_STOPS = 64
@@ -240,3 +242,12 @@ class Job:
     def from_json(cls, text: str | bytes) -> Job:
         """Parse a job from untrusted JSON text (bounded: :mod:`gridcourier.untrusted`)."""
         return cls.from_dict(load_json(text, "job", max_bytes=MAX_PLAN_BYTES, max_depth=4))
+
+
+def load_job(path: str | os.PathLike[str]) -> Job:
+    """Read a job file (as ``gridcourier deliver --out`` writes it), naming the file in any error."""
+    raw = read_bounded(path, "job", MAX_PLAN_BYTES, PlanError)
+    try:
+        return Job.from_json(raw)
+    except PlanError as exc:
+        raise PlanError(f"{Path(path).name}: {exc}") from exc

@@ -42,7 +42,10 @@ EXAMPLE = "warehouse.txt"
 class DemoBackend:
     """Broker (unless one is given), blob server and simulated robots, run in the background."""
 
-    def __init__(self, course: Course, robots: list[str], mqtt_url: str | None = None) -> None:
+    def __init__(self, course: Course, robots: list[str], mqtt_url: str | None = None,
+                 speed: float = 1.0) -> None:
+        self.speed = speed
+        """The simulated robots' speed, as a factor of the calibrated cruise and turn speeds."""
         self.course = course
         self.robots = robots
         self.mqtt_url = mqtt_url or ""
@@ -85,15 +88,16 @@ class DemoBackend:
     async def _main(self) -> None:
         from gridcourier.hub.broker import embedded_broker
         from gridcourier.launch.robot import run_service
-        from gridcourier.runtime.config import RuntimeConfig
+        from gridcourier.runtime.config import DriveConfig, RuntimeConfig
 
         self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
         async with contextlib.AsyncExitStack() as stack:
             if not self._given_mqtt:
                 self.mqtt_url = await stack.enter_async_context(embedded_broker())
+            drive = DriveConfig().faster(self.speed)
             tasks = [asyncio.create_task(run_service(RuntimeConfig(
-                robot_id=robot, mqtt_url=self.mqtt_url, start_cell=self.course.source)),
+                robot_id=robot, mqtt_url=self.mqtt_url, start_cell=self.course.source, drive=drive)),
                 name=f"robot-{robot}") for robot in self.robots]
             await self._wait_online()
             self._ready.set()
@@ -201,8 +205,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not math.isfinite(args.timeout) or not 0 < args.timeout <= 86_400:
         raise ConfigError(f"--timeout must be between 0 and 86400 seconds, got {args.timeout}")
     robots = [f"courier-{i + 1}" for i in range(args.robots)]
+    if not math.isfinite(args.speed) or not 0.1 <= args.speed <= 3.0:
+        raise ConfigError(f"--speed must be between 0.1 and 3, got {args.speed}")
     if args.headless:
-        with DemoBackend(course, robots, args.mqtt) as backend:
+        with DemoBackend(course, robots, args.mqtt, args.speed) as backend:
             summary = run_headless(course, backend, args.algo, robots[0], args.timeout)
         print(json.dumps(summary))
         return 0 if summary.get("arrived") else 1
@@ -211,7 +217,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from gridcourier.console.settings import ConsoleSettings, log_to_file
 
     log_file = log_to_file()
-    with DemoBackend(course, robots, args.mqtt) as backend:
+    with DemoBackend(course, robots, args.mqtt, args.speed) as backend:
         settings = ConsoleSettings(mqtt=backend.mqtt_url, robot=robots[0], jsonblob=backend.blob_url)
         app = ConsoleApp(course, settings=settings, course_path=args.course)
         app.run()

@@ -94,6 +94,8 @@ def _add_course_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     export.add_argument("out", metavar="OUT", help="picture to write: .png or .svg")
     export.add_argument("--plan", metavar="PLAN", help="draw this plan's route")
     export.add_argument("--stops", metavar="WHERE,WHERE,...", help="mark these stops (places or ROW,COL)")
+    export.add_argument("--job", metavar="JOB",
+                        help="draw a job's legs and stops (a file from deliver --out)")
     export.add_argument("--trail", metavar="FILE",
                         help="draw a driven trail: a JSON list of [row, col] cells or [x, y] poses")
     export.add_argument("--json", action="store_true", help="print a one-object summary")
@@ -191,8 +193,10 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                          help="stops in order: place names or ROW,COL cells")
     deliver.add_argument("--wait", default="confirm", metavar="confirm|SECONDS",
                          help="at each stop: wait for a confirm command (default) or this many seconds")
-    deliver.add_argument("--mqtt", metavar="URL", help="broker, mqtt[s]://[user:pass@]host[:port] (required)")
+    deliver.add_argument("--mqtt", metavar="URL",
+                         help="broker, mqtt[s]://[user:pass@]host[:port] (required unless --out)")
     deliver.add_argument("--robot", metavar="ID", help="robot id (default courier-1)")
+    deliver.add_argument("--out", metavar="JOB.json", help="also write the job here (without --mqtt: only)")
     deliver.add_argument("--from", dest="start", metavar="WHERE",
                          help="where the robot is (default: its retained state, else the course's source)")
     deliver.add_argument("--algo", choices=("q", "dqn"), default="q", help="learner for the legs")
@@ -227,6 +231,8 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                       help="no console: train, publish, wait for arrival, print one JSON object")
     demo.add_argument("--algo", choices=("q", "dqn"), default="q", help="learner for --headless")
     demo.add_argument("--timeout", type=float, default=120.0, help="seconds --headless waits for arrival")
+    demo.add_argument("--speed", type=float, default=1.0, metavar="FACTOR",
+                      help="scale the simulated robots' cruise and turn speeds (0.1-3)")
     demo.set_defaults(handler=_lazy("gridcourier.launch.demo:cmd_demo"))
     blob = sub.add_parser("blob-server", help="a jsonblob.com-compatible server with SQLite storage")
     blob.add_argument("--host", default="127.0.0.1", help="address to listen on")

@@ -93,21 +93,19 @@ def draw_course(course: Course, *, route: Sequence[Cell] = (), stops: Sequence[t
         canvas.line([(c * k, r * k) for r, c in trail], TRAIL, max(1, line // 2 + 1))
     dot = max(3.0, k * 0.45, min(width, height) / 160)
     names = {cell: name for name, cell in course.places}
+    stopped = {cell for _, cell in stops}
+    if labels:  # the places first, so a stop's label is drawn over theirs
+        for name, cell in course.places:
+            if cell not in stopped:
+                canvas.disc(centre(cell), max(2.0, dot / 2), (90, 90, 90))
+                canvas.label(centre(cell), dot, name, (60, 60, 60), size=11)
     canvas.disc(centre(course.source), dot, SOURCE, (255, 255, 255))
     for number, (name, cell) in enumerate(stops, 1):
         canvas.disc(centre(cell), dot, STOP, (255, 255, 255))
         if labels:
-            x, y = centre(cell)
-            canvas.text((x + dot + 2, y - 7), f"{number} {names.get(cell, name)}", STOP, size=13)
+            canvas.label(centre(cell), dot + 2, f"{number} {names.get(cell, name)}", STOP, size=13)
     if not stops:
         canvas.disc(centre(course.destination), dot, STOP, (255, 255, 255))
-    if labels:
-        stopped = {cell for _, cell in stops}
-        for name, cell in course.places:
-            if cell not in stopped:
-                x, y = centre(cell)
-                canvas.disc((x, y), max(2.0, dot / 2), (90, 90, 90))
-                canvas.text((x + dot, y - 6), name, (60, 60, 60), size=11)
     return Picture(png=canvas.png(), width=width, height=height, px_per_cell=k, floor_plan=shade is not None)
 
 

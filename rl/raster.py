@@ -107,6 +107,17 @@ class Canvas:
             self._draw.text((x + dx, y + dy), text, fill=(255, 255, 255), font=font)
         self._draw.text((x, y), text, fill=colour, font=font)
 
+    def label(self, point: tuple[float, float], gap: float, text: str, colour: Colour,
+              size: int = 12) -> None:
+        """``text`` beside ``point``: to its right, or to its left where it would run off the picture."""
+        from PIL import ImageFont
+
+        width = ImageFont.load_default(size=size).getlength(text)
+        x, y = point
+        left = x + gap if x + gap + width <= self.width else x - gap - width
+        top = min(max(0.0, y - size / 2), self.height - size - 2)
+        self.text((max(0.0, left), top), text, colour, size)
+
     def png(self) -> bytes:
         """The picture as PNG bytes."""
         out = io.BytesIO()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 
 from gridcourier.decoder import decode
 from gridcourier.errors import PlanError
@@ -52,8 +51,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
     if args.speed is not None:
         if not 0.1 <= args.speed <= 3.0:
             raise PlanError(f"--speed must be between 0.1 and 3, got {args.speed}")
-        config = replace(config, cruise_ticks_s=config.cruise_ticks_s * args.speed,
-                         turn_ticks_s=config.turn_ticks_s * args.speed)
+        config = config.faster(args.speed)
     heading = start_heading(plan, args.heading)
     report = drive_simulated(list(plan.directions), start, heading, seed=args.seed,
                              use_pid=not args.no_pid, config=config)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from gridcourier.errors import ConfigError, CourseError, PlanError
@@ -56,6 +56,13 @@ class DriveConfig:
     they are already up to a tick further than counted."""
     settle_s: float = 0.1
     """Wait after a move's ticks are reached, so the coast is counted in that move."""
+
+    def faster(self, factor: float) -> DriveConfig:
+        """This drive with cruise and turn speeds scaled by ``factor`` (0.1-3), for a brisk simulator."""
+        if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not 0.1 <= factor <= 3.0:
+            raise ConfigError(f"speed factor must be between 0.1 and 3, got {factor!r:.40}")
+        return replace(self, cruise_ticks_s=self.cruise_ticks_s * factor,
+                       turn_ticks_s=self.turn_ticks_s * factor)
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -140,12 +140,12 @@ class JobStore:
     def add(self, job_id: str, document: bytes) -> None:
         """Write a job's document as it arrived (before the progress that names it)."""
         self.folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(self.folder / _file_name(job_id), document)
+        atomic_write_bytes(self.folder / _file_name(job_id), document, private=True)
 
     def save(self, progress_json: str, drop: list[str]) -> None:
         """Write the progress, then remove the files of jobs ``drop`` (done or cancelled)."""
         self.folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(self.progress_path, progress_json)
+        atomic_write_text(self.progress_path, progress_json, private=True)
         for job_id in drop:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self.folder / _file_name(job_id))

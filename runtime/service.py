@@ -17,7 +17,7 @@ import asyncio
 import logging
 import math
 from collections import OrderedDict, deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from datetime import datetime
@@ -27,7 +27,6 @@ from gridcourier.decoder import Move
 from gridcourier.errors import PlanError
 from gridcourier.grid import Cell, Direction
 from gridcourier.protocol import (
-    MAX_PLAN_BYTES,
     Command,
     Plan,
     RobotEvent,
@@ -40,18 +39,16 @@ from gridcourier.runtime.config import RuntimeConfig
 from gridcourier.runtime.control import DriveController, EStopError, StallError
 from gridcourier.runtime.drive import Progress, execute_plan
 from gridcourier.runtime.hardware import Clock, Hardware
-from gridcourier.runtime.intake import PlanChecker, check_route, parse_and_check
+from gridcourier.runtime.intake import PlanChecker
 from gridcourier.runtime.job_store import JobStore
 from gridcourier.runtime.jobs import JobRunner
 from gridcourier.runtime.odometry import Pose
+from gridcourier.runtime.plan_intake import PlanIntake
 from gridcourier.runtime.state_store import SavedState, StateStore
 from gridcourier.runtime.systemd import notify, watchdog_interval_s
 from gridcourier.signing import load_key
 
 log = logging.getLogger(__name__)
-
-#: Plan documents that may wait to be checked; more, and the oldest are dropped (and counted).
-MAX_PENDING = 8
 
 #: How often the state is looked at for a change to publish (seconds).
 STATE_LOOK_S = 0.1
@@ -60,7 +57,7 @@ STATE_LOOK_S = 0.1
 Publish = Callable[[str, str, int, bool], None]
 
 
-class RobotService:
+class RobotService(PlanIntake):
     """The robot: takes plans and commands, drives, and reports.
 
     It builds no link: the composition root (:mod:`gridcourier.launch.robot`) hands it ``publish``
@@ -189,180 +186,6 @@ class RobotService:
                            revision=plan.revision, done=done, moves=self.moves_total,
                            created_at=plan.created_at, finished=finished, robot_id=self.config.robot_id)
         self._writer.submit(_write_state, self.store, state)
-
-    # -- intake ------------------------------------------------------------------------------
-    #
-    #   MQTT plan (bytes) --> submit_payload (O(1); at most MAX_PENDING wait) --> intake task
-    #       --> checker process: bounded parse, signature, the robot's course, the walk
-    #       --> loop: replay, robot id, start cell --> the executor
-    #   blob document (decoded by the poller) --> the same, checked in a thread
-    #   MQTT cmd (a connection of its own) --> command() at once, never behind a plan
-    #
-    def submit_payload(self, payload: bytes | Any, source: str) -> None:
-        """Queue a plan document (raw bytes or decoded JSON) for checking off the control loop.
-
-        Cheap on purpose: at most MAX_PENDING documents wait, the oldest is dropped for a newer one,
-        so a flood of plans costs the loop nothing but this, and the e-stop never waits behind it.
-        """
-        if isinstance(payload, bytes) and len(payload) > MAX_PLAN_BYTES:
-            self._event("plan_rejected", source=source,
-                        reason=f"plan is {len(payload)} bytes; the most is {MAX_PLAN_BYTES}")
-            return
-        if len(self._incoming) >= MAX_PENDING:
-            self._incoming.popleft()
-            self.dropped += 1
-        self._incoming.append((payload, source))
-        self._intake_wake.set()
-
-    def submit_document(self, document: Any, source: str) -> None:
-        """Take a decoded plan document (the blob poller's); checked like every other."""
-        self.submit_payload(document, source)
-
-    @property
-    def intake_idle(self) -> bool:
-        """Whether every plan document handed in has been checked."""
-        return not self._incoming and not self._checking
-
-    async def _intake(self) -> None:
-        while True:
-            await self._intake_wake.wait()
-            self._intake_wake.clear()
-            while self._incoming:
-                payload, source = self._incoming.popleft()
-                self._checking = True
-                try:
-                    for _ in range(3):  # a plan with no start of its own starts where the robot is
-                        here = self.next_cell if self.state == "driving" else self.cell
-                        plan, start = await self._check_elsewhere(payload, here)
-                        now = self.next_cell if self.state == "driving" else self.cell
-                        if plan.start is not None or start is None or start == now:
-                            break
-                    else:
-                        raise PlanError("the robot kept moving while the plan was checked; send it again")
-                except PlanError as exc:
-                    self._event("plan_rejected", source=source, reason=str(exc))
-                    continue
-                finally:
-                    self._checking = False
-                self.submit_plan(plan, source, checked_from=start)
-            if self.dropped:
-                self._event("plan_rejected", reason=f"{self.dropped} plan documents were dropped unread: "
-                                                    "they came faster than they could be checked")
-                self.dropped = 0
-
-    async def _check_elsewhere(self, payload: bytes | Any, here: Cell) -> tuple[Plan, Cell | None]:
-        """The plan in ``payload``, checked off the loop, and the start it was checked from.
-
-        Raw bytes (MQTT: anyone on the broker) go to the checker's own process; a document the
-        blob poller decoded is checked in a thread. The plan a restart interrupted comes back
-        unchecked (start None): :meth:`submit_plan` checks the route left, once.
-        """
-        saved = self._resume
-        resume = None
-        if saved is not None and saved.plan_id is not None and saved.revision is not None:
-            resume = (saved.plan_id, saved.revision)
-        if isinstance(payload, bytes):
-            checked = await self._checker.check(payload, here, resume)
-            if checked is not None:
-                return checked, checked.start if checked.start is not None else here
-        plan, resuming = await asyncio.to_thread(parse_and_check, payload, here, self._key, self.course,
-                                                 resume)
-        return plan, None if resuming else (plan.start if plan.start is not None else here)
-
-    def check_plan(self, plan: Plan, start: Cell, directions: Sequence[int] | None = None, *,
-                   trusted: bool = False) -> None:
-        """PlanError unless ``plan`` is signed as required and ``directions`` (default: the plan's)
-        from ``start`` stay on the robot's known grid: its own course, else the plan's.
-        ``trusted``: a leg of a job, whose signature was checked on the whole job."""
-        check_route(plan, start, plan.directions if directions is None else directions,
-                    None if trusted else self._key, self.course)
-
-    def submit_plan(self, plan: Plan, source: str, *, checked_from: Cell | None = None,
-                    trusted: bool = False) -> bool:
-        """Validate ``plan`` against the robot's position; queue it if good. Returns acceptance.
-
-        ``checked_from``: :meth:`check_plan` has passed already from this start cell (the intake
-        ran it off the loop); it runs again here only if the robot has moved since. ``trusted``: a
-        leg of the current job (:mod:`runtime.jobs`), signed as part of it.
-        """
-        here = self.next_cell if self.state == "driving" else self.cell
-        start = plan.start if plan.start is not None else here
-        if not trusted and self.jobs.current is not None:
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"the robot is doing job {self.jobs.current.job_id}: cancel it first")
-            return False
-        resume = self._resume
-        if resume is not None and (plan.plan_id, plan.revision) == (resume.plan_id, resume.revision):
-            return self._resume_plan(plan, resume, source, trusted)
-        if checked_from != start:
-            try:
-                self.check_plan(plan, start, trusted=trusted)
-            except PlanError as exc:
-                self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
-                return False
-        if self.fault_from_state is not None:
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=self.fault_from_state)
-            return False
-        known = self._revisions.get(plan.plan_id)
-        if known is not None and plan.revision == known:
-            log.debug("plan %s revision %d already taken; ignored", plan.plan_id, plan.revision)
-            return False
-        created = parse_time(plan.created_at)
-        if (known is None and created is not None and self._latest_created is not None
-                and created < self._latest_created):
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"plan was made at {plan.created_at}, before the current plan "
-                               "(replayed or stale plan)")
-            return False
-        if known is not None and plan.revision < known:
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"revision {plan.revision} is older than revision {known} already taken "
-                               "(replayed or stale plan)")
-            return False
-        if plan.robot_id not in (None, self.config.robot_id):
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"plan is for robot {plan.robot_id!r}, this is {self.config.robot_id!r}")
-            return False
-        # While driving, a new plan takes over at the next cell boundary, so it must start there.
-        if start != here:
-            where = "will be at" if self.state == "driving" else "is at"
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"plan starts at {list(start)} but the robot {where} {list(here)}")
-            return False
-        self._take(plan, 0)
-        self._event("plan_accepted", plan_id=plan.plan_id, revision=plan.revision, source=source,
-                    moves=len(plan.directions))
-        return True
-
-    def _take(self, plan: Plan, offset: int) -> None:
-        self._resume = None
-        self._revisions[plan.plan_id] = plan.revision
-        self._revisions.move_to_end(plan.plan_id)
-        while len(self._revisions) > 1000:
-            self._revisions.popitem(last=False)
-        created = parse_time(plan.created_at)
-        if created is not None and (self._latest_created is None or created > self._latest_created):
-            self._latest_created = created
-        self._pending, self._pending_offset = plan, offset
-        self._wake.set()
-
-    def _resume_plan(self, plan: Plan, saved: SavedState, source: str, trusted: bool = False) -> bool:
-        """The plan a restart interrupted: drive only the directions not yet done, from here."""
-        if saved.done >= len(plan.directions) or saved.moves != len(plan.directions):
-            self._resume = None
-            return False
-        rest = replace(plan, directions=plan.directions[saved.done:], start=self.cell, course=None)
-        try:  # the signature covers the whole plan; the route left must fit from where the robot is
-            self.check_plan(plan, self.cell, rest.directions, trusted=trusted)
-        except PlanError as exc:
-            self._resume = None
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"cannot resume after the restart: {exc}")
-            return False
-        self._take(rest, saved.done)
-        self._event("plan_accepted", plan_id=plan.plan_id, revision=plan.revision, source=source,
-                    moves=len(plan.directions), resumed_from=saved.done)
-        return True
 
     async def on_mqtt(self, name: str, payload: bytes) -> None:
         """Handle a message from the robot's ``plan`` or ``cmd`` topic."""

@@ -151,4 +151,4 @@ class StateStore:
             except OSError:  # a filesystem without hard links: a copy does the same, a little slower
                 shutil.copyfile(self.path, link)
             os.replace(link, self.prev)
-        atomic_write_text(self.path, state.to_json())
+        atomic_write_text(self.path, state.to_json(), private=True)

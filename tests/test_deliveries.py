@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
@@ -95,6 +96,15 @@ def test_a_three_stop_job_over_mqtt_survives_a_runtime_restart_between_stops(bro
                 robot = start_runtime(broker, config)
                 restarted = True
         assert follow.wait(timeout=30) == 0, follow.stderr.read() if follow.stderr else ""
+        # the retained state follows the job_done event within the state loop's tenth of a second
+        for _ in range(50):
+            state = json.loads(subprocess.run(["mosquitto_sub", "-h", "127.0.0.1", "-p", str(broker), "-t",
+                                               "gridcourier/dl1/state", "-C", "1", "-W", "10"],
+                                              capture_output=True, text=True, check=True).stdout)
+            if state.get("job_id") is None:
+                break
+            time.sleep(0.05)
+        assert state["cell"] == [2, 0] and state.get("job_id") is None
     finally:
         for proc in (robot, follow):
             if proc is not None and proc.poll() is None:
@@ -105,7 +115,4 @@ def test_a_three_stop_job_over_mqtt_survives_a_runtime_restart_between_stops(bro
     assert seen[-1]["event"] == "job_done"
     resumed = [m for m in seen if m.get("event") == "plan_accepted" and m.get("resumed_from")]
     assert resumed, "the leg was not taken up from where the restart left it"
-    state = json.loads(subprocess.run(["mosquitto_sub", "-h", "127.0.0.1", "-p", str(broker), "-t",
-                                       "gridcourier/dl1/state", "-C", "1", "-W", "10"],
-                                      capture_output=True, text=True, check=True).stdout)
-    assert state["cell"] == [2, 0] and state.get("job_id") is None
+

@@ -47,7 +47,7 @@ def test_demo_headless_trains_publishes_and_the_robot_arrives(tmp_path: Path,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
     course = tmp_path / "short.json"
     course.write_text(SHORT)
-    assert main(["demo", str(course), "--headless", "--timeout", "60"]) == 0
+    assert main(["demo", str(course), "--headless", "--timeout", "60", "--speed", "1.8"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["arrived"] is True and summary["cell"] == [0, 2]
     assert summary["optimal"] and summary["moves"] == 2
@@ -63,7 +63,8 @@ def test_demo_against_a_given_broker_with_two_robots(tmp_path: Path,
     course.write_text(SHORT)
     with mosquitto(tmp_path) as port:
         url = f"mqtt://127.0.0.1:{port}"
-        assert main(["demo", str(course), "--headless", "--mqtt", url, "--robots", "2"]) == 0
+        assert main(["demo", str(course), "--headless", "--mqtt", url, "--robots", "2",
+                     "--speed", "1.8"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["mqtt"] == url and summary["arrived"]
 

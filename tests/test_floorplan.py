@@ -236,20 +236,24 @@ def test_cells_that_do_not_divide_the_pixels_are_blocked_if_any_pixel_they_touch
      "mode must be one of"),
     (lambda d: (d / "map.yaml").write_bytes(b"image: \xff\n"), "not UTF-8"),
 ])
-def test_a_bad_map_is_one_line_and_exit_status_2(tmp_path: Path, setup: object, message: str) -> None:
-    write_map(tmp_path, building(0.8))
-    setup(tmp_path)  # type: ignore[operator]
-    done = subprocess.run([EXE, "course", "import", str(tmp_path / "map.yaml"), "--cell", "0.1", "--out",
-                           str(tmp_path / "c.json")], capture_output=True, text=True, check=False)
-    assert done.returncode == 2, done.stderr
-    assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr, done.stderr
+def test_a_bad_map_is_one_line_and_exit_status_2(tmp_path: Path, setup: object, message: str,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
     import re
 
-    assert re.search(message, done.stderr), done.stderr
+    from gridcourier.launch.main import main
+
+    write_map(tmp_path, building(0.8))
+    setup(tmp_path)  # type: ignore[operator]
+    status = main(["course", "import", str(tmp_path / "map.yaml"), "--cell", "0.1", "--out",
+                   str(tmp_path / "c.json")])
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert re.search(message, err), err
     assert not (tmp_path / "c.json").exists()
 
 
-def test_bad_import_arguments_are_one_line(tmp_path: Path) -> None:
+def test_bad_import_arguments_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     yaml = write_map(tmp_path, building(0.8))
     cases = [(["--cell", "0.001"], "the most is 1024 a side"),
              (["--cell", "0.1", "--robot-radius", "-1"], "--robot-radius must be"),
@@ -259,11 +263,13 @@ def test_bad_import_arguments_are_one_line(tmp_path: Path) -> None:
              (["--cell", "0.1", "--source", "0,0"], "source \\[0, 0\\] is on an obstacle")]
     import re
 
+    from gridcourier.launch.main import main
+
     for extra, message in cases:
-        done = subprocess.run([EXE, "course", "import", str(yaml), *extra, "--out",
-                               str(tmp_path / "c.json")], capture_output=True, text=True, check=False)
-        assert done.returncode == 2 and done.stderr.count("\n") == 1, (extra, done.stderr)
-        assert re.search(message, done.stderr), (extra, done.stderr)
+        status = main(["course", "import", str(yaml), *extra, "--out", str(tmp_path / "c.json")])
+        err = capsys.readouterr().err
+        assert status == 2 and err.count("\n") == 1, (extra, err)
+        assert re.search(message, err), (extra, err)
     bare = subprocess.run([EXE, "course", "import", str(tmp_path / "map.pgm"), "--cell", "0.1", "--out",
                            str(tmp_path / "c.json")], capture_output=True, text=True, check=False)
     assert bare.returncode == 2 and "give its --resolution" in bare.stderr
@@ -283,3 +289,25 @@ def test_the_yaml_reader_takes_map_servers_subset_only() -> None:
         parse_map_yaml("image: a\nimage: b\n")
     with pytest.raises(MapError, match="unclosed list"):
         parse_map_yaml("origin: [1, 2\n")
+
+
+def test_the_readmes_floor_plan_example_runs_as_written(tmp_path: Path) -> None:
+    import re
+    import shlex
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    block = re.search(r"### Floor plans\n\n```sh\n(.*?)```", readme, re.S)
+    assert block is not None
+    commands = block.group(1).replace("\\\n", " ").splitlines()
+    assert len(commands) == 3
+    for line in commands:
+        words = shlex.split(line.split("#")[0])
+        assert words[0] == "gridcourier"
+        words = [str(root / w) if w.startswith("examples/") else w for w in words]
+        done = subprocess.run([EXE, *words[1:]], cwd=tmp_path, capture_output=True, text=True, check=False)
+        assert done.returncode == 0, (line, done.stderr)
+    with Image.open(tmp_path / "delivery.png") as png:
+        assert png.size == (600, 400)
+    job = json.loads((tmp_path / "job.json").read_text())
+    assert [s["name"] for s in job["stops"]] == ["north 3", "south 5", "north 6"]

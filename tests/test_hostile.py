@@ -334,8 +334,27 @@ def test_a_failed_save_names_the_file_not_a_temporary_one(tmp_path: Path) -> Non
     assert caught.value.filename == str(target) and ".tmp" not in str(caught.value)
 
 
+def test_saved_files_get_the_usual_mode_and_settings_stay_private(tmp_path: Path) -> None:
+    import stat
+    import subprocess
+    import sys
+
+    # a fresh process with a known umask: courses, plans and pictures are shared files (0644 under
+    # umask 022, as the editor or cp would make them), an existing file keeps its mode, and what may
+    # hold a password (the console's settings) or the robot's own state is owner-only
+    code = ("import os, sys\nos.umask(0o022)\nfrom gridcourier.fileio import atomic_write_text\n"
+            "d = sys.argv[1]\natomic_write_text(d + '/course.json', '{}')\n"
+            "open(d + '/shared.json', 'w').close(); os.chmod(d + '/shared.json', 0o664)\n"
+            "atomic_write_text(d + '/shared.json', '{}')\n"
+            "atomic_write_text(d + '/settings.toml', 'x', private=True)\n")
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True)
+    modes = {name: stat.S_IMODE((tmp_path / name).stat().st_mode)
+             for name in ("course.json", "shared.json", "settings.toml")}
+    assert modes == {"course.json": 0o644, "shared.json": 0o664, "settings.toml": 0o600}
+
+
 async def test_a_plan_flood_is_dropped_and_reported_once_while_commands_go_first() -> None:
-    from gridcourier.runtime.service import MAX_PENDING
+    from gridcourier.runtime.plan_intake import MAX_PENDING
 
     robot, _ = make_robot()
     async with running([(robot, [])]):

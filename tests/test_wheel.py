@@ -69,7 +69,8 @@ def test_the_installed_demo_runs_headless_outside_the_repository(wheel: Path, tm
                             "print(gridcourier.launch.__file__, gridcourier.rl.__file__)"],
                            capture_output=True, text=True, cwd=elsewhere, env=env, check=True).stdout
     assert str(ROOT) not in where and str(site) in where, where
-    done = subprocess.run([str(env_dir / "bin" / "gridcourier"), "demo", "--headless", "--timeout", "60"],
+    done = subprocess.run([str(env_dir / "bin" / "gridcourier"), "demo", "--headless", "--timeout", "60",
+                           "--speed", "1.8"],
                           capture_output=True, text=True, cwd=elsewhere, env=env, timeout=180, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
     summary = json.loads(done.stdout.strip().splitlines()[-1])
