@@ -77,11 +77,16 @@ def draw_course(course: Course, *, route: Sequence[Cell] = (), stops: Sequence[t
         canvas.fill_mask(mask, BLOCKED, 0.18)
     else:
         canvas.fill_mask(mask, (51, 51, 51), 1.0)
-    if k >= 6:
-        for r in range(course.rows + 1):
-            canvas.line([(0, r * k), (width, r * k)], GRID)
-        for c in range(course.cols + 1):
-            canvas.line([(c * k, 0), (c * k, height)], GRID)
+    # the grid, on the free cells only: every cell's edge when cells are big enough to see, else
+    # every 5th, 10th... cell's
+    every = next(n for n in (1, 5, 10, 50, 100, 500, 1000) if n * k >= 6)
+    ys, xs = np.arange(height), np.arange(width)
+    on_row = np.floor(ys / k + 1e-9) != np.floor((ys + 1) / k + 1e-9)
+    on_col = np.floor(xs / k + 1e-9) != np.floor((xs + 1) / k + 1e-9)
+    on_row &= (np.floor((ys + 1) / k + 1e-9) % every) == 0
+    on_col &= (np.floor((xs + 1) / k + 1e-9) % every) == 0
+    lines = (on_row[:, None] | on_col[None, :]) & ~mask
+    canvas.fill_mask(lines, GRID, 0.6)
 
     def centre(cell: tuple[float, float]) -> tuple[float, float]:
         return ((cell[1] + 0.5) * k, (cell[0] + 0.5) * k)

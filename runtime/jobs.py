@@ -18,6 +18,7 @@ from the last move done, and no stop is reported arrived twice.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
 from collections import deque
@@ -267,10 +268,11 @@ class JobRunner:
         if stop.wait == "time":
             p.wait_until = time.time() + stop.wait_s
             self._deadline = self.clock.now() + stop.wait_s
-        self._save()  # on disk before it is said: a restart must not report the stop again
         log.info("job %s: arrived at stop %d of %d (%s)", job.job_id, p.stop + 1, len(job.stops), stop.label)
-        self.host.report("arrived_at", job_id=job.job_id, stop=p.stop, stops=len(job.stops), place=stop.label,
-                         cell=stop.cell, waiting=stop.wait)
+        fields = {"job_id": job.job_id, "stop": p.stop, "stops": len(job.stops), "place": stop.label,
+                  "cell": stop.cell, "waiting": stop.wait}
+        # said only once it is on disk: a restart, however sudden, must not report the stop again
+        self._save(then=lambda: self.host.report("arrived_at", **fields))
 
     def _advance(self, job: Job) -> None:
         p = self.progress
@@ -301,10 +303,17 @@ class JobRunner:
         log.info("job %s: %s", job.job_id, event)
         self.host.report(event, job_id=job.job_id, **fields)
 
-    def _save(self, drop: list[str] | None = None) -> None:
+    def _save(self, drop: list[str] | None = None, then: Callable[[], None] | None = None) -> None:
+        """Queue the progress for writing (on the writer thread, after the state it follows);
+        ``then`` runs on the loop once it is written (at once without a store)."""
         if self.store is None or self._writer is None:
+            if then is not None:
+                then()
             return
-        self._writer.submit(_quietly, self.store.save, self.progress.to_json(), drop or [])
+        written = self._writer.submit(_quietly, self.store.save, self.progress.to_json(), drop or [])
+        if then is not None:
+            loop = asyncio.get_running_loop()
+            written.add_done_callback(lambda _: loop.call_soon_threadsafe(then))
 
     def _monotonic(self, wall: float | None) -> float | None:
         if wall is None:
