@@ -81,6 +81,7 @@ class JobRunner:
         self.progress = JobProgress()
         self.jobs: dict[str, Job] = {}
         self._incoming: deque[bytes] = deque()
+        self._checking = False
         self._leg_running = False
         self._deadline: float | None = None
         """Monotonic (``clock``) time a timed wait ends."""
@@ -141,14 +142,22 @@ class JobRunner:
                                                     "than they could be checked")
         self._incoming.append(payload)
 
+    @property
+    def intake_idle(self) -> bool:
+        """Whether every job document handed in has been checked."""
+        return not self._incoming and not self._checking
+
     async def _intake_once(self) -> None:
         while self._incoming:
             payload = self._incoming.popleft()
+            self._checking = True
             try:
                 job = await self._check(payload)
             except PlanError as exc:
                 self.host.report("job_rejected", reason=str(exc))
                 continue
+            finally:
+                self._checking = False
             self.take(job, payload)
 
     def take(self, job: Job, document: bytes | None = None) -> bool:

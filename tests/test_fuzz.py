@@ -168,6 +168,50 @@ def test_robot_mqtt_payloads_never_move_a_motor_unless_the_plan_is_good(name: st
     asyncio.run(go())
 
 
+VALID_JOB = {"version": 1, "kind": "job", "job_id": "j", "robot_id": "courier-1", "start": [0, 0],
+             "created_at": "2026-12-13T00:00:00Z",
+             "stops": [{"name": "a", "cell": [0, 2], "wait": "confirm", "array": ["2", "2"]},
+                       {"cell": [1, 2], "wait": 1.5, "array": ["3"]}]}
+job_stops = st.fixed_dictionaries({}, optional={"cell": json_values, "array": json_values,
+                                                "wait": json_values, "name": json_values})
+
+
+@fuzz
+@given(payload=payloads | mutated(VALID_JOB).map(as_bytes)
+       | st.lists(job_stops, max_size=3).map(lambda stops: as_bytes(VALID_JOB | {"stops": stops})))
+@example(payload=as_bytes(VALID_JOB))
+def test_job_payloads_never_move_a_motor_unless_the_job_is_good(payload: bytes) -> None:
+    from gridcourier.jobs import Job
+
+    async def go() -> None:
+        clock = SimulatedClock()
+        sim = SimRobot(clock, cell=(0, 0))
+        start = (sim.pose.x, sim.pose.y)
+        service = RobotService(RuntimeConfig(), sim, clock, checker=ThreadChecker)
+        task = asyncio.create_task(service.run())
+        await clock.sleep_until(0.1)
+        await service.on_mqtt("job", payload)
+        while payload and not any(e["event"] in ("job_accepted", "job_rejected") for e in service.events):
+            await asyncio.sleep(0.001)              # checked off the loop, in real time
+        moved = False
+        read_at = clock.now()
+        while clock.now() < read_at + 1.0:
+            await clock.sleep_until(clock.now() + 0.02)
+            moved = moved or sim.duty != (0.0, 0.0)
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        accepted = [e for e in service.events if e["event"] == "job_accepted"]
+        if not accepted:
+            assert not moved and service.plan is None and (sim.pose.x, sim.pose.y) == start
+            return
+        job = Job.from_json(payload)                # only a real job, from this cell, is driven
+        assert job.start == (0, 0) and len(accepted) == 1
+        assert sim.duty == (0.0, 0.0)
+
+    asyncio.run(go())
+
+
 GOOD_TELEMETRY = {"state": "driving", "cell": [1, 2], "next_cell": [1, 3], "heading": 2, "ticks": [1, 2],
                   "duty": [0.1, 0.2], "pid_error": [0.5, 1.0], "move": 1, "moves": 3, "plan_id": "p",
                   "revision": 2, "fault": None, "signed_plans": True}
