@@ -22,7 +22,7 @@ Handler = Callable[[argparse.Namespace], int]
 #: Optional third-party packages, with the extra that installs each.
 OPTIONAL_PACKAGES = {"numpy": "rl", "PIL": "rl", "torch": "dqn", "textual": "console", "pigpio": "all",
                      "aiomqtt": "all", "httpx": "all", "starlette": "server", "uvicorn": "server",
-                     "amqtt": "demo"}
+                     "amqtt": "demo", "lgpio": "lgpio"}
 
 #: Exit status for bad input (arguments, files, courses, plans).
 EXIT_USAGE = 2
@@ -154,7 +154,8 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     drive.set_defaults(handler=_lazy("gridcourier.runtime.cli:cmd_drive"))
     service = sub.add_parser("runtime", help="the robot service (plans over MQTT or jsonblob)")
     service.add_argument("--config", metavar="FILE", help="TOML configuration")
-    service.add_argument("--backend", choices=("sim", "pigpio"), help="robot backend (default: sim)")
+    service.add_argument("--backend", choices=("sim", "pigpio", "lgpio", "auto"),
+                         help="robot backend (default: sim; auto: lgpio on a Pi 5 or without pigpiod)")
     service.add_argument("--mqtt", metavar="URL", help="broker, mqtt://[user:pass@]host[:port]")
     service.add_argument("--robot", metavar="ID", help="robot id")
     service.add_argument("--course", metavar="COURSE",
@@ -166,6 +167,11 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     service.add_argument("--mqtt-password-file", metavar="PATH",
                          help="the broker password, from a file of its own (a systemd credential)")
     service.set_defaults(handler=_lazy("gridcourier.launch.robot:cmd_runtime"))
+    off = sub.add_parser("motors-off", help="zero every motor pin on the configured backend (ExecStopPost)")
+    off.add_argument("--config", metavar="FILE", help="TOML configuration (the backend and the wiring)")
+    off.add_argument("--backend", choices=("sim", "pigpio", "lgpio", "auto"), help="override the backend")
+    off.add_argument("--json", action="store_true", help="print one JSON object")
+    off.set_defaults(handler=_lazy("gridcourier.launch.robot:cmd_motors_off"))
 
 
 def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:

@@ -2,7 +2,7 @@
 
 ::
 
-    config --> hardware (sim | pigpio) --+
+    config --> hardware (sim | pigpio | lgpio) --+
            --> state file (read once) ---+--> RobotService <-- plan, cmd --- MqttLink <--> broker
                                          |        |  publish(name, payload) --^
                                          +--------+--> BlobPoller (jsonblob URL) --> submit_document
@@ -24,6 +24,7 @@ from gridcourier.errors import GridcourierError
 from gridcourier.grid import Direction
 from gridcourier.mqtt import Backoff
 from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.runtime.backends import resolved
 from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
 from gridcourier.runtime.drive import unwrap_group
 from gridcourier.runtime.hardware import Clock, Hardware
@@ -79,6 +80,11 @@ def build_hardware(config: RuntimeConfig, clock: Clock, saved: SavedState | None
         from gridcourier.runtime.pigpio_backend import PigpioHardware
 
         return PigpioHardware(config.pins, clock, host=config.pigpio_host, port=config.pigpio_port)
+    if config.backend == "lgpio":
+        from gridcourier.runtime.lgpio_backend import LgpioHardware
+
+        return LgpioHardware(config.pins, clock, chip=config.lgpio_chip, host=config.rgpiod_host,
+                             port=config.rgpiod_port)
     from gridcourier.runtime.sim import SimRobot
 
     cell, heading = (saved.cell, saved.heading) if saved else (config.start_cell, config.start_heading)
@@ -90,6 +96,7 @@ async def run_service(config: RuntimeConfig) -> None:
     from gridcourier.runtime.clock import MonotonicClock
 
     clock = MonotonicClock()
+    config = resolved(config)  # auto: lgpio or pigpio, decided once, shown in the state
     store = StateStore(config.state_file) if config.state_file else None
     saved = store.load() if store is not None else None
     hardware = build_hardware(config, clock, saved)
@@ -128,4 +135,30 @@ def cmd_runtime(args: argparse.Namespace) -> int:
         if not isinstance(failure, GridcourierError):
             raise
         raise failure from None
+    return 0
+
+
+def cmd_motors_off(args: argparse.Namespace) -> int:
+    """``gridcourier motors-off``: drive both enables and the four direction pins low and let go,
+    on the backend and wiring the configuration names (systemd's ExecStopPost runs it)."""
+    import json
+
+    from gridcourier.runtime.clock import MonotonicClock
+
+    config = resolved(load_runtime_config(args.config, backend=args.backend))
+
+    async def zero() -> None:
+        hardware = build_hardware(config, MonotonicClock(), None)
+        try:
+            hardware.stop()
+        finally:
+            hardware.close()
+
+    asyncio.run(zero())
+    pins = config.pins
+    zeroed = [pins.ena, pins.enb, pins.in1, pins.in2, pins.in3, pins.in4]
+    if args.json:
+        print(json.dumps({"backend": config.backend, "zeroed": zeroed}))
+    else:
+        print(f"motors off ({config.backend}): GPIO {', '.join(map(str, zeroed))} low")
     return 0

@@ -161,6 +161,10 @@ class PinConfig:
 
 
 
+#: The GPIO backends a robot can run on.
+BACKENDS = ("sim", "pigpio", "lgpio", "auto")
+
+
 @dataclass(frozen=True, kw_only=True)
 class RuntimeConfig:
     """Everything the robot service needs, from a TOML file and command-line overrides."""
@@ -168,7 +172,8 @@ class RuntimeConfig:
     robot_id: str = "courier-1"
     """This robot's id: its MQTT topics are ``gridcourier/<robot_id>/...``."""
     backend: str = "sim"
-    """``pigpio`` for the real robot, ``sim`` for the simulated one."""
+    """``sim`` (the simulated robot), ``pigpio`` (a Pi 3/4 with pigpiod), ``lgpio`` (a Pi 5 or
+    current Raspberry Pi OS: lg, locally or through rgpiod) or ``auto`` (:mod:`runtime.backends`)."""
     mqtt_url: str | None = None
     """Broker, ``mqtt://[user:password@]host[:port]`` or ``mqtts://...``; None: no MQTT."""
     mqtt_ca_file: str | None = None
@@ -202,14 +207,22 @@ class RuntimeConfig:
     """pigpiod's address."""
     pigpio_port: int = 8888
     """pigpiod's port."""
+    lgpio_chip: int = 0
+    """The gpiochip of the 40-pin header, for lgpio: 0 on every Pi with a current kernel (a Pi 5
+    on kernels before 6.6.45 called it 4)."""
+    rgpiod_host: str | None = None
+    """For lgpio: drive through the rgpiod daemon at this address; None uses the lgpio library in
+    this process (the usual way on the Pi itself)."""
+    rgpiod_port: int = 8889
+    """rgpiod's port."""
     drive: DriveConfig = DriveConfig()
     """The ``[drive]`` table: calibration and gains."""
     pins: PinConfig = PinConfig()
     """The ``[pins]`` table: wiring."""
 
     def __post_init__(self) -> None:
-        if self.backend not in ("sim", "pigpio"):
-            raise ConfigError(f"backend must be 'sim' or 'pigpio', got {self.backend!r}")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         try:
             check_robot_id(self.robot_id)
         except PlanError as exc:
@@ -239,8 +252,15 @@ class RuntimeConfig:
             raise ConfigError(f"start_cell {list(self.start_cell)} is not a free cell of the course")
         if self.start_heading not in (0, 1, 2, 3):
             raise ConfigError(f"start_heading must be 0-3, got {self.start_heading!r}")
-        if not isinstance(self.pigpio_port, int) or not 1 <= self.pigpio_port <= 65535:
-            raise ConfigError(f"pigpio_port must be 1-65535, got {self.pigpio_port!r}")
+        for name in ("pigpio_port", "rgpiod_port"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 65535:
+                raise ConfigError(f"{name} must be 1-65535, got {value!r}")
+        chip = self.lgpio_chip
+        if isinstance(chip, bool) or not isinstance(chip, int) or not 0 <= chip <= 15:
+            raise ConfigError(f"lgpio_chip must be 0-15, got {self.lgpio_chip!r}")
+        if self.rgpiod_host is not None and (not isinstance(self.rgpiod_host, str) or not self.rgpiod_host):
+            raise ConfigError(f"rgpiod_host must be a host name, got {self.rgpiod_host!r:.60}")
 
 
 def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:

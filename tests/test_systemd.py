@@ -19,13 +19,11 @@ needs_systemd = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
 
 
 def _unit_here(tmp_path: Path) -> Path:
-    """The unit with this machine's executables, beside a stub pigpiod.service."""
+    """The unit with this machine's executables (the GPIO daemons it wants need not exist)."""
     exe = Path(sys.executable).parent / "gridcourier"
     text = UNIT.read_text().replace("/opt/gridcourier/.venv/bin/gridcourier", str(exe))
-    text = text.replace("/usr/bin/pigs", shutil.which("true") or "/bin/true")
     unit = tmp_path / UNIT.name
     unit.write_text(text)
-    (tmp_path / "pigpiod.service").write_text("[Unit]\nDescription=stub\n[Service]\nExecStart=/bin/true\n")
     return unit
 
 
@@ -39,9 +37,11 @@ def test_the_example_config_keeps_its_state_where_the_unit_lets_it_write() -> No
 
 def test_unit_has_the_required_settings() -> None:
     text = UNIT.read_text()
-    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "After=pigpiod.service",
-                 "ExecStopPost=/usr/bin/pigs w 12 0 w 13 0"):
+    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "After=pigpiod.service rgpiod.service",
+                 "ExecStopPost=/opt/gridcourier/.venv/bin/gridcourier motors-off --config "):
         assert line in text
+    # no hard dependency on either GPIO daemon, and no pigpio-only command to zero the pins
+    assert "Requires=" not in text and "pigs" not in text and "--backend" not in text
 
 
 @needs_systemd
@@ -54,13 +54,25 @@ def test_systemd_analyze_verify(tmp_path: Path) -> None:
 
 
 @needs_systemd
-def test_exposure_score_is_at_most_4(tmp_path: Path) -> None:
+@pytest.mark.parametrize("lgpio_local", [False, True], ids=["daemon-backends", "lgpio-local"])
+def test_exposure_score_is_at_most_4(tmp_path: Path, lgpio_local: bool) -> None:
+    """Both ways the unit runs: a GPIO daemon over a socket (pigpio, rgpiod), or lg in the process
+    with the drop-in that opens /dev/gpiochip0 (and no other device) to it."""
     unit = _unit_here(tmp_path)
+    if lgpio_local:
+        drop_in = tmp_path / f"{unit.name}.d"
+        drop_in.mkdir()
+        text = (UNIT.parent / f"{UNIT.name}.d" / "lgpio-local.conf").read_text()
+        assert "DeviceAllow=/dev/gpiochip0 rw" in text and "DevicePolicy=closed" in text
+        (drop_in / "lgpio-local.conf").write_text(text)
+        verified = subprocess.run(["systemd-analyze", "verify", unit.name], cwd=tmp_path, capture_output=True,
+                                  text=True, check=False)
+        assert verified.returncode == 0 and unit.name not in verified.stderr, verified.stderr
     done = subprocess.run(["systemd-analyze", "security", "--offline=true", unit.name], cwd=tmp_path,
                           capture_output=True, text=True, check=False)
     found = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", done.stdout)
     assert found, done.stdout + done.stderr
-    assert float(found.group(1)) <= 4.0
+    assert float(found.group(1)) <= 4.0, done.stdout[-600:]
 
 
 def test_notify_sends_to_the_notify_socket(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
