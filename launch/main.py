@@ -24,6 +24,11 @@ OPTIONAL_PACKAGES = {"numpy": "rl", "PIL": "rl", "torch": "dqn", "textual": "con
                      "aiomqtt": "all", "httpx": "all", "starlette": "server", "uvicorn": "server",
                      "amqtt": "demo", "lgpio": "lgpio"}
 
+#: Wiring faults the simulator can be built with (runtime.sim.WIRING_FAULTS; listed here so the
+#: parser needs nothing beyond the standard library).
+SIM_FAULTS = ("swapped-motor-left", "swapped-motor-right", "swapped-encoders", "dead-encoder-left",
+              "dead-encoder-right", "disconnected-motor-left", "disconnected-motor-right")
+
 #: Exit status for bad input (arguments, files, courses, plans).
 EXIT_USAGE = 2
 
@@ -167,6 +172,21 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     service.add_argument("--mqtt-password-file", metavar="PATH",
                          help="the broker password, from a file of its own (a systemd credential)")
     service.set_defaults(handler=_lazy("gridcourier.launch.robot:cmd_runtime"))
+    for name, help_text in (("calibrate", "measure ticks per cell and per turn, the deadband and top speed"),
+                            ("doctor", "wiring self-test: each motor each way, the encoders, the e-stop")):
+        tool = sub.add_parser(name, help=help_text)
+        tool.add_argument("--backend", choices=("sim", "pigpio", "lgpio", "auto"),
+                          help="robot backend (default: the configuration's)")
+        tool.add_argument("--config", metavar="FILE", help="TOML configuration (the wiring and calibration)")
+        tool.add_argument("--json", action="store_true", help="print one JSON object")
+        tool.add_argument("--yes", action="store_true", help="no prompts (the simulator, scripts)")
+        tool.add_argument("--seed", type=int, default=0, help="simulator seed (motor imbalance, noise)")
+        tool.add_argument("--sim-fault", choices=SIM_FAULTS, help="on the simulator: wire it wrong, this way")
+        if name == "calibrate":
+            tool.add_argument("--write", action="store_true", help="save the result into --config FILE")
+            tool.add_argument("--cell-m", type=float, metavar="METRES",
+                              help="a cell's side, so distances can be answered in metres")
+        tool.set_defaults(handler=_lazy(f"gridcourier.launch.tools:cmd_{name}"))
     off = sub.add_parser("motors-off", help="zero every motor pin on the configured backend (ExecStopPost)")
     off.add_argument("--config", metavar="FILE", help="TOML configuration (the backend and the wiring)")
     off.add_argument("--backend", choices=("sim", "pigpio", "lgpio", "auto"), help="override the backend")

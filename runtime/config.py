@@ -49,6 +49,10 @@ class DriveConfig:
     """Duty below which the motors do not turn (feedforward offset)."""
     full_duty_ticks_s: float = 120.0
     """Wheel speed at full duty, ticks per second (feedforward slope)."""
+    deadband_right: float | None = None
+    """The right side's deadband, where it differs from the left's (``deadband``); None: the same."""
+    full_duty_ticks_s_right: float | None = None
+    """The right side's speed at full duty, where it differs; None: ``full_duty_ticks_s``."""
     stall_s: float = 0.5
     """Duty applied with no ticks for this long is a stall: motors stop and a fault is raised."""
     stop_lead_ticks: float = 1.0
@@ -71,14 +75,19 @@ class DriveConfig:
                 if value not in ("pivot", "spin"):
                     raise ConfigError(f"turn_mode must be 'pivot' or 'spin', got {value!r}")
                 continue
+            if value is None and f.name in ("deadband_right", "full_duty_ticks_s_right"):
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ConfigError(f"{f.name} must be a number, got {value!r}")
-            if value < 0 or (value == 0 and f.name not in ("speed_ki", "speed_kd", "deadband")):
+            may_be_zero = ("speed_ki", "speed_kd", "deadband", "deadband_right")
+            if value < 0 or (value == 0 and f.name not in may_be_zero):
                 raise ConfigError(f"{f.name} must be positive, got {value!r}")
         if not 1 <= self.loop_hz <= 1000:
             raise ConfigError(f"loop_hz must be between 1 and 1000, got {self.loop_hz}")
-        if self.deadband >= 1:
-            raise ConfigError(f"deadband must be below 1, got {self.deadband}")
+        for name in ("deadband", "deadband_right"):
+            value = getattr(self, name)
+            if value is not None and not 0 <= value < 1:
+                raise ConfigError(f"{name} must be from 0 to below 1, got {value}")
         if self.min_speed_fraction > 1:
             raise ConfigError(f"min_speed_fraction must be at most 1, got {self.min_speed_fraction}")
 
@@ -87,11 +96,22 @@ class DriveConfig:
         """Effective track width in ticks of wheel travel (from the turn calibration)."""
         return self.ticks_per_turn * 4 / math.pi
 
-    def feedforward(self, speed_ticks_s: float) -> float:
-        """The duty expected to give ``speed_ticks_s`` (0 for 0)."""
+    def deadband_of(self, side: int) -> float:
+        """The deadband of side 0 (left) or 1 (right)."""
+        return self.deadband_right if side == 1 and self.deadband_right is not None else self.deadband
+
+    def full_duty_of(self, side: int) -> float:
+        """The speed at full duty of side 0 (left) or 1 (right), ticks per second."""
+        if side == 1 and self.full_duty_ticks_s_right is not None:
+            return self.full_duty_ticks_s_right
+        return self.full_duty_ticks_s
+
+    def feedforward(self, speed_ticks_s: float, side: int = 0) -> float:
+        """The duty expected to give ``speed_ticks_s`` on ``side`` (0 for 0)."""
         if speed_ticks_s <= 0:
             return 0.0
-        return min(1.0, self.deadband + speed_ticks_s / self.full_duty_ticks_s * (1 - self.deadband))
+        band = self.deadband_of(side)
+        return min(1.0, band + speed_ticks_s / self.full_duty_of(side) * (1 - band))
 
 
 

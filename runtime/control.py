@@ -230,7 +230,7 @@ class DriveController:
                 if sign[i] == 0:
                     continue
                 vi = max(0.0, v - skew if i == 0 else v + skew)
-                ff = self.cfg.feedforward(vi)
+                ff = self.cfg.feedforward(vi, i)
                 if self.use_pid:
                     correction, goal.pid[i] = pid_update(self._gains, goal.pid[i], vi, speeds[i], dt)
                 else:
@@ -238,7 +238,7 @@ class DriveController:
                 errors[i] = vi - speeds[i]
                 duties[i] = sign[i] * max(0.0, min(1.0, ff + correction))
                 stalled_for = now - goal.last_progress_s[i]
-                if stalled_for > self.cfg.stall_s and abs(duties[i]) > self.cfg.deadband:
+                if stalled_for > self.cfg.stall_s and abs(duties[i]) > self.cfg.deadband_of(i):
                     self._fail(goal, StallError(
                         f"{'left' if i == 0 else 'right'} wheel stalled: duty {abs(duties[i]):.2f} "
                         f"and no ticks for {stalled_for:.2f}s"))

@@ -39,6 +39,9 @@ from gridcourier.runtime.hardware import Clock, EncoderReading, HardwareError
 
 log = logging.getLogger(__name__)
 
+#: How often a robot whose motors need no new command checks that rgpiod still answers, seconds.
+ALIVE_EVERY_S = 0.1
+
 
 def _library(remote: bool) -> Any:
     name = "rgpio" if remote else "lgpio"
@@ -80,6 +83,9 @@ class LgpioHardware:
         self._offset_s: float | None = None
         self._callbacks: list[Any] = []
         self._duty = (0.0, 0.0)
+        self._levels: dict[int, float] = {}
+        """What each motor pin was last set to (a level, or an enable's PWM percent)."""
+        self._heard_s = float("-inf")
         self._closed = False
         self._handle = -1
         self._button_level = 0
@@ -177,16 +183,26 @@ class LgpioHardware:
         p = self.pins
         h = self._handle
 
+        def write(gpio: int, level: int) -> None:
+            if self._levels.get(gpio) != level:  # each call is a round trip to rgpiod: only changes
+                self._check(self._api.gpio_write(h, gpio, level), f"set GPIO {gpio}")
+                self._levels[gpio] = level
+
         def apply() -> None:
             for value, (a, b), en in ((duty[0], (p.in1, p.in2), p.ena), (duty[1], (p.in3, p.in4), p.enb)):
-                self._check(self._api.gpio_write(h, a, 1 if value > 0 else 0), f"set GPIO {a}")
-                self._check(self._api.gpio_write(h, b, 1 if value < 0 else 0), f"set GPIO {b}")
-                if value == 0:
+                # direction low first, so the two pins of a side are never high together
+                write(b if value > 0 else a, 0)
+                write(a, 1 if value > 0 else 0)
+                write(b, 1 if value < 0 else 0)
+                percent = round(abs(value) * 100, 1)
+                if self._levels.get(en) == percent:
+                    continue
+                if percent == 0:
                     self._check(self._api.tx_pwm(h, en, 0, 0), f"stop PWM on GPIO {en}")
                     self._check(self._api.gpio_write(h, en, 0), f"set GPIO {en}")
                 else:
-                    self._check(self._api.tx_pwm(h, en, p.pwm_hz, round(abs(value) * 100, 3)),
-                                f"set PWM on GPIO {en}")
+                    self._check(self._api.tx_pwm(h, en, p.pwm_hz, percent), f"set PWM on GPIO {en}")
+                self._levels[en] = percent
 
         self._guard(apply, "set the motors")
         self._duty = duty
@@ -196,15 +212,19 @@ class LgpioHardware:
         if self._closed:
             return
         self._duty = (1.0, 1.0)  # force the writes even if the last duty was already zero
+        self._levels.clear()
         self.set_duty(0.0, 0.0)
 
     def read_encoders(self) -> EncoderReading:
         """Counts so far and the clock time of each side's last edge."""
         if self._closed:
             raise HardwareError(f"the lg connection ({self.where}) is closed")
-        if self._api is not self._lg:  # the daemon must still answer: a cheap call every period
+        now = self.clock.now()
+        if self._api is not self._lg and now - self._heard_s >= ALIVE_EVERY_S:
+            # rgpiod must still answer (a stopped robot sends it nothing else): a cheap call
             self._guard(lambda: self._check(self._api.gpio_read(self._handle, self.pins.encoder_left),
                                             "read an encoder"), "reach rgpiod")
+            self._heard_s = now
         offset = self._offset_s or 0.0
         edges = [None if ns is None else ns / 1e9 + offset for ns in self._edge_ns]
         return EncoderReading(self._ticks[0], self._ticks[1], edges[0], edges[1])

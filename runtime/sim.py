@@ -191,3 +191,87 @@ class SimRobot:
                 if abs(pose.x - last[0]) + abs(pose.y - last[1]) > 0.02:
                     pose.trail.append((pose.x, pose.y))
         # Keep sub-step remainders: time catches up at the next call.
+
+
+#: Wiring faults the simulator can be built with, for the self-test (``doctor --sim-fault``).
+WIRING_FAULTS = ("swapped-motor-left", "swapped-motor-right", "swapped-encoders", "dead-encoder-left",
+                 "dead-encoder-right", "disconnected-motor-left", "disconnected-motor-right")
+
+
+class MiswiredRobot:
+    """A simulated robot wired wrong, as a builder might: what reaches the motors and what comes
+    back from the encoders is changed; the physics (and so the simulator's observer) is not."""
+
+    def __init__(self, sim: SimRobot, fault: str) -> None:
+        if fault not in WIRING_FAULTS:
+            raise ValueError(f"unknown wiring fault {fault!r}; the faults are {', '.join(WIRING_FAULTS)}")
+        self.sim = sim
+        self.fault = fault
+
+    def set_duty(self, left: float, right: float) -> None:
+        """The duty as the miswired motors get it."""
+        f = self.fault
+        if f == "swapped-motor-left":
+            left = -left
+        elif f == "swapped-motor-right":
+            right = -right
+        elif f == "disconnected-motor-left":
+            left = 0.0
+        elif f == "disconnected-motor-right":
+            right = 0.0
+        self.sim.set_duty(left, right)
+
+    def stop(self) -> None:
+        """Zero both duties."""
+        self.sim.stop()
+
+    def read_encoders(self) -> EncoderReading:
+        """The counts as the miswired encoders report them."""
+        r = self.sim.read_encoders()
+        if self.fault == "swapped-encoders":
+            return EncoderReading(r.right_ticks, r.left_ticks, r.right_edge_s, r.left_edge_s)
+        if self.fault == "dead-encoder-left":
+            return EncoderReading(0, r.right_ticks, None, r.right_edge_s)
+        if self.fault == "dead-encoder-right":
+            return EncoderReading(r.left_ticks, 0, r.left_edge_s, None)
+        return r
+
+    def estop_pressed(self) -> bool:
+        """The simulated e-stop button."""
+        return self.sim.estop_pressed()
+
+    def close(self) -> None:
+        """Stop."""
+        self.sim.close()
+
+
+class SimObserver:
+    """The simulator as the operator with a tape measure: what the robot really did."""
+
+    def __init__(self, sim: SimRobot) -> None:
+        self.sim = sim
+        self._mark = (0.0, 0.0, 0.0)
+        self._phase = (0.0, 0.0)
+
+    def mark(self) -> None:
+        """Remember where the robot is now."""
+        self.sim.read_encoders()  # bring the physics up to the clock
+        pose = self.sim.pose
+        self._mark = (pose.x, pose.y, pose.heading_rad)
+        self._phase = (self.sim._phase[0], self.sim._phase[1])
+
+    def distance_cells(self) -> float | None:
+        """How far the robot moved since the mark, in cells (a straight-line measurement)."""
+        self.sim.read_encoders()
+        return math.hypot(self.sim.pose.x - self._mark[0], self.sim.pose.y - self._mark[1])
+
+    def turned_degrees(self) -> float | None:
+        """How far the robot turned since the mark, degrees (clockwise, as the robot turns right)."""
+        self.sim.read_encoders()
+        return math.degrees(self.sim.pose.heading_rad - self._mark[2])
+
+    def wheel_direction(self, side: int) -> str | None:
+        """Which way wheel ``side`` turned since the mark: forward, backward or still."""
+        self.sim.read_encoders()
+        moved = self.sim._phase[side] - self._phase[side]
+        return "forward" if moved > 2 else "backward" if moved < -2 else "still"

@@ -1,0 +1,170 @@
+"""``gridcourier calibrate`` and ``gridcourier doctor``: the robot on its backend, measured and tested.
+
+On the simulator both run in simulated time, and the simulator is the observer (its true pose is
+the tape measure); on a Pi the operator is, asked at the keyboard (over SSH), unless ``--yes``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from gridcourier.errors import ConfigError
+from gridcourier.launch.robot import build_hardware
+from gridcourier.runtime.backends import resolved
+from gridcourier.runtime.calibrate import Observer, calibrate
+from gridcourier.runtime.clock import MonotonicClock, SimulatedClock
+from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
+from gridcourier.runtime.doctor import doctor
+from gridcourier.runtime.hardware import Clock, Hardware
+
+Ask = Callable[[str], str]
+
+
+class PromptObserver:
+    """The operator, asked at the keyboard what the robot did."""
+
+    def __init__(self, ask: Ask, cell_m: float | None) -> None:
+        self.ask = ask
+        self.cell_m = cell_m
+
+    def mark(self) -> None:
+        """Nothing to remember: the operator marks the floor."""
+
+    def _number(self, question: str) -> float | None:
+        for _ in range(3):
+            answer = self.ask(question).strip().lower()
+            if not answer:
+                return None
+            try:
+                if answer.endswith("m") and not answer.endswith("cm"):
+                    if self.cell_m is None:
+                        print("give the distance in cells, or start again with --cell-m", file=sys.stderr)
+                        continue
+                    return float(answer[:-1]) / self.cell_m
+                return float(answer)
+            except ValueError:
+                print(f"not a number: {answer!r}", file=sys.stderr)
+        return None
+
+    def distance_cells(self) -> float | None:
+        """Asked: the distance from the start mark."""
+        return self._number("How far did it go? Measure from the start mark to the same point of the "
+                            "robot: cells (2.95), or metres with m (0.89m); enter to skip: ")
+
+    def turned_degrees(self) -> float | None:
+        """Asked: the angle turned."""
+        return self._number("How many degrees did it turn, in all? (720 if it faces exactly as it "
+                            "began; 725 if 5 degrees past); enter to skip: ")
+
+    def wheel_direction(self, side: int) -> str | None:
+        """Asked: which way the wheel turned."""
+        name = ("LEFT", "RIGHT")[side]
+        answer = self.ask(f"Did the {name} wheel turn forward, backward, or not at all? [f/b/n] ")
+        answer = answer.strip().lower()
+        return {"f": "forward", "b": "backward", "n": "still"}.get(answer[:1])
+
+
+def _rig(args: argparse.Namespace) -> tuple[RuntimeConfig, Clock, Hardware, Observer | None, bool]:
+    """The configuration, the clock, the hardware and the observer ``args`` name."""
+    config = resolved(load_runtime_config(args.config, backend=args.backend))
+    fault = getattr(args, "sim_fault", None)
+    if fault and config.backend != "sim":
+        raise ConfigError("--sim-fault needs --backend sim")
+    if config.backend == "sim":
+        from gridcourier.runtime.sim import MiswiredRobot, SimObserver, SimRobot
+
+        clock: Clock = SimulatedClock()
+        sim = SimRobot(clock, seed=args.seed)
+        hardware: Hardware = MiswiredRobot(sim, fault) if fault else sim
+        return config, clock, hardware, SimObserver(sim), True
+    clock = MonotonicClock()
+    observer = None if args.yes else PromptObserver(input, getattr(args, "cell_m", None))
+    return config, clock, build_hardware(config, clock, None), observer, False
+
+
+def _confirm(args: argparse.Namespace, simulated: bool, text: str) -> None:
+    if args.yes or simulated:
+        return
+    answer = input(f"{text} Press enter to go on, or q then enter to stop: ")
+    if answer.strip().lower().startswith("q"):
+        raise KeyboardInterrupt
+
+
+def _say(args: argparse.Namespace) -> Callable[[str], None]:
+    def say(text: str) -> None:
+        if not args.json:
+            print(f"  {text}", file=sys.stderr, flush=True)
+
+    return say
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """``gridcourier calibrate``: measure the drive's calibration; ``--write`` saves it."""
+    from gridcourier.runtime.config_file import write_keys
+
+    if args.write and not args.config:
+        raise ConfigError("--write needs --config FILE: the file to save the calibration in")
+    config, clock, hardware, observer, simulated = _rig(args)
+    _confirm(args, simulated, "The robot will pivot on each wheel, drive 3 cells straight and spin twice "
+                              "in place: give it room, and mark where it starts.")
+
+    async def run() -> Any:
+        try:
+            return await calibrate(hardware, clock, config.drive, observer, _say(args))
+        finally:
+            hardware.stop()
+            hardware.close()
+
+    result = asyncio.run(run())
+    new = result.drive_values()
+    old = {key: getattr(config.drive, key) for key in new}
+    written = None
+    if args.write:
+        write_keys(args.config, "drive", {k: v for k, v in new.items() if v is not None})
+        written = args.config
+    if args.json:
+        print(json.dumps({"backend": config.backend, "old": old, "new": new, "written": written}))
+        return 0
+    print(f"{'key':<26}{'old':>12}{'new':>12}")
+    for key, value in new.items():
+        print(f"{key:<26}{_shown(old[key]):>12}{_shown(value):>12}")
+    if observer is None:
+        print("ticks_per_cell and ticks_per_turn need a measured distance and angle: run without --yes")
+    print(f"saved to {written}" if written else "not saved (--write --config FILE saves it)")
+    return 0
+
+
+def _shown(value: object) -> str:
+    return "-" if value is None else f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    """``gridcourier doctor``: the wiring self-test; exit status 1 on any failure."""
+    config, clock, hardware, observer, simulated = _rig(args)
+    _confirm(args, simulated, "Each motor will turn briefly each way: lift the robot or give it room.")
+
+    async def run() -> Any:
+        try:
+            wired = config.pins.estop is not None or simulated
+            return await doctor(hardware, clock, observer, estop_wired=wired, say=_say(args))
+        finally:
+            hardware.stop()
+            hardware.close()
+
+    report = asyncio.run(run())
+    if args.json:
+        print(json.dumps({"ok": report.ok, "backend": config.backend,
+                          "checks": [c.to_dict() for c in report.checks], "diagnosis": report.diagnosis}))
+    else:
+        print(f"{'check':<44}{'expected':<24}{'seen':<16}ok")
+        for c in report.checks:
+            print(f"{c.check:<44}{c.expected:<24}{c.seen:<16}{'yes' if c.ok else 'NO'}")
+        for line in report.diagnosis:
+            print(f"fault: {line}")
+        print("all checks passed" if report.ok else "some checks FAILED")
+    return 0 if report.ok else 1
