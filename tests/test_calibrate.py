@@ -71,7 +71,8 @@ def test_calibrate_writes_the_config_keeping_the_rest_and_prints_old_and_new(tmp
     text = conf.read_text()
     assert "# guessed with a ruler" in text and 'robot_id = "bot"  # mine' in text and "estop = 22" in text
     data = tomllib.loads(text)
-    assert data["drive"]["ticks_per_cell"] == report["new"]["ticks_per_cell"] and data["pins"] == {"estop": 22}
+    assert data["drive"]["ticks_per_cell"] == report["new"]["ticks_per_cell"]
+    assert data["pins"] == {"estop": 22}
     assert conf.stat().st_mode & 0o777 == 0o640
     # the file it wrote is a configuration the runtime takes
     from gridcourier.runtime.config import load_runtime_config
