@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 TORCH  ?= torch==2.13.0
 FLOORS := rl runtime console hub launch examples
 
-.PHONY: setup test test-tools lint typecheck-tree demo demo-headless bench clean
+.PHONY: setup test test-tools test-pythons lint typecheck-tree demo demo-headless bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -49,3 +49,17 @@ bench: setup
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache .typecheck demo-out build dist
+
+# The robot side (runtime, wire contract, backends against their emulated daemons) on each Python a
+# Pi may have: 3.11, 3.12 and 3.13 (pyenv's, when installed), each in a venv of its own.
+PI_PYTHONS ?= 3.11 3.12 3.13
+PI_TESTS   := tests/test_backends.py tests/test_jobs.py tests/test_protocol.py tests/test_decoder.py \
+              tests/test_pid.py tests/test_estop_button.py tests/test_calibrate.py
+test-pythons:
+	@for v in $(PI_PYTHONS); do \
+	  py=$$(ls -d $$HOME/.pyenv/versions/$$v*/bin/python 2>/dev/null | head -1); \
+	  [ -n "$$py" ] || py=$$(command -v python$$v); \
+	  if [ -z "$$py" ] || ! $$py -c "" 2>/dev/null; then echo "python$$v: not installed, skipped"; continue; fi; \
+	  $$py -m venv .venv-$$v && .venv-$$v/bin/pip install -q -e . pytest pytest-asyncio pytest-timeout hypothesis \
+	    && .venv-$$v/bin/python -m pytest -q -p no:cacheprovider $(PI_TESTS) || exit 1; \
+	done

@@ -29,6 +29,7 @@ BENCHMARKS: list[tuple[str, list[str], str | None]] = [
     ("bench_flood.py", ["--trials", "5"], "mosquitto"),
     ("bench_console.py", ["--presses", "50", "--dqn-seconds", "5"], "textual"),
     ("bench_floorplan.py", ["--seeds", "2", "--presses", "40"], "textual"),
+    ("bench_runtime_cpu.py", ["--seconds", "10"], "mosquitto"),
     ("bench_soak.py", ["--minutes", "2", "--restart-every", "30"], "mosquitto"),
 ]
 

@@ -246,7 +246,7 @@ CONTENT_ID_PREFIX = "c-"
 TOPICS = ("plan", "telemetry", "state", "availability", "cmd", "event", "job")
 
 #: Commands a robot accepts on its ``cmd`` topic: ``confirm`` lets a job go on from the stop it
-#: waits at, ``cancel`` ends the job (and the queue behind it with ``"all": true``).
+#: waits at, ``cancel`` ends the current job (the next queued one then begins).
 COMMANDS = ("stop", "resume", "estop", "confirm", "cancel")
 
 #: Events a robot reports on its ``event`` topic.

@@ -43,9 +43,6 @@ MAX_QUEUE = 8
 #: Job documents that may wait to be checked; more, and the oldest are dropped.
 MAX_PENDING = 4
 
-#: How often the queue looks at the clock and the robot (timed waits, resumes), seconds.
-LOOK_S = 0.1
-
 
 class JobHost(Protocol):
     """What the job runner needs of the robot service."""
@@ -82,6 +79,7 @@ class JobRunner:
         self.jobs: dict[str, Job] = {}
         self._incoming: deque[bytes] = deque()
         self._checking = False
+        self._wake = asyncio.Event()
         self._leg_running = False
         self._deadline: float | None = None
         """Monotonic (``clock``) time a timed wait ends."""
@@ -141,6 +139,7 @@ class JobRunner:
             self.host.report("job_rejected", reason="a job document was dropped unread: they came faster "
                                                     "than they could be checked")
         self._incoming.append(payload)
+        self.wake()
 
     @property
     def intake_idle(self) -> bool:
@@ -200,14 +199,34 @@ class JobRunner:
         return True
 
     # -- the loop ------------------------------------------------------------------------------
+    def wake(self) -> None:
+        """Something the queue may act on happened (a job, a command, a leg's end, a resume)."""
+        self._wake.set()
+
     async def run(self) -> None:
-        """Check incoming jobs, start legs, end waits: ten times a second, and as the robot reports."""
-        next_t = self.clock.now()
+        """Check incoming jobs, start legs, end waits: when woken, or at a timed wait's end (an idle
+        robot's queue costs its loop nothing)."""
         while True:
+            self._wake.clear()
             await self._intake_once()
             self.step()
-            next_t += LOOK_S
-            await self.clock.sleep_until(next_t)
+            if self._wake.is_set() or self._incoming:
+                continue
+            if self.progress.phase == "waiting" and self._deadline is not None:
+                await self._sleep_or_wake(self._deadline)
+            else:
+                await self._wake.wait()
+
+    async def _sleep_or_wake(self, deadline: float) -> None:
+        """Until ``deadline`` on the robot's clock, or until woken."""
+        sleeper = asyncio.ensure_future(self.clock.sleep_until(deadline))
+        waker = asyncio.ensure_future(self._wake.wait())
+        try:
+            await asyncio.wait({sleeper, waker}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (sleeper, waker):
+                task.cancel()
+            await asyncio.gather(sleeper, waker, return_exceptions=True)
 
     def step(self) -> None:
         """Move the current job on if it can: a leg to start, a timed wait that is over."""
@@ -230,6 +249,7 @@ class JobRunner:
         if job is None or plan.plan_id != f"{job.job_id}/{self.progress.stop}":
             return
         self._leg_running = False
+        self.wake()
         if arrived:
             self._arrived(job)
         else:
@@ -238,7 +258,8 @@ class JobRunner:
             self._save()
 
     def command(self, cmd: Command) -> None:
-        """``confirm`` (go on from the stop waited at) or ``cancel`` (end the job; ``all``: the queue)."""
+        """``confirm`` (go on from the stop waited at) or ``cancel`` (end the current job)."""
+        self.wake()
         job = self.current
         if job is None:
             self.host.report("command_rejected", reason=f"{cmd.command}: the robot has no job")
@@ -284,6 +305,7 @@ class JobRunner:
         self._save(then=lambda: self.host.report("arrived_at", **fields))
 
     def _advance(self, job: Job) -> None:
+        self.wake()  # the next leg (or the next job) starts at the next step
         p = self.progress
         if p.stop + 1 < len(job.stops):
             p.stop, p.phase, p.leg_revision, p.leg_done, p.wait_until = p.stop + 1, "driving", 1, 0, None
@@ -299,6 +321,7 @@ class JobRunner:
         self._finish(job, "job_cancelled", reason=reason, stop=self.progress.stop)
 
     def _finish(self, job: Job, event: str, **fields: Any) -> None:
+        self.wake()
         p = self.progress
         p.queue.pop(0)
         del self.jobs[job.job_id]

@@ -14,11 +14,12 @@ with a debounce of ``glitch_filter_us`` (the equivalent of pigpio's glitch filte
 input with its pull-up::
 
     alert (lg's thread): chip, gpio, level, timestamp (ns, 64-bit: no wraparound)
-        --> call_soon_threadsafe --> count on the loop's thread, time mapped onto the control clock
+        --> a deque --> counted on the loop's thread at the next encoder read (every period),
+            the time mapped onto the control clock
 
 The timestamps come from the kernel's clock, not the control clock: the offset between the two
-is the smallest ``handled - stamped`` seen (an edge is never handled before it happens), so an
-edge's time is known to within the quickest hand-over.
+is the smallest ``read - stamped`` seen (an edge is never read before it happens), so an edge's
+time is known to within the quickest hand-over.
 
 Any lg failure (the daemon gone, a refused call) zeroes the motor pins if it still can and raises
 :class:`runtime.hardware.HardwareError`.
@@ -26,11 +27,11 @@ Any lg failure (the daemon gone, a refused call) zeroes the motor pins if it sti
 
 from __future__ import annotations
 
-import asyncio
 import atexit
 import contextlib
 import logging
 import struct
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -77,9 +78,9 @@ class LgpioHardware:
                                     "sudo systemctl start rgpiod)")
         else:
             self._api = self._lg
-        self._loop = asyncio.get_running_loop()
         self._ticks = [0, 0]
         self._edge_ns: list[int | None] = [None, None]
+        self._arrived: deque[tuple[int, int]] = deque()
         self._offset_s: float | None = None
         self._callbacks: list[Any] = []
         self._duty = (0.0, 0.0)
@@ -115,18 +116,23 @@ class LgpioHardware:
 
     def _edge_callback(self, side: int) -> Callable[[int, int, int, int], None]:
         def on_edge(chip: int, gpio: int, level: int, timestamp: int) -> None:
+            # lg's thread: only a deque append (atomic); the loop drains it every control period,
+            # so a hundred edges a second cost the loop no wake-ups of their own
             if level in (0, 1):
-                with contextlib.suppress(RuntimeError):  # the loop has closed: shutting down
-                    self._loop.call_soon_threadsafe(self._count, side, timestamp)
+                self._arrived.append((side, timestamp))
 
         return on_edge
 
-    def _count(self, side: int, timestamp_ns: int) -> None:
-        offset = self.clock.now() - timestamp_ns / 1e9
-        if self._offset_s is None or offset < self._offset_s:
-            self._offset_s = offset
-        self._edge_ns[side] = timestamp_ns
-        self._ticks[side] += 1
+    def _drain(self) -> None:
+        """Count the edges lg's thread has handed over (on the loop's thread)."""
+        now = self.clock.now()
+        while self._arrived:
+            side, timestamp_ns = self._arrived.popleft()
+            offset = now - timestamp_ns / 1e9
+            if self._offset_s is None or offset < self._offset_s:
+                self._offset_s = offset
+            self._edge_ns[side] = timestamp_ns
+            self._ticks[side] += 1
 
     # -- failures -----------------------------------------------------------------------------
     def _check(self, status: Any, what: str) -> Any:
@@ -177,7 +183,9 @@ class LgpioHardware:
         """Set each side's direction pins and PWM duty."""
         if self._closed:
             raise HardwareError(f"the lg connection ({self.where}) is closed")
-        duty = (max(-1.0, min(1.0, left)), max(-1.0, min(1.0, right)))
+        # in steps of half a percent: finer is lost in the motor, and each change is a round trip
+        # to rgpiod (the PID moves the duty a little every period)
+        duty = (round(max(-1.0, min(1.0, left)) * 200) / 200, round(max(-1.0, min(1.0, right)) * 200) / 200)
         if duty == self._duty:
             return
         p = self.pins
@@ -225,6 +233,7 @@ class LgpioHardware:
             self._guard(lambda: self._check(self._api.gpio_read(self._handle, self.pins.encoder_left),
                                             "read an encoder"), "reach rgpiod")
             self._heard_s = now
+        self._drain()
         offset = self._offset_s or 0.0
         edges = [None if ns is None else ns / 1e9 + offset for ns in self._edge_ns]
         return EncoderReading(self._ticks[0], self._ticks[1], edges[0], edges[1])

@@ -9,9 +9,9 @@ This is the only module that imports ``pigpio``. Wiring (BCM numbers, the defaul
 
     side forward:  IN1=1 IN2=0      reverse: IN1=0 IN2=1      stop: IN1=0 IN2=0, ENA duty 0
 
-Encoder edges arrive on pigpio's callback thread with a 32-bit microsecond tick; they are handed
-to the event loop with ``call_soon_threadsafe`` and unwrapped there, so the counts are only ever
-touched on the loop's thread::
+Encoder edges arrive on pigpio's callback thread with a 32-bit microsecond tick; they wait in a
+deque and are counted and unwrapped at the next encoder read (every control period), so the
+counts are only ever touched on the loop's thread::
 
     tick (us, 32-bit)   ... 4294967290 | 4 ...      wraps every 71.6 minutes
     unwrapped (us)      ... 4294967290 | 4294967300 (delta taken modulo 2**32)
@@ -23,11 +23,11 @@ so a silent failure would leave the robot driving.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import logging
 import struct
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -37,6 +37,9 @@ from gridcourier.runtime.hardware import Clock, EncoderReading, HardwareError
 log = logging.getLogger(__name__)
 
 _WRAP = 1 << 32
+
+#: How often the daemon's tick is read (which also checks that pigpiod still answers), seconds.
+TICK_EVERY_S = 0.1
 
 
 def _pigpio() -> Any:
@@ -58,12 +61,15 @@ class PigpioHardware:
         self._pigpio = _pigpio()
         factory = pi_factory or self._pigpio.pi
         self._pi = self._connect(factory, host, port, connect_attempts, retry_delay_s)
-        self._loop = asyncio.get_running_loop()
         self._ticks = [0, 0]
         self._last_raw: list[int | None] = [None, None]
         self._edge_us: list[int | None] = [None, None]
         self._callbacks: list[Any] = []
+        self._arrived: deque[tuple[int, int]] = deque()
+        """Edges from pigpio's thread, (side, tick), not yet counted."""
         self._duty = (0.0, 0.0)
+        self._levels: dict[int, float] = {}
+        """What each motor pin was last set to (a level, or an enable's duty)."""
         self._closed = False
         self._button_level = 0  # the e-stop input's level: 1 is pressed (or a cut wire)
         self._guard(self._setup, "set up the GPIO pins")
@@ -72,6 +78,7 @@ class PigpioHardware:
         self._tick_base = raw
         self._tick_unwrapped = 0
         self._clock_base = clock.now()
+        self._tick_read_s = self._clock_base
         log.info("pigpio connected at %s:%d (hardware revision %s)", host, port,
                  self._guard(lambda: self._pi.get_hardware_revision(), "read the revision"))
 
@@ -118,11 +125,10 @@ class PigpioHardware:
 
     def _edge_callback(self, side: int) -> Callable[[int, int, int], None]:
         def on_edge(gpio: int, level: int, tick: int) -> None:
-            # pigpio's thread: hand the edge to the event loop; never touch state here.
+            # pigpio's thread: only a deque append (atomic), never the counts; the loop drains it
+            # at every encoder read, so the edges cost the loop no wake-ups of their own
             if level in (0, 1):
-                # RuntimeError: the loop has closed, the service is shutting down.
-                with contextlib.suppress(RuntimeError):
-                    self._loop.call_soon_threadsafe(self._count, side, tick)
+                self._arrived.append((side, tick))
 
         return on_edge
 
@@ -171,18 +177,26 @@ class PigpioHardware:
         """Set each side's direction pins and PWM duty."""
         if self._closed:
             raise HardwareError("the pigpio connection is closed")
-        duty = (max(-1.0, min(1.0, left)), max(-1.0, min(1.0, right)))
+        # in steps of a thousandth: finer is lost in the motor, and each change is a round trip to
+        # pigpiod (the PID moves the duty a little every period)
+        duty = (round(max(-1.0, min(1.0, left)), 3), round(max(-1.0, min(1.0, right)), 3))
         if duty == self._duty:
             return
         p = self.pins
         for value, (a, b), en in ((duty[0], (p.in1, p.in2), p.ena), (duty[1], (p.in3, p.in4), p.enb)):
+            self._write(b if value > 0 else a, 0)  # the side's other pin low first: never both high
             self._write(a, 1 if value > 0 else 0)
             self._write(b, 1 if value < 0 else 0)
-            self._set_pwm(en, abs(value))
+            if self._levels.get(en) != abs(value):
+                self._set_pwm(en, abs(value))
+                self._levels[en] = abs(value)
         self._duty = duty
 
     def _write(self, gpio: int, level: int) -> None:
+        if self._levels.get(gpio) == level:  # only what changed: each write is a round trip
+            return
         self._guard(lambda: self._pi.write(gpio, level), f"set GPIO {gpio}")
+        self._levels[gpio] = level
 
     def _set_pwm(self, gpio: int, fraction: float) -> None:
         p = self.pins
@@ -198,15 +212,23 @@ class PigpioHardware:
         if self._closed:
             return
         self._duty = (1.0, 1.0)  # force the write even if the last duty was already zero
+        self._levels.clear()
         self.set_duty(0.0, 0.0)
 
     def read_encoders(self) -> EncoderReading:
         """Counts so far and the clock time of each side's last edge; checks the daemon is alive."""
         if self._closed:
             raise HardwareError("the pigpio connection is closed")
-        raw = self._guard(lambda: self._pi.get_current_tick(), "read the tick")
-        self._tick_unwrapped += (raw - self._tick_base) % _WRAP
-        self._tick_base = raw
+        now = self.clock.now()
+        if now - self._tick_read_s >= TICK_EVERY_S:
+            # the daemon must still answer, and its tick is needed to unwrap the edges' ticks (a
+            # read every 35 minutes would do for that): a round trip ten times a second
+            raw = self._guard(lambda: self._pi.get_current_tick(), "read the tick")
+            self._tick_unwrapped += (raw - self._tick_base) % _WRAP
+            self._tick_base = raw
+            self._tick_read_s = now
+        while self._arrived:
+            self._count(*self._arrived.popleft())
         edges = [None if us is None else self._clock_base + us / 1e6 for us in self._edge_us]
         return EncoderReading(self._ticks[0], self._ticks[1], edges[0], edges[1])
 

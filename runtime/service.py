@@ -238,6 +238,7 @@ class RobotService(PlanIntake):
             if self.state in ("estop", "stopped"):
                 self.state = "idle"
             self._wake.set()
+            self.jobs.wake()  # a job paused by the stop or e-stop goes on
 
     def command_message(self, cmd: Command) -> None:
         """A parsed command: the job's (``confirm``, ``cancel``) or the robot's."""
