@@ -140,9 +140,12 @@ async def test_blob_poller_keeps_the_last_good_plan_through_timeouts_with_backof
 
 
 async def start_runtime(broker: Broker, state: Path, course: Path) -> asyncio.subprocess.Process:
+    brisk = state.with_name("brisk.toml")  # a quicker simulated robot: the same moves, less waiting
+    brisk.write_text("[drive]\ncruise_ticks_s = 100.0\nturn_ticks_s = 70.0\n")
     return await asyncio.create_subprocess_exec(
-        EXE, "runtime", "--backend", "sim", "--mqtt", broker.url, "--robot", "bot9", "--course", str(course),
-        "--state-file", str(state), stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
+        EXE, "runtime", "--config", str(brisk), "--backend", "sim", "--mqtt", broker.url, "--robot", "bot9",
+        "--course", str(course), "--state-file", str(state), stdout=asyncio.subprocess.DEVNULL,
+        stderr=asyncio.subprocess.PIPE)
 
 
 def saved(state: Path) -> SavedState | None:
@@ -161,8 +164,7 @@ async def test_restart_after_a_signal_mid_move_resumes_without_redriving(tmp_pat
     course.write_text(json.dumps(LINE.to_dict()))
     proc = await start_runtime(broker, state, course)
     try:
-        await asyncio.sleep(0.5)
-        await publish(broker.url, "bot9", replace(RIGHT4, robot_id="bot9"))
+        await publish(broker.url, "bot9", replace(RIGHT4, robot_id="bot9"))  # retained: no wait for it
         await until(lambda: (s := saved(state)) is not None and s.done >= 2, 30, "two moves done")
         proc.send_signal(sig)
         code = await asyncio.wait_for(proc.wait(), 15)

@@ -103,4 +103,4 @@ def test_runtime_pigpio_without_daemon_exits_nonzero(tmp_path: Path) -> None:
 def test_example_config_loads() -> None:
     example = Path(__file__).resolve().parents[1] / "examples" / "runtime.toml"
     config = load_runtime_config(str(example))
-    assert config.backend == "pigpio" and config.robot_id == "courier-1"
+    assert config.backend == "auto" and config.robot_id == "courier-1"
