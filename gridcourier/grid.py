@@ -32,6 +32,9 @@ Cell = tuple[int, int]
 #: Largest number of rows or columns a course may have.
 MAX_SIDE = 1024
 
+#: Largest course file read, in bytes (a 1024x1024 JSON course listing every cell is under this).
+MAX_COURSE_BYTES = 16_000_000
+
 
 class Direction(enum.IntEnum):
     """A move on the grid, numbered as in the paper's direction array."""

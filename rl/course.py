@@ -17,12 +17,9 @@ from pathlib import Path
 
 from gridcourier.errors import CourseError
 from gridcourier.fileio import atomic_write_text
-from gridcourier.grid import MAX_SIDE, Cell, Course
+from gridcourier.grid import MAX_COURSE_BYTES, MAX_SIDE, Cell, Course
 from gridcourier.rl.bfs import shortest_length
 from gridcourier.untrusted import load_json, read_bounded
-
-#: Largest course file read, in bytes (a 1024x1024 JSON course listing every cell is under this).
-MAX_COURSE_BYTES = 16_000_000
 
 GLYPHS = {"free": ".", "obstacle": "#", "source": "S", "destination": "D", "path": "*"}
 

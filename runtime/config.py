@@ -7,8 +7,8 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from gridcourier.errors import ConfigError, CourseError, PlanError
-from gridcourier.grid import Course
-from gridcourier.protocol import MAX_PLAN_BYTES, check_robot_id
+from gridcourier.grid import MAX_COURSE_BYTES, Course
+from gridcourier.protocol import check_robot_id
 from gridcourier.untrusted import load_json_file, load_toml_file
 
 
@@ -329,7 +329,8 @@ def _from_table(cls: type[Any], data: object, where: str) -> Any:
 
 def load_course_json(path: str) -> Course:
     """Read the robot's course, a JSON file (the robot has no text-map reader: that lives in rl)."""
-    data = load_json_file(path, "course", max_bytes=MAX_PLAN_BYTES, max_depth=4, error=CourseError)
+    # a building's course (a floor plan, thousands of obstacles) is larger than any plan
+    data = load_json_file(path, "course", max_bytes=MAX_COURSE_BYTES, max_depth=4, error=CourseError)
     try:
         return Course.from_dict(data)
     except CourseError as exc:
