@@ -35,6 +35,10 @@ _DR = np.array([0, -1, 0, 1])
 _DC = np.array([-1, 0, 1, 0])
 
 
+#: Values this close to the best (a share of it) count as a tie in :meth:`GridMDP.straightest_path`.
+TIE_SHARE = 1e-4
+
+
 @dataclass(frozen=True)
 class GridMDP:
     """Transition, reward and termination tables of a course, indexed ``[state, action]``."""
@@ -97,6 +101,47 @@ class GridMDP:
         """Indices of the free states other than the destination (valid episode starts)."""
         states = np.flatnonzero(self.free)
         return states[states != self.destination]
+
+    def straightest_path(self, q: np.ndarray) -> list[Cell] | None:
+        """The greedy walk of the values ``q`` (states x 4) from the source, keeping the direction
+        where moves tie for the best value; None if it bumps or revisits, so never arrives.
+
+        Equally short ways on are common on open floors; of them, the one that keeps the robot's
+        direction has fewer turns, and a turn costs a real robot more accuracy than a straight
+        cell. A tie is a value within ``TIE_SHARE`` of the best: the learner stops once its path
+        is stable, before equally good values agree to the last digit (a few millionths apart),
+        while a way on that is longer by the two moves a grid detour costs is worth a few
+        ten-thousandths less or more, even on the largest courses. The walk is used only when it
+        is no longer than the plain argmax walk, so a tie misjudged costs nothing.
+        """
+        straight = self._walk(q, TIE_SHARE)
+        plain = self.argmax_path(q)
+        if straight is not None and (plain is None or len(straight) <= len(plain)):
+            return straight
+        return plain
+
+    def argmax_path(self, q: np.ndarray) -> list[Cell] | None:
+        """The plain greedy walk of the values ``q`` (the learner's stop rule watches its length)."""
+        return self._walk(q, 0.0)
+
+    def _walk(self, q: np.ndarray, tie_share: float) -> list[Cell] | None:
+        state, goal = self.source, self.destination
+        seen = {state}
+        path = [state]
+        last = -1
+        while state != goal:
+            row = q[state]
+            action = int(row.argmax())
+            if (last >= 0 and last != action and row[action] - row[last] <= tie_share * abs(row[action])
+                    and self.next_state[state, last] != state):  # never into a wall (a bump)
+                action = last
+            state = int(self.next_state[state, action])
+            last = action
+            if state in seen:
+                return None
+            seen.add(state)
+            path.append(state)
+        return [self.cell(s) for s in path]
 
     def greedy_path(self, actions: np.ndarray) -> list[Cell] | None:
         """Follow ``actions[state]`` from the source; the cells to the destination, or None.

@@ -163,7 +163,7 @@ class QModel:
         """The path the greedy policy walks from the source, None if it does not arrive."""
         if self.course.source == self.course.destination:
             return [self.course.source]
-        return GridMDP.from_course(self.course).greedy_path(self.q.argmax(axis=1))
+        return GridMDP.from_course(self.course).straightest_path(self.q)
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the table and its course to an ``.npz`` file atomically."""
@@ -264,20 +264,9 @@ class Replay:
         self.value[self._changed] = value[moved]
 
     def greedy_path(self) -> list[Cell] | None:
-        """The path the greedy policy walks from the source, None if it does not arrive; only the
-        states on the way are looked at."""
-        mdp = self.mdp
-        state, goal = mdp.source, mdp.destination
-        visited = {state}
-        path = [state]
-        q, nxt = self.q, mdp.next_state
-        while state != goal:
-            state = int(nxt[state, int(q[state].argmax())])
-            if state in visited:
-                return None
-            visited.add(state)
-            path.append(state)
-        return [mdp.cell(x) for x in path]
+        """The path the greedy policy walks from the source (ties kept straight:
+        :meth:`GridMDP.straightest_path`), None if it does not arrive."""
+        return self.mdp.straightest_path(self.q)
 
 
 def _predecessors(next_flat: np.ndarray, n_states: int) -> np.ndarray:
@@ -378,7 +367,7 @@ def train(
         steps += check_every * k
         sweeps += check_every
 
-        path = replay.greedy_path()
+        path = replay.mdp.argmax_path(replay.q)  # the stop rule needs its length only
         length = len(path) - 1 if path is not None else None
         mean_ret = ret_sum / ret_count if ret_count else None
         ret_sum, ret_count = 0.0, 0
@@ -393,6 +382,7 @@ def train(
             cancelled = True
             break
 
+    path = replay.greedy_path()  # as long, with the ties kept straight
     result = finish(ALGO, course, path, episodes=episodes, steps=steps,
                     seconds=time.perf_counter() - t0, converged=converged, cancelled=cancelled,
                     curve=curve, config=used)

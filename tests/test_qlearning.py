@@ -239,3 +239,18 @@ def test_the_spiral_is_one_corridor_and_the_room_has_one_door() -> None:
     shut = Course(rows=24, cols=24, source=room.source, destination=room.destination,
                   obstacles=room.obstacles | doors)
     assert shortest_length(shut) is None
+
+
+def test_equally_short_ways_on_keep_the_direction_so_open_floors_get_few_turns() -> None:
+    """On an open floor every shortest path is as short as any other; the walk keeps its direction
+    where moves tie, so the robot turns once, not at every cell of a staircase."""
+    from gridcourier.grid import Course, cells_to_directions
+    from gridcourier.rl import qlearning
+
+    for size in (10, 30):
+        course = Course(rows=size, cols=size, source=(0, 0), destination=(size - 1, size - 1))
+        result, model = qlearning.train(course, qlearning.QConfig(seed=1))
+        assert result.path is not None and result.optimal
+        moves = cells_to_directions(result.path)
+        assert sum(a != b for a, b in itertools.pairwise(moves)) == 1
+        assert model.greedy_path() == result.path  # the saved model walks the same way
