@@ -108,6 +108,9 @@ class FakeRgpiod:
                 conn.close()
             self._conns.clear()
             self._notifiers.clear()
+        # shutdown first: a thread blocked in accept() keeps a closed socket listening (Linux)
+        with contextlib.suppress(OSError):
+            self._server.shutdown(socket.SHUT_RDWR)
         self._server.close()
 
     # -- the daemon ---------------------------------------------------------------------------

@@ -341,7 +341,10 @@ def test_auto_picks_lgpio_on_a_pi_5_and_pigpio_where_pigpiod_runs() -> None:
         config = RuntimeConfig(backend="auto", pigpio_port=pigpiod.port)
         assert choose_backend(config, model="Raspberry Pi 5 Model B Rev 1.0") == "lgpio"
         assert choose_backend(config, model="Raspberry Pi 4 Model B Rev 1.4") == "pigpio"
-    assert choose_backend(config, model="Raspberry Pi 4 Model B Rev 1.4") == "lgpio"  # pigpiod gone
+    from mosquitto import free_port
+
+    nobody = RuntimeConfig(backend="auto", pigpio_port=free_port())
+    assert choose_backend(nobody, model="Raspberry Pi 4 Model B Rev 1.4") == "lgpio"  # no pigpiod
     assert choose_backend(RuntimeConfig(backend="pigpio"), model="Raspberry Pi 5") == "pigpio"
 
 
