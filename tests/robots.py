@@ -11,16 +11,21 @@ from typing import Any
 from gridcourier.launch.robot import Robot, assemble
 from gridcourier.mqtt import Backoff
 from gridcourier.runtime.clock import MonotonicClock
-from gridcourier.runtime.config import RuntimeConfig
+from gridcourier.runtime.config import DriveConfig, RuntimeConfig
 from gridcourier.runtime.mqtt_link import MqttLink
 from gridcourier.runtime.service import RobotService
 from gridcourier.runtime.sim import SimRobot
+
+#: The simulated robots of the tests drive 1.7 times the calibrated speeds: the same moves and
+#: checks, less waiting (a test that needs the calibrated robot passes ``drive=``).
+BRISK = DriveConfig().faster(1.7)
 
 
 def make_linked(robot: str = "courier-1", mqtt_url: str | None = None, *, seed: int = 3,
                 backoff: Backoff | None = None, **config: Any) -> Robot:
     """A real-time service on a simulated robot, wired to its links as ``gridcourier runtime`` wires it."""
     clock = MonotonicClock()
+    config.setdefault("drive", BRISK)
     return assemble(RuntimeConfig(robot_id=robot, mqtt_url=mqtt_url, **config), SimRobot(clock, seed=seed),
                     clock, backoff=backoff)
 
