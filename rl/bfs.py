@@ -42,3 +42,34 @@ def shortest_path(course: Course) -> list[Cell] | None:
 def shortest_length(course: Course) -> int | None:
     """The number of moves on a shortest path from source to destination, or None if unreachable."""
     return distances_from(course, course.destination).get(course.source)
+
+
+def connected(course: Course) -> bool:
+    """Whether the destination can be reached from the source (a flat breadth-first flood that
+    stops on arrival: what loading a course checks, a few times faster than :func:`distances_from`
+    on a building's course; the benchmarks keep the plain search as their floor)."""
+    rows, cols = course.rows, course.cols
+    width = cols + 2  # a blocked border: no move needs a bounds check
+    open_ = bytearray(b"\x01") * ((rows + 2) * width)
+    open_[:width] = open_[-width:] = bytes(width)
+    for r in range(1, rows + 1):
+        open_[r * width] = open_[r * width + width - 1] = 0
+    for r, c in course.obstacles:
+        open_[(r + 1) * width + c + 1] = 0
+    start = (course.source[0] + 1) * width + course.source[1] + 1
+    goal = (course.destination[0] + 1) * width + course.destination[1] + 1
+    if start == goal:
+        return True
+    open_[start] = 0
+    frontier = [start]
+    while frontier:
+        nxt = []
+        for i in frontier:
+            for j in (i - width, i + width, i - 1, i + 1):
+                if open_[j]:
+                    if j == goal:
+                        return True
+                    open_[j] = 0
+                    nxt.append(j)
+        frontier = nxt
+    return False

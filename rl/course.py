@@ -18,7 +18,7 @@ from pathlib import Path
 from gridcourier.errors import CourseError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.grid import MAX_COURSE_BYTES, MAX_SIDE, Cell, Course
-from gridcourier.rl.bfs import shortest_length
+from gridcourier.rl.bfs import connected
 from gridcourier.untrusted import load_json, read_bounded
 
 GLYPHS = {"free": ".", "obstacle": "#", "source": "S", "destination": "D", "path": "*"}
@@ -26,7 +26,7 @@ GLYPHS = {"free": ".", "obstacle": "#", "source": "S", "destination": "D", "path
 
 def require_solvable(course: Course) -> Course:
     """Return ``course`` if its destination is reachable from its source, else raise CourseError."""
-    if shortest_length(course) is None:
+    if not connected(course):
         raise CourseError(f"no path from {list(course.source)} to {list(course.destination)}")
     return course
 

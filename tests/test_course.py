@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import random
 from pathlib import Path
 
 import pytest
@@ -114,3 +115,18 @@ def test_random_course_rejects_bad_arguments(kw: dict[str, float], message: str)
 def test_course_equality_ignores_obstacle_order() -> None:
     a = Course(rows=3, cols=3, source=(0, 0), destination=(2, 2), obstacles=frozenset({(1, 1), (0, 2)}))
     assert Course.from_dict(a.to_dict()) == a
+
+
+def test_the_quick_connectivity_check_agrees_with_the_breadth_first_search() -> None:
+    from gridcourier.grid import Course
+    from gridcourier.rl.bfs import connected, shortest_length
+
+    rng = random.Random(5)
+    for _ in range(300):
+        rows, cols = rng.randint(1, 12), rng.randint(1, 12)
+        cells = [(r, c) for r in range(rows) for c in range(cols)]
+        source, destination = rng.choice(cells), rng.choice(cells)
+        blocked = {c for c in cells if rng.random() < 0.35} - {source, destination}
+        course = Course(rows=rows, cols=cols, source=source, destination=destination,
+                        obstacles=frozenset(blocked))
+        assert connected(course) == (shortest_length(course) is not None)
