@@ -11,10 +11,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from gridcourier.errors import CourseError
-from gridcourier.grid import Cell, Course
+from gridcourier.grid import Cell, Course, cells_to_directions
 from gridcourier.jobs import Job, Stop
 from gridcourier.places import resolve_where, split_stops
-from gridcourier.protocol import utc_now_iso
+from gridcourier.protocol import course_reference, utc_now_iso
 from gridcourier.rl.course import require_solvable
 
 #: A learner: the cells of a path from the course's source to its destination, or None.
@@ -62,7 +62,7 @@ def stop_requests(course: Course, stops: str | Sequence[str], wait: str = "confi
 def plan_job(course: Course, start: Cell, requests: Sequence[StopRequest], learner: Learner, *,
              robot_id: str | None) -> Job:
     """Learn each leg (``start`` to the first stop, then stop to stop) and make the job."""
-    legs: list[tuple[Stop, list[Cell]]] = []
+    stops: list[Stop] = []
     here = start
     for i, request in enumerate(requests):
         if request.cell == here:
@@ -79,8 +79,9 @@ def plan_job(course: Course, start: Cell, requests: Sequence[StopRequest], learn
                 raise CourseError(f"the learner found no path to stop {i + 1} ({request.where}) "
                                   f"from {list(here)}")
             cells = path
-        stop = Stop(cell=request.cell, directions=(), wait=request.wait, wait_s=request.wait_s,
-                    name=request.name)
-        legs.append((stop, cells))
+        stops.append(Stop(cell=request.cell, directions=tuple(cells_to_directions(cells)), wait=request.wait,
+                          wait_s=request.wait_s, name=request.name))
         here = request.cell
-    return Job.for_legs(course, start, legs, robot_id=robot_id, created_at=utc_now_iso())
+    _, digest = course_reference(course)
+    return Job(stops=tuple(stops), start=start, robot_id=robot_id, course_digest=digest or course.digest,
+               created_at=utc_now_iso())

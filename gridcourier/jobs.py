@@ -28,14 +28,13 @@ from typing import Any
 
 from gridcourier.errors import PlanError
 from gridcourier.fields import optional_cell, parse_array, text_field
-from gridcourier.grid import Cell, Course, Direction, directions_to_cells
+from gridcourier.grid import Cell, Direction, directions_to_cells
 from gridcourier.places import check_place_name
 from gridcourier.protocol import (
     MAX_PLAN_BYTES,
     MAX_PLAN_MOVES,
     PROTOCOL_VERSION,
     Plan,
-    course_reference,
     digest_field,
 )
 from gridcourier.untrusted import load_json, read_bounded
@@ -176,18 +175,6 @@ class Job:
         start = directions_to_cells(self.leg_start(index), self.stops[index].directions[:done])[-1]
         return Plan(directions=self.stops[index].directions[done:], plan_id=f"{self.job_id}/{index}",
                     revision=revision, robot_id=self.robot_id, start=start, created_at=self.created_at)
-
-    @classmethod
-    def for_legs(cls, course: Course, start: Cell, legs: list[tuple[Stop, list[Cell]]], *,
-                 robot_id: str | None, created_at: str) -> Job:
-        """A job over ``legs`` (each stop with the cells of its leg, both ends included) on ``course``."""
-        from gridcourier.grid import cells_to_directions
-
-        stops = tuple(Stop(cell=stop.cell, directions=tuple(cells_to_directions(cells)), wait=stop.wait,
-                           wait_s=stop.wait_s, name=stop.name) for stop, cells in legs)
-        _, digest = course_reference(course)
-        return cls(stops=stops, start=start, robot_id=robot_id, course_digest=digest or course.digest,
-                   created_at=created_at)
 
     def to_dict(self) -> dict[str, Any]:
         """The job as a JSON object, omitting unset optional fields."""

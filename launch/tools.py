@@ -69,8 +69,18 @@ class PromptObserver:
         return {"f": "forward", "b": "backward", "n": "still"}.get(answer[:1])
 
 
-def _rig(args: argparse.Namespace) -> tuple[RuntimeConfig, Clock, Hardware, Observer | None, bool]:
-    """The configuration, the clock, the hardware and the observer ``args`` name."""
+def _ask(question: str) -> str:
+    """A line from the operator; ConfigError (one line, status 2) when there is no terminal to ask."""
+    try:
+        return input(question)
+    except EOFError:
+        raise ConfigError("nobody to ask: standard input is closed (give --yes to ask nothing)") from None
+
+
+def _rig(args: argparse.Namespace
+         ) -> tuple[RuntimeConfig, Clock, Callable[[], Hardware], Observer | None, bool]:
+    """The configuration, the clock, how to open the hardware (in the running loop: a real
+    backend's clock is the loop's) and the observer ``args`` name, and whether it is simulated."""
     config = resolved(load_runtime_config(args.config, backend=args.backend))
     fault = getattr(args, "sim_fault", None)
     if fault and config.backend != "sim":
@@ -81,16 +91,16 @@ def _rig(args: argparse.Namespace) -> tuple[RuntimeConfig, Clock, Hardware, Obse
         clock: Clock = SimulatedClock()
         sim = SimRobot(clock, seed=args.seed)
         hardware: Hardware = MiswiredRobot(sim, fault) if fault else sim
-        return config, clock, hardware, SimObserver(sim), True
+        return config, clock, lambda: hardware, SimObserver(sim), True
     clock = MonotonicClock()
-    observer = None if args.yes else PromptObserver(input, getattr(args, "cell_m", None))
-    return config, clock, build_hardware(config, clock, None), observer, False
+    observer = None if args.yes else PromptObserver(_ask, getattr(args, "cell_m", None))
+    return config, clock, lambda: build_hardware(config, clock, None), observer, False
 
 
 def _confirm(args: argparse.Namespace, simulated: bool, text: str) -> None:
     if args.yes or simulated:
         return
-    answer = input(f"{text} Press enter to go on, or q then enter to stop: ")
+    answer = _ask(f"{text} Press enter to go on, or q then enter to stop: ")
     if answer.strip().lower().startswith("q"):
         raise KeyboardInterrupt
 
@@ -109,11 +119,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     if args.write and not args.config:
         raise ConfigError("--write needs --config FILE: the file to save the calibration in")
-    config, clock, hardware, observer, simulated = _rig(args)
+    config, clock, open_hardware, observer, simulated = _rig(args)
     _confirm(args, simulated, "The robot will pivot on each wheel, drive 3 cells straight and spin twice "
                               "in place: give it room, and mark where it starts.")
 
     async def run() -> Any:
+        hardware = open_hardware()
         try:
             return await calibrate(hardware, clock, config.drive, observer, _say(args))
         finally:
@@ -122,10 +133,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     result = asyncio.run(run())
     new = result.drive_values()
-    old = {key: getattr(config.drive, key) for key in new}
+    old: dict[str, float | None] = {key: getattr(config.drive, key) for key in new}
     written = None
     if args.write:
-        write_keys(args.config, "drive", {k: v for k, v in new.items() if v is not None})
+        write_keys(args.config, "drive", dict(new))
         written = args.config
     if args.json:
         print(json.dumps({"backend": config.backend, "old": old, "new": new, "written": written}))
@@ -145,10 +156,11 @@ def _shown(value: object) -> str:
 
 def cmd_doctor(args: argparse.Namespace) -> int:
     """``gridcourier doctor``: the wiring self-test; exit status 1 on any failure."""
-    config, clock, hardware, observer, simulated = _rig(args)
+    config, clock, open_hardware, observer, simulated = _rig(args)
     _confirm(args, simulated, "Each motor will turn briefly each way: lift the robot or give it room.")
 
     async def run() -> Any:
+        hardware = open_hardware()
         try:
             wired = config.pins.estop is not None or simulated
             return await doctor(hardware, clock, observer, estop_wired=wired, say=_say(args))

@@ -81,11 +81,6 @@ class Canvas:
         alpha = Image.fromarray((mask * int(255 * opacity)).astype(np.uint8), mode="L")
         self._image.paste(region, (left, top), alpha)
 
-    def rect(self, box: Sequence[float], fill: Colour | None = None, outline: Colour | None = None,
-             width: int = 1) -> None:
-        """A rectangle ``(x0, y0, x1, y1)``."""
-        self._draw.rectangle(tuple(box), fill=fill, outline=outline, width=width)
-
     def line(self, points: Sequence[tuple[float, float]], colour: Colour, width: int = 1) -> None:
         """A polyline through ``points``."""
         if len(points) >= 2:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Protocol
@@ -26,7 +25,7 @@ from gridcourier.decoder import Move, heading_after
 from gridcourier.grid import Direction, step
 from gridcourier.runtime.config import DriveConfig
 from gridcourier.runtime.control import DriveController
-from gridcourier.runtime.hardware import Clock, Hardware
+from gridcourier.runtime.hardware import Clock, Hardware, HardwareError
 from gridcourier.runtime.odometry import Pose
 
 
@@ -62,9 +61,9 @@ class Calibration:
     ticks_per_cell: float | None
     ticks_per_turn: float | None
 
-    def drive_values(self) -> dict[str, float | None]:
+    def drive_values(self) -> dict[str, float]:
         """The ``[drive]`` keys to write: a right-side value only where it differs by over 3%."""
-        values: dict[str, float | None] = {
+        values: dict[str, float] = {
             "deadband": round(self.deadband[0], 3),
             "full_duty_ticks_s": round(self.full_duty_ticks_s[0], 1),
         }
@@ -142,33 +141,36 @@ async def _run(controller: DriveController, moves: list[Move], heading: Directio
         controller.hw.stop()
 
 
+async def _mean_ticks(hw: Hardware, clock: Clock, config: DriveConfig, observer: Observer,
+                      moves: list[Move]) -> float:
+    """Drive ``moves`` with the robot's own controller from an observer's mark; the mean of the
+    two wheels' ticks, counted once the wheels have stopped."""
+    observer.mark()
+    before = ticks_of(hw)
+    await _run(DriveController(hw, clock, config), moves, Direction.RIGHT)
+    await hold(clock, 0.5)
+    after = ticks_of(hw)
+    return ((after[0] - before[0]) + (after[1] - before[1])) / 2
+
+
 async def measure_cell(hw: Hardware, clock: Clock, config: DriveConfig, observer: Observer,
                        cells: int = 3) -> float | None:
     """Ticks per cell: the controller drives ``cells`` cells straight; the observer measures."""
-    observer.mark()
-    before = ticks_of(hw)
-    await _run(DriveController(hw, clock, config), [Move.FORWARD] * cells, Direction.RIGHT)
-    await hold(clock, 0.5)
-    after = ticks_of(hw)
+    ticks = await _mean_ticks(hw, clock, config, observer, [Move.FORWARD] * cells)
     travelled = observer.distance_cells()
     if travelled is None or travelled <= 0.1:
         return None
-    return ((after[0] - before[0]) + (after[1] - before[1])) / 2 / travelled
+    return ticks / travelled
 
 
 async def measure_turn(hw: Hardware, clock: Clock, config: DriveConfig, observer: Observer,
                        quarters: int = 8) -> float | None:
     """Ticks per 90 degrees: ``quarters`` right spins in place; the observer measures the angle."""
-    spin = replace(config, turn_mode="spin")
-    observer.mark()
-    before = ticks_of(hw)
-    await _run(DriveController(hw, clock, spin), [Move.RIGHT] * quarters, Direction.RIGHT)
-    await hold(clock, 0.5)
-    after = ticks_of(hw)
+    ticks = await _mean_ticks(hw, clock, replace(config, turn_mode="spin"), observer, [Move.RIGHT] * quarters)
     turned = observer.turned_degrees()
     if turned is None or abs(turned) < 45:
         return None
-    return ((after[0] - before[0]) + (after[1] - before[1])) / 2 * 90.0 / abs(turned)
+    return ticks * 90.0 / abs(turned)
 
 
 async def calibrate(hw: Hardware, clock: Clock, config: DriveConfig, observer: Observer | None,
@@ -178,6 +180,10 @@ async def calibrate(hw: Hardware, clock: Clock, config: DriveConfig, observer: O
     left = await measure_side(hw, clock, 0)
     say("right side alone")
     right = await measure_side(hw, clock, 1)
+    for name, (_, top) in (("left", left), ("right", right)):
+        if top <= 0:
+            raise HardwareError(f"the {name} wheel's encoder gave no edges at 35-80% duty: nothing to "
+                                "calibrate from (check the wiring: gridcourier doctor)")
     # the controller drives the rest with what was just measured (a far better feedforward)
     measured = replace(config, deadband=left[0], deadband_right=right[0], full_duty_ticks_s=left[1],
                        full_duty_ticks_s_right=right[1])
@@ -191,7 +197,3 @@ async def calibrate(hw: Hardware, clock: Clock, config: DriveConfig, observer: O
         turn = await measure_turn(hw, clock, measured, observer)
     return Calibration((left[0], right[0]), (left[1], right[1]), cell, turn)
 
-
-def within(measured: float, true: float, share: float) -> bool:
-    """Whether ``measured`` is within ``share`` (0.02: 2%) of ``true``."""
-    return math.isfinite(measured) and abs(measured - true) <= share * abs(true)

@@ -26,7 +26,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -214,21 +214,28 @@ class PlanChecker:
         """Start the worker now (a second or so on a Pi), not when the first plan arrives."""
         self._executor().submit(_start_worker, self.key, self.course).result(timeout=60)
 
-    async def check(self, payload: bytes, here: Cell, resume: tuple[str, int] | None) -> Plan | None:
-        """The checked plan (its course left out: it was checked), or None for the plan a restart
-        interrupted (the caller parses and checks that one); PlanError with the reason otherwise."""
+    async def _in_worker(self, what: str, work: Callable[..., tuple[Any, ...]],
+                         *args: Any) -> tuple[Any, ...]:
+        """``work(*args)`` in the worker: its answer, or PlanError (a refusal, or a worker that
+        failed or died: it is started again for the next document)."""
         loop = asyncio.get_running_loop()
         try:
-            answer = await loop.run_in_executor(self._executor(), _work, payload, here, resume)
+            answer = await loop.run_in_executor(self._executor(), work, *args)
         except BrokenProcessPool:
             log.error("the plan checker's process died; starting it again")
             self.close()
-            raise PlanError("the plan could not be checked (its checker process died)") from None
+            raise PlanError(f"the {what} could not be checked (its checker process died)") from None
         except Exception as exc:  # the boundary: whatever went wrong there, the robot goes on
-            log.exception("the plan checker failed")
-            raise PlanError(f"the plan could not be checked ({type(exc).__name__})") from None
+            log.exception("the %s checker failed", what)
+            raise PlanError(f"the {what} could not be checked ({type(exc).__name__})") from None
         if answer[0] == "error":
             raise PlanError(answer[1])
+        return answer
+
+    async def check(self, payload: bytes, here: Cell, resume: tuple[str, int] | None) -> Plan | None:
+        """The checked plan (its course left out: it was checked), or None for the plan a restart
+        interrupted (the caller parses and checks that one); PlanError with the reason otherwise."""
+        answer = await self._in_worker("plan", _work, payload, here, resume)
         if answer[0] == "resume":
             return None
         directions = tuple(map(_DIRECTIONS.__getitem__, answer[2]))
@@ -236,19 +243,7 @@ class PlanChecker:
 
     async def check_job(self, payload: bytes) -> Job:
         """The checked job; PlanError with the reason otherwise."""
-        loop = asyncio.get_running_loop()
-        try:
-            answer = await loop.run_in_executor(self._executor(), _work_job, payload)
-        except BrokenProcessPool:
-            log.error("the plan checker's process died; starting it again")
-            self.close()
-            raise PlanError("the job could not be checked (its checker process died)") from None
-        except Exception as exc:  # the boundary: whatever went wrong there, the robot goes on
-            log.exception("the job checker failed")
-            raise PlanError(f"the job could not be checked ({type(exc).__name__})") from None
-        if answer[0] == "error":
-            raise PlanError(answer[1])
-        return _job_from_compact(answer)
+        return _job_from_compact(await self._in_worker("job", _work_job, payload))
 
     def close(self) -> None:
         """Stop the worker."""

@@ -17,8 +17,9 @@ from __future__ import annotations
 import contextlib
 import socket
 import struct
-import threading
 from dataclasses import dataclass, field
+
+from fake_daemon import SocketDaemon
 
 CMD = {"MODES": 0, "MODEG": 1, "PUD": 2, "READ": 3, "WRITE": 4, "PWM": 5, "PRS": 6, "PFS": 7,
        "BR1": 10, "TICK": 16, "HWVER": 17, "NB": 19, "NP": 20, "NC": 21, "PRG": 22, "PFG": 23,
@@ -49,7 +50,7 @@ class _Notifier:
 
 
 @dataclass
-class FakePigpiod:
+class FakePigpiod(SocketDaemon):
     """A pigpiod on 127.0.0.1 and a free port; use as a context manager."""
 
     tick: int = 1_000_000
@@ -59,20 +60,8 @@ class FakePigpiod:
     """Names of commands to answer with an error (-1), to inject refusals."""
 
     def __post_init__(self) -> None:
-        self._server = socket.create_server(("127.0.0.1", 0))
-        self.port = self._server.getsockname()[1]
-        self._lock = threading.RLock()
-        self._conns: list[socket.socket] = []
         self._notifiers: dict[int, _Notifier] = {}
-        self._alive = True
-        self._threads = [threading.Thread(target=self._accept, daemon=True)]
-        self._threads[0].start()
-
-    def __enter__(self) -> FakePigpiod:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.kill()
+        self._listen()  # last: a client may connect at once
 
     # -- test controls -----------------------------------------------------------------------
     def pin(self, gpio: int) -> PinState:
@@ -99,49 +88,7 @@ class FakePigpiod:
                     with contextlib.suppress(OSError):
                         note.conn.sendall(struct.pack("<HHII", note.seq, 0, self.tick, levels))
 
-    def kill(self) -> None:
-        """Die like a crashed daemon: every connection and the listener close at once."""
-        with self._lock:
-            self._alive = False
-            for conn in self._conns:
-                with contextlib.suppress(OSError):
-                    conn.shutdown(socket.SHUT_RDWR)
-                conn.close()
-            self._conns.clear()
-            self._notifiers.clear()
-        # shutdown first: a thread blocked in accept() keeps a closed socket listening (Linux)
-        with contextlib.suppress(OSError):
-            self._server.shutdown(socket.SHUT_RDWR)
-        self._server.close()
-
     # -- the daemon --------------------------------------------------------------------------
-    def _accept(self) -> None:
-        while self._alive:
-            try:
-                conn, _ = self._server.accept()
-            except OSError:
-                return
-            with self._lock:
-                if not self._alive:
-                    conn.close()
-                    return
-                self._conns.append(conn)
-            thread = threading.Thread(target=self._serve, args=(conn,), daemon=True)
-            self._threads.append(thread)
-            thread.start()
-
-    def _recv(self, conn: socket.socket, n: int) -> bytes | None:
-        data = b""
-        while len(data) < n:
-            try:
-                chunk = conn.recv(n - len(data))
-            except OSError:
-                return None
-            if not chunk:
-                return None
-            data += chunk
-        return data
-
     def _serve(self, conn: socket.socket) -> None:
         while self._alive:
             head = self._recv(conn, 16)

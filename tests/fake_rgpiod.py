@@ -21,9 +21,10 @@ from __future__ import annotations
 import contextlib
 import socket
 import struct
-import threading
 import time
 from dataclasses import dataclass, field
+
+from fake_daemon import SocketDaemon
 
 MAGIC = 1818715245
 CMD = {"GO": 10, "GC": 11, "GSIX": 12, "GSOX": 13, "GSAX": 14, "GSF": 15, "GR": 19, "GW": 20, "PX": 24,
@@ -50,7 +51,7 @@ class LinePin:
 
 
 @dataclass
-class FakeRgpiod:
+class FakeRgpiod(SocketDaemon):
     """An rgpiod on 127.0.0.1 and a free port; use as a context manager."""
 
     pins: dict[int, LinePin] = field(default_factory=dict)
@@ -61,20 +62,9 @@ class FakeRgpiod:
     """Levels the outside world holds inputs at (default: what the pull makes them)."""
 
     def __post_init__(self) -> None:
-        self._server = socket.create_server(("127.0.0.1", 0))
-        self.port = self._server.getsockname()[1]
-        self._lock = threading.RLock()
-        self._conns: list[socket.socket] = []
         self._notifiers: dict[int, socket.socket] = {}
         self._next_notify = 0
-        self._alive = True
-        threading.Thread(target=self._accept, daemon=True).start()
-
-    def __enter__(self) -> FakeRgpiod:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.kill()
+        self._listen()  # last: a client may connect at once
 
     # -- test controls ------------------------------------------------------------------------
     def pin(self, gpio: int) -> LinePin:
@@ -98,48 +88,7 @@ class FakeRgpiod:
                 with contextlib.suppress(OSError):
                     conn.sendall(struct.pack("<QBBBBI", stamp, 0, gpio, state.level, 0, 0))
 
-    def kill(self) -> None:
-        """Die like a crashed daemon: every connection and the listener close at once."""
-        with self._lock:
-            self._alive = False
-            for conn in self._conns:
-                with contextlib.suppress(OSError):
-                    conn.shutdown(socket.SHUT_RDWR)
-                conn.close()
-            self._conns.clear()
-            self._notifiers.clear()
-        # shutdown first: a thread blocked in accept() keeps a closed socket listening (Linux)
-        with contextlib.suppress(OSError):
-            self._server.shutdown(socket.SHUT_RDWR)
-        self._server.close()
-
     # -- the daemon ---------------------------------------------------------------------------
-    def _accept(self) -> None:
-        while self._alive:
-            try:
-                conn, _ = self._server.accept()
-            except OSError:
-                return
-            with self._lock:
-                if not self._alive:
-                    conn.close()
-                    return
-                self._conns.append(conn)
-            threading.Thread(target=self._serve, args=(conn,), daemon=True).start()
-
-    @staticmethod
-    def _recv(conn: socket.socket, n: int) -> bytes | None:
-        data = b""
-        while len(data) < n:
-            try:
-                chunk = conn.recv(n - len(data))
-            except OSError:
-                return None
-            if not chunk:
-                return None
-            data += chunk
-        return data
-
     def _serve(self, conn: socket.socket) -> None:
         try:
             while self._alive:

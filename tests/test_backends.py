@@ -8,6 +8,7 @@ get), feed it encoder edges, and break it the ways a daemon breaks.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import signal
 import subprocess
@@ -277,11 +278,11 @@ def test_a_dead_daemon_is_a_hardware_error(rig: Rig) -> None:
     asyncio.run(go())
 
 
-@pytest.mark.reliability
-@pytest.mark.parametrize("backend", ["pigpio", "lgpio"])
-def test_sigterm_while_driving_leaves_every_motor_pin_at_zero(backend: str, tmp_path: Path) -> None:
-    """The installed runtime on each daemon backend, driving a polled plan; SIGTERM zeroes every
-    motor pin before the process exits."""
+@contextlib.contextmanager
+def runtime_driving(backend: str, tmp_path: Path) -> Iterator[tuple[Rig, subprocess.Popen[str], Path]]:
+    """``gridcourier runtime`` on ``backend``'s emulated daemon, driving a polled three-move plan:
+    yields once the left motor is driving (the rig, the process, its config); the process and the
+    daemon are gone after the block."""
     from http_fixture import Reply, Script, http_server
 
     rig = RIGS[backend]()
@@ -300,15 +301,25 @@ def test_sigterm_while_driving_leaves_every_motor_pin_at_zero(backend: str, tmp_
                 while time.monotonic() < deadline and rig.duty()[0] <= 0:
                     time.sleep(0.02)
                 assert rig.duty()[0] > 0, "the runtime never drove"
-                proc.send_signal(signal.SIGTERM)
-                _, err = proc.communicate(timeout=15)
-                assert proc.returncode == 0, err
+                yield rig, proc, conf
             finally:
                 if proc.poll() is None:
                     proc.kill()
-        assert rig.motor_pins_low()
+                    proc.wait(timeout=10)
     finally:
         rig.daemon.kill()
+
+
+@pytest.mark.reliability
+@pytest.mark.parametrize("backend", ["pigpio", "lgpio"])
+def test_sigterm_while_driving_leaves_every_motor_pin_at_zero(backend: str, tmp_path: Path) -> None:
+    """The installed runtime on each daemon backend, driving a polled plan; SIGTERM zeroes every
+    motor pin before the process exits."""
+    with runtime_driving(backend, tmp_path) as (rig, proc, _):
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=15)
+        assert proc.returncode == 0, err
+        assert rig.motor_pins_low()
 
 
 @pytest.mark.reliability
@@ -376,28 +387,9 @@ def test_the_state_names_the_backend_auto_chose(tmp_path: Path) -> None:
 def test_motors_off_zeroes_the_pins_a_killed_runtime_left_driving(backend: str, tmp_path: Path) -> None:
     """SIGKILL leaves the motors driving (pigpiod keeps its PWM; a freed lg line keeps its level);
     ``gridcourier motors-off`` (the unit's ExecStopPost) zeroes them on the configured backend."""
-    from http_fixture import Reply, Script, http_server
-
-    rig = RIGS[backend]()
-    conf = tmp_path / "pi.toml"
-    port_key = "pigpio_port" if backend == "pigpio" else 'rgpiod_host = "127.0.0.1"\nrgpiod_port'
-    conf.write_text(f'backend = "{backend}"\n{port_key} = {rig.daemon.port}\npoll_interval_s = 0.2\n'
-                    "[drive]\nstall_s = 30\n")
-    script = Script([Reply(200, b'{"array": ["2", "2", "2"]}', {"Content-Type": "application/json"})])
-    try:
-        with http_server(script) as base:
-            proc = subprocess.Popen([EXE, "runtime", "--config", str(conf), "--jsonblob",
-                                     f"{base}/api/jsonBlob/1"],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            try:
-                deadline = time.monotonic() + 15
-                while time.monotonic() < deadline and rig.duty()[0] <= 0:
-                    time.sleep(0.02)
-                proc.kill()
-                proc.wait(timeout=10)
-            finally:
-                if proc.poll() is None:
-                    proc.kill()
+    with runtime_driving(backend, tmp_path) as (rig, proc, conf):
+        proc.kill()
+        proc.wait(timeout=10)
         if backend == "lgpio":  # until rgpiod has seen the connection go and freed its lines
             deadline = time.monotonic() + 5
             while time.monotonic() < deadline and rig.daemon.pin(PINS.ena).claim is not None:
@@ -408,6 +400,20 @@ def test_motors_off_zeroes_the_pins_a_killed_runtime_left_driving(backend: str, 
                               text=True, timeout=30, check=False)
         assert done.returncode == 0, done.stderr
         assert json.loads(done.stdout)["backend"] == backend
+        assert rig.motor_pins_low()
+
+
+@pytest.mark.parametrize("command", ["calibrate", "doctor"])
+def test_on_a_real_backend_without_a_terminal_the_tools_say_so_in_one_line(command: str,
+                                                                          tmp_path: Path) -> None:
+    rig = PigpioRig()
+    try:
+        conf = tmp_path / "pi.toml"
+        conf.write_text(f'backend = "pigpio"\npigpio_port = {rig.daemon.port}\n')
+        done = subprocess.run([EXE, command, "--config", str(conf)], stdin=subprocess.DEVNULL,
+                              capture_output=True, text=True, timeout=30, check=False)
+        assert done.returncode == 2, done.stderr
+        assert done.stderr.count("\n") == 1 and "give --yes to ask nothing" in done.stderr, done.stderr
         assert rig.motor_pins_low()
     finally:
         rig.daemon.kill()

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from gridcourier.errors import ConfigError
-from gridcourier.runtime.calibrate import calibrate, within
+from gridcourier.runtime.calibrate import calibrate
 from gridcourier.runtime.clock import SimulatedClock
 from gridcourier.runtime.config import DriveConfig
 from gridcourier.runtime.config_file import set_keys
@@ -22,6 +22,11 @@ from gridcourier.runtime.doctor import doctor
 from gridcourier.runtime.sim import WIRING_FAULTS, MiswiredRobot, SimObserver, SimParams, SimRobot
 
 EXE = str(Path(sys.executable).parent / "gridcourier")
+
+
+def within(measured: float, true: float, share: float) -> bool:
+    """Whether ``measured`` is within ``share`` (0.02: 2%) of ``true``."""
+    return math.isfinite(measured) and abs(measured - true) <= share * abs(true)
 
 
 def truth(p: SimParams, gain: tuple[float, float]) -> dict[str, float]:
@@ -140,3 +145,11 @@ def test_doctor_fails_with_status_1_and_a_table(capsys: pytest.CaptureFixture[st
     assert "fault: the right encoder is dead or unwired" in out
     assert main(["doctor", "--backend", "sim", "--yes", "--sim-fault", "swapped-encoders", "--json"]) == 1
     assert json.loads(capsys.readouterr().out)["ok"] is False
+
+
+def test_calibrate_on_a_robot_whose_encoder_is_dead_says_so_in_one_line() -> None:
+    done = subprocess.run([EXE, "calibrate", "--backend", "sim", "--yes", "--json", "--sim-fault",
+                           "dead-encoder-left"],
+                          capture_output=True, text=True, check=False, timeout=60)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "the left wheel's encoder gave no edges" in done.stderr
