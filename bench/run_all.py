@@ -1,6 +1,6 @@
 """Run every benchmark in ``bench/`` in turn, or say which is skipped and why.
 
-About 15 minutes on 2 cores with stable-baselines3 installed, without the soak (10 minutes more
+About 35 minutes on 2 cores (20 of them the long routes) with stable-baselines3 installed, without the soak (10 minutes more
 with ``--soak``). Each benchmark prints its own table with its baseline from the same run.
 
 Run: python bench/run_all.py [--soak] [--quick]
@@ -24,6 +24,7 @@ BENCHMARKS: list[tuple[str, list[str], str | None]] = [
     ("bench_paper.py", ["--seeds", "3"], "torch"),
     ("bench_dqn.py", ["--seeds", "3"], "torch"),
     ("bench_drive.py", ["--seeds", "5"], None),
+    ("bench_long_routes.py", ["--seeds", "2"], None),
     ("bench_loop.py", ["--plans", "20", "--requests", "500"], "mosquitto"),
     ("bench_runtime.py", ["--seconds", "10", "--estops", "20"], "mosquitto"),
     ("bench_flood.py", ["--trials", "5"], "mosquitto"),

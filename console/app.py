@@ -376,7 +376,8 @@ class ConsoleApp(JobsApp):
         msg = event.data
         self.book.apply(event.robot_id, msg, self.clock())
         if event.robot_id == self.settings.robot:
-            if isinstance(msg, RobotEvent) and msg.event in ("plan_rejected", "fault", "job_rejected"):
+            bad = ("plan_rejected", "fault", "job_rejected", "lost")
+            if isinstance(msg, RobotEvent) and msg.event in bad:
                 self.notify(f"{event.robot_id}: {msg.event}: {msg.reason}", severity="error")
             if isinstance(msg, RobotEvent) and msg.event == "arrived_at":
                 then = "f confirms" if msg.waiting == "confirm" else "it goes on after its wait"

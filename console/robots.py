@@ -50,6 +50,12 @@ class RobotView:
     duty: tuple[float, float] = (0.0, 0.0)
     fault: str | None = None
     signed_plans: bool | None = None
+    pose: tuple[float, float, float] | None = None
+    """The robot's pose estimate ``(x, y, heading_deg)``, cells."""
+    pose_sigma: tuple[float, float] | None = None
+    """The estimate's one sigma ``(cells, degrees)``, from robots that report it."""
+    sensors: str | None = None
+    """The optional sensors the robot drives with (``gyro,lines``, ..., ``none``)."""
     trail: list[Cell] = field(default_factory=list)
     duty_left: deque[float] = field(default_factory=lambda: deque(maxlen=SERIES_LEN))
     duty_right: deque[float] = field(default_factory=lambda: deque(maxlen=SERIES_LEN))
@@ -99,6 +105,10 @@ class RobotView:
                 self.duty_right.append(abs(msg.duty[1]))
             if msg.pid_error is not None:
                 self.pid_error.append(max(abs(e) for e in msg.pid_error))
+            if msg.pose is not None:
+                self.pose = msg.pose
+            if msg.pose_sigma is not None:
+                self.pose_sigma = msg.pose_sigma
         elif isinstance(msg, RobotState):
             self._place(msg)
             if msg.revision is not None:
@@ -106,6 +116,8 @@ class RobotView:
             self.fault = msg.fault
             if msg.signed_plans is not None:
                 self.signed_plans = msg.signed_plans
+            if msg.sensors is not None:
+                self.sensors = msg.sensors
             self.job = None if msg.job_id is None else JobStatus(
                 msg.job_id, msg.stop or 0, msg.stops or 0, msg.place or "?", msg.waiting, msg.wait_left_s,
                 msg.jobs_queued or 0)

@@ -24,6 +24,11 @@ def describe(view: RobotView | None, now: float, others: int = 0) -> str:
              f"cell {cell} facing {heading}",
              f"ticks L {view.ticks[0]} R {view.ticks[1]}",
              f"PWM L {view.duty[0]:+.2f} R {view.duty[1]:+.2f}"]
+    if view.pose_sigma is not None:
+        sensors = literal(view.sensors or "?", oneline=True, limit=20)
+        lines.append(f"estimate +-{view.pose_sigma[0]:.3f} cell +-{view.pose_sigma[1]:.2f} deg ({sensors})")
+    if view.state == "lost":
+        lines.append("LOST: put the robot on its cell, then r resumes")
     if view.fault:
         lines.append(f"FAULT: {literal(view.fault, oneline=True, limit=200)}")
     if view.signed_plans is False:

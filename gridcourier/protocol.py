@@ -252,7 +252,7 @@ COMMANDS = ("stop", "resume", "estop", "confirm", "cancel")
 #: Events a robot reports on its ``event`` topic.
 EVENTS = ("plan_accepted", "plan_rejected", "move_done", "arrived", "fault", "stopped",
           "command_rejected", "job_accepted", "job_rejected", "arrived_at", "waiting", "job_done",
-          "job_cancelled")
+          "job_cancelled", "lost")
 
 MAX_MESSAGE_BYTES = 64_000
 
@@ -320,7 +320,7 @@ class Command:
 
 # -- robot to console: telemetry, state, events, availability -------------------------------
 #: What a robot can be doing, as its telemetry and state report it.
-STATES = ("idle", "driving", "stopped", "estop", "fault")
+STATES = ("idle", "driving", "stopped", "estop", "fault", "lost")
 
 #: The two words of the retained ``availability`` topic (``offline`` is also the last will).
 AVAILABILITY = ("online", "offline")
@@ -409,7 +409,7 @@ class Telemetry(_RobotMessage):
         "robot_id": "text", "ts": "time", "t": "float", "state": "state", "cell": "cell", "next_cell": "cell",
         "heading": "heading", "pose": "pose", "ticks": "ints", "duty": "floats",
         "speed_ticks_s": "floats", "pid_error": "floats", "move": "int", "moves": "int",
-        "plan_id": "text"}
+        "plan_id": "text", "pose_sigma": "floats", "fixes": "int"}
 
     robot_id: str | None = None
     ts: str | None = None
@@ -422,7 +422,13 @@ class Telemetry(_RobotMessage):
     """Where the robot is at its next cell boundary: a new plan must start there."""
     heading: Direction | None = None
     pose: tuple[float, float, float] | None = None
-    """Odometry ``(x, y, heading_deg)``, in cells from the grid's top-left corner."""
+    """The pose estimate ``(x, y, heading_deg)``, in cells from the grid's top-left corner: the
+    encoders' odometry fused with the gyro and the line fixes where the robot has them."""
+    pose_sigma: tuple[float, float] | None = None
+    """The estimate's uncertainty, one sigma: ``[position_cells, heading_deg]`` (the position's
+    larger axis)."""
+    fixes: int | None = None
+    """Line fixes taken since the robot started (or was last relocated)."""
     ticks: tuple[int, int] | None = None
     duty: tuple[float, float] | None = None
     speed_ticks_s: tuple[float, float] | None = None
@@ -450,7 +456,8 @@ class RobotState(_RobotMessage):
         "robot_id": "text", "ts": "time", "state": "state", "cell": "cell", "heading": "heading",
         "plan_id": "text", "revision": "int", "move": "int", "moves": "int", "fault": "text",
         "signed_plans": "bool", "backend": "text", "state_problem": "text", "job_id": "text", "stop": "int",
-        "stops": "int", "place": "text", "waiting": "text", "wait_left_s": "float", "jobs_queued": "int"}
+        "stops": "int", "place": "text", "waiting": "text", "wait_left_s": "float", "jobs_queued": "int",
+        "sensors": "text"}
 
     robot_id: str | None = None
     ts: str | None = None
@@ -482,6 +489,8 @@ class RobotState(_RobotMessage):
     """Seconds left of a timed wait."""
     jobs_queued: int | None = None
     """Jobs waiting behind the current one."""
+    sensors: str | None = None
+    """The optional sensors the robot drives with, ``gyro,lines``, a subset, or ``none``."""
 
     def fields(self) -> dict[str, Any]:
         """As the base, but ``plan_id``, ``revision`` and ``fault`` are sent even when null."""

@@ -79,16 +79,17 @@ def build_hardware(config: RuntimeConfig, clock: Clock, saved: SavedState | None
     if config.backend == "pigpio":
         from gridcourier.runtime.pigpio_backend import PigpioHardware
 
-        return PigpioHardware(config.pins, clock, host=config.pigpio_host, port=config.pigpio_port)
+        return PigpioHardware(config.pins, clock, host=config.pigpio_host, port=config.pigpio_port,
+                              sensors=config.sensors)
     if config.backend == "lgpio":
         from gridcourier.runtime.lgpio_backend import LgpioHardware
 
         return LgpioHardware(config.pins, clock, chip=config.lgpio_chip, host=config.rgpiod_host,
-                             port=config.rgpiod_port)
-    from gridcourier.runtime.sim import SimRobot
+                             port=config.rgpiod_port, sensors=config.sensors)
+    from gridcourier.runtime.sim import SimRobot, sim_params_for
 
     cell, heading = (saved.cell, saved.heading) if saved else (config.start_cell, config.start_heading)
-    return SimRobot(clock, cell=cell, heading=Direction(heading))
+    return SimRobot(clock, cell=cell, heading=Direction(heading), params=sim_params_for(config.sensors))
 
 
 async def run_service(config: RuntimeConfig) -> None:

@@ -10,7 +10,7 @@ from gridcourier.errors import PlanError
 from gridcourier.fields import check_fits
 from gridcourier.grid import Cell, Direction
 from gridcourier.protocol import Plan, load_plan
-from gridcourier.runtime.config import DriveConfig, load_course_json
+from gridcourier.runtime.config import DriveConfig, SensorConfig, load_course_json
 
 
 def start_heading(plan: Plan, given: Direction | None) -> Direction:
@@ -32,8 +32,11 @@ def cmd_decode(args: argparse.Namespace) -> int:
 
 def cmd_drive(args: argparse.Namespace) -> int:
     """``gridcourier drive``: drive one plan on the simulated robot, no network."""
+    from gridcourier.runtime.sim import sim_params_for
     from gridcourier.runtime.sim_drive import drive_simulated
+    from gridcourier.runtime.sim_sensors import FLOORS
 
+    sensors = SensorConfig.of(args.sensors)
     plan = load_plan(args.plan)
     course = load_course_json(args.course) if args.course else plan.course
     start: Cell
@@ -54,13 +57,17 @@ def cmd_drive(args: argparse.Namespace) -> int:
         config = config.faster(args.speed)
     heading = start_heading(plan, args.heading)
     report = drive_simulated(list(plan.directions), start, heading, seed=args.seed,
-                             use_pid=not args.no_pid, config=config)
+                             use_pid=not args.no_pid, config=config, sensors=sensors,
+                             params=sim_params_for(sensors, floor=FLOORS[args.floor]))
     if args.json:
         print(json.dumps(report.to_dict()))
     else:
         state = "arrived" if report.arrived else "did NOT arrive"
-        print(f"{state}: {report.moves} moves in {report.seconds:.1f}s simulated, "
+        print(f"{state}: {report.moves} moves in {report.seconds:.1f}s simulated with "
+              f"{'encoders, ' + ', '.join(report.sensors) if report.sensors else 'encoders only'}, "
               f"{report.final_error_cells:.3f} cell from the destination, worst "
               f"{report.max_cell_error_cells:.3f} cell from a path cell, heading off by "
               f"{report.heading_error_deg:.1f} deg")
+        if report.lost:
+            print(report.lost)
     return 0 if report.arrived else 1

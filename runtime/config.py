@@ -181,6 +181,101 @@ class PinConfig:
 
 
 
+#: The optional sensors (``drive --sensors``; the encoders are always used).
+SENSORS = ("gyro", "lines")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorConfig:
+    """The ``[sensors]`` table: which optional sensors the robot has, where and how they sit.
+
+    Wiring (the defaults)::
+
+        MPU-6050   VCC 3V3  GND  SDA <- GPIO2 (pin 3)  SCL <- GPIO3 (pin 5)  bus 1, address 0x68
+        line left  DO -> GPIO23 (pin 16)     line right  DO -> GPIO24 (pin 18)   (3V3 modules)
+    """
+
+    gyro: bool = False
+    """An MPU-6050-class gyro on I2C gives the heading (read through the GPIO daemon)."""
+    lines: bool = False
+    """Two grid-line sensors give position fixes at the cell boundaries' tape."""
+    gyro_bus: int = 1
+    """The I2C bus of the gyro (1: the header's SDA/SCL)."""
+    gyro_address: int = 0x68
+    """The gyro's I2C address (0x68, or 0x69 with AD0 high)."""
+    gyro_z_up: bool = True
+    """The chip lies flat, its z axis up (counter-clockwise seen from above reads positive)."""
+    gyro_scale: float = 1.0
+    """Correction of the gyro's sensitivity where it has been measured (the datasheet allows 3%;
+    ten spins against a mark give it to 0.05%); with line sensors the robot learns the rest."""
+    line_left: int = 23
+    """GPIO of the left line sensor's output."""
+    line_right: int = 24
+    """GPIO of the right line sensor's output."""
+    line_level: int = 1
+    """The output's level over the tape (most comparator modules: 1 over black tape)."""
+    line_filter_us: int = 300
+    """A line sensor's level must hold this long to count."""
+    cell_m: float = 0.30
+    """Cell side of the taped grid, metres."""
+    line_ahead_m: float = 0.07
+    """How far ahead of the axle the line sensors are, metres."""
+    line_spacing_m: float = 0.14
+    """Distance between the two line sensors, metres."""
+    line_width_m: float = 0.019
+    """Width of the tape, metres."""
+    line_latency_s: float = 0.001
+    """How late the sensors' output follows the line, seconds."""
+
+    @classmethod
+    def of(cls, names: str) -> SensorConfig:
+        """The sensors of a ``--sensors`` list: ``gyro,lines``, a subset, or ``none``."""
+        words = [w.strip() for w in names.split(",")] if names.strip() else []
+        if words == ["none"]:
+            return cls()
+        bad = [w for w in words if w not in SENSORS]
+        if bad or not words or len(set(words)) != len(words):
+            raise ConfigError("sensors must be a comma-separated subset of gyro,lines, or none; "
+                              f"got {names!r:.60}")
+        return cls(gyro="gyro" in words, lines="lines" in words)
+
+    @property
+    def names(self) -> list[str]:
+        """The optional sensors in use, for reports (``[]``: encoders only)."""
+        return [n for n in SENSORS if getattr(self, n)]
+
+    def with_names(self, names: str) -> SensorConfig:
+        """These sensors' geometry with the set that ``names`` (a ``--sensors`` list) gives."""
+        chosen = SensorConfig.of(names)
+        return replace(self, gyro=chosen.gyro, lines=chosen.lines)
+
+    def __post_init__(self) -> None:
+        for name in ("gyro", "lines", "gyro_z_up"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"[sensors] {name} must be true or false, got {getattr(self, name)!r:.40}")
+        for name in ("line_left", "line_right"):
+            _check_gpio(f"[sensors] {name}", getattr(self, name))
+        if self.line_left == self.line_right:
+            raise ConfigError(f"[sensors] line_left and line_right share GPIO {self.line_left}")
+        for name, low, high in (("gyro_bus", 0, 31), ("gyro_address", 0x08, 0x77), ("line_level", 0, 1),
+                                ("line_filter_us", 0, 300_000)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+                raise ConfigError(f"[sensors] {name} must be an integer {low}-{high}, got {value!r:.40}")
+        ranges: tuple[tuple[str, float, float], ...] = (
+            ("gyro_scale", 0.8, 1.2), ("cell_m", 0.05, 5.0), ("line_ahead_m", 0.0, 1.0),
+            ("line_spacing_m", 0.005, 1.0), ("line_width_m", 0.001, 0.2), ("line_latency_s", 0.0, 0.05))
+        for name, least, most in ranges:
+            value = getattr(self, name)
+            if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+                    or not least <= value <= most):
+                raise ConfigError(f"[sensors] {name} must be between {least} and {most}, got {value!r:.40}")
+        reach = math.hypot(self.line_ahead_m, self.line_spacing_m / 2)
+        if reach >= self.cell_m / 2:
+            raise ConfigError(f"[sensors] the line sensors sit {reach:.3f} m from the axle: more than half a "
+                              f"cell ({self.cell_m / 2:.3f} m), so they would cross lines while turning")
+
+
 #: The GPIO backends a robot can run on.
 BACKENDS = ("sim", "pigpio", "lgpio", "auto")
 
@@ -239,6 +334,8 @@ class RuntimeConfig:
     """The ``[drive]`` table: calibration and gains."""
     pins: PinConfig = PinConfig()
     """The ``[pins]`` table: wiring."""
+    sensors: SensorConfig = SensorConfig()
+    """The ``[sensors]`` table: the optional gyro and line sensors."""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -281,6 +378,16 @@ class RuntimeConfig:
             raise ConfigError(f"lgpio_chip must be 0-15, got {self.lgpio_chip!r}")
         if self.rgpiod_host is not None and (not isinstance(self.rgpiod_host, str) or not self.rgpiod_host):
             raise ConfigError(f"rgpiod_host must be a host name, got {self.rgpiod_host!r:.60}")
+        if self.sensors.lines:
+            p = self.pins
+            taken = {getattr(p, n): n for n in ("ena", "enb", "in1", "in2", "in3", "in4", "encoder_left",
+                                                "encoder_right", "estop") if getattr(p, n) is not None}
+            if self.sensors.gyro:
+                taken |= {2: "I2C SDA", 3: "I2C SCL"}
+            for name in ("line_left", "line_right"):
+                gpio = getattr(self.sensors, name)
+                if gpio in taken:
+                    raise ConfigError(f"[sensors] {name} shares GPIO {gpio} with {taken[gpio]}")
 
 
 def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:
@@ -301,7 +408,7 @@ def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"config has unknown key {unknown[0]!r}")
-    for table, cls in (("drive", DriveConfig), ("pins", PinConfig)):
+    for table, cls in (("drive", DriveConfig), ("pins", PinConfig), ("sensors", SensorConfig)):
         if table in data:
             data[table] = _from_table(cls, data[table], table)
     if isinstance(data.get("start_heading"), str):

@@ -1,8 +1,10 @@
 """The encoder-PID task: executes one move at a time at a fixed rate on absolute deadlines.
 
-The controller keeps an odometry pose from the ticks and drives each move towards a target pose
-(the next cell's centre, or the new heading), so a tick lost to quantisation or coasting in one
-move is made up in the next instead of piling up. Each period (20 ms at the default 50 Hz)::
+The controller keeps a pose estimate (:mod:`runtime.fusion`: the ticks' odometry, fused with the
+gyro and the line sensors' fixes where the robot has them) and drives each move towards a target
+pose (the next cell's centre, or the new heading), so an error in one move is made up in the
+next instead of piling up. A line fix the estimate cannot explain stops the robot (``Lost``).
+Each period (20 ms at the default 50 Hz)::
 
     remaining r   FORWARD: ticks left along the heading to the cell centre
                   turn:    wheel ticks left to the target heading
@@ -31,12 +33,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from gridcourier.decoder import Move
-from gridcourier.runtime.config import DriveConfig
+from gridcourier.runtime.config import DriveConfig, SensorConfig
+from gridcourier.runtime.fusion import Estimator, FusionConfig, Lost
 from gridcourier.runtime.hardware import Clock, Hardware, HardwareError
-from gridcourier.runtime.odometry import Pose, integrate
+from gridcourier.runtime.odometry import Pose
 from gridcourier.runtime.pid import PID_START, PIDGains, PIDState, pid_update
 
 log = logging.getLogger(__name__)
+
+
+#: Control periods with no encoder edge and no duty before the robot counts as standing still
+#: (the gyro then reads its bias alone): 0.3 s at 50 Hz, past the coast of a stopping wheel.
+STILL_PERIODS = 15
 
 
 class StallError(HardwareError):
@@ -100,12 +108,21 @@ class DriveController:
     """Runs the encoder-PID loop and executes moves handed to it by :meth:`execute`."""
 
     def __init__(self, hardware: Hardware, clock: Clock, config: DriveConfig, *,
-                 use_pid: bool = True, start: Pose | None = None, record_periods: bool = False) -> None:
+                 use_pid: bool = True, start: Pose | None = None, record_periods: bool = False,
+                 sensors: SensorConfig | None = None) -> None:
         self.hw = hardware
         self.clock = clock
         self.cfg = config
         self.use_pid = use_pid
-        self.pose = start or Pose(0.5, 0.5, 0.0)
+        self.sensors = sensors or SensorConfig()
+        self.estimator = Estimator(FusionConfig.of(config, self.sensors), start or Pose(0.5, 0.5, 0.0))
+        self.lost: Lost | None = None
+        """Set when the line sensors found the robot elsewhere than it thought: moves are refused
+        until :meth:`relocate`."""
+        self._still_periods = 0
+        self._frac = (0.0, 0.0)
+        self._edges: list[tuple[float | None, float | None]] = [(None, None), (None, None)]
+        """Each wheel's last two edge times (the latest first), for sub-tick odometry."""
         self.stats = LoopStats()
         self.record_periods = record_periods  # keep every measured period (benchmarks)
         self._goal: _Goal | None = None
@@ -128,8 +145,15 @@ class DriveController:
     # -- what the executor calls -------------------------------------------------------------
     async def execute(self, move: Move, target: Pose) -> None:
         """Drive one move towards ``target``; raises StallError, EStopError or HardwareError."""
-        if self._estopped:
-            raise EStopError("e-stop is engaged; resume first")
+        while True:
+            if self._estopped:
+                raise EStopError("e-stop is engaged; resume first")
+            if self.lost is not None:
+                raise self.lost
+            if self.estimator.ready:
+                break
+            # the gyro's offset is being measured (a few seconds standing still)
+            await self.clock.sleep_until(self.clock.now() + 1.0 / self.cfg.loop_hz)
         reading = self.hw.read_encoders()
         now = self.clock.now()
         goal = _Goal(move, target, (reading.left_ticks, reading.right_ticks),
@@ -154,6 +178,17 @@ class DriveController:
         if goal is not None and not goal.done.done():
             goal.done.set_exception(EStopError("e-stop"))
         log.warning("e-stop: motors stopped")
+
+    @property
+    def pose(self) -> Pose:
+        """Where the robot thinks it is: the estimate of encoders and sensors."""
+        return self.estimator.pose
+
+    def relocate(self, pose: Pose) -> None:
+        """The operator has put the robot at ``pose``: estimate from there, and drive again."""
+        self.estimator = Estimator(self.estimator.cfg, pose)
+        self.lost = None
+        log.info("relocated to (%.2f, %.2f)", pose.x, pose.y)
 
     def resume(self) -> None:
         """Release the e-stop."""
@@ -203,12 +238,33 @@ class DriveController:
             if travel[i] and self._recross[i]:
                 travel[i] -= 1
                 self._recross[i] = False
-        self.pose = integrate(self.pose, travel[0] * self._last_sign[0], travel[1] * self._last_sign[1],
-                              cell_per_tick=1.0 / self.cfg.ticks_per_cell,
-                              track_cells=self.cfg.track_ticks / self.cfg.ticks_per_cell)
         speeds = (self._speed[0].update(ticks[0], reading.left_edge_s, now),
                   self._speed[1].update(ticks[1], reading.right_edge_s, now))
         self.speed = speeds
+        # Sub-tick odometry: between edges a turning wheel is already part of a tick further; its
+        # edge times say how far (the fraction is made good when the edge comes). With the
+        # encoders alone the estimate stays the plain count, which the drive was tuned on.
+        frac = self._frac
+        if self.sensors.gyro or self.sensors.lines:
+            frac = (self._fraction(0, delta[0], reading.left_edge_s, now),
+                    self._fraction(1, delta[1], reading.right_edge_s, now))
+        travel[0] += frac[0] - self._frac[0]
+        travel[1] += frac[1] - self._frac[1]
+        self._frac = frac
+        moved = delta[0] or delta[1] or self.duty != (0.0, 0.0)
+        self._still_periods = 0 if moved else self._still_periods + 1
+        gyro = self.hw.read_gyro() if self.sensors.gyro else None
+        est = self.estimator
+        est.predict(now, travel[0] * self._last_sign[0], travel[1] * self._last_sign[1], gyro, dt,
+                    still=self._still_periods >= STILL_PERIODS)
+        if self.sensors.lines:
+            edges = self.hw.read_lines()
+            if self.lost is None:  # (once lost, the fixes cannot be placed until relocated)
+                try:
+                    est.lines(edges)
+                except Lost as exc:
+                    self._lose(exc)
+                    return
         goal = self._goal
         if goal is None:
             if self.duty != (0.0, 0.0):
@@ -291,6 +347,32 @@ class DriveController:
         if self.cfg.turn_mode == "pivot":
             return (0, 1) if left else (1, 0)
         return (-1, 1) if left else (1, -1)
+
+    def _fraction(self, side: int, new_ticks: int, edge_s: float | None, now: float) -> float:
+        """How much of its next tick wheel ``side`` has turned since its last edge: the time since
+        that edge over the time between the last two (the wheel's latest speed: a wheel speeding
+        up or slowing down is where a windowed speed would be wrong)."""
+        last, before = self._edges[side]
+        if new_ticks and edge_s is not None and edge_s != last:
+            # several edges in one period: the interval is their share of the time since the last
+            before = last if new_ticks == 1 or last is None else edge_s - (edge_s - last) / new_ticks
+            last = edge_s
+            self._edges[side] = (last, before)
+        if self.duty[side] == 0.0 and not new_ticks:
+            return self._frac[side]  # coasting or stopped: it is where it was last reckoned
+        if last is None or before is None or last <= before:
+            return 0.0
+        return min(0.9, (now - last) / (last - before))
+
+    def _lose(self, exc: Lost) -> None:
+        """The estimate cannot be believed: motors off, the move fails, and no more until relocated."""
+        self.hw.stop()
+        self.duty = (0.0, 0.0)
+        self.lost = exc
+        log.error("%s", exc)
+        goal, self._goal = self._goal, None
+        if goal is not None and not goal.done.done():
+            goal.done.set_exception(exc)
 
     def _fail(self, goal: _Goal, exc: BaseException) -> None:
         self.hw.stop()

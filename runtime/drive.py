@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from gridcourier.decoder import Move, decode_steps, heading_after
 from gridcourier.grid import Cell, Direction, step
-from gridcourier.runtime.config import DriveConfig
+from gridcourier.runtime.config import DriveConfig, SensorConfig
 from gridcourier.runtime.control import DriveController
 from gridcourier.runtime.hardware import Clock, Hardware
 from gridcourier.runtime.odometry import Pose
@@ -78,9 +78,19 @@ async def execute_plan(controller: DriveController, directions: Sequence[int], s
 
 async def drive(hardware: Hardware, clock: Clock, config: DriveConfig, directions: Sequence[int],
                 start: Cell, heading: Direction, *, use_pid: bool = True,
-                on_move: OnMove | None = None) -> tuple[Cell, Direction, DriveController]:
+                on_move: OnMove | None = None, sensors: SensorConfig | None = None
+                ) -> tuple[Cell, Direction, DriveController]:
     """Drive ``directions`` with a fresh controller; motors are stopped however it ends."""
-    controller = DriveController(hardware, clock, config, use_pid=use_pid, start=Pose.at(start, heading))
+    controller = DriveController(hardware, clock, config, use_pid=use_pid, start=Pose.at(start, heading),
+                                 sensors=sensors)
+    return await drive_with(controller, directions, start, heading, on_move)
+
+
+async def drive_with(controller: DriveController, directions: Sequence[int], start: Cell,
+                     heading: Direction, on_move: OnMove | None = None
+                     ) -> tuple[Cell, Direction, DriveController]:
+    """Drive ``directions`` with ``controller``'s loop running beside; motors stopped however it ends."""
+    hardware = controller.hw
     try:
         async with asyncio.TaskGroup() as tg:
             loop_task = tg.create_task(controller.run(), name="encoder-pid")

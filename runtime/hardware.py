@@ -29,6 +29,18 @@ class EncoderReading:
     """Clock time of the last right edge, None before the first."""
 
 
+@dataclass(frozen=True)
+class LineEdge:
+    """One edge of a grid-line sensor's output, stamped on the control clock."""
+
+    sensor: int
+    """0: the left sensor, 1: the right one."""
+    level: int
+    """1: the sensor now sees a line (tape), 0: plain floor again."""
+    t: float
+    """Clock time of the edge."""
+
+
 class Clock(Protocol):
     """Time for the control loop: real, or simulated so tests run faster than real time."""
 
@@ -42,7 +54,7 @@ class Clock(Protocol):
 
 
 class Hardware(Protocol):
-    """Motors and encoders of a skid-steer robot."""
+    """Motors, encoders and the optional heading and line sensors of a skid-steer robot."""
 
     def set_duty(self, left: float, right: float) -> None:
         """Drive each side at a signed duty in [-1, 1]."""
@@ -54,6 +66,15 @@ class Hardware(Protocol):
 
     def read_encoders(self) -> EncoderReading:
         """The encoders' counts so far."""
+        ...
+
+    def read_gyro(self) -> float | None:
+        """The yaw rate in rad/s, clockwise positive (the heading's sense), bias included: the
+        robot estimates the bias itself. None when no gyro is configured."""
+        ...
+
+    def read_lines(self) -> list[LineEdge]:
+        """The grid-line sensors' edges since the last call, oldest first ([] when none wired)."""
         ...
 
     def estop_pressed(self) -> bool:

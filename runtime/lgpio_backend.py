@@ -35,8 +35,17 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from gridcourier.runtime.config import PinConfig
-from gridcourier.runtime.hardware import Clock, EncoderReading, HardwareError
+from gridcourier.runtime.config import PinConfig, SensorConfig
+from gridcourier.runtime.hardware import Clock, EncoderReading, HardwareError, LineEdge
+from gridcourier.runtime.mpu6050 import (
+    GYRO_ZOUT,
+    SETUP,
+    WHO_AM_I,
+    check_identity,
+    no_answer,
+    no_bus,
+    rate_rad_s,
+)
 
 log = logging.getLogger(__name__)
 
@@ -63,8 +72,13 @@ class LgpioHardware:
     """:class:`runtime.hardware.Hardware` through lg: the local library, or rgpiod when ``host`` is set."""
 
     def __init__(self, pins: PinConfig, clock: Clock, *, chip: int = 0, host: str | None = None,
-                 port: int = 8889, sbc_factory: Callable[..., Any] | None = None) -> None:
+                 port: int = 8889, sbc_factory: Callable[..., Any] | None = None,
+                 sensors: SensorConfig | None = None) -> None:
         self.pins = pins
+        self.sensors = sensors or SensorConfig()
+        self._gyro = -1  # the gyro's I2C handle
+        self._lines: deque[tuple[int, int, int]] = deque()
+        """Line sensor edges from lg's thread, (sensor, level, timestamp ns), not yet read."""
         self.clock = clock
         self._chip = chip
         self._lg = _library(remote=host is not None)
@@ -103,6 +117,17 @@ class LgpioHardware:
             self._check(api.gpio_claim_alert(h, gpio, lg.BOTH_EDGES, lg.SET_PULL_UP), f"claim GPIO {gpio}")
             self._check(api.gpio_set_debounce_micros(h, gpio, p.glitch_filter_us), f"debounce GPIO {gpio}")
             self._callbacks.append(api.callback(h, gpio, lg.BOTH_EDGES, self._edge_callback(side)))
+        sensors = self.sensors
+        if sensors.lines:
+            for side, gpio in enumerate((sensors.line_left, sensors.line_right)):
+                # the modules drive their output: no pull
+                self._check(api.gpio_claim_alert(h, gpio, lg.BOTH_EDGES, lg.SET_PULL_NONE),
+                            f"claim GPIO {gpio}")
+                self._check(api.gpio_set_debounce_micros(h, gpio, sensors.line_filter_us),
+                            f"debounce GPIO {gpio}")
+                self._callbacks.append(api.callback(h, gpio, lg.BOTH_EDGES, self._line_callback(side)))
+        if sensors.gyro:
+            self._open_gyro()
         if p.estop is not None:  # normally closed to ground, pulled up: pressed or cut reads high
             self._check(api.gpio_claim_alert(h, p.estop, lg.BOTH_EDGES, lg.SET_PULL_UP), "claim the e-stop")
             self._check(api.gpio_set_debounce_micros(h, p.estop, p.estop_filter_us), "debounce the e-stop")
@@ -120,6 +145,32 @@ class LgpioHardware:
             # so a hundred edges a second cost the loop no wake-ups of their own
             if level in (0, 1):
                 self._arrived.append((side, timestamp))
+
+        return on_edge
+
+    def _open_gyro(self) -> None:
+        """Open the gyro on I2C, check it is one, and set it up (lg's I2C calls)."""
+        s, api, lg = self.sensors, self._api, self._lg
+
+        def call(action: Callable[[], int], failed: Callable[[SensorConfig, str], HardwareError]) -> int:
+            try:  # lg raises its error, or returns a negative status where exceptions are off
+                status = action()
+            except lg.error as exc:
+                raise failed(s, str(exc).strip("'")) from exc
+            if status < 0:
+                raise failed(s, lg.error_text(status))
+            return status
+
+        self._gyro = call(lambda: api.i2c_open(s.gyro_bus, s.gyro_address, 0), no_bus)
+        identity = call(lambda: api.i2c_read_byte_data(self._gyro, WHO_AM_I), no_answer)
+        check_identity(identity, s.gyro_address)
+        for reg, value in SETUP:
+            self._check(api.i2c_write_byte_data(self._gyro, reg, value), "set the gyro up")
+
+    def _line_callback(self, side: int) -> Callable[[int, int, int, int], None]:
+        def on_edge(chip: int, gpio: int, level: int, timestamp: int) -> None:
+            if level in (0, 1):  # lg's thread: an append only, read at the next period
+                self._lines.append((side, level, timestamp))
 
         return on_edge
 
@@ -169,6 +220,9 @@ class LgpioHardware:
             with contextlib.suppress(Exception):
                 cb.cancel()
         self._callbacks.clear()
+        with contextlib.suppress(Exception):
+            if self._gyro >= 0:
+                self._api.i2c_close(self._gyro)
         with contextlib.suppress(Exception):
             if self._handle >= 0:
                 self._api.gpiochip_close(self._handle)
@@ -237,6 +291,37 @@ class LgpioHardware:
         offset = self._offset_s or 0.0
         edges = [None if ns is None else ns / 1e9 + offset for ns in self._edge_ns]
         return EncoderReading(self._ticks[0], self._ticks[1], edges[0], edges[1])
+
+    def read_gyro(self) -> float | None:
+        """The gyro's yaw rate, clockwise rad/s (one I2C block read); None without a gyro."""
+        if self._gyro < 0:
+            return None
+        if self._closed:
+            raise HardwareError(f"the lg connection ({self.where}) is closed")
+
+        def read() -> float:
+            count, data = self._api.i2c_read_i2c_block_data(self._gyro, GYRO_ZOUT, 2)
+            if count != 2 or len(data) != 2:
+                raise HardwareError(f"the gyro gave {count} bytes for its rate, not 2")
+            return rate_rad_s(bytes(data), self.sensors)
+
+        rate: float = self._guard(read, "read the gyro")
+        self._heard_s = self.clock.now()
+        return rate
+
+    def read_lines(self) -> list[LineEdge]:
+        """The line sensors' edges since the last call, on the control clock."""
+        self._drain()  # the encoders' edges tell the clocks' offset too
+        arrived = []
+        while self._lines:
+            arrived.append(self._lines.popleft())
+        now = self.clock.now()
+        for _, _, timestamp_ns in arrived:  # the offset first, from all of them: then their times
+            offset = now - timestamp_ns / 1e9
+            if self._offset_s is None or offset < self._offset_s:
+                self._offset_s = offset
+        over, offset = self.sensors.line_level, self._offset_s or 0.0
+        return [LineEdge(side, 1 if level == over else 0, ns / 1e9 + offset) for side, level, ns in arrived]
 
     def estop_pressed(self) -> bool:
         """Whether the e-stop button reads pressed (its pin high); False when none is wired."""

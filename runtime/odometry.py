@@ -1,7 +1,7 @@
-"""Pose from wheel ticks (dead reckoning), as a pure function.
+"""The robot's pose: a position in cells and a heading, and the headings of the four directions.
 
-The robot reports this pose; it is what the encoders say, not the truth (the simulator knows the
-truth, the controller does not). Units: cells for position, radians for heading, with the same
+The robot reports its estimate of it (:mod:`runtime.fusion`), not the truth (the simulator knows
+the truth, the controller does not). Units: cells for position, radians for heading, with the same
 frame as :mod:`runtime.sim` (x = column, y = row, 0 rad facing RIGHT, a right turn increases it).
 """
 
@@ -32,14 +32,3 @@ class Pose:
     def cell(self) -> Cell:
         """The cell the pose lies in."""
         return (math.floor(self.y), math.floor(self.x))
-
-
-def integrate(pose: Pose, d_left_ticks: float, d_right_ticks: float, *, cell_per_tick: float,
-              track_cells: float) -> Pose:
-    """Advance ``pose`` by signed wheel travel in ticks (midpoint rule, exact for arcs' chords)."""
-    d_l = d_left_ticks * cell_per_tick
-    d_r = d_right_ticks * cell_per_tick
-    ds = (d_l + d_r) / 2
-    dtheta = (d_l - d_r) / track_cells
-    mid = pose.heading_rad + dtheta / 2
-    return Pose(pose.x + ds * math.cos(mid), pose.y + ds * math.sin(mid), pose.heading_rad + dtheta)

@@ -6,6 +6,8 @@ This is the only module that imports ``pigpio``. Wiring (BCM numbers, the defaul
     L298N   ENA  <- GPIO12 (hardware PWM0)     IN1 <- GPIO5    IN2 <- GPIO6     left side
             ENB  <- GPIO13 (hardware PWM1)     IN3 <- GPIO16   IN4 <- GPIO20    right side
     encoder left -> GPIO17    right -> GPIO27   (pull-ups on, glitch filter on)
+    optional ([sensors]): MPU-6050 on I2C bus 1 (GPIO2/3) through pigpiod's I2C commands, and
+    line sensors on GPIO23/24 with timestamped edges like the encoders'
 
     side forward:  IN1=1 IN2=0      reverse: IN1=0 IN2=1      stop: IN1=0 IN2=0, ENA duty 0
 
@@ -31,8 +33,17 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from gridcourier.runtime.config import PinConfig
-from gridcourier.runtime.hardware import Clock, EncoderReading, HardwareError
+from gridcourier.runtime.config import PinConfig, SensorConfig
+from gridcourier.runtime.hardware import Clock, EncoderReading, HardwareError, LineEdge
+from gridcourier.runtime.mpu6050 import (
+    GYRO_ZOUT,
+    SETUP,
+    WHO_AM_I,
+    check_identity,
+    no_answer,
+    no_bus,
+    rate_rad_s,
+)
 
 log = logging.getLogger(__name__)
 
@@ -55,8 +66,12 @@ class PigpioHardware:
 
     def __init__(self, pins: PinConfig, clock: Clock, *, host: str = "127.0.0.1", port: int = 8888,
                  connect_attempts: int = 5, retry_delay_s: float = 0.5,
-                 pi_factory: Callable[..., Any] | None = None) -> None:
+                 pi_factory: Callable[..., Any] | None = None, sensors: SensorConfig | None = None) -> None:
         self.pins = pins
+        self.sensors = sensors or SensorConfig()
+        self._gyro: int | None = None  # the gyro's I2C handle
+        self._lines: deque[tuple[int, int, int]] = deque()
+        """Line sensor edges from pigpio's thread, (sensor, level, tick), not yet read."""
         self.clock = clock
         self._pigpio = _pigpio()
         factory = pi_factory or self._pigpio.pi
@@ -111,6 +126,15 @@ class PigpioHardware:
             self._pi.set_pull_up_down(gpio, pg.PUD_UP)
             self._pi.set_glitch_filter(gpio, p.glitch_filter_us)
             self._callbacks.append(self._pi.callback(gpio, pg.EITHER_EDGE, self._edge_callback(side)))
+        sensors = self.sensors
+        if sensors.lines:
+            for side, gpio in enumerate((sensors.line_left, sensors.line_right)):
+                self._pi.set_mode(gpio, pg.INPUT)
+                self._pi.set_pull_up_down(gpio, pg.PUD_OFF)  # the modules drive their output
+                self._pi.set_glitch_filter(gpio, sensors.line_filter_us)
+                self._callbacks.append(self._pi.callback(gpio, pg.EITHER_EDGE, self._line_callback(side)))
+        if sensors.gyro:
+            self._open_gyro()
         if p.estop is not None:  # normally closed to ground, pulled up: pressed or cut reads high
             self._pi.set_mode(p.estop, pg.INPUT)
             self._pi.set_pull_up_down(p.estop, pg.PUD_UP)
@@ -132,6 +156,28 @@ class PigpioHardware:
 
         return on_edge
 
+    def _line_callback(self, side: int) -> Callable[[int, int, int], None]:
+        def on_edge(gpio: int, level: int, tick: int) -> None:
+            if level in (0, 1):  # pigpio's thread: an append only, read at the next period
+                self._lines.append((side, level, tick))
+
+        return on_edge
+
+    def _open_gyro(self) -> None:
+        """Open the gyro on I2C, check it is one, and set it up (pigpio's I2C commands)."""
+        s, pi, error = self.sensors, self._pi, self._pigpio.error
+        try:
+            self._gyro = handle = pi.i2c_open(s.gyro_bus, s.gyro_address, 0)
+        except error as exc:
+            raise no_bus(s, str(exc).strip('"')) from exc
+        try:
+            identity = pi.i2c_read_byte_data(handle, WHO_AM_I)
+        except error as exc:
+            raise no_answer(s, str(exc).strip('"')) from exc
+        check_identity(identity, s.gyro_address)
+        for reg, value in SETUP:
+            pi.i2c_write_byte_data(handle, reg, value)
+
     def _count(self, side: int, tick: int) -> None:
         last = self._last_raw[side]
         self._last_raw[side] = tick
@@ -151,6 +197,9 @@ class PigpioHardware:
         """Run a pigpio call; on any failure stop the motors if possible and raise HardwareError."""
         try:
             result = action()
+        except HardwareError:
+            self._fail()
+            raise
         except (self._pigpio.error, OSError, struct.error) as exc:
             self._fail()
             raise HardwareError(f"pigpio failed to {what}: {exc or type(exc).__name__}") from exc
@@ -232,6 +281,30 @@ class PigpioHardware:
         edges = [None if us is None else self._clock_base + us / 1e6 for us in self._edge_us]
         return EncoderReading(self._ticks[0], self._ticks[1], edges[0], edges[1])
 
+    def read_gyro(self) -> float | None:
+        """The gyro's yaw rate, clockwise rad/s (one I2C block read); None without a gyro."""
+        if self._gyro is None:
+            return None
+        if self._closed:
+            raise HardwareError("the pigpio connection is closed")
+        handle = self._gyro
+        count, data = self._guard(lambda: self._pi.i2c_read_i2c_block_data(handle, GYRO_ZOUT, 2),
+                                  "read the gyro")
+        if count != 2 or len(data) != 2:
+            self._fail()
+            raise HardwareError(f"the gyro gave {count} bytes for its rate, not 2")
+        return rate_rad_s(bytes(data), self.sensors)
+
+    def read_lines(self) -> list[LineEdge]:
+        """The line sensors' edges since the last call, on the control clock."""
+        edges = []
+        over = self.sensors.line_level
+        while self._lines:
+            side, level, tick = self._lines.popleft()
+            t = self._clock_base + self._unwrap_now(tick) / 1e6
+            edges.append(LineEdge(side, 1 if level == over else 0, t))
+        return edges
+
     def estop_pressed(self) -> bool:
         """Whether the e-stop button reads pressed (its pin high); False when none is wired."""
         return self.pins.estop is not None and self._button_level == 1
@@ -251,5 +324,8 @@ class PigpioHardware:
                 cb.cancel()
             except Exception:
                 log.debug("callback cancel failed during close")
+        if self._gyro is not None:
+            with contextlib.suppress(Exception):
+                self._pi.i2c_close(self._gyro)
         with contextlib.suppress(Exception):
             self._pi.stop()

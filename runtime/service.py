@@ -38,6 +38,7 @@ from gridcourier.protocol import (
 from gridcourier.runtime.config import RuntimeConfig
 from gridcourier.runtime.control import DriveController, EStopError, StallError
 from gridcourier.runtime.drive import Progress, execute_plan
+from gridcourier.runtime.fusion import Lost
 from gridcourier.runtime.hardware import Clock, Hardware
 from gridcourier.runtime.intake import PlanChecker
 from gridcourier.runtime.job_store import JobStore
@@ -146,13 +147,13 @@ class RobotService(PlanIntake):
         self._pending = None
         self.controller.emergency_stop()
         self.controller.resume()
-        if self.state not in ("estop", "fault"):
+        if self.state not in ("estop", "fault", "lost"):
             self.state = "idle"
 
     def _controller(self) -> DriveController:
         """The encoder-PID controller, its pose at the robot's cell and heading, the button wired."""
         controller = DriveController(self.hw, self.clock, self.config.drive,
-                                     start=Pose.at(self.cell, self.heading))
+                                     start=Pose.at(self.cell, self.heading), sensors=self.config.sensors)
         controller.on_button = lambda: self._latch_estop("estop button")
         return controller
 
@@ -235,6 +236,11 @@ class RobotService(PlanIntake):
                 log.info("resume: the robot is taken to be at %s", list(self.cell))
                 self.fault_from_state, self.fault = None, None
                 self.state = "idle"
+            if self.state == "lost":  # the operator has put the robot back on its last cell
+                self.controller.relocate(Pose.at(self.cell, self.heading))
+                log.info("resume: relocated at %s facing %s", list(self.cell), self.heading.name)
+                self.fault = None
+                self.state = "idle"
             if self.state in ("estop", "stopped"):
                 self.state = "idle"
             self._wake.set()
@@ -281,8 +287,8 @@ class RobotService(PlanIntake):
         while True:
             await self._wake.wait()
             self._wake.clear()
-            if self._pending is None or self.state == "estop":
-                continue
+            if self._pending is None or self.state in ("estop", "lost"):
+                continue  # a plan waits for resume
             plan, self._pending = self._pending, None
             await self._drive(plan, self._pending_offset)
 
@@ -320,6 +326,14 @@ class RobotService(PlanIntake):
             self._save(plan, self.move_index, finished=True)
             self.state, self.fault = "fault", str(exc)
             self._event("fault", reason=str(exc), plan_id=plan.plan_id)
+            self.jobs.plan_ended(plan, False, self.move_index)
+            return
+        except Lost as exc:  # the motors are at zero; the estimate cannot be believed
+            self.next_cell = self.cell
+            self._save(plan, self.move_index, finished=True)
+            where = f"put the robot on cell {list(self.cell)} facing {self.heading.name} and send resume"
+            self.state, self.fault = "lost", f"{exc}; {where}"[:500]
+            self._event("lost", reason=self.fault, plan_id=plan.plan_id, cell=self.cell)
             self.jobs.plan_ended(plan, False, self.move_index)
             return
         if not completed:
@@ -363,8 +377,8 @@ class RobotService(PlanIntake):
         where = f"at [{self.cell[0]}, {self.cell[1]}]"
         if self.state == "driving":
             return f"driving move {self.move_index + 1} of {self.moves_total}, {where}"
-        if self.state == "fault":
-            return f"fault: {self.fault}"[:200]
+        if self.state in ("fault", "lost"):
+            return f"{self.state}: {self.fault}"[:200]
         if self.state == "estop":
             return f"e-stop {where}; resume to go on"
         status = self.jobs.status_fields()
@@ -388,6 +402,7 @@ class RobotService(PlanIntake):
     def telemetry(self) -> Telemetry:
         """The fast-changing numbers."""
         c = self.controller
+        sigma = c.estimator.sigma()
         return Telemetry(robot_id=self.config.robot_id, ts=utc_now_iso(), t=round(self.clock.now(), 3),
                          state=self.state,
                          cell=self.cell, next_cell=self.next_cell, heading=self.heading,
@@ -397,7 +412,8 @@ class RobotService(PlanIntake):
                          speed_ticks_s=(round(c.speed[0], 2), round(c.speed[1], 2)),
                          pid_error=(round(c.error[0], 2), round(c.error[1], 2)),
                          move=self.move_index, moves=self.moves_total,
-                         plan_id=self.plan.plan_id if self.plan else None)
+                         plan_id=self.plan.plan_id if self.plan else None,
+                         pose_sigma=(round(sigma[0], 4), round(sigma[1], 3)), fixes=c.estimator.fixes)
 
     def status(self) -> RobotState:
         """The retained state for dashboards."""
@@ -406,6 +422,7 @@ class RobotService(PlanIntake):
                           revision=self.plan.revision if self.plan else None, move=self.move_index,
                           moves=self.moves_total, fault=self.fault, signed_plans=self._key is not None,
                           backend=self.config.backend, state_problem=self._state_problem(),
+                          sensors=",".join(self.config.sensors.names) or "none",
                           **self.jobs.status_fields())
 
     def _state_problem(self) -> str | None:

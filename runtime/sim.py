@@ -6,9 +6,11 @@ What it models, per side (the two wheels of a side share one L298N channel):
   asks for, and a little speed noise;
 - slotted-disk encoders: edges at fixed wheel angles (quantisation), stamped with the time they
   happen, now and then a missed edge or a contact bounce that counts twice;
-- kinematics: skid-steer turning, whose effective track is wider than the wheels' spacing and
-  wanders a little (slip during turns);
-- a true pose the controller never sees: it reads only ticks.
+- kinematics: skid-steer turning, whose effective track is wider than the wheels' spacing, differs
+  on this floor from the one the robot was calibrated on and wanders from turn to turn (slip),
+  on a floor (:mod:`runtime.sim_sensors`) that also changes the rolling distance a little;
+- the optional sensors: a gyro and two grid-line sensors (:mod:`runtime.sim_sensors`);
+- a true pose the controller never sees: it reads only ticks and the sensors.
 
 Positions are in cells (x = column, y = row, cell centres at .5), the heading is in radians with
 0 facing RIGHT and pi/2 facing DOWN (y grows downward, so a right turn increases it).
@@ -19,15 +21,20 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from gridcourier.grid import Cell, Direction
-from gridcourier.runtime.hardware import Clock, EncoderReading
+from gridcourier.runtime.config import SensorConfig
+from gridcourier.runtime.hardware import Clock, EncoderReading, LineEdge
 from gridcourier.runtime.odometry import HEADING_RAD
+from gridcourier.runtime.sim_sensors import FLOORS, GyroSpec, LineSpec, SimFloor, SimGyro, SimLines
 
 #: How soon after an edge a contact bounce repeats it.
 _BOUNCE_S = 20e-6
 
+
+DATASHEET_GYRO = GyroSpec()
+LINE_SENSORS = LineSpec()
 
 #: Points of the true trail kept (one every 0.02 cell: about 400 cells).
 TRAIL_POINTS = 20_000
@@ -44,7 +51,8 @@ class SimParams:
     track_m: float = 0.16
     """Distance between the left and right wheels, metres."""
     skid_factor: float = 1.3
-    """Effective track / geometric track when turning (skid-steer scrubbing)."""
+    """Effective track / geometric track when turning (skid-steer scrubbing), on the floor the
+    robot was calibrated on."""
     ticks_per_rev: int = 40
     """Encoder edges per wheel revolution (20-slot disk, both edges counted)."""
     max_rev_s: float = 3.0
@@ -57,8 +65,12 @@ class SimParams:
     """Each side's gain is drawn uniformly within 1 +- this."""
     speed_noise: float = 0.02
     """Relative noise on the wheel speed."""
-    slip_noise: float = 0.005
-    """Relative wander of the effective track (slip during turns)."""
+    floor: SimFloor = FLOORS["default"]
+    """The floor: turn slip (systematic and random), rolling distance, the lines' tape."""
+    gyro: GyroSpec = DATASHEET_GYRO
+    """The gyro's datasheet figures."""
+    lines: LineSpec = LINE_SENSORS
+    """Where the line sensors sit and how they fail."""
     missed_edge_prob: float = 0.0002
     """Chance that an encoder edge is not counted (nothing can see it: the error stays)."""
     bounce_prob: float = 0.002
@@ -67,6 +79,13 @@ class SimParams:
     """Edges closer than this to the previous one are dropped (pigpio's glitch filter); 0 = off."""
     physics_dt_s: float = 0.001
     """Integration step."""
+
+
+def sim_params_for(sensors: SensorConfig, **changes: object) -> SimParams:
+    """The simulated robot with its line sensors where ``sensors`` says they are."""
+    lines = LineSpec(ahead_m=sensors.line_ahead_m, spacing_m=sensors.line_spacing_m,
+                     latency_s=sensors.line_latency_s)
+    return replace(SimParams(), lines=lines, **changes)  # type: ignore[arg-type]
 
 
 @dataclass
@@ -84,7 +103,8 @@ class SimRobot:
     """A simulated robot implementing :class:`runtime.hardware.Hardware`, advanced by its clock."""
 
     def __init__(self, clock: Clock, *, cell: Cell = (0, 0), heading: Direction = Direction.RIGHT,
-                 params: SimParams | None = None, seed: int = 0) -> None:
+                 params: SimParams | None = None, seed: int = 0, trail_points: int = TRAIL_POINTS) -> None:
+        """``trail_points``: how much of the true trail to keep (a measured drive keeps all of it)."""
         self.params = p = params or SimParams()
         self.clock = clock
         self._rng = random.Random(seed)
@@ -100,7 +120,11 @@ class SimRobot:
         self._skid = p.skid_factor
         self._skid_redraw_s = 0.0
         self._t = clock.now()
+        # the sensors' own streams: the motors' noise is the same whichever sensors are read
+        self.gyro = SimGyro(p.gyro, random.Random(f"gyro-{seed}"))
+        self.lines = SimLines(p.lines, p.floor, p.cell_m, random.Random(f"lines-{seed}"))
         self.pose = TruePose(cell[1] + 0.5, cell[0] + 0.5, HEADING_RAD[heading])
+        self.pose.trail = deque(maxlen=trail_points)
         self.pose.trail.append((self.pose.x, self.pose.y))
         self.closed = False
 
@@ -122,6 +146,16 @@ class SimRobot:
         """Edge counts so far."""
         self._advance(self.clock.now())
         return EncoderReading(self._ticks[0], self._ticks[1], self._edge_at[0], self._edge_at[1])
+
+    def read_gyro(self) -> float:
+        """The gyro's yaw rate, clockwise rad/s (the chip reads counter-clockwise: negated)."""
+        self._advance(self.clock.now())
+        return -math.radians(self.gyro.read_dps())
+
+    def read_lines(self) -> list[LineEdge]:
+        """The line sensors' edges since the last call."""
+        self._advance(self.clock.now())
+        return self.lines.take()
 
     def close(self) -> None:
         """Stop; the simulator keeps its pose for inspection."""
@@ -153,10 +187,13 @@ class SimRobot:
         dt = p.physics_dt_s
         per_edge = 2 * math.pi / p.ticks_per_rev
         cell_per_m = 1.0 / p.cell_m
+        rolling = 1.0 + p.floor.roll_bias
         while self._t + dt <= until + 1e-12:
             self._t += dt
             if self._t >= self._skid_redraw_s:
-                self._skid = p.skid_factor * (1.0 + self._rng.gauss(0.0, p.slip_noise))
+                floor = p.floor
+                self._skid = (p.skid_factor * (1.0 + floor.turn_slip_bias)
+                              * (1.0 + self._rng.gauss(0.0, floor.turn_slip_noise)))
                 self._skid_redraw_s = self._t + 0.5
             for side in (0, 1):
                 target = self._target_omega(side)
@@ -180,12 +217,16 @@ class SimRobot:
                         self._edge_at[side] = self._t + _BOUNCE_S
             v_l = self._omega[0] * p.wheel_radius_m
             v_r = self._omega[1] * p.wheel_radius_m
-            v = (v_l + v_r) / 2 * cell_per_m
+            v = (v_l + v_r) / 2 * cell_per_m * rolling
             yaw = (v_l - v_r) / (p.track_m * self._skid)
             pose = self.pose
             pose.heading_rad += yaw * dt
             pose.x += v * math.cos(pose.heading_rad) * dt
             pose.y += v * math.sin(pose.heading_rad) * dt
+            self.gyro.advance(yaw * dt, dt)
+            moving = bool(v or yaw)
+            if moving or self.lines.busy:
+                self.lines.advance(self._t, pose.x, pose.y, pose.heading_rad, dt, moving)
             if v:
                 last = pose.trail[-1]
                 if abs(pose.x - last[0]) + abs(pose.y - last[1]) > 0.02:
@@ -235,6 +276,14 @@ class MiswiredRobot:
         if self.fault == "dead-encoder-right":
             return EncoderReading(r.left_ticks, 0, r.left_edge_s, None)
         return r
+
+    def read_gyro(self) -> float | None:
+        """The gyro, as wired right (the self-test checks motors and encoders)."""
+        return self.sim.read_gyro()
+
+    def read_lines(self) -> list[LineEdge]:
+        """The line sensors, as wired right."""
+        return self.sim.read_lines()
 
     def estop_pressed(self) -> bool:
         """The simulated e-stop button."""

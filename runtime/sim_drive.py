@@ -5,14 +5,16 @@ from __future__ import annotations
 import asyncio
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from gridcourier.decoder import decode_steps
+from gridcourier.decoder import Move, decode_steps
 from gridcourier.grid import Cell, Direction, step
 from gridcourier.runtime.clock import SimulatedClock
-from gridcourier.runtime.config import DriveConfig
-from gridcourier.runtime.drive import drive
-from gridcourier.runtime.odometry import HEADING_RAD
+from gridcourier.runtime.config import DriveConfig, SensorConfig
+from gridcourier.runtime.control import DriveController
+from gridcourier.runtime.drive import drive_with
+from gridcourier.runtime.fusion import Lost
+from gridcourier.runtime.odometry import HEADING_RAD, Pose
 from gridcourier.runtime.sim import SimParams, SimRobot
 
 
@@ -26,13 +28,23 @@ class SimDriveReport:
     heading_error_deg: float
     seconds: float
     moves: int
+    sensors: tuple[str, ...] = ()
+    """The optional sensors driven with (the encoders are always used)."""
+    estimate_error_cells: float = 0.0
+    """How far the robot's own estimate was from where it really ended."""
+    estimate_heading_error_deg: float = 0.0
+    """How far the estimated heading was from the real one at the end."""
+    lost: str | None = None
+    """Why the drive stopped short with the robot lost (its line fixes disagreed), else None."""
 
     def to_dict(self) -> dict[str, object]:
         """For ``--json``."""
         return {"arrived": self.arrived, "final_error_cells": round(self.final_error_cells, 4),
                 "max_cell_error_cells": round(self.max_cell_error_cells, 4),
                 "heading_error_deg": round(self.heading_error_deg, 3),
-                "seconds": round(self.seconds, 3), "moves": self.moves}
+                "seconds": round(self.seconds, 3), "moves": self.moves, "sensors": list(self.sensors),
+                "estimate_error_cells": round(self.estimate_error_cells, 4),
+                "estimate_heading_error_deg": round(self.estimate_heading_error_deg, 3), "lost": self.lost}
 
 
 def _angle_error_deg(actual: float, wanted: float) -> float:
@@ -41,8 +53,8 @@ def _angle_error_deg(actual: float, wanted: float) -> float:
 
 
 def measure(sim: SimRobot, cells: Sequence[Cell], final_heading: Direction, seconds: float,
-            moves: int) -> SimDriveReport:
-    """Compare the simulator's true trajectory with the plan's cells."""
+            moves: int, estimate: Pose | None = None) -> SimDriveReport:
+    """Compare the simulator's true trajectory with the plan's cells (and the robot's estimate)."""
     trail = [*sim.pose.trail, (sim.pose.x, sim.pose.y)]
     worst = 0.0
     for r, c in cells:
@@ -51,24 +63,42 @@ def measure(sim: SimRobot, cells: Sequence[Cell], final_heading: Direction, seco
     end_r, end_c = cells[-1]
     final = math.hypot(sim.pose.x - (end_c + 0.5), sim.pose.y - (end_r + 0.5))
     heading_err = _angle_error_deg(sim.pose.heading_rad, HEADING_RAD[final_heading])
+    est_err = est_heading = 0.0
+    if estimate is not None:
+        est_err = math.hypot(sim.pose.x - estimate.x, sim.pose.y - estimate.y)
+        est_heading = _angle_error_deg(sim.pose.heading_rad, estimate.heading_rad)
     return SimDriveReport(arrived=final < 0.5, final_error_cells=final, max_cell_error_cells=worst,
-                          heading_error_deg=heading_err, seconds=seconds, moves=moves)
+                          heading_error_deg=heading_err, seconds=seconds, moves=moves,
+                          estimate_error_cells=est_err, estimate_heading_error_deg=est_heading)
 
 
 def drive_simulated(directions: Sequence[int], start: Cell, heading: Direction, *, seed: int = 0,
                     use_pid: bool = True, config: DriveConfig | None = None,
-                    params: SimParams | None = None) -> SimDriveReport:
+                    params: SimParams | None = None, sensors: SensorConfig | None = None
+                    ) -> SimDriveReport:
     """Drive ``directions`` on a simulated robot in simulated time (no wall-clock waits)."""
 
     async def go() -> SimDriveReport:
         clock = SimulatedClock()
-        sim = SimRobot(clock, cell=start, heading=heading, params=params, seed=seed)
+        # the whole true trail is kept, to measure how close the robot came to every cell
+        turns = sum(1 for d in decode_steps(directions, heading) if d.move is not Move.FORWARD)
+        sim = SimRobot(clock, cell=start, heading=heading, params=params, seed=seed,
+                       trail_points=100 + 60 * len(directions) + 20 * turns)
         cfg = config or DriveConfig()
         cells = [start]
         for d in directions:
             cells.append(step(cells[-1], d))
-        _, facing, _ = await drive(sim, clock, cfg, directions, start, heading, use_pid=use_pid)
+        chosen = sensors or SensorConfig()
         moves = len(decode_steps(directions, heading))
-        return measure(sim, cells, facing, clock.now(), moves)
+        controller = DriveController(sim, clock, cfg, use_pid=use_pid, start=Pose.at(start, heading),
+                                     sensors=chosen)
+        lost = None
+        try:
+            _, facing, _ = await drive_with(controller, directions, start, heading)
+        except Lost as exc:
+            lost, facing = str(exc), heading
+        report = measure(sim, cells, facing, clock.now(), moves, controller.pose)
+        return replace(report, sensors=tuple(chosen.names), lost=lost,
+                       arrived=report.arrived and lost is None)
 
     return asyncio.run(go())

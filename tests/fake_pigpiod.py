@@ -7,9 +7,13 @@ Protocol (as the ``pigpio`` Python client speaks it)::
     NOIB (99) turns the connection into a notification stream of 12-byte reports:
               <H seqno><H flags><I tick><I levels>  (flags 0: a level change)
     NB (19)   p1 = notification handle, p2 = bit mask of the GPIOs to report
+    I2CO (54) p1 bus, p2 address, ext <I flags>   -> a handle
+    I2CRB/I2CWB (61/62) p1 handle, p2 register (ext <I byte> to write)
+    I2CRI (67) p1 handle, p2 register, ext <I count>   -> count, then count bytes after the response
 
-It records what the client set (modes, levels, PWM, glitch filters), can inject encoder edges
-(with any tick, so wraparound can be tested) and can die like a crashed daemon.
+It records what the client set (modes, levels, PWM, glitch filters), can inject encoder and line
+sensor edges (with any tick, so wraparound can be tested), has an MPU-6050 on I2C bus 1 at 0x68
+whose z rate a test sets, and can die like a crashed daemon.
 """
 
 from __future__ import annotations
@@ -20,10 +24,12 @@ import struct
 from dataclasses import dataclass, field
 
 from fake_daemon import SocketDaemon
+from fake_mpu6050 import Mpu6050
 
 CMD = {"MODES": 0, "MODEG": 1, "PUD": 2, "READ": 3, "WRITE": 4, "PWM": 5, "PRS": 6, "PFS": 7,
        "BR1": 10, "TICK": 16, "HWVER": 17, "NB": 19, "NP": 20, "NC": 21, "PRG": 22, "PFG": 23,
-       "PIGPV": 26, "HP": 86, "FG": 97, "NOIB": 99}
+       "PIGPV": 26, "I2CO": 54, "I2CC": 55, "I2CRB": 61, "I2CWB": 62, "I2CRI": 67, "HP": 86, "FG": 97,
+       "NOIB": 99}
 NAMES = {v: k for k, v in CMD.items()}
 
 
@@ -58,9 +64,14 @@ class FakePigpiod(SocketDaemon):
     log: list[tuple[str, int, int]] = field(default_factory=list)
     fail_commands: set[str] = field(default_factory=set)
     """Names of commands to answer with an error (-1), to inject refusals."""
+    i2c_devices: dict[tuple[int, int], Mpu6050] = field(default_factory=lambda: {(1, 0x68): Mpu6050()})
+    """What answers on each (bus, address)."""
+    i2c_buses: set[int] = field(default_factory=lambda: {1})
+    """The I2C buses enabled (an open on another fails, as without ``dtparam=i2c_arm=on``)."""
 
     def __post_init__(self) -> None:
         self._notifiers: dict[int, _Notifier] = {}
+        self._i2c: dict[int, tuple[int, int]] = {}
         self._listen()  # last: a client may connect at once
 
     # -- test controls -----------------------------------------------------------------------
@@ -99,12 +110,15 @@ class FakePigpiod(SocketDaemon):
             if ext is None:
                 return
             result = self._handle(conn, cmd, p1, p2, ext)
+            extra = b""
+            if isinstance(result, bytes):  # a read: the count in the response, the bytes after it
+                result, extra = len(result), result
             try:
-                conn.sendall(struct.pack("<IIIi", cmd, p1, p2, result))
+                conn.sendall(struct.pack("<IIIi", cmd, p1, p2, result) + extra)
             except OSError:
                 return
 
-    def _handle(self, conn: socket.socket, cmd: int, p1: int, p2: int, ext: bytes) -> int:
+    def _handle(self, conn: socket.socket, cmd: int, p1: int, p2: int, ext: bytes) -> int | bytes:
         name = NAMES.get(cmd, f"CMD{cmd}")
         with self._lock:
             self.log.append((name, p1, p2))
@@ -151,4 +165,26 @@ class FakePigpiod(SocketDaemon):
                     self._notifiers[p1].bits = p2
             elif name == "NC":
                 self._notifiers.pop(p1, None)
+            elif name == "I2CO":
+                if p1 not in self.i2c_buses:
+                    return -71  # PI_I2C_OPEN_FAILED
+                handle = len(self._i2c)
+                self._i2c[handle] = (p1, p2)
+                return handle
+            elif name in ("I2CC", "I2CRB", "I2CWB", "I2CRI"):
+                if p1 not in self._i2c:
+                    return -25  # PI_BAD_HANDLE
+                device = self.i2c_devices.get(self._i2c[p1])
+                if device is None and name != "I2CC":
+                    return -83 if name != "I2CWB" else -82  # PI_I2C_READ_FAILED / _WRITE_FAILED
+                if name == "I2CC" or device is None:
+                    self._i2c.pop(p1, None)
+                elif name == "I2CRB":
+                    return device.read(p2, 1)[0]
+                elif name == "I2CWB":
+                    (value,) = struct.unpack("<I", ext)
+                    device.write(p2, value)
+                else:
+                    (count,) = struct.unpack("<I", ext)
+                    return device.read(p2, min(count, 32))
         return 0

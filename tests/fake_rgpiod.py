@@ -8,6 +8,8 @@ Protocol (as the ``rgpio`` Python client speaks it, native little-endian)::
     NOIB (117) turns the connection into a notification stream of 16-byte reports:
               <Q timestamp ns><B chip><B gpio><B level><B flags><I pad>
     GSAX (14) claims a GPIO for alerts: ext <I handle><I lflags><I eflags><I gpio><I notify handle>
+    I2CO (40) ext <I bus><I address><I flags> -> a handle; I2CRB/I2CWB (47/48) <I handle><I reg>[<I byte>]
+    I2CRI (53) ext <I handle><I reg><I count> -> status count, the bytes after the response
 
 It records what the client set (claims, levels, pull flags, PWM, debounce), injects edges with any
 timestamp, refuses commands on demand, and dies like a crashed daemon. Like the real daemon, a
@@ -25,10 +27,12 @@ import time
 from dataclasses import dataclass, field
 
 from fake_daemon import SocketDaemon
+from fake_mpu6050 import Mpu6050
 
 MAGIC = 1818715245
 CMD = {"GO": 10, "GC": 11, "GSIX": 12, "GSOX": 13, "GSAX": 14, "GSF": 15, "GR": 19, "GW": 20, "PX": 24,
-       "GDEB": 29, "NO": 70, "NC": 71, "NOIB": 117, "FREE": 121, "LGV": 140, "TICK": 141}
+       "GDEB": 29, "I2CO": 40, "I2CC": 41, "I2CRB": 47, "I2CWB": 48, "I2CRI": 53, "NO": 70, "NC": 71,
+       "NOIB": 117, "FREE": 121, "LGV": 140, "TICK": 141}
 NAMES = {v: k for k, v in CMD.items()}
 GPIO_BUSY, GPIO_NOT_ALLOCATED, BAD_HANDLE, UNKNOWN_COMMAND = -79, -80, -5, -47
 SET_PULL_UP = 32
@@ -58,12 +62,17 @@ class FakeRgpiod(SocketDaemon):
     log: list[tuple[str, tuple[int, ...]]] = field(default_factory=list)
     fail_commands: set[str] = field(default_factory=set)
     """Names of commands to answer with an error, to inject refusals."""
+    i2c_devices: dict[tuple[int, int], Mpu6050] = field(default_factory=lambda: {(1, 0x68): Mpu6050()})
+    """What answers on each (bus, address)."""
+    i2c_buses: set[int] = field(default_factory=lambda: {1})
+    """The I2C buses enabled (an open on another fails, as without ``dtparam=i2c_arm=on``)."""
     input_level: dict[int, int] = field(default_factory=dict)
     """Levels the outside world holds inputs at (default: what the pull makes them)."""
 
     def __post_init__(self) -> None:
         self._notifiers: dict[int, socket.socket] = {}
         self._next_notify = 0
+        self._i2c: list[tuple[int, int] | None] = []
         self._listen()  # last: a client may connect at once
 
     # -- test controls ------------------------------------------------------------------------
@@ -102,8 +111,11 @@ class FakeRgpiod(SocketDaemon):
                 if ext is None:
                     return
                 status = self._handle(conn, cmd, ext)
+                extra = b""
+                if isinstance(status, bytes):  # a read: the count as the status, the bytes after it
+                    status, extra = len(status), status
                 try:
-                    conn.sendall(struct.pack("<i12x", status))
+                    conn.sendall(struct.pack("<i12x", status) + extra)
                 except OSError:
                     return
         finally:
@@ -129,7 +141,7 @@ class FakeRgpiod(SocketDaemon):
             state.level = self.input_level.get(gpio, 1 if lflags & SET_PULL_UP else 0)
         return 0
 
-    def _handle(self, conn: socket.socket, cmd: int, ext: bytes) -> int:
+    def _handle(self, conn: socket.socket, cmd: int, ext: bytes) -> int | bytes:
         name = NAMES.get(cmd, f"CMD{cmd}")
         args = struct.unpack(f"<{len(ext) // 4}I", ext[:len(ext) // 4 * 4])
         with self._lock:
@@ -143,6 +155,27 @@ class FakeRgpiod(SocketDaemon):
                 self._next_notify += 1
                 self._notifiers[handle] = conn
                 return handle
+            if name == "I2CO":
+                if args[0] not in self.i2c_buses:
+                    return -26  # LG_I2C_OPEN_FAILED
+                self._i2c.append((args[0], args[1]))
+                return len(self._i2c) - 1
+            if name in ("I2CC", "I2CRB", "I2CWB", "I2CRI"):
+                if not 0 <= args[0] < len(self._i2c) or self._i2c[args[0]] is None:
+                    return BAD_HANDLE
+                where = self._i2c[args[0]]
+                device = self.i2c_devices.get(where) if where is not None else None
+                if name == "I2CC":
+                    self._i2c[args[0]] = None
+                elif device is None:
+                    return -42 if name != "I2CWB" else -41  # LG_I2C_READ_FAILED / _WRITE_FAILED
+                elif name == "I2CRB":
+                    return device.read(args[1], 1)[0]
+                elif name == "I2CWB":
+                    device.write(args[1], args[2])
+                else:
+                    return device.read(args[1], min(args[2], 32))
+                return 0
             if name in ("NC", "GC", "FREE", "LGV", "TICK"):
                 if name == "NC":
                     self._notifiers.pop(args[0], None)

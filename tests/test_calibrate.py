@@ -30,10 +30,12 @@ def within(measured: float, true: float, share: float) -> bool:
 
 
 def truth(p: SimParams, gain: tuple[float, float]) -> dict[str, float]:
-    """The simulated robot's true calibration, from its physics."""
+    """The simulated robot's true calibration on its floor, from its physics (the floor rolls
+    ``roll_bias`` further and slips ``turn_slip_bias`` more than the robot's nominal figures)."""
     per_metre = p.ticks_per_rev / (2 * math.pi * p.wheel_radius_m)
-    return {"ticks_per_cell": p.cell_m * per_metre,
-            "ticks_per_turn": math.pi / 2 * p.track_m * p.skid_factor / 2 * per_metre,
+    return {"ticks_per_cell": p.cell_m * per_metre / (1 + p.floor.roll_bias),
+            "ticks_per_turn": (math.pi / 2 * p.track_m * p.skid_factor / 2 * per_metre
+                               * (1 + p.floor.turn_slip_bias)),
             "full_left": p.max_rev_s * p.ticks_per_rev * gain[0],
             "full_right": p.max_rev_s * p.ticks_per_rev * gain[1], "deadband": p.deadband}
 
@@ -71,8 +73,9 @@ def test_calibrate_writes_the_config_keeping_the_rest_and_prints_old_and_new(tmp
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["old"]["ticks_per_cell"] == 50.0 and report["written"] == str(conf)
-    assert within(report["new"]["ticks_per_cell"], 58.76, 0.02)
-    assert within(report["new"]["ticks_per_turn"], 32.0, 0.02)
+    floor = SimParams().floor  # calibrated on the simulator's default floor
+    assert within(report["new"]["ticks_per_cell"], 58.76 / (1 + floor.roll_bias), 0.02)
+    assert within(report["new"]["ticks_per_turn"], 32.0 * (1 + floor.turn_slip_bias), 0.02)
     text = conf.read_text()
     assert "# guessed with a ruler" in text and 'robot_id = "bot"  # mine' in text and "estop = 22" in text
     data = tomllib.loads(text)

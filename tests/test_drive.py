@@ -12,21 +12,26 @@ from blocking import run_without
 from gridcourier.decoder import Move
 from gridcourier.grid import Direction
 from gridcourier.runtime.clock import SimulatedClock
-from gridcourier.runtime.config import DriveConfig
+from gridcourier.runtime.config import DriveConfig, SensorConfig
 from gridcourier.runtime.control import DriveController, EStopError, SpeedEstimator, StallError
 from gridcourier.runtime.drive import drive
 from gridcourier.runtime.odometry import Pose
 from gridcourier.runtime.sim import SimParams, SimRobot
 from gridcourier.runtime.sim_drive import drive_simulated
+from gridcourier.runtime.sim_sensors import FLOORS
 
 # A 10-move course with five turns (right, left, left, right, right).
 ROUTE = [2, 2, 3, 3, 2, 2, 1, 2, 3, 3]
 START = (2, 0)
+#: The floor the robot was calibrated on: where the encoders alone are enough for this course.
+CALIBRATED = SimParams(floor=FLOORS["calibrated"])
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
-def test_pid_drive_lands_on_every_cell(seed: int) -> None:
-    report = drive_simulated(ROUTE, START, Direction.RIGHT, seed=seed)
+@pytest.mark.parametrize(("floor", "sensors"), [("calibrated", "none"), ("default", "gyro,lines")])
+def test_pid_drive_lands_on_every_cell(seed: int, floor: str, sensors: str) -> None:
+    report = drive_simulated(ROUTE, START, Direction.RIGHT, seed=seed, params=SimParams(floor=FLOORS[floor]),
+                             sensors=SensorConfig.of(sensors))
     assert report.arrived
     assert report.max_cell_error_cells <= 0.2
     assert report.final_error_cells <= 0.1
@@ -35,9 +40,10 @@ def test_pid_drive_lands_on_every_cell(seed: int) -> None:
 
 def test_without_pid_the_robot_ends_at_least_3x_further_off() -> None:
     seeds = range(5)
-    with_pid = [drive_simulated(ROUTE, START, Direction.RIGHT, seed=s).final_error_cells for s in seeds]
-    without = [drive_simulated(ROUTE, START, Direction.RIGHT, seed=s, use_pid=False).final_error_cells
-               for s in seeds]
+    with_pid = [drive_simulated(ROUTE, START, Direction.RIGHT, seed=s, params=CALIBRATED).final_error_cells
+                for s in seeds]
+    without = [drive_simulated(ROUTE, START, Direction.RIGHT, seed=s, use_pid=False,
+                               params=CALIBRATED).final_error_cells for s in seeds]
     assert statistics.mean(without) >= 3 * statistics.mean(with_pid)
 
 
