@@ -62,7 +62,7 @@ def routes() -> dict[str, tuple[list[int], Cell]]:
             raise SystemExit(f"{name} has no path")
         out[name] = (_solved(path), course.source)
     out["staircase"] = ([2, 3] * 50, (0, 0))
-    out["serpentine 239"] = (_serpentine(20, 11)[:239], (0, 0))
+    out["serpentine 239"] = (_serpentine(20, 12)[:239], (0, 0))
     out["serpentine 419"] = (_serpentine(30, 14)[:419], (0, 0))
     return out
 
@@ -173,7 +173,11 @@ def _plot(rows: list[list[object]], a: float, b: float) -> None:
             sel = [r for r in rows if str(r[0]).split(" first ")[0] == name]
             ax.scatter([float(r[column]) for r in sel], [float(r[6]) for r in sel], s=8, label=name)  # type: ignore[arg-type]
         ax.axhline(0.1, color="grey", linestyle="--", linewidth=1)
-        ax.set_xscale("log" if column == 1 else "symlog")
+        if column == 1:
+            ax.set_xscale("log")
+        else:
+            ax.set_xscale("symlog", linthresh=1)
+            ax.set_xlim(left=0)
         ax.set_yscale("log")
         ax.set_xlabel(label)
     axes[0].set_ylabel("final error, cells")

@@ -86,10 +86,10 @@ def _rig(args: argparse.Namespace
     if fault and config.backend != "sim":
         raise ConfigError("--sim-fault needs --backend sim")
     if config.backend == "sim":
-        from gridcourier.runtime.sim import MiswiredRobot, SimObserver, SimRobot
+        from gridcourier.runtime.sim import MiswiredRobot, SimObserver, SimRobot, sim_params_for
 
         clock: Clock = SimulatedClock()
-        sim = SimRobot(clock, seed=args.seed)
+        sim = SimRobot(clock, seed=args.seed, params=sim_params_for(config.sensors))
         hardware: Hardware = MiswiredRobot(sim, fault) if fault else sim
         return config, clock, lambda: hardware, SimObserver(sim), True
     clock = MonotonicClock()
@@ -126,18 +126,24 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     async def run() -> Any:
         hardware = open_hardware()
         try:
-            return await calibrate(hardware, clock, config.drive, observer, _say(args))
+            gyro = config.sensors.gyro_scale if config.sensors.gyro else None
+            return await calibrate(hardware, clock, config.drive, observer, _say(args), gyro_scale=gyro)
         finally:
             hardware.stop()
             hardware.close()
 
     result = asyncio.run(run())
-    new = result.drive_values()
+    new: dict[str, float] = result.drive_values()
     old: dict[str, float | None] = {key: getattr(config.drive, key) for key in new}
+    sensors = result.sensor_values()
+    old |= {key: getattr(config.sensors, key) for key in sensors}
     written = None
     if args.write:
         write_keys(args.config, "drive", dict(new))
+        if sensors:
+            write_keys(args.config, "sensors", dict(sensors))
         written = args.config
+    new |= sensors
     if args.json:
         print(json.dumps({"backend": config.backend, "old": old, "new": new, "written": written}))
         return 0

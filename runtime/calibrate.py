@@ -7,6 +7,8 @@
     cell         the robot's own controller drives 3 cells straight; ticks against the distance
                  the observer measured (a tape on the floor; the simulator's true pose)
     turn         8 quarter turns in place (two whole turns); ticks against the angle measured
+    gyro         (where one is configured) its offset standing still, then its rate integrated
+                 over those turns: the angle it saw against the angle measured is its sensitivity
 
 Nothing here is believed from the configuration but the first guess the controller drives with;
 what the observer measures is what counts. Time comes from the clock passed in, so on the
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Protocol
@@ -60,6 +63,12 @@ class Calibration:
     full_duty_ticks_s: tuple[float, float]
     ticks_per_cell: float | None
     ticks_per_turn: float | None
+    gyro_scale: float | None = None
+    """``[sensors] gyro_scale``: the gyro's sensitivity correction, where a gyro was measured."""
+
+    def sensor_values(self) -> dict[str, float]:
+        """The ``[sensors]`` keys to write."""
+        return {} if self.gyro_scale is None else {"gyro_scale": round(self.gyro_scale, 5)}
 
     def drive_values(self) -> dict[str, float]:
         """The ``[drive]`` keys to write: a right-side value only where it differs by over 3%."""
@@ -163,19 +172,65 @@ async def measure_cell(hw: Hardware, clock: Clock, config: DriveConfig, observer
     return ticks / travelled
 
 
-async def measure_turn(hw: Hardware, clock: Clock, config: DriveConfig, observer: Observer,
-                       quarters: int = 8) -> float | None:
-    """Ticks per 90 degrees: ``quarters`` right spins in place; the observer measures the angle."""
-    ticks = await _mean_ticks(hw, clock, replace(config, turn_mode="spin"), observer, [Move.RIGHT] * quarters)
+async def measure_turn(hw: Hardware, clock: Clock, config: DriveConfig, observer: Observer, quarters: int = 8,
+                       gyro_scale: float | None = None) -> tuple[float | None, float | None]:
+    """Ticks per 90 degrees: ``quarters`` right spins in place; the observer measures the angle.
+    With ``gyro_scale`` (the configured correction) the gyro is integrated meanwhile, and the
+    corrected ``gyro_scale`` comes back too (else None)."""
+    spin = replace(config, turn_mode="spin")
+    if gyro_scale is None:
+        ticks = await _mean_ticks(hw, clock, spin, observer, [Move.RIGHT] * quarters)
+        seen = None
+    else:
+        offset = await _gyro_offset(hw, clock, 3.0, 1.0 / config.loop_hz)
+        integral = [0.0]
+        reader = asyncio.create_task(_integrate_gyro(hw, clock, offset, 1.0 / config.loop_hz, integral))
+        try:
+            ticks = await _mean_ticks(hw, clock, spin, observer, [Move.RIGHT] * quarters)
+        finally:
+            reader.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await reader
+        seen = math.degrees(integral[0])
     turned = observer.turned_degrees()
     if turned is None or abs(turned) < 45:
-        return None
-    return ticks * 90.0 / abs(turned)
+        return None, None
+    scale = None
+    if gyro_scale is not None and seen is not None and abs(seen) >= 45:
+        scale = gyro_scale * turned / seen
+    return ticks * 90.0 / abs(turned), scale
+
+
+async def _gyro_offset(hw: Hardware, clock: Clock, seconds: float, period_s: float) -> float:
+    """The gyro's mean reading standing still for ``seconds`` (its zero-rate offset), rad/s."""
+    readings = []
+    end = clock.now() + seconds
+    while clock.now() < end:
+        await clock.sleep_until(clock.now() + period_s)
+        rate = hw.read_gyro()
+        if rate is None:
+            raise HardwareError("no gyro answers: [sensors] gyro is set, but the backend has none")
+        readings.append(rate)
+    return sum(readings) / len(readings)
+
+
+async def _integrate_gyro(hw: Hardware, clock: Clock, offset: float, period_s: float,
+                          integral: list[float]) -> None:
+    """Add the gyro's rate, less ``offset``, times the time between readings into ``integral[0]``."""
+    last = clock.now()
+    while True:
+        await clock.sleep_until(last + period_s)
+        now = clock.now()
+        rate = hw.read_gyro()
+        if rate is not None:
+            integral[0] += (rate - offset) * (now - last)
+        last = now
 
 
 async def calibrate(hw: Hardware, clock: Clock, config: DriveConfig, observer: Observer | None,
-                    say: Say = lambda _: None) -> Calibration:
-    """The whole procedure; the cell and turn need an observer (else they stay unmeasured)."""
+                    say: Say = lambda _: None, gyro_scale: float | None = None) -> Calibration:
+    """The whole procedure; the cell and turn need an observer (else they stay unmeasured).
+    ``gyro_scale``: the configured gyro's sensitivity correction, to measure it too (None: no gyro)."""
     say("left side alone at 35-80% duty (the robot pivots on its right wheel)")
     left = await measure_side(hw, clock, 0)
     say("right side alone")
@@ -187,13 +242,15 @@ async def calibrate(hw: Hardware, clock: Clock, config: DriveConfig, observer: O
     # the controller drives the rest with what was just measured (a far better feedforward)
     measured = replace(config, deadband=left[0], deadband_right=right[0], full_duty_ticks_s=left[1],
                        full_duty_ticks_s_right=right[1])
-    cell = turn = None
+    cell = turn = scale = None
     if observer is not None:
         say("straight: 3 cells forward")
         cell = await measure_cell(hw, clock, measured, observer)
         if cell is not None:
             measured = replace(measured, ticks_per_cell=cell)
+        if gyro_scale is not None:
+            say("the gyro: standing still for its offset (3 s)")
         say("turns: 8 quarter turns to the right, in place (two whole turns)")
-        turn = await measure_turn(hw, clock, measured, observer)
-    return Calibration((left[0], right[0]), (left[1], right[1]), cell, turn)
+        turn, scale = await measure_turn(hw, clock, measured, observer, gyro_scale=gyro_scale)
+    return Calibration((left[0], right[0]), (left[1], right[1]), cell, turn, scale)
 

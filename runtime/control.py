@@ -186,7 +186,7 @@ class DriveController:
 
     def relocate(self, pose: Pose) -> None:
         """The operator has put the robot at ``pose``: estimate from there, and drive again."""
-        self.estimator = Estimator(self.estimator.cfg, pose)
+        self.estimator.placed_at(pose)
         self.lost = None
         log.info("relocated to (%.2f, %.2f)", pose.x, pose.y)
 

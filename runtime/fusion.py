@@ -139,6 +139,19 @@ class Estimator:
         self._outliers = 0
         self._ready = False
 
+    def placed_at(self, pose: Pose) -> None:
+        """The robot has been put down at ``pose`` (by hand): the pose starts again from there,
+        with a hand's uncertainty; what was learnt of the floor and the gyro is kept."""
+        self.x, self.y, self.h = pose.x, pose.y, pose.heading_rad
+        fresh = _diag([0.02 ** 2, 0.02 ** 2, math.radians(1.0) ** 2])
+        for i in range(N):
+            for j in range(N):
+                if i < 3 or j < 3:
+                    self.P[i][j] = fresh[i][j] if i < 3 and j < 3 else 0.0
+        self._history.clear()
+        self._pulses = [_Pulse(), _Pulse()]
+        self._outliers = 0
+
     # -- what the controller asks ------------------------------------------------------------
     @property
     def pose(self) -> Pose:

@@ -63,10 +63,32 @@ def test_calibrate_recovers_the_simulated_robots_true_parameters(params: SimPara
     asyncio.run(go())
 
 
+def test_calibrate_measures_a_configured_gyros_sensitivity() -> None:
+    """A gyro 2.5% too sensitive (within the datasheet's 3%): the angle it integrates over the two
+    whole turns, against the angle measured, gives the correction; the ticks are as without it."""
+    from gridcourier.runtime.sim_sensors import GyroSpec
+
+    async def go() -> None:
+        clock = SimulatedClock()
+        sim = SimRobot(clock, params=SimParams(gyro=GyroSpec(scale_error=0.0)), seed=3)
+        sim.gyro.scale = 1.025
+        result = await calibrate(sim, clock, DriveConfig(), SimObserver(sim), gyro_scale=1.0)
+        assert result.gyro_scale is not None
+        assert result.sensor_values() == {"gyro_scale": round(result.gyro_scale, 5)}
+        assert within(result.gyro_scale, 1 / 1.025, 0.001)
+        assert result.ticks_per_turn is not None
+        assert within(result.ticks_per_turn, truth(sim.params, sim.gain)["ticks_per_turn"], 0.02)
+        other = SimulatedClock()
+        plain = await calibrate(SimRobot(other, seed=3), other, DriveConfig(), None)
+        assert plain.gyro_scale is None and plain.sensor_values() == {}
+
+    asyncio.run(go())
+
+
 def test_calibrate_writes_the_config_keeping_the_rest_and_prints_old_and_new(tmp_path: Path) -> None:
     conf = tmp_path / "runtime.toml"
     conf.write_text('robot_id = "bot"  # mine\n\n[drive]\n# guessed with a ruler\nticks_per_cell = 50.0\n'
-                    "loop_hz = 50\n\n[pins]\nestop = 22\n")
+                    "loop_hz = 50\n\n[pins]\nestop = 22\n\n[sensors]\ngyro = true\n")
     conf.chmod(0o640)
     done = subprocess.run([EXE, "calibrate", "--backend", "sim", "--config", str(conf), "--yes",
                            "--write", "--json"], capture_output=True, text=True, check=False, timeout=60)
@@ -81,6 +103,9 @@ def test_calibrate_writes_the_config_keeping_the_rest_and_prints_old_and_new(tmp
     data = tomllib.loads(text)
     assert data["drive"]["ticks_per_cell"] == report["new"]["ticks_per_cell"]
     assert data["pins"] == {"estop": 22}
+    # the simulator's gyro is within 0.05% once calibrated: so is the correction measured
+    assert report["old"]["gyro_scale"] == 1.0 and within(report["new"]["gyro_scale"], 1.0, 0.003)
+    assert data["sensors"] == {"gyro": True, "gyro_scale": report["new"]["gyro_scale"]}
     assert conf.stat().st_mode & 0o777 == 0o640
     # the file it wrote is a configuration the runtime takes
     from gridcourier.runtime.config import load_runtime_config

@@ -181,3 +181,18 @@ def test_an_estop_while_the_gyro_offset_is_measured_wins_and_nothing_moves() -> 
         await asyncio.gather(loop, return_exceptions=True)
 
     asyncio.run(go())
+
+
+def test_a_robot_put_down_again_keeps_what_it_learnt_of_the_floor_and_the_gyro() -> None:
+    est = estimator("gyro,lines")
+    t = 0.0
+    while not est.ready:
+        t += DT
+        est.predict(t, 0, 0, math.radians(3.0), DT, still=True)
+    est.k, before = 1.02, est.bias
+    est.predict(t + DT, 30, 30, math.radians(3.0), DT, still=False)
+    est.placed_at(Pose(4.5, 2.5, math.pi / 2))
+    assert (est.x, est.y, est.h) == (4.5, 2.5, math.pi / 2)
+    assert est.ready and est.bias == before and est.k == 1.02
+    assert est.sigma()[0] == pytest.approx(0.02) and est.sigma()[1] == pytest.approx(1.0)
+    assert all(est.P[i][j] == 0.0 for i in range(3) for j in range(3, 6))

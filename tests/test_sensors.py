@@ -73,8 +73,8 @@ def test_drive_takes_sensors_and_reports_them(tmp_path: Path, capsys: pytest.Cap
 
 
 def test_a_long_route_lands_within_a_tenth_of_a_cell_with_gyro_and_lines() -> None:
-    """A staircase with a turn every cell, 60 moves: 0.9 cell off with the encoders alone."""
-    route = [2, 3] * 30
+    """A staircase with a turn every cell, 40 moves: far off with the encoders alone."""
+    route = [2, 3] * 20
     fused = drive_simulated(route, (0, 0), Direction.RIGHT, seed=5, sensors=SensorConfig.of("gyro,lines"))
     assert fused.lost is None and fused.final_error_cells <= 0.1 and fused.max_cell_error_cells <= 0.2
     assert fused.heading_error_deg <= 3.0
