@@ -4,7 +4,7 @@ On each connection the robot publishes one retained device config (Home Assistan
 discovery, 2024.11 and later) on ``homeassistant/device/<node>/config``: the device, the
 ``origin`` (this software) and the availability once, and its entities as ``components``:
 
-- state (idle, driving, stopped, estop, fault) and heading (left, up, right, down) as enum
+- state (idle, driving, stopped, estop, fault, lost) and heading (left, up, right, down) as enum
   sensors with their ``options``;
 - move and moves (move i of n), the cell, the plan, and a fault problem sensor, from ``state``;
 - each side's speed (encoder ticks per second) and PID error, from ``telemetry``, as numeric

@@ -84,8 +84,8 @@ def test_a_long_route_lands_within_a_tenth_of_a_cell_with_gyro_and_lines() -> No
 
 async def test_a_lost_robot_stops_reports_and_waits_for_the_operator() -> None:
     """The robot stands 0.35 cell further on than it believes: its first line fixes disagree. It
-    stops with the motors at zero, reports ``lost``, holds the next plan until ``resume`` (the
-    operator has put it back on its cell), and then drives it."""
+    stops with the motors at zero, reports ``lost``, holds the next plan, and after ``resume``
+    (the operator has put it back on its cell; a ``stop`` in between changes nothing) drives."""
     robot = make_linked(sensors=SensorConfig(lines=True))
     service = robot.service
     sim = service.hw
@@ -102,10 +102,13 @@ async def test_a_lost_robot_stops_reports_and_waits_for_the_operator() -> None:
         assert state.state == "lost" and state.sensors == "lines" and state.fault
         where = service.cell
         service.submit_document({"array": ["2"], "start": list(where)}, "mqtt")
-        await asyncio.sleep(0.3)  # (a plan held, not driven: nothing must move meanwhile)
-        assert sim.duty == (0.0, 0.0) and service.state == "lost"
+        await until(lambda: sum(e["event"] == "plan_accepted" for e in service.events) == 2, 10, "accepted")
+        assert service.state == "lost" and sim.duty == (0.0, 0.0)  # held, not driven
+        service.command("stop")  # (drops the held plan)
         sim.pose.x, sim.pose.y = where[1] + 0.5, where[0] + 0.5  # the operator puts it back
         service.command("resume")
+        assert service.state == "idle" and service.controller.lost is None
+        service.submit_document({"array": ["2"], "start": list(where), "plan_id": "again"}, "mqtt")
         await until(lambda: has_event(service, "arrived"), 20, "arrival after resume")
         assert service.state == "idle" and service.cell == (where[0], where[1] + 1)
         telemetry = Telemetry.from_dict(json.loads(service.telemetry().to_json()))
