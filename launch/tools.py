@@ -85,6 +85,8 @@ def _rig(args: argparse.Namespace
     fault = getattr(args, "sim_fault", None)
     if fault and config.backend != "sim":
         raise ConfigError("--sim-fault needs --backend sim")
+    if fault and fault.startswith("gyro") and not config.sensors.gyro:
+        raise ConfigError(f"--sim-fault {fault} needs a gyro: [sensors] gyro = true in the --config file")
     if config.backend == "sim":
         from gridcourier.runtime.sim import MiswiredRobot, SimObserver, SimRobot, sim_params_for
 
@@ -169,7 +171,8 @@ def cmd_doctor(args: argparse.Namespace) -> int:
         hardware = open_hardware()
         try:
             wired = config.pins.estop is not None or simulated
-            return await doctor(hardware, clock, observer, estop_wired=wired, say=_say(args))
+            return await doctor(hardware, clock, observer, estop_wired=wired, say=_say(args),
+                                gyro=config.sensors.gyro)
         finally:
             hardware.stop()
             hardware.close()

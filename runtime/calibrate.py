@@ -182,9 +182,9 @@ async def measure_turn(hw: Hardware, clock: Clock, config: DriveConfig, observer
         ticks = await _mean_ticks(hw, clock, spin, observer, [Move.RIGHT] * quarters)
         seen = None
     else:
-        offset = await _gyro_offset(hw, clock, 3.0, 1.0 / config.loop_hz)
+        offset = await gyro_offset(hw, clock, 3.0, 1.0 / config.loop_hz)
         integral = [0.0]
-        reader = asyncio.create_task(_integrate_gyro(hw, clock, offset, 1.0 / config.loop_hz, integral))
+        reader = asyncio.create_task(integrate_gyro(hw, clock, offset, 1.0 / config.loop_hz, integral))
         try:
             ticks = await _mean_ticks(hw, clock, spin, observer, [Move.RIGHT] * quarters)
         finally:
@@ -201,7 +201,7 @@ async def measure_turn(hw: Hardware, clock: Clock, config: DriveConfig, observer
     return ticks * 90.0 / abs(turned), scale
 
 
-async def _gyro_offset(hw: Hardware, clock: Clock, seconds: float, period_s: float) -> float:
+async def gyro_offset(hw: Hardware, clock: Clock, seconds: float, period_s: float) -> float:
     """The gyro's mean reading standing still for ``seconds`` (its zero-rate offset), rad/s."""
     readings = []
     end = clock.now() + seconds
@@ -214,7 +214,7 @@ async def _gyro_offset(hw: Hardware, clock: Clock, seconds: float, period_s: flo
     return sum(readings) / len(readings)
 
 
-async def _integrate_gyro(hw: Hardware, clock: Clock, offset: float, period_s: float,
+async def integrate_gyro(hw: Hardware, clock: Clock, offset: float, period_s: float,
                           integral: list[float]) -> None:
     """Add the gyro's rate, less ``offset``, times the time between readings into ``integral[0]``."""
     last = clock.now()

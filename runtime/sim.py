@@ -236,7 +236,8 @@ class SimRobot:
 
 #: Wiring faults the simulator can be built with, for the self-test (``doctor --sim-fault``).
 WIRING_FAULTS = ("swapped-motor-left", "swapped-motor-right", "swapped-encoders", "dead-encoder-left",
-                 "dead-encoder-right", "disconnected-motor-left", "disconnected-motor-right")
+                 "dead-encoder-right", "disconnected-motor-left", "disconnected-motor-right",
+                 "gyro-upside-down")
 
 
 class MiswiredRobot:
@@ -278,8 +279,9 @@ class MiswiredRobot:
         return r
 
     def read_gyro(self) -> float | None:
-        """The gyro, as wired right (the self-test checks motors and encoders)."""
-        return self.sim.read_gyro()
+        """The gyro, as mounted (upside down: it reads every turn the other way)."""
+        rate = self.sim.read_gyro()
+        return -rate if self.fault == "gyro-upside-down" else rate
 
     def read_lines(self) -> list[LineEdge]:
         """The line sensors, as wired right."""

@@ -130,15 +130,21 @@ def test_setting_keys_keeps_the_file_and_refuses_what_it_cannot_set_safely() -> 
         set_keys('drive = { ticks_per_cell = 1.0 }\n', "drive", {"ticks_per_cell": 2.0})
 
 
-def test_doctor_passes_a_correct_robot() -> None:
-    done = subprocess.run([EXE, "doctor", "--backend", "sim", "--yes", "--json"], capture_output=True,
-                          text=True, check=False, timeout=60)
+def test_doctor_passes_a_correct_robot(tmp_path: Path) -> None:
+    conf = tmp_path / "pi.toml"
+    conf.write_text("[sensors]\ngyro = true\n")
+    done = subprocess.run([EXE, "doctor", "--backend", "sim", "--config", str(conf), "--yes", "--json"],
+                          capture_output=True, text=True, check=False, timeout=60)
     assert done.returncode == 0, done.stdout + done.stderr
     report = json.loads(done.stdout)
     assert report["ok"] is True and report["diagnosis"] == []
     assert all(set(c) == {"check", "expected", "seen", "ok"} and c["ok"] for c in report["checks"])
     names = [c["check"] for c in report["checks"]]
     assert "left wheel turns forward" in names and "e-stop input reads released" in names
+    assert "gyro answers, standing still" in names
+    assert "gyro sees the left motor turn the robot right" in names
+    sense = next(c for c in report["checks"] if c["check"].startswith("gyro sees"))
+    assert float(sense["seen"].split()[0]) > 5  # the left wheel's half second pivots it well past 2 deg
 
 
 @pytest.mark.parametrize(("fault", "named"), [
@@ -149,14 +155,17 @@ def test_doctor_passes_a_correct_robot() -> None:
     ("dead-encoder-right", "the right encoder is dead or unwired"),
     ("disconnected-motor-left", "the left motor does not turn"),
     ("disconnected-motor-right", "the right motor does not turn"),
+    ("gyro-upside-down", "the gyro reads a right turn as a left one"),
 ])
 def test_doctor_names_each_wiring_fault(fault: str, named: str) -> None:
-    assert fault in WIRING_FAULTS
+    from gridcourier.launch.main import SIM_FAULTS
+
+    assert fault in WIRING_FAULTS and SIM_FAULTS == WIRING_FAULTS
 
     async def go() -> list[str]:
         clock = SimulatedClock()
         sim = SimRobot(clock, seed=2)
-        report = await doctor(MiswiredRobot(sim, fault), clock, SimObserver(sim), estop_wired=True)
+        report = await doctor(MiswiredRobot(sim, fault), clock, SimObserver(sim), estop_wired=True, gyro=True)
         assert not report.ok and sim.duty == (0.0, 0.0)
         return report.diagnosis
 
