@@ -428,7 +428,7 @@ class Telemetry(_RobotMessage):
     """The estimate's uncertainty, one sigma: ``[position_cells, heading_deg]`` (the position's
     larger axis)."""
     fixes: int | None = None
-    """Line fixes taken since the robot started (or was last relocated)."""
+    """Line fixes taken since the robot started."""
     ticks: tuple[int, int] | None = None
     duty: tuple[float, float] | None = None
     speed_ticks_s: tuple[float, float] | None = None

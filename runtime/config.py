@@ -244,11 +244,6 @@ class SensorConfig:
         """The optional sensors in use, for reports (``[]``: encoders only)."""
         return [n for n in SENSORS if getattr(self, n)]
 
-    def with_names(self, names: str) -> SensorConfig:
-        """These sensors' geometry with the set that ``names`` (a ``--sensors`` list) gives."""
-        chosen = SensorConfig.of(names)
-        return replace(self, gyro=chosen.gyro, lines=chosen.lines)
-
     def __post_init__(self) -> None:
         for name in ("gyro", "lines", "gyro_z_up"):
             if not isinstance(getattr(self, name), bool):

@@ -110,6 +110,8 @@ class FusionConfig:
 
 @dataclass
 class _Pulse:
+    """One sensor's pulse in progress: when its output went to the tape (None: not on it)."""
+
     start_t: float | None = None
 
 
