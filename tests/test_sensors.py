@@ -124,3 +124,15 @@ async def test_without_sensors_the_state_says_none() -> None:
     robot = make_linked()
     assert robot.service.status().sensors == "none"
     assert RuntimeConfig().sensors.names == []
+
+
+def test_the_readmes_sensors_table_is_a_valid_configuration(tmp_path: Path) -> None:
+    import re
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = re.search(r"```toml\n(\[sensors\].*?)```", readme, re.S)
+    assert block is not None
+    conf = tmp_path / "pi.toml"
+    conf.write_text(block.group(1))
+    sensors = load_runtime_config(str(conf)).sensors
+    assert sensors.names == ["gyro", "lines"] and sensors.line_spacing_m == 0.14
