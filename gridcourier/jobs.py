@@ -23,7 +23,6 @@ import os
 import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from gridcourier.errors import PlanError
@@ -36,8 +35,9 @@ from gridcourier.protocol import (
     PROTOCOL_VERSION,
     Plan,
     digest_field,
+    load_document,
 )
-from gridcourier.untrusted import load_json, read_bounded
+from gridcourier.untrusted import load_json
 
 #: Most stops one job may have.
 MAX_STOPS = 64
@@ -233,8 +233,4 @@ class Job:
 
 def load_job(path: str | os.PathLike[str]) -> Job:
     """Read a job file (as ``gridcourier deliver --out`` writes it), naming the file in any error."""
-    raw = read_bounded(path, "job", MAX_PLAN_BYTES, PlanError)
-    try:
-        return Job.from_json(raw)
-    except PlanError as exc:
-        raise PlanError(f"{Path(path).name}: {exc}") from exc
+    return load_document(path, "job", Job.from_json)

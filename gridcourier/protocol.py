@@ -17,11 +17,11 @@ import json
 import math
 import os
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 from gridcourier.errors import CourseError, PlanError
 from gridcourier.fields import check_fits, integer_field, optional_cell, parse_array, text_field
@@ -561,10 +561,18 @@ def parse_robot_message(name: str, payload: bytes) -> RobotReport:
     return result
 
 
-def load_plan(path: str | os.PathLike[str]) -> Plan:
-    """Read a plan file (the bare paper array or a full plan), naming the file in any error."""
-    raw = read_bounded(path, "plan", MAX_PLAN_BYTES, PlanError)
+_Doc = TypeVar("_Doc")
+
+
+def load_document(path: str | os.PathLike[str], what: str, parse: Callable[[bytes], _Doc]) -> _Doc:
+    """Read a plan or job file through ``parse`` (its bounded JSON parser), naming the file in any error."""
+    raw = read_bounded(path, what, MAX_PLAN_BYTES, PlanError)
     try:
-        return Plan.from_json(raw)
+        return parse(raw)
     except PlanError as exc:
         raise PlanError(f"{Path(path).name}: {exc}") from exc
+
+
+def load_plan(path: str | os.PathLike[str]) -> Plan:
+    """Read a plan file (the bare paper array or a full plan), naming the file in any error."""
+    return load_document(path, "plan", Plan.from_json)

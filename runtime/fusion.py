@@ -64,13 +64,13 @@ class FusionConfig:
     """Whether a gyro gives the heading change."""
     lines: bool = False
     """Whether line sensors give fixes."""
-    line_ahead_cells: float = 0.233
+    line_ahead_cells: float
     """How far ahead of the axle the line sensors are."""
-    line_offset_cells: float = 0.233
+    line_offset_cells: float
     """How far each line sensor is to the side of the centre line (half their spacing)."""
-    line_width_cells: float = 0.063
+    line_width_cells: float
     """The tape's width."""
-    line_latency_s: float = 0.001
+    line_latency_s: float
     """How late a line sensor's output follows the line."""
     line_sigma_cells: float = 0.0035
     """One sigma of a line fix (the tape's edges, the spot, the timing: 1 mm in 30 cm cells)."""

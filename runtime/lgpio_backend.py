@@ -301,9 +301,7 @@ class LgpioHardware:
 
         def read() -> float:
             count, data = self._api.i2c_read_i2c_block_data(self._gyro, GYRO_ZOUT, 2)
-            if count != 2 or len(data) != 2:
-                raise HardwareError(f"the gyro gave {count} bytes for its rate, not 2")
-            return rate_rad_s(bytes(data), self.sensors)
+            return rate_rad_s(count, data, self.sensors)
 
         rate: float = self._guard(read, "read the gyro")
         self._heard_s = self.clock.now()

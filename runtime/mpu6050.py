@@ -47,8 +47,11 @@ def check_identity(who_am_i: int, address: int) -> None:
                             f"{', '.join(f'{v:#04x}' for v in IDENTITIES)})")
 
 
-def rate_rad_s(zout: bytes, sensors: SensorConfig) -> float:
-    """GYRO_ZOUT's two bytes as the robot's yaw rate: clockwise positive, rad/s, scale corrected."""
-    raw = int.from_bytes(zout[:2], "big", signed=True)
+def rate_rad_s(count: int, zout: bytes | bytearray, sensors: SensorConfig) -> float:
+    """A block read of GYRO_ZOUT (``count`` bytes, as the daemons report it) as the robot's yaw
+    rate: clockwise positive, rad/s, scale corrected; HardwareError unless it is two bytes."""
+    if count != 2 or len(zout) != 2:
+        raise HardwareError(f"the gyro gave {count} bytes for its rate, not 2")
+    raw = int.from_bytes(zout, "big", signed=True)
     ccw = math.radians(raw / LSB_PER_DPS) * sensors.gyro_scale
     return -ccw if sensors.gyro_z_up else ccw

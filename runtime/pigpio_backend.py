@@ -288,12 +288,12 @@ class PigpioHardware:
         if self._closed:
             raise HardwareError("the pigpio connection is closed")
         handle = self._gyro
-        count, data = self._guard(lambda: self._pi.i2c_read_i2c_block_data(handle, GYRO_ZOUT, 2),
-                                  "read the gyro")
-        if count != 2 or len(data) != 2:
-            self._fail()
-            raise HardwareError(f"the gyro gave {count} bytes for its rate, not 2")
-        return rate_rad_s(bytes(data), self.sensors)
+        def read() -> float:
+            count, data = self._pi.i2c_read_i2c_block_data(handle, GYRO_ZOUT, 2)
+            return rate_rad_s(count, data, self.sensors)
+
+        rate: float = self._guard(read, "read the gyro")
+        return rate
 
     def read_lines(self) -> list[LineEdge]:
         """The line sensors' edges since the last call, on the control clock."""

@@ -236,7 +236,7 @@ class RobotService(PlanIntake):
                 log.info("resume: the robot is taken to be at %s", list(self.cell))
                 self.fault_from_state, self.fault = None, None
                 self.state = "idle"
-            if self.state == "lost" or self.controller.lost is not None:
+            if self.controller.lost is not None:
                 # the operator has put the robot back on its last cell (a stop since changes nothing)
                 self.controller.relocate(Pose.at(self.cell, self.heading))
                 log.info("resume: relocated at %s facing %s", list(self.cell), self.heading.name)

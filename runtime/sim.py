@@ -22,6 +22,7 @@ import math
 import random
 from collections import deque
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 from gridcourier.grid import Cell, Direction
 from gridcourier.runtime.config import SensorConfig
@@ -81,11 +82,11 @@ class SimParams:
     """Integration step."""
 
 
-def sim_params_for(sensors: SensorConfig, **changes: object) -> SimParams:
+def sim_params_for(sensors: SensorConfig, **changes: Any) -> SimParams:
     """The simulated robot with its line sensors where ``sensors`` says they are."""
     lines = LineSpec(ahead_m=sensors.line_ahead_m, spacing_m=sensors.line_spacing_m,
                      latency_s=sensors.line_latency_s)
-    return replace(SimParams(), lines=lines, **changes)  # type: ignore[arg-type]
+    return replace(SimParams(), lines=lines, **changes)
 
 
 @dataclass

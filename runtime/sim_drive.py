@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 from gridcourier.decoder import Move, decode_steps
-from gridcourier.grid import Cell, Direction, step
+from gridcourier.grid import Cell, Direction, directions_to_cells
 from gridcourier.runtime.clock import SimulatedClock
 from gridcourier.runtime.config import DriveConfig, SensorConfig
 from gridcourier.runtime.control import DriveController
@@ -56,10 +56,19 @@ def measure(sim: SimRobot, cells: Sequence[Cell], final_heading: Direction, seco
             moves: int, estimate: Pose | None = None) -> SimDriveReport:
     """Compare the simulator's true trajectory with the plan's cells (and the robot's estimate)."""
     trail = [*sim.pose.trail, (sim.pose.x, sim.pose.y)]
+    # the trail's points by the cell they lie in: a cell's closest point is in the 3x3 cells
+    # around it whenever it is within 1.5 cell of the centre (else every point is looked at)
+    near: dict[tuple[int, int], list[tuple[float, float]]] = {}
+    for x, y in trail:
+        near.setdefault((math.floor(y), math.floor(x)), []).append((x, y))
     worst = 0.0
     for r, c in cells:
         cx, cy = c + 0.5, r + 0.5
-        worst = max(worst, min(math.hypot(x - cx, y - cy) for x, y in trail))
+        around = [p for dr in (-1, 0, 1) for dc in (-1, 0, 1) for p in near.get((r + dr, c + dc), ())]
+        closest = min((math.hypot(x - cx, y - cy) for x, y in around), default=math.inf)
+        if closest > 1.5:
+            closest = min(math.hypot(x - cx, y - cy) for x, y in trail)
+        worst = max(worst, closest)
     end_r, end_c = cells[-1]
     final = math.hypot(sim.pose.x - (end_c + 0.5), sim.pose.y - (end_r + 0.5))
     heading_err = _angle_error_deg(sim.pose.heading_rad, HEADING_RAD[final_heading])
@@ -80,16 +89,15 @@ def drive_simulated(directions: Sequence[int], start: Cell, heading: Direction, 
 
     async def go() -> SimDriveReport:
         clock = SimulatedClock()
+        steps = decode_steps(directions, heading)
+        turns = sum(1 for d in steps if d.move is not Move.FORWARD)
         # the whole true trail is kept, to measure how close the robot came to every cell
-        turns = sum(1 for d in decode_steps(directions, heading) if d.move is not Move.FORWARD)
         sim = SimRobot(clock, cell=start, heading=heading, params=params, seed=seed,
                        trail_points=100 + 60 * len(directions) + 20 * turns)
         cfg = config or DriveConfig()
-        cells = [start]
-        for d in directions:
-            cells.append(step(cells[-1], d))
+        cells = directions_to_cells(start, directions)
         chosen = sensors or SensorConfig()
-        moves = len(decode_steps(directions, heading))
+        moves = len(steps)
         controller = DriveController(sim, clock, cfg, use_pid=use_pid, start=Pose.at(start, heading),
                                      sensors=chosen)
         lost = None

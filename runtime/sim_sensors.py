@@ -169,9 +169,7 @@ class SimLines:
 
     def advance(self, t: float, x: float, y: float, heading: float, dt: float, moving: bool) -> None:
         """Sample both sensors at time ``t`` (a physics step)."""
-        for side in (0, 1):
-            if self.half_width <= 0:
-                break
+        for side in (0, 1) if self.half_width > 0 else ():  # (no tape: no crossings, no specks)
             distance = self._distance(*self.position(side, x, y, heading))
             over = distance <= self.half_width + self._margin[side]
             if over != self._over[side]:

@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import json
 import string
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -132,28 +133,37 @@ good_plans = (st.lists(st.sampled_from(["2", "3", 2, 3]), min_size=1, max_size=4
     lambda array: as_bytes({"array": array})) | st.just(as_bytes(VALID_PLAN)))
 
 
+async def feed_a_robot(name: str, payload: bytes, checked: Callable[[RobotService], bool]
+                       ) -> tuple[RobotService, SimRobot, bool, tuple[float, float]]:
+    """A running robot at [0, 0] (encoder-PID loop and all) given ``payload`` on topic ``name``:
+    once ``checked`` says it has been dealt with, a simulated second to act on it. Returns the
+    service, its robot, whether a motor moved, and where the robot stood before."""
+    clock = SimulatedClock()
+    sim = SimRobot(clock, cell=(0, 0))
+    start = (sim.pose.x, sim.pose.y)
+    service = RobotService(RuntimeConfig(), sim, clock, checker=ThreadChecker)
+    task = asyncio.create_task(service.run())
+    await clock.sleep_until(0.1)
+    await service.on_mqtt(name, payload)
+    while not checked(service):                 # checked off the loop, in real time
+        await asyncio.sleep(0.001)
+    moved = False
+    read_at = clock.now()
+    while clock.now() < read_at + 1.0:          # time for the executor to act on whatever came
+        await clock.sleep_until(clock.now() + 0.02)
+        moved = moved or sim.duty != (0.0, 0.0)
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+    return service, sim, moved, start
+
+
 @fuzz
 @given(name=st.sampled_from(["plan", "cmd", "telemetry", "other"]), payload=payloads | good_plans)
 @example(name="plan", payload=as_bytes(VALID_PLAN))
 def test_robot_mqtt_payloads_never_move_a_motor_unless_the_plan_is_good(name: str, payload: bytes) -> None:
     async def go() -> None:
-        clock = SimulatedClock()
-        sim = SimRobot(clock, cell=(0, 0))
-        start = (sim.pose.x, sim.pose.y)
-        service = RobotService(RuntimeConfig(), sim, clock, checker=ThreadChecker)
-        task = asyncio.create_task(service.run())   # the running robot, encoder-PID loop and all
-        await clock.sleep_until(0.1)
-        await service.on_mqtt(name, payload)
-        while not service.intake_idle:              # checked off the loop, in real time
-            await asyncio.sleep(0.001)
-        moved = False
-        read_at = clock.now()
-        while clock.now() < read_at + 1.0:          # time for the executor to act on whatever came
-            await clock.sleep_until(clock.now() + 0.02)
-            moved = moved or sim.duty != (0.0, 0.0)
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
+        service, sim, moved, start = await feed_a_robot(name, payload, lambda s: s.intake_idle)
         accepted = [e for e in service.events if e["event"] == "plan_accepted"]
         if not accepted:
             assert not moved and service.plan is None and (sim.pose.x, sim.pose.y) == start
@@ -183,24 +193,11 @@ job_stops = st.fixed_dictionaries({}, optional={"cell": json_values, "array": js
 def test_job_payloads_never_move_a_motor_unless_the_job_is_good(payload: bytes) -> None:
     from gridcourier.jobs import Job
 
+    def checked(service: RobotService) -> bool:
+        return not payload or any(e["event"] in ("job_accepted", "job_rejected") for e in service.events)
+
     async def go() -> None:
-        clock = SimulatedClock()
-        sim = SimRobot(clock, cell=(0, 0))
-        start = (sim.pose.x, sim.pose.y)
-        service = RobotService(RuntimeConfig(), sim, clock, checker=ThreadChecker)
-        task = asyncio.create_task(service.run())
-        await clock.sleep_until(0.1)
-        await service.on_mqtt("job", payload)
-        while payload and not any(e["event"] in ("job_accepted", "job_rejected") for e in service.events):
-            await asyncio.sleep(0.001)              # checked off the loop, in real time
-        moved = False
-        read_at = clock.now()
-        while clock.now() < read_at + 1.0:
-            await clock.sleep_until(clock.now() + 0.02)
-            moved = moved or sim.duty != (0.0, 0.0)
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
+        service, sim, moved, start = await feed_a_robot("job", payload, checked)
         accepted = [e for e in service.events if e["event"] == "job_accepted"]
         if not accepted:
             assert not moved and service.plan is None and (sim.pose.x, sim.pose.y) == start
