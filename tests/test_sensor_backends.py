@@ -134,13 +134,13 @@ async def test_line_edges_arrive_with_their_times_on_the_control_clock(daemon: D
     daemon.edge(23, 0.001)  # the left sensor reaches the tape...
     daemon.edge(24, 0.004)  # ...the right one 3 ms later...
     daemon.edge(23, 0.060)  # ...and the left leaves it
-    got: list[LineEdge] = []
-
-    def three() -> bool:
-        got.extend(hw.read_lines())
-        return len(got) >= 3
-
-    await until(three, 3, "the line edges", every_s=0.005)
+    # The three are stamped in the daemon's past, as one burst. Read them once all have come
+    # (from the daemon's notification thread into the backend's queue): lg's stamps are mapped
+    # with the clock offset the edges read so far give, and a burst split over two reads would
+    # measure a made-up delay between its parts (a real edge is read a moment after it happens)
+    queued = hw._lines  # type: ignore[attr-defined]
+    await until(lambda: len(queued) >= 3, 3, "the line edges", every_s=0.005)
+    got = hw.read_lines()
     assert [(e.sensor, e.level) for e in got] == [(0, 1), (1, 1), (0, 0)]
     assert got[1].t - got[0].t == pytest.approx(0.003, abs=2e-4)
     assert got[2].t - got[0].t == pytest.approx(0.059, abs=2e-4)
