@@ -28,7 +28,7 @@ from textual import events  # noqa: E402
 from gridcourier.console.app import ConsoleApp  # noqa: E402
 from gridcourier.console.settings import ConsoleSettings  # noqa: E402
 from gridcourier.grid import Course  # noqa: E402
-from gridcourier.rl.generate import random_course  # noqa: E402
+from gridcourier.rl.generate import random_course, spiral_course  # noqa: E402
 
 
 async def keypress_to_repaint(side: int, presses: int, course: Course | None = None,
@@ -83,9 +83,10 @@ async def keypress_to_repaint(side: int, presses: int, course: Course | None = N
 async def loop_lag(seconds: float, train_dqn: bool) -> tuple[list[float], dict[str, Any]]:
     """Oversleep of a 10 ms timer in the app's loop (ms), optionally while DQN trains.
 
-    80x80, because DQN now finishes 20x20 in about a second: the run must outlast the window.
+    A 60x60 spiral (a 1,857-move corridor), because DQN finishes a random 100x100 in about 8 s:
+    the run must outlast the window.
     """
-    app = ConsoleApp(random_course(80, 80, 0.2, seed=1), settings=ConsoleSettings(), torch_present=True)
+    app = ConsoleApp(spiral_course(60), settings=ConsoleSettings(), torch_present=True)
     lags: list[float] = []
     info: dict[str, Any] = {}
     async with app.run_test(size=(120, 40)) as pilot:
@@ -127,7 +128,7 @@ def main() -> int:
     idle, _ = asyncio.run(loop_lag(args.dqn_seconds, False))
     busy, info = asyncio.run(loop_lag(args.dqn_seconds, True))
     print("\nUI loop lag, 10 ms timer (ms)  median    p99    max")
-    for name, values in (("idle (baseline)", idle), ("DQN training 80x80", busy)):
+    for name, values in (("idle (baseline)", idle), ("DQN training spiral 60x60", busy)):
         print(f"  {name:<28} {statistics.median(values):6.2f} {pct(values, 0.99):6.2f} {max(values):6.2f}")
     verdict = "met" if pct(busy, 0.99) < 50 else "NOT met"
     print(f"  still training at the end: {info.get('training')}; curve points drawn: "

@@ -3,11 +3,12 @@ on the courses where the two differ: spirals, mazes and rooms with one door.
 
 Fixed grid size, densities 0-40%, medians over seeds; writes bench/out/paper.csv and
 bench/out/paper.png (training time against density, one line per learner, like the paper's figure).
-The deceptive courses (``rl/generate.py``) come at 11x11 and 21x21, each learner with its defaults
-except the DQN's step budget (``--dqn-steps``), with BFS's length as the judge; a run that ends
-without a path counts as not optimal, at the time it took.
+The deceptive courses (``rl/generate.py``: spirals, mazes, one-door rooms, U-shaped dead ends)
+come at 11x11, 21x21 and 40x40, each learner with its defaults except the DQN's step budget
+(``--dqn-steps``), with BFS's length as the judge; a run that ends without a path counts as not
+optimal, at the time it took. The spiral has one layout per size: its seeds are the learners'.
 
-Run: python bench/bench_paper.py [--size 10] [--seeds 5] [--dqn-steps 1000000]
+Run: python bench/bench_paper.py [--size 10] [--seeds 5] [--dqn-steps 3000000] [--deceptive-sizes 11,21,40]
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import OUT, machine, median, write_csv
 
 from gridcourier.rl import dqn, qlearning
-from gridcourier.rl.generate import maze_course, random_course, room_course, spiral_course
+from gridcourier.rl.generate import maze_course, random_course, room_course, spiral_course, u_trap_course
 
 DENSITIES = [0.0, 0.1, 0.2, 0.3, 0.4]
 
@@ -31,9 +32,15 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--size", type=int, default=10)
     parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--dqn-steps", type=int, default=1_000_000,
+    parser.add_argument("--dqn-steps", type=int, default=3_000_000,
                         help="the DQN's budget of env steps on the deceptive courses")
+    parser.add_argument("--deceptive-sizes", default="11,21,40")
+    parser.add_argument("--deceptive-only", action="store_true", help="skip the density sweep")
     args = parser.parse_args()
+    sizes = [int(n) for n in args.deceptive_sizes.split(",")]
+    if args.deceptive_only:
+        deceptive(args.seeds, args.dqn_steps, sizes)
+        return 0
     rows = []
     summary: dict[str, list[float]] = {"q": [], "dqn": []}
     print(f"# Paper experiment, {args.size}x{args.size}, {machine()}")
@@ -62,7 +69,7 @@ def main() -> int:
               flush=True)
     write_csv("paper.csv", ["size", "density", "seed", "algo", "seconds", "steps", "episodes",
                             "optimal"], rows)
-    deceptive(args.seeds, args.dqn_steps)
+    deceptive(args.seeds, args.dqn_steps, sizes)
     try:
         import matplotlib
 
@@ -88,16 +95,18 @@ def main() -> int:
     return 0
 
 
-def deceptive(seeds: int, dqn_steps: int) -> None:
-    """Q-learning and DQN on spirals, mazes and one-door rooms (the table after the paper's)."""
-    print(f"\n# Deceptive courses, {seeds} seeds, DQN budget {dqn_steps:,} env steps")
-    print("| course | BFS moves | Q median s | Q optimal | DQN median s | DQN optimal | DQN found no path |")
-    print("|---|---|---|---|---|---|---|")
+def deceptive(seeds: int, dqn_steps: int, sizes: list[int]) -> None:
+    """Q-learning and DQN on spirals, mazes, one-door rooms and U-shaped dead ends."""
+    print(f"\n# Deceptive courses, {seeds} seeds, DQN budget {dqn_steps:,} env steps, {machine()}")
+    print("| course | BFS moves | Q median s | Q optimal | DQN median s | DQN worst s | DQN optimal "
+          "| DQN found no path |")
+    print("|---|---|---|---|---|---|---|---|")
     rows = []
-    for size in (11, 21):
+    for size in sizes:
         for kind, make in (("spiral", lambda seed, n=size: spiral_course(n)),
                            ("maze", lambda seed, n=size: maze_course(n, seed)),
-                           ("one-door room", lambda seed, n=size: room_course(max(n, 8), seed))):
+                           ("one-door room", lambda seed, n=size: room_course(max(n, 8), seed)),
+                           ("U-shaped dead end", lambda seed, n=size: u_trap_course(max(n, 8), seed))):
             times: dict[str, list[float]] = {"q": [], "dqn": []}
             optimal = {"q": 0, "dqn": 0}
             lost = 0
@@ -113,8 +122,8 @@ def deceptive(seeds: int, dqn_steps: int) -> None:
                     rows.append([kind, size, seed, algo, result.seconds, result.steps, result.optimal])
                 lost += d.path is None
             print(f"| {kind} {size}x{size} | {median(best):.0f} | {median(times['q']):.3f} | "
-                  f"{optimal['q']}/{seeds} | {median(times['dqn']):.1f} | {optimal['dqn']}/{seeds} | "
-                  f"{lost}/{seeds} |", flush=True)
+                  f"{optimal['q']}/{seeds} | {median(times['dqn']):.1f} | {max(times['dqn']):.1f} | "
+                  f"{optimal['dqn']}/{seeds} | {lost}/{seeds} |", flush=True)
     write_csv("paper_deceptive.csv", ["course", "size", "seed", "algo", "seconds", "steps", "optimal"], rows)
 
 

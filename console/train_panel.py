@@ -20,7 +20,7 @@ FIELDS = {
 }
 TITLES = {"q": "Q-learning (tabular)", "dqn": "DQN (torch)"}
 #: Fields whose 0 means "chosen for the course" (shown and typed as ``auto``).
-AUTO = {"q": ("gamma", "n_agents", "max_steps"), "dqn": ()}
+AUTO = {"q": ("gamma", "n_agents", "max_steps"), "dqn": ("lr", "batch_size")}
 
 
 def config_class(algo: str) -> Any:

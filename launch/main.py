@@ -17,6 +17,9 @@ from typing import NoReturn
 from gridcourier import __version__
 from gridcourier.errors import GridcourierError, NetworkError
 
+#: ``course new --kind`` (``gridcourier.rl.cli.NEW_COURSE_KINDS``; a test keeps them equal)
+COURSE_KINDS = ("random", "spiral", "maze", "room", "u-trap")
+
 Handler = Callable[[argparse.Namespace], int]
 
 #: Optional third-party packages, with the extra that installs each.
@@ -63,9 +66,13 @@ def _add_course_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     course = sub.add_parser("course", help="make and show courses")
     course_sub = course.add_subparsers(dest="course_command", required=True, metavar="ACTION")
     new = course_sub.add_parser("new", help="generate a random solvable course")
+    new.add_argument("--kind", choices=COURSE_KINDS, default="random",
+                     help="random obstacles, or a deceptive course (square: --rows equal to --cols)")
     new.add_argument("--rows", type=int, required=True, help="number of rows")
     new.add_argument("--cols", type=int, required=True, help="number of columns")
-    new.add_argument("--density", type=float, default=0.2, help="share of cells blocked (0-0.9)")
+    new.add_argument("--density", type=float,
+                     help="share of cells blocked (0-0.9; random 0.2, room and u-trap 0.1 outside "
+                          "their walls)")
     new.add_argument("--seed", type=int, default=0, help="random seed")
     new.add_argument("--name", help="course name")
     new.add_argument("--out", help="write here (.txt for a text map) instead of stdout")

@@ -7,13 +7,20 @@ import json
 import sys
 from typing import Any
 
-from gridcourier.errors import MapError, ModelError
+from gridcourier.errors import CourseError, MapError, ModelError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.grid import Cell, Course, directions_to_cells
 from gridcourier.places import resolve_where
 from gridcourier.protocol import Plan, load_plan
 from gridcourier.rl.course import course_json, load_course, render_map, require_solvable, save_course
-from gridcourier.rl.generate import random_course
+from gridcourier.rl.generate import (
+    MAX_DENSITY,
+    maze_course,
+    random_course,
+    room_course,
+    spiral_course,
+    u_trap_course,
+)
 from gridcourier.rl.training import Progress, TrainResult
 
 
@@ -123,9 +130,34 @@ def cmd_path(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What ``course new --kind`` makes: random obstacles, or a square course that fools a heuristic
+NEW_COURSE_KINDS = ("random", "spiral", "maze", "room", "u-trap")
+
+
+def new_course(kind: str, rows: int, cols: int, density: float | None, seed: int,
+               name: str | None = None) -> Course:
+    """The course ``course new`` makes (``density`` None: the kind's own)."""
+    if kind == "random":
+        return random_course(rows, cols, 0.2 if density is None else density, seed, name=name)
+    if kind not in NEW_COURSE_KINDS:
+        raise CourseError(f"unknown course kind {kind!r}: one of {', '.join(NEW_COURSE_KINDS)}")
+    if rows != cols:
+        raise CourseError(f"a {kind} course is square: --rows and --cols must be equal, "
+                          f"got {rows} and {cols}")
+    if kind in ("spiral", "maze"):
+        if density is not None:
+            raise CourseError(f"a {kind} course has no --density: its walls are all it has")
+        return spiral_course(rows, name=name) if kind == "spiral" else maze_course(rows, seed, name=name)
+    share = 0.1 if density is None else density
+    if not 0.0 <= share <= MAX_DENSITY:
+        raise CourseError(f"density must be between 0 and {MAX_DENSITY}, got {share}")
+    make = room_course if kind == "room" else u_trap_course
+    return make(rows, seed, density=share, name=name)
+
+
 def cmd_course_new(args: argparse.Namespace) -> int:
-    """``gridcourier course new``: a seeded random solvable course."""
-    course = random_course(args.rows, args.cols, args.density, args.seed, name=args.name)
+    """``gridcourier course new``: a seeded solvable course, random or deceptive."""
+    course = new_course(args.kind, args.rows, args.cols, args.density, args.seed, name=args.name)
     if args.out:
         save_course(args.out, course)
     else:

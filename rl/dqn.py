@@ -10,22 +10,36 @@ Read it top to bottom:
    Half the episodes start on a random free cell (exploring starts), so the buffer covers the grid.
 2. Every transition goes into a ring buffer of ``buffer_size``.
 3. After each batch of env steps, ``updates_per_step`` gradient steps each sample ``batch_size``
-   transitions, regress the main network towards ``r + gamma * Q_target(s', argmax_a' Q(s', a'))``
-   (double DQN; no bootstrap at the destination) with the Huber loss and Adam. The reward the
-   network sees is shaped by the potential ``-(Manhattan distance to the destination)``
-   (Ng, Harada and Russell 1999): shaping by a potential difference cannot change which policy is
-   optimal, and it leaves the network only the detours around obstacles to learn.
+   transitions (by default twice the course's (cell, move) pairs, between 512 and 4,096) and
+   move the main network towards ``r + gamma * Q_target(s', argmax_a' Q(s', a'))``
+   (double DQN; no bootstrap at the destination). The reward the network sees is shaped by a
+   potential of the Manhattan distance to the destination (:meth:`GridMDP.shaping`, after Ng,
+   Harada and Russell 1999): it cannot change which policy is optimal, never looks at an obstacle,
+   and leaves the network only the detours around obstacles to learn.
 4. Every ``target_sync_every`` updates the target network is copied from the main one (the
    paper's design). Each sync lets the destination's value travel about one move further back.
 5. Every ``check_every`` updates the greedy path from the source is rolled out; the stop rule of
-   :mod:`rl.training` ends training once its length holds.
+   :mod:`rl.training` ends training once its length holds for ``patience`` checks and for
+   ``hold_syncs_per_move`` syncs per move of it.
 
-State encoding: the state is the cell's index, fed as a one-hot vector of ``rows * cols``
-inputs. The first layer is written as an ``Embedding``, which is exactly a linear layer applied
-to a one-hot vector, without building the vector. The course is fixed during a run, so the
-obstacle layout need not be an input. Network: one-hot -> ``layers`` hidden layers of
-``hidden`` units (ReLU) -> 4 Q-values. One hidden layer is the default: on two CPU cores the
-square hidden-to-hidden layer doubles the cost of an update and buys nothing measurable here.
+The network. The state is the cell's index, fed as a one-hot vector of ``rows * cols`` inputs,
+written as an ``Embedding`` (exactly a linear layer applied to a one-hot vector, without building
+the vector). The course is fixed during a run, so the obstacle layout need not be an input.
+
+- Default (``hidden`` 0): one linear layer from the one-hot cell to its 4 Q-values, starting at
+  0. The shaped values are never above 0, so the start is optimistic: a move never tried looks
+  best until it has been tried, which is exploration that a misleading potential cannot steer.
+  It is trained by plain SGD on the squared error, averaged per (cell, move) within a batch, so
+  each sampled (cell, move) moves ``lr`` of the way to its target: a large error is corrected in
+  proportion, not at Adam's or the Huber loss's fixed pace, and one sync is one step of value
+  iteration over what the buffer holds.
+- ``hidden`` > 0: one-hot -> ``layers`` hidden layers of ``hidden`` units (ReLU) -> 4, trained by
+  Adam on the Huber loss (the design of the first sessions; lr 1e-2, batch 512, a target sync
+  and a stop-rule check every 50 updates suited it). Its shared output layer is what failed on
+  long courses: every update moves every cell's values, and beyond about 20 moves from the
+  destination the greedy actions were no better than chance (a 21x21 spiral found no path in 2
+  million steps). On a one-hot input a hidden layer generalises nothing between cells, so the
+  linear network loses nothing by dropping it.
 """
 
 from __future__ import annotations
@@ -86,17 +100,20 @@ def torch_available() -> bool:
 class DQNConfig:
     """Hyperparameters of DQN."""
 
-    hidden: int = 64
-    """Width of each hidden layer."""
+    hidden: int = 0
+    """Width of each hidden layer; 0 (the default) is the linear network (see the module)."""
     layers: int = 1
-    """Number of hidden layers (the first is the one-hot cell's embedding)."""
-    lr: float = 1e-2
-    """Adam learning rate."""
-    gamma: float = 1.0
-    """Discount factor. 1 is exact for this episodic task (every step costs, the destination ends
-    it, episodes are cut at ``max_episode_steps``) and keeps the shaping below exact."""
-    batch_size: int = 512
-    """Transitions per gradient step."""
+    """Number of hidden layers when ``hidden`` > 0 (the first is the one-hot cell's embedding)."""
+    lr: float = 0.0
+    """Learning rate; 0 chooses by network: 0.5 for the linear network's SGD (the share of the way
+    to its target each sampled (cell, move) goes), 1e-2 for the hidden layers' Adam."""
+    gamma: float = 0.998
+    """Discount factor. Any value below 1 keeps the shortest path optimal (every move costs the
+    same); below 1 the values stay bounded on cells that have not yet felt the destination, and
+    0.998 leaves a 2-move detour at 1,000 moves from the destination still 0.27 worse."""
+    batch_size: int = 0
+    """Transitions per gradient step; 0 means twice the course's (cell, move) pairs, between 512
+    and 4,096, so that each sync can touch most of what the buffer holds."""
     buffer_size: int = 100_000
     """Capacity of the replay buffer, in transitions."""
     n_envs: int = 32
@@ -105,7 +122,7 @@ class DQNConfig:
     """Gradient steps after each batch of ``n_envs`` env steps."""
     learning_starts: int = 1_000
     """Env steps collected before the first gradient step."""
-    target_sync_every: int = 50
+    target_sync_every: int = 5
     """Gradient steps between copies of the main network into the target network."""
     epsilon_start: float = 1.0
     """Probability of a random action at the start."""
@@ -118,25 +135,29 @@ class DQNConfig:
     max_episode_steps: int = 0
     """Moves before an episode is cut off; 0 means twice rows + cols. Short episodes matter: a
     policy that bumps a wall would otherwise flood the buffer with one transition."""
-    check_every: int = 50
+    check_every: int = 10
     """Gradient steps between stop-rule checks."""
     patience: int = 20
     """Checks in a row the greedy path length must hold to stop."""
+    hold_syncs_per_move: float = 1.0
+    """The greedy path's length must also have held for this many target syncs per move of it:
+    the time the destination's value takes to travel the whole path once more, so a path whose
+    far end has not yet felt a shorter way is not taken as settled."""
     max_steps: int = 3_000_000
     """Budget of env steps (all envs together)."""
     value_scale: float = 1.0
     """Rewards are divided by this inside the learner (greedy actions are unchanged); 0 means
-    rows + cols, which keeps the outputs near 1 in size. Measured: more robust on 20x20 at
-    lr 3e-3, slower on 12x12, so off by default."""
+    rows + cols, which keeps the outputs near 1 in size. Measured with the hidden-layer network:
+    more robust on 20x20 at lr 3e-3, slower on 12x12, so off by default."""
     n_step: int = 1
     """Steps summed into each target (n-step returns): the destination's value travels n moves
     back per target sync instead of one."""
     double: bool = True
     """Double DQN: the main network picks the next action, the target network values it."""
     shaping: bool = True
-    """Potential-based reward shaping with the Manhattan distance to the destination (never BFS):
-    the optimal policy is unchanged, and the values left to fit are nearly flat in open areas, so
-    the network needs far fewer updates (20x20: 14 s -> about 1.5 s; 40x40 learns at all)."""
+    """Potential-based reward shaping with the Manhattan distance to the destination (never BFS;
+    :meth:`GridMDP.shaping`): the optimal policy is unchanged, and the values left to fit are flat
+    in open areas, so the network needs far fewer updates."""
     threads: int = 1
     """Torch CPU threads during training (restored afterwards); 1 is fastest for these small
     networks on few cores, 0 keeps torch's default."""
@@ -148,19 +169,22 @@ class DQNConfig:
     def __post_init__(self) -> None:
         if self.value_scale < 0:
             raise ConfigError(f"dqn value_scale must be 0 or more, got {self.value_scale!r}")
-        positive = ("hidden", "layers", "n_step", "batch_size", "buffer_size", "n_envs",
+        positive = ("layers", "n_step", "buffer_size", "n_envs",
                     "updates_per_step", "target_sync_every", "epsilon_decay_steps", "check_every", "patience",
                     "max_steps")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"dqn {name} must be at least 1, got {getattr(self, name)!r}")
         ranges = {
-            "lr": 0.0 < self.lr < 1.0,
+            "hidden": self.hidden >= 0,
+            "lr": 0.0 <= self.lr <= 1.0,
             "gamma": 0.0 < self.gamma <= 1.0,
             "epsilon_start": 0.0 <= self.epsilon_start <= 1.0,
             "epsilon_end": 0.0 <= self.epsilon_end <= 1.0,
             "random_start_fraction": 0.0 <= self.random_start_fraction <= 1.0,
             "learning_starts": self.learning_starts >= 0,
+            "batch_size": self.batch_size >= 0,
+            "hold_syncs_per_move": self.hold_syncs_per_move >= 0,
             "threads": self.threads >= 0,
             "max_episode_steps": self.max_episode_steps >= 0,
             "device": self.device in ("auto", "cpu", "cuda"),
@@ -197,8 +221,13 @@ def _sample_n_step(rng: np.random.Generator, batch: int, pos: int, size: int, ca
 
 
 def _build_network(n_states: int, hidden: int, layers: int) -> torch.nn.Module:
-    """The Q-network: one-hot cell (as an embedding) -> ``layers`` x hidden (ReLU) -> 4."""
+    """The Q-network: one-hot cell (as an embedding) -> ``layers`` x hidden (ReLU) -> 4; with
+    ``hidden`` 0, one linear layer from the one-hot cell to its 4 Q-values, starting at zero."""
     nn = _torch().nn
+    if hidden == 0:
+        linear = nn.Embedding(n_states, 4)
+        nn.init.zeros_(linear.weight)
+        return linear
     modules: list[Any] = [nn.Embedding(n_states, hidden), nn.ReLU()]
     for _ in range(layers - 1):
         modules += [nn.Linear(hidden, hidden), nn.ReLU()]
@@ -311,23 +340,21 @@ def _train(torch: Any, course: Course, cfg: DQNConfig, on_progress: ProgressCall
         return finish(ALGO, course, [course.source], episodes=0, steps=0, seconds=0.0,
                       converged=True, cancelled=False, curve=[], config=asdict(cfg)), model
 
-    optimizer = torch.optim.Adam(main.parameters(), lr=cfg.lr, fused=True)
+    linear = cfg.hidden == 0
+    if linear:
+        optimizer = torch.optim.SGD(main.parameters(), lr=cfg.lr or 0.5)
+    else:
+        optimizer = torch.optim.Adam(main.parameters(), lr=cfg.lr or 1e-2, fused=True)
     k = cfg.n_envs
     max_len = cfg.max_episode_steps or 2 * (course.rows + course.cols)
     starts = mdp.free_states()
+    batch = cfg.batch_size or min(4096, max(512, 2 * 4 * len(starts)))
     source = mdp.source
     next_flat = mdp.next_state.ravel()
     scale = cfg.value_scale or float(course.rows + course.cols)
     reward_flat = mdp.reward.ravel() / scale
     if cfg.shaping:
-        # Potential-based shaping (Ng, Harada and Russell 1999) with phi = -(Manhattan distance to
-        # the destination): r + gamma * phi(s') - phi(s). It leaves the optimal policy unchanged
-        # and makes the values to fit nearly flat in open areas. phi(destination) = 0.
-        rows_i, cols_i = np.divmod(np.arange(n_states), course.cols)
-        dr, dc = course.destination
-        phi = -(np.abs(rows_i - dr) + np.abs(cols_i - dc)).astype(np.float32)
-        shaped = cfg.gamma * phi[mdp.next_state] - phi[:, None]
-        reward_flat = reward_flat + shaped.ravel().astype(np.float32) / scale
+        reward_flat = reward_flat + mdp.shaping(cfg.gamma).ravel() / scale
     terminal_flat = mdp.terminal.ravel()
     all_states = torch.arange(n_states, device=device)
 
@@ -352,7 +379,7 @@ def _train(torch: Any, course: Course, cfg: DQNConfig, on_progress: ProgressCall
     ep_ret = np.zeros(k, dtype=np.float64)
     steps = episodes = updates = 0
     ret_sum, ret_count = 0.0, 0
-    stop = StopRule(cfg.patience)
+    stop = StopRule(cfg.patience, span_per_move=cfg.hold_syncs_per_move * cfg.target_sync_every)
     curve: list[CurvePoint] = []
     converged = cancelled = False
     path: list[Cell] | None = None
@@ -398,7 +425,7 @@ def _train(torch: Any, course: Course, cfg: DQNConfig, on_progress: ProgressCall
 
         # 3. learn
         for _ in range(cfg.updates_per_step):
-            j, ret, s_next, boot = _sample_n_step(rng, cfg.batch_size, pos, size, cap, k, n,
+            j, ret, s_next, boot = _sample_n_step(rng, batch, pos, size, cap, k, n,
                                                   discounts, buf_r, buf_s2, buf_term, buf_done)
             b_s = torch.from_numpy(buf_s[j]).to(device)
             b_a = torch.from_numpy(buf_a[j]).to(device)
@@ -412,7 +439,14 @@ def _train(torch: Any, course: Course, cfg: DQNConfig, on_progress: ProgressCall
                     v_next = q_next.max(dim=1).values
                 y = torch.from_numpy(ret).to(device) + torch.from_numpy(boot).to(device) * v_next
             q = main(b_s).gather(1, b_a.unsqueeze(1)).squeeze(1)
-            loss = torch.nn.functional.smooth_l1_loss(q, y)
+            if linear:
+                # Squared error averaged per (cell, move): its gradient on that (cell, move)'s
+                # weight is the mean error of its samples, so SGD moves it lr of the way.
+                key = b_s * 4 + b_a
+                counts = torch.bincount(key, minlength=n_states * 4)[key]
+                loss = (0.5 * (q - y) ** 2 / counts).sum()
+            else:
+                loss = torch.nn.functional.smooth_l1_loss(q, y)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

@@ -97,6 +97,23 @@ class GridMDP:
         """State index of the destination."""
         return self.index(self.course.destination)
 
+    def shaping(self, gamma: float) -> np.ndarray:
+        """The shaping term ``gamma * phi(s') - phi(s)`` of every (state, action), float32 (S, 4).
+
+        The potential is what the Manhattan distance ``m`` to the destination would be worth if it
+        were the true distance: ``phi = -(1 - gamma**m) / (1 - gamma)`` (``-m`` at gamma 1). Added to
+        the reward it cannot change which policy is optimal (Ng, Harada and Russell 1999), and it
+        never looks at the obstacles, so it is no planner. It is chosen so that the shaped values,
+        ``(gamma**d - gamma**m) / (1 - gamma)`` on the optimal path of length ``d >= m``, are never
+        above 0: values that start at 0 stay optimistic. (``phi = -m`` with gamma below 1 makes the
+        shaped values of far cells positive, and a learner starting at 0 then under-explores them.)
+        """
+        rows_i, cols_i = np.divmod(np.arange(self.n_states), self.course.cols)
+        dr, dc = self.course.destination
+        manhattan = (np.abs(rows_i - dr) + np.abs(cols_i - dc)).astype(np.float64)
+        phi = -manhattan if gamma >= 1.0 else -(1.0 - gamma ** manhattan) / (1.0 - gamma)
+        return (gamma * phi[self.next_state] - phi[:, None]).astype(np.float32)
+
     def free_states(self) -> np.ndarray:
         """Indices of the free states other than the destination (valid episode starts)."""
         states = np.flatnonzero(self.free)

@@ -172,3 +172,33 @@ def room_course(size: int, seed: int, *, density: float = 0.1, name: str | None 
             return course
     return Course(rows=size, cols=size, source=(0, 0), destination=destination,
                   obstacles=frozenset(wall), name=name)
+
+
+def u_trap_course(size: int, seed: int, *, density: float = 0.1, name: str | None = None) -> Course:
+    """The source inside a U-shaped dead end whose opening faces away from the destination.
+
+    The U is three walls of a square of half the course's side around its centre; its open side
+    is the top or the left (the seed chooses), the destination is the far corner, beyond the U's
+    closed corner, and the source sits in that corner on the inside, where both moves towards the
+    destination meet a wall. The way out is back through the opening, against the Manhattan
+    distance all the way, and round the outside. ``density`` of the other cells are
+    obstacles besides, drawn so that the destination stays reachable.
+    """
+    _check_side("U-shaped dead end", size, 8)
+    rng = random.Random(seed)
+    lo, hi = size // 4, size - 1 - size // 4
+    open_top = rng.random() < 0.5
+    wall = {(r, c) for r in range(lo, hi + 1) for c in range(lo, hi + 1)
+            if r == hi or c == hi or (c == lo if open_top else r == lo)}
+    source: Cell = (hi - 1, hi - 1)
+    destination: Cell = (size - 1, size - 1)
+    others = [(r, c) for r in range(size) for c in range(size)
+              if (r, c) not in wall and (r, c) not in (source, destination)]
+    for _ in range(8):
+        blocked = wall | set(rng.sample(others, round(density * len(others))))
+        course = Course(rows=size, cols=size, source=source, destination=destination,
+                        obstacles=frozenset(blocked), name=name)
+        if shortest_length(course) is not None:
+            return course
+    return Course(rows=size, cols=size, source=source, destination=destination,
+                  obstacles=frozenset(wall), name=name)

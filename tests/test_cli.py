@@ -33,6 +33,24 @@ def test_course_new_prints_a_solvable_seeded_course(capsys: pytest.CaptureFixtur
     assert first["rows"] == 6 and len(first["obstacles"]) == round(0.3 * 34)
 
 
+@pytest.mark.parametrize("kind", ["spiral", "maze", "room", "u-trap"])
+def test_course_new_makes_the_deceptive_kinds(kind: str, tmp_path: Path) -> None:
+    out = tmp_path / f"{kind}.json"
+    assert main(["course", "new", "--kind", kind, "--rows", "15", "--cols", "15", "--seed", "3",
+                 "--out", str(out)]) == 0
+    course = load_course(out)
+    best = shortest_length(course)
+    manhattan = sum(abs(a - b) for a, b in zip(course.source, course.destination, strict=True))
+    assert course.rows == course.cols == 15 and best is not None and best > manhattan
+
+
+def test_course_new_kinds_are_the_generators() -> None:
+    from gridcourier.launch.main import COURSE_KINDS
+    from gridcourier.rl.cli import NEW_COURSE_KINDS
+
+    assert COURSE_KINDS == NEW_COURSE_KINDS
+
+
 def test_train_q_writes_the_paper_plan_and_a_json_summary(
         course_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "plan.json"
@@ -103,6 +121,16 @@ def test_course_show_accepts_the_bare_paper_array(tmp_path: Path, capsys: pytest
     ({}, ["train", "x.json"], "the following arguments are required: --algo"),
     ({}, ["course", "new", "--rows", "0", "--cols", "3"], "rows must be between 1 and 1024, got 0"),
     ({}, ["course", "new", "--rows", "three", "--cols", "3"], "argument --rows: invalid int value"),
+    ({}, ["course", "new", "--kind", "maze", "--rows", "9", "--cols", "11"],
+     "a maze course is square: --rows and --cols must be equal, got 9 and 11"),
+    ({}, ["course", "new", "--kind", "spiral", "--rows", "9", "--cols", "9", "--density", "0.1"],
+     "a spiral course has no --density"),
+    ({}, ["course", "new", "--kind", "room", "--rows", "9", "--cols", "9", "--density", "2"],
+     "density must be between 0 and 0.9, got 2.0"),
+    ({}, ["course", "new", "--kind", "spiral", "--rows", "2", "--cols", "2"],
+     "a spiral needs a side between 3 and 1024, got 2"),
+    ({}, ["course", "new", "--kind", "lake", "--rows", "9", "--cols", "9"],
+     "argument --kind: invalid choice"),
     ({"c.txt": "S..\n..D\n", "p.json": '{"array": ["7"]}'}, ["course", "show", "{d}/c.txt", "{d}/p.json"],
      "p.json: plan array[0] is not a direction code 0-3: '7'"),
     ({"c.txt": "S..\n..D\n", "p.json": '{"array": ["1"]}'}, ["course", "show", "{d}/c.txt", "{d}/p.json"],

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 
 from gridcourier.errors import ConfigError, ModelError
 from gridcourier.grid import Course, directions_to_cells
-from gridcourier.rl.bfs import distances_from, shortest_length
+from gridcourier.rl.bfs import distances_from, shortest_length, shortest_path
 from gridcourier.rl.env import GridMDP
-from gridcourier.rl.generate import maze_course, random_course, room_course, spiral_course
+from gridcourier.rl.generate import maze_course, random_course, room_course, spiral_course, u_trap_course
 from gridcourier.rl.qlearning import (
     QConfig,
     QModel,
@@ -185,7 +185,7 @@ def test_a_large_course_is_learned_with_work_that_follows_the_frontier() -> None
 
 @pytest.mark.parametrize("course", [
     spiral_course(21), spiral_course(30), maze_course(21, 0), maze_course(31, 1), maze_course(40, 2),
-    room_course(24, 0), room_course(33, 1), room_course(40, 3),
+    room_course(24, 0), room_course(33, 1), room_course(40, 3), u_trap_course(21, 0), u_trap_course(40, 1),
 ], ids=lambda c: f"{c.rows}x{c.cols}-{len(c.obstacles)}")
 def test_deceptive_courses_are_learned_optimally(course: Course) -> None:
     """Where the straight line to the destination crosses every wall, the optimistic start it gives
@@ -219,12 +219,29 @@ def test_the_discount_keeps_the_far_corners_apart() -> None:
         assert far[0] != far[1]  # the two cells farthest from the destination are told apart
 
 
-@pytest.mark.parametrize("make", [spiral_course, lambda n: maze_course(n, 7), lambda n: room_course(n, 7)])
+@pytest.mark.parametrize("make", [spiral_course, lambda n: maze_course(n, 7), lambda n: room_course(n, 7),
+                                  lambda n: u_trap_course(n, 7)])
 def test_deceptive_generators_make_solvable_courses_the_same_each_time(make: Any) -> None:
     for side in (9, 20, 33):
         course = make(side)
         assert course == make(side)
         assert shortest_length(course) is not None
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_u_shaped_dead_end_is_left_against_the_manhattan_distance(seed: int) -> None:
+    """Every way out of the U first goes away from the destination, by the U's whole depth."""
+    side = 24
+    lo, hi = side // 4, side - 1 - side // 4
+    course = u_trap_course(side, seed)
+    path = shortest_path(course)
+    assert path is not None and course.destination == (side - 1, side - 1)
+
+    def manhattan(cell: tuple[int, int]) -> int:
+        return abs(cell[0] - course.destination[0]) + abs(cell[1] - course.destination[1])
+
+    assert max(map(manhattan, path)) - manhattan(course.source) >= hi - lo
+    assert len(path) - 1 >= manhattan(course.source) + 2 * (hi - lo)
 
 
 def test_the_spiral_is_one_corridor_and_the_room_has_one_door() -> None:
