@@ -53,9 +53,11 @@ def main() -> int:
     runs = [] if sb3 is None else [r for r in RUNS if not (args.no_plain and r[0] == "plain")]
     rows = []
     print(f"# DQN, density {DENSITY:.0%}, {machine()}, torch threads {args.threads}")
-    print("| course | ours median s | optimal | env steps | "
-          + " | ".join(f"{LABELS[r]} median s | optimal | ratio" for r in runs) + " |")
-    print("|---|---|---|---|" + "---|---|---|" * len(runs))
+    header = ["course", "ours median s", "optimal", "env steps"]
+    for run in runs:
+        header += [f"{LABELS[run]} median s", "optimal", "ratio"]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
     for size in (int(s) for s in args.sizes.split(",")):
         ours_t, ours_steps, ours_opt = [], [], 0
         base: dict[tuple[str, str], list[float]] = {r: [] for r in runs}

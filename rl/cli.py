@@ -13,14 +13,7 @@ from gridcourier.grid import Cell, Course, directions_to_cells
 from gridcourier.places import resolve_where
 from gridcourier.protocol import Plan, load_plan
 from gridcourier.rl.course import course_json, load_course, render_map, require_solvable, save_course
-from gridcourier.rl.generate import (
-    MAX_DENSITY,
-    maze_course,
-    random_course,
-    room_course,
-    spiral_course,
-    u_trap_course,
-)
+from gridcourier.rl.generate import maze_course, random_course, room_course, spiral_course, u_trap_course
 from gridcourier.rl.training import Progress, TrainResult
 
 
@@ -148,11 +141,8 @@ def new_course(kind: str, rows: int, cols: int, density: float | None, seed: int
         if density is not None:
             raise CourseError(f"a {kind} course has no --density: its walls are all it has")
         return spiral_course(rows, name=name) if kind == "spiral" else maze_course(rows, seed, name=name)
-    share = 0.1 if density is None else density
-    if not 0.0 <= share <= MAX_DENSITY:
-        raise CourseError(f"density must be between 0 and {MAX_DENSITY}, got {share}")
     make = room_course if kind == "room" else u_trap_course
-    return make(rows, seed, density=share, name=name)
+    return make(rows, seed, density=0.1 if density is None else density, name=name)
 
 
 def cmd_course_new(args: argparse.Namespace) -> int:

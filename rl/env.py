@@ -97,21 +97,36 @@ class GridMDP:
         """State index of the destination."""
         return self.index(self.course.destination)
 
+    def straight_run_values(self, gamma: float) -> np.ndarray:
+        """Each state's return on a straight run to the destination with no obstacles in the way:
+        ``-d`` discounted, ``d`` the Manhattan distance, float32 (S,). No path is shorter, so this is
+        an upper bound of every true value. It uses the destination's coordinates only, never the
+        obstacles or a planner's answer. Q-learning starts its values here; the DQN shapes its
+        reward with it (:meth:`shaping`)."""
+        rows, cols = self.course.rows, self.course.cols
+        r, c = np.divmod(np.arange(rows * cols), cols)
+        d = np.abs(r - self.course.destination[0]) + np.abs(c - self.course.destination[1])
+        # by the Q-learning update's own float32 arithmetic, so that a move straight on to a cell
+        # whose value is still its start value gives exactly the start value back: no rounding
+        # moves a value, so none sets off a wave of changes a float32 ulp high
+        by_distance = np.zeros(rows + cols, dtype=np.float32)
+        step_reward, discount = np.float32(STEP_REWARD), np.float32(gamma)
+        for i in range(1, rows + cols):
+            by_distance[i] = step_reward + discount * by_distance[i - 1]
+        return by_distance[d]
+
     def shaping(self, gamma: float) -> np.ndarray:
         """The shaping term ``gamma * phi(s') - phi(s)`` of every (state, action), float32 (S, 4).
 
-        The potential is what the Manhattan distance ``m`` to the destination would be worth if it
-        were the true distance: ``phi = -(1 - gamma**m) / (1 - gamma)`` (``-m`` at gamma 1). Added to
-        the reward it cannot change which policy is optimal (Ng, Harada and Russell 1999), and it
-        never looks at the obstacles, so it is no planner. It is chosen so that the shaped values,
-        ``(gamma**d - gamma**m) / (1 - gamma)`` on the optimal path of length ``d >= m``, are never
-        above 0: values that start at 0 stay optimistic. (``phi = -m`` with gamma below 1 makes the
-        shaped values of far cells positive, and a learner starting at 0 then under-explores them.)
+        The potential ``phi`` is :meth:`straight_run_values`: what the Manhattan distance ``m`` to
+        the destination would be worth if it were the true distance, ``-(1 - gamma**m) / (1 - gamma)``
+        (``-m`` at gamma 1). Added to the reward it cannot change which policy is optimal (Ng, Harada
+        and Russell 1999), and it never looks at the obstacles, so it is no planner. The shaped
+        values, ``(gamma**d - gamma**m) / (1 - gamma)`` on the optimal path of length ``d >= m``, are
+        never above 0: values that start at 0 stay optimistic. (``phi = -m`` with gamma below 1 makes
+        the shaped values of far cells positive, and a learner starting at 0 under-explores them.)
         """
-        rows_i, cols_i = np.divmod(np.arange(self.n_states), self.course.cols)
-        dr, dc = self.course.destination
-        manhattan = (np.abs(rows_i - dr) + np.abs(cols_i - dc)).astype(np.float64)
-        phi = -manhattan if gamma >= 1.0 else -(1.0 - gamma ** manhattan) / (1.0 - gamma)
+        phi = self.straight_run_values(gamma).astype(np.float64)
         return (gamma * phi[self.next_state] - phi[:, None]).astype(np.float32)
 
     def free_states(self) -> np.ndarray:

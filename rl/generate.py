@@ -55,8 +55,7 @@ def random_course(
     for label, side in (("rows", rows), ("cols", cols)):
         if not 1 <= side <= MAX_SIDE:
             raise CourseError(f"{label} must be between 1 and {MAX_SIDE}, got {side}")
-    if not 0.0 <= density <= MAX_DENSITY:
-        raise CourseError(f"density must be between 0 and {MAX_DENSITY}, got {density}")
+    _check_density(density)
     src = source if source is not None else (0, 0)
     dst = destination if destination is not None else (rows - 1, cols - 1)
     rng = random.Random(seed)
@@ -85,6 +84,28 @@ def _course_of(rows: int, cols: int, carved: set[Cell], source: Cell, destinatio
     walls = frozenset((r, c) for r in range(rows) for c in range(cols) if (r, c) not in carved)
     return Course(rows=rows, cols=cols, source=source, destination=destination, obstacles=walls,
                   name=name)
+
+
+def _check_density(density: float) -> None:
+    if not 0.0 <= density <= MAX_DENSITY:
+        raise CourseError(f"density must be between 0 and {MAX_DENSITY}, got {density}")
+
+
+def _walls_and_scatter(size: int, walls: set[Cell], spare: list[Cell], source: Cell, destination: Cell,
+                       density: float, rng: random.Random, name: str | None) -> Course:
+    """``walls`` plus ``density`` of the ``spare`` cells blocked, drawn until the destination is
+    reachable (8 draws), else the walls alone."""
+    _check_density(density)
+
+    def make(blocked: set[Cell]) -> Course:
+        return Course(rows=size, cols=size, source=source, destination=destination,
+                      obstacles=frozenset(blocked), name=name)
+
+    for _ in range(8):
+        course = make(walls | set(rng.sample(spare, round(density * len(spare)))))
+        if shortest_length(course) is not None:
+            return course
+    return make(walls)
 
 
 def _check_side(kind: str, size: int, least: int) -> None:
@@ -164,14 +185,7 @@ def room_course(size: int, seed: int, *, density: float = 0.1, name: str | None 
     destination = (lo + 1, lo + 1)  # the room's corner nearest the source, farthest from the door
     outside = [(r, c) for r in range(size) for c in range(size)
                if (r, c) not in wall and (r, c) not in inner and (r, c) not in ((0, 0), door)]
-    for _ in range(8):
-        blocked = wall | set(rng.sample(outside, round(density * len(outside))))
-        course = Course(rows=size, cols=size, source=(0, 0), destination=destination,
-                        obstacles=frozenset(blocked), name=name)
-        if shortest_length(course) is not None:
-            return course
-    return Course(rows=size, cols=size, source=(0, 0), destination=destination,
-                  obstacles=frozenset(wall), name=name)
+    return _walls_and_scatter(size, wall, outside, (0, 0), destination, density, rng, name)
 
 
 def u_trap_course(size: int, seed: int, *, density: float = 0.1, name: str | None = None) -> Course:
@@ -181,8 +195,8 @@ def u_trap_course(size: int, seed: int, *, density: float = 0.1, name: str | Non
     is the top or the left (the seed chooses), the destination is the far corner, beyond the U's
     closed corner, and the source sits in that corner on the inside, where both moves towards the
     destination meet a wall. The way out is back through the opening, against the Manhattan
-    distance all the way, and round the outside. ``density`` of the other cells are
-    obstacles besides, drawn so that the destination stays reachable.
+    distance all the way, and round the outside. ``density`` of the other cells are obstacles
+    besides, drawn so that the destination stays reachable.
     """
     _check_side("U-shaped dead end", size, 8)
     rng = random.Random(seed)
@@ -194,11 +208,4 @@ def u_trap_course(size: int, seed: int, *, density: float = 0.1, name: str | Non
     destination: Cell = (size - 1, size - 1)
     others = [(r, c) for r in range(size) for c in range(size)
               if (r, c) not in wall and (r, c) not in (source, destination)]
-    for _ in range(8):
-        blocked = wall | set(rng.sample(others, round(density * len(others))))
-        course = Course(rows=size, cols=size, source=source, destination=destination,
-                        obstacles=frozenset(blocked), name=name)
-        if shortest_length(course) is not None:
-            return course
-    return Course(rows=size, cols=size, source=source, destination=destination,
-                  obstacles=frozenset(wall), name=name)
+    return _walls_and_scatter(size, wall, others, source, destination, density, rng, name)

@@ -78,26 +78,6 @@ def untried_margin(gamma: float, n_states: int) -> np.float32:
     return np.float32(16 * np.spacing(np.float32(largest)))
 
 
-def distance_values(mdp: GridMDP, gamma: float) -> np.ndarray:
-    """Each state's return on a straight run to the destination with no obstacles in the way:
-    ``-d`` discounted, ``d`` the Manhattan distance. No path is shorter, so this is an upper bound
-    of every true value, and values that start there are still optimistic (an untried move looks
-    at least as good as it can be): the learned path is still the shortest. It uses the
-    destination's coordinates only, never the obstacles or a planner's answer; it spares the
-    learner from disproving, move by move, the far-off cells a start at 0 claims are next door."""
-    rows, cols = mdp.course.rows, mdp.course.cols
-    r, c = np.divmod(np.arange(rows * cols), cols)
-    d = np.abs(r - mdp.course.destination[0]) + np.abs(c - mdp.course.destination[1])
-    # by the update's own float32 arithmetic, so that a move straight on to a cell whose value is
-    # still its start value gives exactly the start value back: no rounding moves a value, so
-    # none sets off a wave of changes a float32 ulp high
-    by_distance = np.zeros(rows + cols, dtype=np.float32)
-    step_reward, discount = np.float32(STEP_REWARD), np.float32(gamma)
-    for i in range(1, rows + cols):
-        by_distance[i] = step_reward + discount * by_distance[i - 1]
-    return by_distance[d]
-
-
 @dataclass(frozen=True, kw_only=True)
 class QConfig:
     """Hyperparameters of tabular Q-learning."""
@@ -301,7 +281,7 @@ def train(
     max_steps = cfg.max_steps or max(50_000_000, 100 * n_states)
     used = asdict(replace(cfg, gamma=gamma, n_agents=k, max_steps=max_steps))  # what "0" stood for
     if cfg.optimism == "distance":
-        q = np.repeat(distance_values(mdp, gamma)[:, None] - untried_margin(gamma, n_states), 4, axis=1)
+        q = np.repeat(mdp.straight_run_values(gamma)[:, None] - untried_margin(gamma, n_states), 4, axis=1)
     else:
         q = rng.uniform(0.0, 1e-4, size=(n_states, 4)).astype(np.float32)
     q[mdp.destination] = 0.0

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gridcourier.errors import ConfigError, ModelError
+from gridcourier.errors import ConfigError, CourseError, ModelError
 from gridcourier.grid import Course, directions_to_cells
 from gridcourier.rl.bfs import distances_from, shortest_length, shortest_path
 from gridcourier.rl.env import GridMDP
@@ -21,7 +21,6 @@ from gridcourier.rl.qlearning import (
     QModel,
     Replay,
     auto_gamma,
-    distance_values,
     train,
     untried_margin,
 )
@@ -201,7 +200,7 @@ def test_the_straight_line_start_is_never_below_the_true_value(size: int, densit
                                                                course_seed: int, gamma: float) -> None:
     course = random_course(size, size, density, course_seed)
     mdp = GridMDP.from_course(course)
-    start = distance_values(mdp, gamma)
+    start = mdp.straight_run_values(gamma)
     for cell, d in distances_from(course, course.destination).items():
         true = -float(d) if gamma == 1.0 else -(1 - gamma ** d) / (1 - gamma)
         assert start[mdp.index(cell)] >= np.float32(true) - 1e-4
@@ -215,7 +214,7 @@ def test_the_discount_keeps_the_far_corners_apart() -> None:
         gamma = auto_gamma(course)
         assert gamma ** (2 * side) >= 0.1 - 1e-9  # 0.99 up to 50x50, then exactly 0.1
         assert gamma == 0.99 or gamma ** (2 * side) == pytest.approx(0.1)
-        far = distance_values(GridMDP.from_course(course), gamma)
+        far = GridMDP.from_course(course).straight_run_values(gamma)
         assert far[0] != far[1]  # the two cells farthest from the destination are told apart
 
 
@@ -226,6 +225,12 @@ def test_deceptive_generators_make_solvable_courses_the_same_each_time(make: Any
         course = make(side)
         assert course == make(side)
         assert shortest_length(course) is not None
+
+
+@pytest.mark.parametrize("make", [room_course, u_trap_course])
+def test_the_scattered_obstacles_refuse_a_density_out_of_range(make: Any) -> None:
+    with pytest.raises(CourseError, match=r"density must be between 0 and 0\.9, got 1\.5"):
+        make(12, 0, density=1.5)
 
 
 @pytest.mark.parametrize("seed", range(6))
