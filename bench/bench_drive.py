@@ -23,9 +23,9 @@ from common import machine, write_csv
 
 from gridcourier.grid import Direction
 from gridcourier.runtime.config import SensorConfig
-from gridcourier.runtime.sim import sim_params_for
-from gridcourier.runtime.sim_drive import drive_simulated
-from gridcourier.runtime.sim_sensors import FLOORS
+from gridcourier.runtime.hardware.sim import sim_params_for
+from gridcourier.runtime.hardware.sim_drive import drive_simulated
+from gridcourier.runtime.hardware.sim_sensors import FLOORS
 
 ROUTE = [2, 2, 3, 3, 2, 2, 1, 2, 3, 3]
 #: (label, floor, sensors, PID)

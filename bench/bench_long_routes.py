@@ -29,7 +29,7 @@ from common import OUT, machine, write_csv
 from gridcourier.decoder import decode_steps
 from gridcourier.grid import Cell, Direction, cells_to_directions
 from gridcourier.runtime.config import SensorConfig
-from gridcourier.runtime.sim_drive import drive_simulated
+from gridcourier.runtime.hardware.sim_drive import drive_simulated
 from rl.bfs import shortest_path
 from rl.generate import maze_course, spiral_course
 

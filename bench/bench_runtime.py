@@ -29,9 +29,9 @@ from robots import start_on_broker  # noqa: E402
 
 from gridcourier.mqtt_url import SOCKET_OPTIONS  # noqa: E402
 from gridcourier.protocol import Plan, topic  # noqa: E402
-from gridcourier.runtime.mqtt_link import MqttLink  # noqa: E402
+from gridcourier.runtime.hardware.sim import SimRobot  # noqa: E402
+from gridcourier.runtime.link.mqtt_link import MqttLink  # noqa: E402
 from gridcourier.runtime.service import RobotService  # noqa: E402
-from gridcourier.runtime.sim import SimRobot  # noqa: E402
 
 
 async def bare_loop(seconds: float) -> list[float]:

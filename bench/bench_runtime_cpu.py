@@ -3,7 +3,7 @@ core to spare.
 
 Three processes, as on a robot: the runtime (``gridcourier runtime``, its real backend client:
 ``rgpio`` for lgpio, ``pigpio`` for pigpio), an emulated GPIO daemon with the simulated physics
-behind its pins (tests/fake_rgpiod.py or tests/fake_pigpiod.py, and runtime/sim.py, in a helper
+behind its pins (tests/fake_rgpiod.py or tests/fake_pigpiod.py, and runtime/hardware/sim.py, in a helper
 process of their own) and mosquitto. The runtime drives a long plan from the broker, publishes
 telemetry at 10 Hz, and its process's CPU time (user + system, /proc) is read over a window of
 driving. Baseline in the same run: a bare 50 Hz asyncio loop (sleep to the next period, nothing
@@ -53,9 +53,9 @@ asyncio.run(main())
 RIG = """
 import asyncio, sys, time
 sys.path.insert(0, {tests!r}); sys.path.insert(0, {root!r})
-from gridcourier.runtime.clock import MonotonicClock
+from gridcourier.runtime.motion.clock import MonotonicClock
 from gridcourier.runtime.config import PinConfig
-from gridcourier.runtime.sim import SimRobot
+from gridcourier.runtime.hardware.sim import SimRobot
 backend = {backend!r}
 P = PinConfig()
 if backend == "lgpio":

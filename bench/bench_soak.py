@@ -38,9 +38,9 @@ from gridcourier.mqtt import Backoff  # noqa: E402
 from gridcourier.protocol import Plan, topic  # noqa: E402
 from gridcourier.rl import qlearning  # noqa: E402
 from gridcourier.rl.bfs import shortest_length  # noqa: E402
-from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
 from gridcourier.runtime.config import RuntimeConfig  # noqa: E402
-from gridcourier.runtime.sim import SimRobot  # noqa: E402
+from gridcourier.runtime.hardware.sim import SimRobot  # noqa: E402
+from gridcourier.runtime.motion.clock import MonotonicClock  # noqa: E402
 
 SIDE = 6
 ROBOT = "soak-1"

@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import json
 import os
+import sys
 import uuid
 from dataclasses import replace
 from typing import Any
@@ -79,23 +80,48 @@ def cmd_console(args: argparse.Namespace) -> int:
 
 
 def cmd_robot_command(args: argparse.Namespace) -> int:
-    """``gridcourier cmd``: send stop, estop or resume to a robot; prints one JSON object."""
+    """``gridcourier cmd``: send a command and wait for the robot's answer; prints one JSON object.
+
+    Exit 0 only when the robot took it; 1 when it refused (the reason on standard error too); 3
+    when nobody answered within ``--timeout`` (a mistyped robot id, a robot offline).
+    """
     from gridcourier.console.links import send_command
+    from gridcourier.console.literal import literal
 
     if not args.mqtt:
         raise ConfigError("cmd needs a broker: give --mqtt URL or set GRIDCOURIER_MQTT")
     robot = args.robot or "courier-1"
     job_id, stop = getattr(args, "job", None), getattr(args, "stop", None)
-    asyncio.run(send_command(args.mqtt, robot, args.command, job_id=job_id, stop=stop))
-    print(json.dumps({"robot_id": robot, "command": args.command, "sent": True}
-                     | ({"job_id": job_id} if job_id else {}) | ({"stop": stop} if stop is not None else {})))
-    return 0
+    timeout_s = getattr(args, "timeout", None) or 5.0
+    if not 0 < timeout_s <= 600:
+        raise ConfigError(f"--timeout must be between 0 and 600 seconds, got {timeout_s:g}")
+    answer = asyncio.run(send_command(args.mqtt, robot, args.command, job_id=job_id, stop=stop,
+                                      timeout_s=timeout_s))
+    summary: dict[str, Any] = {"robot_id": robot, "command": args.command, "sent": True}
+    summary |= ({"job_id": job_id} if job_id else {}) | ({"stop": stop} if stop is not None else {})
+    if answer is None:
+        print(json.dumps(summary | {"answer": None}))
+        print(f"gridcourier: error: {robot} did not answer {args.command} within {timeout_s:g} s "
+              "(is the robot id right, and is it online?)", file=sys.stderr)
+        return 3
+    taken = answer.event == "command_accepted"
+    print(json.dumps(summary | {"answer": "accepted" if taken else "rejected"}
+                     | ({} if taken else {"reason": answer.reason})))
+    if not taken:
+        why = literal(answer.reason or "", oneline=True, limit=300)
+        print(f"gridcourier: error: {robot} refused {args.command}: {why}", file=sys.stderr)
+    return 0 if taken else 1
+
+
+#: Seconds ``deliver`` (without ``--follow``) waits for the robot to take or refuse the job.
+JOB_ANSWER_S = 10.0
 
 
 def cmd_deliver(args: argparse.Namespace) -> int:
     """``gridcourier deliver``: learn each leg of a delivery and send the job to the robot."""
     from gridcourier.console.deliveries import plan_job, stop_requests
     from gridcourier.console.links import follow_job, publish_job, robot_state
+    from gridcourier.console.literal import literal
     from gridcourier.places import resolve_where
     from gridcourier.protocol import RobotEvent
     from gridcourier.rl.cli import run_training
@@ -145,10 +171,21 @@ def cmd_deliver(args: argparse.Namespace) -> int:
               f"job {job.job_id}: {summary['moves']} moves -> {args.out}")
         return 0
     if not args.follow:
-        asyncio.run(publish_job(job, args.mqtt, robot))
+        answer = asyncio.run(follow_job(args.mqtt, robot, job.job_id, lambda e: None,
+                                        ready=lambda: publish_job(job, args.mqtt, robot),
+                                        timeout_s=min(args.timeout, JOB_ANSWER_S),
+                                        ends=("job_accepted", "job_rejected")))
+        taken = answer.event == "job_accepted"
+        summary["answer"] = "accepted" if taken else "rejected"
+        if not taken:
+            summary["reason"] = answer.reason
         print(json.dumps(summary) if args.json else
-              f"job {job.job_id}: {len(job.stops)} stops, {summary['moves']} moves, sent to {robot}")
-        return 0
+              f"job {job.job_id}: {len(job.stops)} stops, {summary['moves']} moves, taken by {robot}"
+              if taken else f"job {job.job_id}: refused by {robot}")
+        if not taken:
+            print(f"gridcourier: error: {robot} refused job {job.job_id}: "
+                  f"{literal(answer.reason or '', oneline=True, limit=300)}", file=sys.stderr)
+        return 0 if taken else 1
     print(json.dumps(summary | {"event": "sent"}), flush=True)
 
     def show(event: RobotEvent) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import uuid
 from collections.abc import Callable
 from typing import Any
 
@@ -67,14 +68,29 @@ async def publish_job(job: Job, url: str, robot_id: str, *, timeout_s: float = 5
     log.info("job %s published to %s for %s", job.job_id, address, robot_id)
 
 
-async def send_command(url: str, robot_id: str, name: str, *, timeout_s: float = 5.0,
+#: Seconds ``cmd`` waits for the robot's answer by default.
+ANSWER_TIMEOUT_S = 5.0
+
+
+async def send_command(url: str, robot_id: str, name: str, *, timeout_s: float = ANSWER_TIMEOUT_S,
                        ca_file: str | None = None, job_id: str | None = None,
-                       stop: int | None = None) -> None:
-    """Send ``name`` (stop, resume, estop, confirm, cancel) to ``robot_id`` (QoS 1); ``job_id`` and
-    ``stop`` say which job and stop a confirm or cancel is meant for."""
-    command = Command(command=name, job_id=job_id, stop=stop)
-    await _publish_once(url, robot_id, "cmd", command.to_json(), retain=False,
-                        what=f"send {name} through", timeout_s=timeout_s, ca_file=ca_file)
+                       stop: int | None = None) -> RobotEvent | None:
+    """Send ``name`` (stop, resume, estop, confirm, cancel) to ``robot_id`` (QoS 1, never retained)
+    and wait for its answer: ``command_accepted`` or ``command_rejected`` carrying the command's id,
+    or None when none came within ``timeout_s``. ``job_id`` and ``stop`` say which job and stop a
+    confirm or cancel is meant for."""
+    command = Command(command=name, id=uuid.uuid4().hex, job_id=job_id, stop=stop)
+
+    async def send() -> None:
+        await _publish_once(url, robot_id, "cmd", command.to_json(), retain=False,
+                            what=f"send {name} through", timeout_s=timeout_s, ca_file=ca_file)
+
+    try:
+        return await watch_events(url, robot_id, lambda e: e.command_id == command.id,
+                                  ("command_accepted", "command_rejected"), lambda e: None, ready=send,
+                                  timeout_s=timeout_s, ca_file=ca_file)
+    except NoAnswer:
+        return None
 
 
 async def robot_state(url: str, robot_id: str, *, timeout_s: float = 2.0,
@@ -105,15 +121,21 @@ async def robot_state(url: str, robot_id: str, *, timeout_s: float = 2.0,
 JOB_ENDS = ("job_done", "job_cancelled", "job_rejected")
 
 
-async def follow_job(url: str, robot_id: str, job_id: str, on_event: Callable[[RobotEvent], None], *,
-                     ready: Callable[[], Any] | None = None, timeout_s: float = 3600.0,
-                     ca_file: str | None = None) -> RobotEvent:
-    """Hand every event of job ``job_id`` (its legs' too) to ``on_event`` until one ends it; return it.
+class NoAnswer(PublishError):
+    """The robot said nothing that ends the wait within the time given."""
 
-    ``ready`` is awaited once the events are subscribed (so none is missed), to publish the job."""
+
+async def watch_events(url: str, robot_id: str, mine: Callable[[RobotEvent], bool], ends: tuple[str, ...],
+                       on_event: Callable[[RobotEvent], None], *, ready: Callable[[], Any] | None = None,
+                       timeout_s: float, ca_file: str | None = None) -> RobotEvent:
+    """Hand each of the robot's events that ``mine`` picks to ``on_event`` until one named in
+    ``ends`` comes; return it. ``ready`` is awaited once the events are subscribed (so none is
+    missed: it sends what they answer). NoAnswer after ``timeout_s``."""
     address = BrokerAddress.parse(url)
+    reached = False
     try:
         async with connection(address, address.tls_context(ca_file), logger=log, timeout=10) as client:
+            reached = True
             await subscribe(client, topic(robot_id, "event"), qos=1)
             if ready is not None:
                 await ready()
@@ -125,17 +147,34 @@ async def follow_job(url: str, robot_id: str, job_id: str, on_event: Callable[[R
                     except PlanError as exc:
                         log.warning("unreadable event from %s: %s", robot_id, exc)
                         continue
-                    if not isinstance(report, RobotEvent) or not (
-                            report.job_id == job_id or (report.plan_id or "").startswith(job_id + "/")):
+                    if not isinstance(report, RobotEvent) or not mine(report):
                         continue
                     on_event(report)
-                    if report.event in JOB_ENDS:
+                    if report.event in ends:
                         return report
     except TimeoutError:
-        raise PublishError(f"job {job_id} did not end within {timeout_s:g} s") from None
+        raise NoAnswer(f"{robot_id} did not answer within {timeout_s:g} s") from None
     except aiomqtt.MqttError as exc:
-        raise PublishError(f"lost {address} while following job {job_id}: {exc}") from exc
-    raise PublishError(f"lost {address} while following job {job_id}")
+        if not reached:
+            raise PublishError(f"cannot reach {address}: {exc}") from exc
+        raise PublishError(f"lost {address} while waiting for {robot_id}: {exc}") from exc
+    raise PublishError(f"lost {address} while waiting for {robot_id}")
+
+
+async def follow_job(url: str, robot_id: str, job_id: str, on_event: Callable[[RobotEvent], None], *,
+                     ready: Callable[[], Any] | None = None, timeout_s: float = 3600.0,
+                     ca_file: str | None = None, ends: tuple[str, ...] = JOB_ENDS) -> RobotEvent:
+    """Hand every event of job ``job_id`` (its legs' too) to ``on_event`` until one of ``ends``;
+    return it (NoAnswer after ``timeout_s``). ``ready`` is awaited once the events are subscribed."""
+    def mine(report: RobotEvent) -> bool:
+        return report.job_id == job_id or (report.plan_id or "").startswith(job_id + "/")
+
+    try:
+        return await watch_events(url, robot_id, mine, ends, on_event, ready=ready, timeout_s=timeout_s,
+                                  ca_file=ca_file)
+    except NoAnswer:
+        raise NoAnswer(f"job {job_id} did not end within {timeout_s:g} s" if ends == JOB_ENDS else
+                       f"{robot_id} did not answer job {job_id} within {timeout_s:g} s") from None
 
 
 async def clear_retained(url: str, topics: list[str], *, timeout_s: float = 5.0,
@@ -250,9 +289,9 @@ class RobotWatcher:
         client = self._client
         if client is None:
             raise PublishError(f"cannot send {name}: not connected to {self.address}")
-        command = Command(command=name, job_id=job_id, stop=stop)
+        command = Command(command=name, id=uuid.uuid4().hex, job_id=job_id, stop=stop)
         try:
-            await client.publish(topic(robot_id, "cmd"), command.to_json(), qos=1)
+            await client.publish(topic(robot_id, "cmd"), command.to_json(), qos=1, retain=False)
         except aiomqtt.MqttError as exc:
             raise PublishError(f"cannot send {name} to {robot_id}: {exc}") from exc
 

@@ -3,7 +3,7 @@
 Home Assistant takes ``[a-zA-Z0-9_-]`` in a node id and lowercase letters, digits and underscores
 in an entity id; robot ids allow more (:func:`gridcourier.protocol.check_robot_id`), so
 :func:`node_id` maps each robot id to a node id no other robot id maps to. The robot announces
-itself under these names (``runtime/discovery.py``); the operator's ``gridcourier forget`` and a
+itself under these names (``runtime/link/discovery.py``); the operator's ``gridcourier forget`` and a
 robot whose id changed clear them (:func:`retained_topics`).
 """
 

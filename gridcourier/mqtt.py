@@ -1,6 +1,6 @@
 """The one MQTT client factory and the one reconnect loop (the ground floor's only aiomqtt user).
 
-The robot's link (:mod:`gridcourier.runtime.mqtt_link`) and the console's watcher
+The robot's link (:mod:`gridcourier.runtime.link.mqtt_link`) and the console's watcher
 (:mod:`gridcourier.console.links`) both keep a connection up through broker restarts::
 
     connect --ok--> serve ... connection lost --> wait backoff (+-jitter) --> connect again

@@ -21,12 +21,40 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from gridcourier.errors import CourseError
 
-if TYPE_CHECKING:
-    from gridcourier.grid import Cell, Course
+#: A ``(row, col)`` cell (:data:`gridcourier.grid.Cell`; spelt out here: the course model imports
+#: this module, never the other way round).
+Cell = tuple[int, int]
+
+
+class Course(Protocol):
+    """What places need of a course (:class:`gridcourier.grid.Course` has it)."""
+
+    @property
+    def rows(self) -> int:
+        """Rows of the grid."""
+        ...
+
+    @property
+    def cols(self) -> int:
+        """Columns of the grid."""
+        ...
+
+    @property
+    def obstacles(self) -> frozenset[Cell]:
+        """The blocked cells."""
+        ...
+
+    def in_bounds(self, cell: Cell) -> bool:
+        """Whether ``cell`` lies on the grid."""
+        ...
+
+    def place_map(self) -> dict[str, Cell]:
+        """Place name -> cell."""
+        ...
 
 #: Most named places one course may have.
 MAX_PLACES = 1000

@@ -66,6 +66,20 @@ def parse_time(text: str | None) -> datetime | None:
     return moment if moment.tzinfo else moment.replace(tzinfo=UTC)
 
 
+#: How far ahead of the robot's clock a plan's or job's ``created_at`` may be (seconds): clocks
+#: differ a little; a document dated further ahead would make every later one look like a replay.
+MAX_CLOCK_SKEW_S = 300.0
+
+
+def future_problem(created_at: str | None, now: datetime, what: str) -> str | None:
+    """Why ``created_at`` cannot be believed at ``now`` (dated beyond the skew), else None."""
+    created = parse_time(created_at)
+    if created is None or (created - now).total_seconds() <= MAX_CLOCK_SKEW_S:
+        return None
+    return (f"{what} is dated {created_at:.40}, more than {MAX_CLOCK_SKEW_S:g} s after this robot's "
+            f"clock ({now.strftime('%Y-%m-%dT%H:%M:%SZ')}): check the sender's clock")
+
+
 @dataclass(frozen=True, kw_only=True)
 class Plan:
     """A path for one robot: the direction array and what it was made for."""
@@ -251,8 +265,8 @@ COMMANDS = ("stop", "resume", "estop", "confirm", "cancel")
 
 #: Events a robot reports on its ``event`` topic.
 EVENTS = ("plan_accepted", "plan_rejected", "move_done", "arrived", "fault", "stopped",
-          "command_rejected", "job_accepted", "job_rejected", "arrived_at", "waiting", "job_done",
-          "job_cancelled", "lost")
+          "command_accepted", "command_rejected", "job_accepted", "job_rejected", "arrived_at", "waiting",
+          "job_done", "job_cancelled", "lost")
 
 MAX_MESSAGE_BYTES = 64_000
 
@@ -280,10 +294,17 @@ def topic(robot_id: str, name: str) -> str:
 
 @dataclass(frozen=True, kw_only=True)
 class Command:
-    """An operator command: ``stop`` (finish nothing more), ``resume``, ``estop`` (motors off now)."""
+    """An operator command: ``stop`` (finish nothing more), ``resume``, ``estop`` (motors off now).
+
+    The robot answers each on its ``event`` topic, ``command_accepted`` or ``command_rejected``
+    with the command's ``id`` (``command_id``), so a sender knows the robot took it. Commands are
+    never retained: the robot refuses one that arrives retained (it would replay at every
+    reconnect: a retained ``resume`` would undo each later e-stop).
+    """
 
     command: str
     id: str | None = None
+    """Chosen by the sender (``uuid4().hex``); echoed in the robot's answer."""
     job_id: str | None = None
     """``confirm``/``cancel``: the job meant; refused when the robot's current job is another."""
     stop: int | None = None
@@ -507,7 +528,7 @@ class RobotEvent(_RobotMessage):
         "source": "text",
         "reason": "text", "moves": "int", "move": "int", "cell": "cell", "heading": "heading",
         "resumed_from": "int", "job_id": "text", "stop": "int", "stops": "int", "place": "text",
-        "waiting": "text"}
+        "waiting": "text", "command": "text", "command_id": "text"}
 
     event: str
     robot_id: str | None = None
@@ -532,6 +553,10 @@ class RobotEvent(_RobotMessage):
     """That stop's place name, else ``ROW,COL``."""
     waiting: str | None = None
     """``confirm`` or ``time``: what the robot waits for at the stop."""
+    command: str | None = None
+    """``command_accepted``/``command_rejected``: the command answered."""
+    command_id: str | None = None
+    """That command's ``id``: the sender waits for the answer that carries it."""
 
     def __post_init__(self) -> None:
         if self.event not in EVENTS:

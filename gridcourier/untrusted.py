@@ -13,7 +13,7 @@ message that names ``what`` was read and never repeats more than a few character
 Why the standard library's scanner with hooks, not a typed decoder such as msgspec: the robot's
 base install stays pure Python (one wheel for every Pi), every parser already validates types
 field by field, and what made hostile plans dangerous was where the work ran, not how fast it
-decoded: plans are parsed in a process of their own (:mod:`gridcourier.runtime.intake`).
+decoded: plans are parsed in a process of their own (:mod:`gridcourier.runtime.link.intake`).
 """
 
 from __future__ import annotations
@@ -129,7 +129,10 @@ def read_bounded(path: str | os.PathLike[str], what: str, max_bytes: int,
     """A whole regular file of at most ``max_bytes``, read only once its size is known to be in bounds."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
+        # opened without blocking, so a FIFO or a device named as the file cannot hang the reader
+        # before it is seen not to be a regular file (opening a FIFO waits for a writer)
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        with os.fdopen(fd, "rb") as fh:
             status = os.fstat(fh.fileno())
             if not stat.S_ISREG(status.st_mode):
                 raise error(f"{what} file {str(p)!r} is not a regular file")
@@ -161,17 +164,35 @@ def load_json_file(path: str | os.PathLike[str], what: str, *, max_bytes: int, m
 def load_toml_file(path: str | os.PathLike[str], what: str, *, max_bytes: int = 1_000_000,
                    error: type[GridcourierError]) -> dict[str, Any]:
     """A TOML file: bounded, strict UTF-8, every decoding problem ``error`` naming the file."""
-    raw = read_bounded(path, what, max_bytes, error)
+    return load_toml(read_bounded(path, what, max_bytes, error), f"{what} file {str(path)!r}", error=error)
+
+
+def load_toml(raw: bytes, what: str, *, error: type[GridcourierError]) -> dict[str, Any]:
+    """TOML bytes already bounded in size: strict UTF-8, bounded nesting and integers, every
+    decoding problem ``error`` naming ``what``."""
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise error(f"{what} file {str(path)!r} is not UTF-8 (byte {exc.start})") from None
+        raise error(f"{what} is not UTF-8 (byte {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise error(f"{what} file {str(path)!r} is not valid TOML: {str(exc).splitlines()[0]}") from None
+        raise error(f"{what} is not valid TOML: {str(exc).splitlines()[0]}") from None
     except (RecursionError, ValueError) as exc:
-        raise error(f"{what} file {str(path)!r} is refused: {type(exc).__name__}") from None
+        raise error(f"{what} is refused: {type(exc).__name__}") from None
     if depth_of(data, MAX_DEPTH) > MAX_DEPTH:
-        raise error(f"{what} file {str(path)!r} is nested too deeply")
+        raise error(f"{what} is nested too deeply")
+    if _has_huge_int(data):
+        raise error(f"{what} holds an integer of more than {MAX_INT_DIGITS} digits")
     return data
+
+
+def _has_huge_int(value: Any) -> bool:
+    """Whether ``value`` (decoded TOML, depth already bounded) holds a huge integer."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return abs(value) >= 10 ** MAX_INT_DIGITS
+    if isinstance(value, dict):
+        return any(_has_huge_int(v) for v in value.values())
+    if isinstance(value, list):
+        return any(_has_huge_int(v) for v in value)
+    return False

@@ -13,13 +13,18 @@ GET        /health                    200 ``{"status": "ok"}`` once the store an
 =========  =========================  ==========================================================
 
 As jsonblob.com does, a created blob's id is also in ``X-jsonblob`` (and ``X-jsonblob-id``), and
-browser clients are answered with CORS headers (``--cors-origin``, ``*`` by default: the API uses
-no cookies, and writes need the bearer token when one is set), the ids and ``ETag`` exposed.
+browser clients are answered with CORS headers (``--cors-origin``; with a write token ``*`` by
+default, since the API uses no cookies and every write needs the token), the ids and ``ETag``
+exposed.
 
 Beyond jsonblob: blobs persist in SQLite (nothing expires), bodies over ``max_bytes`` get 413,
-bodies that are not JSON get 400, and with a write token POST, PUT and DELETE need
-``Authorization: Bearer <token>`` (401 without one, 403 with a wrong one). This module owns the
-starlette and uvicorn imports.
+bodies that are not JSON get 400, a write's ``Content-Type`` must be ``application/json`` when
+it has one (415: a cross-site form or ``text/plain`` POST is not), and with a write token POST,
+PUT and DELETE need ``Authorization: Bearer <token>`` (401 without one, 403 with a wrong one).
+Without a token the server listens on loopback only, sends no CORS headers unless told to, and
+refuses every write that a browser made from another origin (403). ``max_blobs`` and
+``max_total_bytes`` cap what it stores (507 with the reason). This module owns the starlette and
+uvicorn imports.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import argparse
 import asyncio
 import hashlib
 import hmac
+import ipaddress
 import logging
 import os
 import secrets
@@ -56,6 +62,16 @@ log = logging.getLogger(__name__)
 #: Largest blob accepted by default, in bytes.
 DEFAULT_MAX_BYTES = 1_000_000
 
+#: Most blobs stored, by default.
+DEFAULT_MAX_BLOBS = 1000
+
+#: Most bytes stored in all, by default.
+DEFAULT_MAX_TOTAL_BYTES = 200_000_000
+
+
+class StoreFull(ConfigError):
+    """The store holds as many blobs, or bytes, as it may."""
+
 
 class BlobStore:
     """Blobs in one SQLite file (``:memory:`` for none); safe to share between threads."""
@@ -73,20 +89,38 @@ class BlobStore:
             row = self._db.execute("SELECT body FROM blobs WHERE id = ?", (blob_id,)).fetchone()
         return None if row is None else bytes(row[0])
 
-    def create(self, body: bytes) -> str:
-        """Store a new blob; return its id."""
+    def create(self, body: bytes, *, max_blobs: int | None = None, max_total_bytes: int | None = None) -> str:
+        """Store a new blob; return its id. StoreFull when it would pass a cap."""
         blob_id = secrets.token_hex(12)
         now = time.time()
         with self._lock:
+            self._check_room(len(body), 1, max_blobs, max_total_bytes)
             self._db.execute("INSERT INTO blobs VALUES (?, ?, ?, ?)", (blob_id, body, now, now))
         return blob_id
 
-    def update(self, blob_id: str, body: bytes) -> bool:
-        """Replace a blob's body; False if there is no such blob."""
+    def update(self, blob_id: str, body: bytes, *, max_total_bytes: int | None = None) -> bool:
+        """Replace a blob's body; False if there is no such blob. StoreFull past the byte cap."""
         with self._lock:
+            row = self._db.execute("SELECT LENGTH(body) FROM blobs WHERE id = ?", (blob_id,)).fetchone()
+            if row is None:
+                return False
+            self._check_room(len(body) - int(row[0]), 0, None, max_total_bytes)
             cur = self._db.execute("UPDATE blobs SET body = ?, updated = ? WHERE id = ?",
                                    (body, time.time(), blob_id))
         return cur.rowcount == 1
+
+    def _check_room(self, more_bytes: int, more_blobs: int, max_blobs: int | None,
+                    max_total_bytes: int | None) -> None:
+        """StoreFull unless ``more_blobs`` and ``more_bytes`` fit under the caps (lock held)."""
+        if max_blobs is None and max_total_bytes is None:
+            return
+        count, total = self._db.execute(
+            "SELECT COUNT(*), COALESCE(SUM(LENGTH(body)), 0) FROM blobs").fetchone()
+        if max_blobs is not None and count + more_blobs > max_blobs:
+            raise StoreFull(f"the store holds {count} blobs, the most it may: delete some first")
+        if max_total_bytes is not None and total + more_bytes > max_total_bytes:
+            raise StoreFull(f"the store holds {total} bytes; with this blob it would pass its "
+                            f"{max_total_bytes} bytes: delete some first")
 
     def delete(self, blob_id: str) -> bool:
         """Remove a blob; False if there was none."""
@@ -118,10 +152,12 @@ MAX_BLOB_DEPTH = 32
 
 def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES, write_token: str | None = None,
                base_url: str = "http://127.0.0.1:8080", body_timeout_s: float = BODY_TIMEOUT_S,
-               cors_origins: Sequence[str] = ("*",)) -> Starlette:
+               cors_origins: Sequence[str] | None = None, max_blobs: int = DEFAULT_MAX_BLOBS,
+               max_total_bytes: int = DEFAULT_MAX_TOTAL_BYTES) -> Starlette:
     """The ASGI application over ``store``; ``Location`` headers are built from ``base_url``, never
-    from the client's ``Host`` header."""
+    from the client's ``Host`` header. ``cors_origins`` None: ``*`` with a write token, none without."""
     base = base_url.rstrip("/")
+    origins = list(cors_origins) if cors_origins is not None else (["*"] if write_token else [])
 
     def blob_response(body: bytes, status: int = 200, **headers: str) -> Response:
         return Response(body, status_code=status, media_type="application/json",
@@ -150,7 +186,15 @@ def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES, write_to
         return body
 
     def authorised(request: Request) -> Response | None:
+        kind = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+        if request.method in ("POST", "PUT") and kind != "application/json":
+            return _error(415, f"a blob must be sent as Content-Type: application/json, got {kind!r:.60}")
         if write_token is None:
+            origin = request.headers.get("origin")
+            if origin is not None and origin not in origins:
+                # a page on another site, in the operator's browser: without a token nothing else
+                # tells it from the operator
+                return _error(403, f"writes from origin {origin!r:.80} need a write token on this server")
             return None
         header = request.headers.get("authorization", "")
         if not header.startswith("Bearer "):
@@ -166,7 +210,10 @@ def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES, write_to
         body = await read_body(request)
         if isinstance(body, Response):
             return body
-        blob_id = store.create(body)
+        try:
+            blob_id = store.create(body, max_blobs=max_blobs, max_total_bytes=max_total_bytes)
+        except StoreFull as exc:
+            return _error(507, str(exc))
         location = f"{base}/api/jsonBlob/{blob_id}"
         log.info("blob %s created (%d bytes)", blob_id, len(body))
         ids = {"X-jsonblob": blob_id, "X-jsonblob-id": blob_id}
@@ -194,7 +241,11 @@ def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES, write_to
         body = await read_body(request)
         if isinstance(body, Response):
             return body
-        if not store.update(blob_id, body):
+        try:
+            updated = store.update(blob_id, body, max_total_bytes=max_total_bytes)
+        except StoreFull as exc:
+            return _error(507, str(exc))
+        if not updated:
             return _error(404, f"no blob {blob_id}")
         return blob_response(body)
 
@@ -210,23 +261,20 @@ def create_app(store: BlobStore, *, max_bytes: int = DEFAULT_MAX_BYTES, write_to
         Route("/api/jsonBlob/{blob_id}", blob, methods=["GET", "HEAD", "PUT", "DELETE"], name="blob"),
         Route("/health", health, methods=["GET", "HEAD"]),
     ]
-    middleware = [Middleware(CORSMiddleware, allow_origins=list(cors_origins),
+    middleware = [Middleware(CORSMiddleware, allow_origins=origins,
                              allow_methods=["GET", "HEAD", "POST", "PUT", "DELETE"],
                              allow_headers=["Authorization", "Content-Type", "If-None-Match"],
                              expose_headers=["Location", "ETag", "X-jsonblob", "X-jsonblob-id"])]
     return Starlette(routes=routes, middleware=middleware)
 
 
-def serve(host: str, port: int, db: str, *, max_bytes: int = DEFAULT_MAX_BYTES,
-          write_token: str | None = None, base_url: str | None = None,
-          cors_origins: Sequence[str] = ("*",)) -> None:
-    """Run the server with uvicorn until interrupted."""
+def serve(host: str, port: int, db: str, *, base_url: str | None = None, **options: Any) -> None:
+    """Run the server with uvicorn until interrupted (``options``: :func:`create_app`'s)."""
     import uvicorn
 
     store = BlobStore(db)
     try:
-        app = create_app(store, max_bytes=max_bytes, write_token=write_token,
-                         base_url=base_url or f"http://{host}:{port}", cors_origins=cors_origins)
+        app = create_app(store, base_url=base_url or f"http://{host}:{port}", **options)
         uvicorn.run(app, host=host, port=port, log_level="warning")
     finally:
         store.close()
@@ -265,6 +313,16 @@ def running(db: str | Path = ":memory:", *, host: str = "127.0.0.1", port: int =
         store.close()
 
 
+def _loopback(host: str) -> bool:
+    """Whether ``host`` is a loopback address (or ``localhost``)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def cmd_blob_server(args: argparse.Namespace) -> int:
     """``gridcourier blob-server``: serve until Ctrl-C."""
     token = os.environ.get("GRIDCOURIER_BLOB_TOKEN") or None
@@ -274,6 +332,9 @@ def cmd_blob_server(args: argparse.Namespace) -> int:
         raise ConfigError(f"--port must be 1-65535, got {args.port}")
     if args.max_bytes < 2:
         raise ConfigError(f"--max-bytes must be at least 2, got {args.max_bytes}")
+    if token is None and not _loopback(args.host):
+        raise ConfigError(f"without a write token the blob server listens on loopback only, not {args.host}: "
+                          "give --token-file (or GRIDCOURIER_BLOB_TOKEN) to serve a network")
     try:
         with socket.create_server((args.host, args.port)):
             pass  # the address is free (uvicorn would exit 3 with its own log line)
@@ -285,10 +346,14 @@ def cmd_blob_server(args: argparse.Namespace) -> int:
           f"{', write token required' if token else ''})", flush=True)
     if args.base_url is not None and not args.base_url.startswith(("http://", "https://")):
         raise ConfigError(f"--base-url must start with http:// or https://, got {args.base_url!r:.80}")
-    origins = [o.strip() for o in args.cors_origin.split(",") if o.strip()] if args.cors_origin else []
-    for origin in origins:
+    origins = [o.strip() for o in args.cors_origin.split(",") if o.strip()] \
+        if args.cors_origin is not None else None
+    for origin in origins or []:
         if origin != "*" and not origin.startswith(("http://", "https://")):
             raise ConfigError(f"--cors-origin takes *, or origins such as https://host, got {origin!r:.80}")
+    for name in ("max_blobs", "max_total_bytes"):
+        if getattr(args, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     serve(args.host, args.port, args.db, max_bytes=args.max_bytes, write_token=token, base_url=args.base_url,
-          cors_origins=origins)
+          cors_origins=origins, max_blobs=args.max_blobs, max_total_bytes=args.max_total_bytes)
     return 0

@@ -225,6 +225,9 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     cmd.add_argument("--job", metavar="ID", help="confirm/cancel: only if this is the robot's current job")
     cmd.add_argument("--stop", type=int, metavar="N",
                      help="confirm: only if the job waits at stop N (0-based)")
+    cmd.add_argument("--timeout", type=float, default=5.0, metavar="SECONDS",
+                     help="how long to wait for the robot's answer (default 5); exit 0 only if it took "
+                          "the command, 1 if it refused, 3 if nobody answered")
     deliver = sub.add_parser("deliver", help="plan a delivery of stops on a course and send it to a robot")
     deliver.add_argument("course", metavar="COURSE", help="course file (its places name the stops)")
     deliver.add_argument("--stops", required=True, metavar="WHERE,WHERE,...",
@@ -260,6 +263,10 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                          help="serve the console to browsers (textual-serve) instead of this terminal")
     console.add_argument("--host", default="127.0.0.1", help="with --web: address to listen on")
     console.add_argument("--port", type=int, default=8000, help="with --web: port to listen on")
+    console.add_argument("--allow-host", action="append", metavar="NAME",
+                         help="with --web: another name the browser may reach it by (repeatable)")
+    console.add_argument("--max-sessions", type=int, metavar="N",
+                         help="with --web: consoles open at once, at most (default 4)")
     console.set_defaults(handler=_lazy("gridcourier.console.cli:cmd_console"))
     demo = sub.add_parser("demo", help="all on this machine: broker, blob server, simulated robot, console")
     demo.add_argument("course", metavar="COURSE", nargs="?", help="course (default: examples/warehouse.txt)")
@@ -281,8 +288,12 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     blob.add_argument("--max-bytes", type=int, default=1_000_000, help="largest blob accepted")
     blob.add_argument("--base-url", metavar="URL",
                       help="public address for Location headers (default http://HOST:PORT)")
-    blob.add_argument("--cors-origin", metavar="ORIGINS", default="*",
-                      help="origins browsers may call from, comma-separated ('' for none; default *)")
+    blob.add_argument("--cors-origin", metavar="ORIGINS",
+                      help="origins browsers may call from, comma-separated ('' for none; default * with "
+                           "a write token, none without)")
+    blob.add_argument("--max-blobs", type=int, default=1000, help="most blobs stored (default 1000)")
+    blob.add_argument("--max-total-bytes", type=int, default=200_000_000,
+                      help="most bytes stored in all (default 200 MB)")
     blob.set_defaults(handler=_lazy("gridcourier.hub.blob_server:cmd_blob_server"))
     completion = sub.add_parser("completion", help="print a shell completion script (bash, zsh, fish)")
     completion.add_argument("shell", choices=("bash", "zsh", "fish"), help="the shell")

@@ -15,22 +15,24 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import signal
-from collections.abc import Coroutine
+from collections.abc import Coroutine, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from gridcourier.errors import GridcourierError
 from gridcourier.grid import Direction
 from gridcourier.mqtt import Backoff
 from gridcourier.mqtt_url import BrokerAddress
-from gridcourier.runtime.backends import resolved
 from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
-from gridcourier.runtime.drive import unwrap_group
-from gridcourier.runtime.hardware import Clock, Hardware
-from gridcourier.runtime.mqtt_link import MqttLink
+from gridcourier.runtime.hardware.backends import resolved
+from gridcourier.runtime.hardware.hardware import Clock, Hardware
+from gridcourier.runtime.jobs.state_store import SavedState, StateStore
+from gridcourier.runtime.link.mqtt_link import MqttLink, client_id_for
+from gridcourier.runtime.motion.drive import unwrap_group
 from gridcourier.runtime.service import RobotService
-from gridcourier.runtime.state_store import SavedState, StateStore
 from gridcourier.signing import read_secret
 
 
@@ -53,19 +55,23 @@ def assemble(config: RuntimeConfig, hardware: Hardware, clock: Clock, *, store: 
     if config.mqtt_url:
         tls = BrokerAddress.parse(config.mqtt_url).tls_context(config.mqtt_ca_file)
 
-        async def on_message(name: str, payload: bytes) -> None:
-            await service.on_mqtt(name, payload)
+        async def on_message(name: str, payload: bytes, retained: bool) -> None:
+            await service.on_mqtt(name, payload, retained)
 
         renamed = saved.robot_id if saved and saved.robot_id not in (None, config.robot_id) else None
         secret = config.mqtt_password_file
         password = read_secret(secret, "broker password") if secret else None
         link = MqttLink(config.mqtt_url, config.robot_id, on_message, tls_context=tls, backoff=backoff,
-                        previous_id=renamed, password=password)
+                        previous_id=renamed, password=password,
+                        client_id=client_id_for(config.robot_id, config.state_file),
+                        on_commands=lambda up: service.command_link(up))
     service = RobotService(config, hardware, clock, publish=link.publish if link else None,
                            store=store, saved=saved)
+    if link is not None:
+        service.command_link(False)  # down until it first connects: the guard counts from now
     robot = Robot(service, link, [link.run()] if link else [])
     if config.jsonblob_url:
-        from gridcourier.runtime.blob_poller import BlobPoller
+        from gridcourier.runtime.link.blob_poller import BlobPoller
 
         async def submit(document: Any) -> None:
             service.submit_document(document, "jsonblob")
@@ -77,16 +83,16 @@ def assemble(config: RuntimeConfig, hardware: Hardware, clock: Clock, *, store: 
 def build_hardware(config: RuntimeConfig, clock: Clock, saved: SavedState | None) -> Hardware:
     """The backend ``config`` names; the simulated robot stands where the last run left it."""
     if config.backend == "pigpio":
-        from gridcourier.runtime.pigpio_backend import PigpioHardware
+        from gridcourier.runtime.hardware.pigpio_backend import PigpioHardware
 
         return PigpioHardware(config.pins, clock, host=config.pigpio_host, port=config.pigpio_port,
                               sensors=config.sensors)
     if config.backend == "lgpio":
-        from gridcourier.runtime.lgpio_backend import LgpioHardware
+        from gridcourier.runtime.hardware.lgpio_backend import LgpioHardware
 
         return LgpioHardware(config.pins, clock, chip=config.lgpio_chip, host=config.rgpiod_host,
                              port=config.rgpiod_port, sensors=config.sensors)
-    from gridcourier.runtime.sim import SimRobot, sim_params_for
+    from gridcourier.runtime.hardware.sim import SimRobot, sim_params_for
 
     cell, heading = (saved.cell, saved.heading) if saved else (config.start_cell, config.start_heading)
     return SimRobot(clock, cell=cell, heading=Direction(heading), params=sim_params_for(config.sensors))
@@ -94,7 +100,7 @@ def build_hardware(config: RuntimeConfig, clock: Clock, saved: SavedState | None
 
 async def run_service(config: RuntimeConfig) -> None:
     """Build the hardware and links that ``config`` names and run the service until cancelled."""
-    from gridcourier.runtime.clock import MonotonicClock
+    from gridcourier.runtime.motion.clock import MonotonicClock
 
     clock = MonotonicClock()
     config = resolved(config)  # auto: lgpio or pigpio, decided once, shown in the state
@@ -111,12 +117,30 @@ async def run_service(config: RuntimeConfig) -> None:
             await robot.link.goodbye()
 
 
+#: Credentials systemd hands the service (``LoadCredential=``), and the setting each one fills.
+CREDENTIALS = (("mqtt.password", "mqtt_password_file"), ("plan.key", "plan_key_file"))
+
+
+def credential_files(environ: Mapping[str, str]) -> dict[str, str]:
+    """The credentials in systemd's ``$CREDENTIALS_DIRECTORY`` (the drop-ins' ``LoadCredential=``),
+    as the settings they fill: a drop-in then needs no ``ExecStart=`` of its own."""
+    folder = environ.get("CREDENTIALS_DIRECTORY")
+    if not folder:
+        return {}
+    return {setting: str(Path(folder) / name) for name, setting in CREDENTIALS
+            if (Path(folder) / name).is_file()}
+
+
 def cmd_runtime(args: argparse.Namespace) -> int:
-    """``gridcourier runtime``: the robot service, until SIGTERM or SIGINT."""
+    """``gridcourier runtime``: the robot service, until SIGTERM or SIGINT.
+
+    Settings come from the command line, else systemd's credentials, else the TOML file.
+    """
+    given = {"plan_key_file": args.key_file, "mqtt_password_file": args.mqtt_password_file}
+    secrets = {k: v for k, v in credential_files(os.environ).items() if given[k] is None}
     config = load_runtime_config(args.config, backend=args.backend, mqtt_url=args.mqtt,
                                  robot_id=args.robot, jsonblob_url=args.jsonblob, course_file=args.course,
-                                 state_file=args.state_file, plan_key_file=args.key_file,
-                                 mqtt_password_file=args.mqtt_password_file)
+                                 state_file=args.state_file, **(given | secrets))
 
     async def serve() -> None:
         main_task = asyncio.current_task()
@@ -144,7 +168,7 @@ def cmd_motors_off(args: argparse.Namespace) -> int:
     on the backend and wiring the configuration names (systemd's ExecStopPost runs it)."""
     import json
 
-    from gridcourier.runtime.clock import MonotonicClock
+    from gridcourier.runtime.motion.clock import MonotonicClock
 
     config = resolved(load_runtime_config(args.config, backend=args.backend))
 

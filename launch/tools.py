@@ -15,12 +15,12 @@ from typing import Any
 
 from gridcourier.errors import ConfigError
 from gridcourier.launch.robot import build_hardware
-from gridcourier.runtime.backends import resolved
-from gridcourier.runtime.calibrate import Observer, calibrate
-from gridcourier.runtime.clock import MonotonicClock, SimulatedClock
 from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
-from gridcourier.runtime.doctor import doctor
-from gridcourier.runtime.hardware import Clock, Hardware
+from gridcourier.runtime.hardware.backends import resolved
+from gridcourier.runtime.hardware.hardware import Clock, Hardware
+from gridcourier.runtime.motion.clock import MonotonicClock, SimulatedClock
+from gridcourier.runtime.tools.calibrate import Observer, calibrate
+from gridcourier.runtime.tools.doctor import doctor
 
 Ask = Callable[[str], str]
 
@@ -88,7 +88,7 @@ def _rig(args: argparse.Namespace
     if fault and fault.startswith("gyro") and not config.sensors.gyro:
         raise ConfigError(f"--sim-fault {fault} needs a gyro: [sensors] gyro = true in the --config file")
     if config.backend == "sim":
-        from gridcourier.runtime.sim import MiswiredRobot, SimObserver, SimRobot, sim_params_for
+        from gridcourier.runtime.hardware.sim import MiswiredRobot, SimObserver, SimRobot, sim_params_for
 
         clock: Clock = SimulatedClock()
         sim = SimRobot(clock, seed=args.seed, params=sim_params_for(config.sensors))

@@ -30,7 +30,7 @@ from gridcourier.errors import CourseError, MapError
 from gridcourier.grid import MAX_SIDE, Cell, Course
 from gridcourier.places import MapFrame, read_places, resolve_where
 from gridcourier.rl.mapfile import MapInfo, occupancy, read_image, read_map_yaml
-from gridcourier.untrusted import load_json, read_bounded
+from gridcourier.untrusted import load_json, load_toml, read_bounded
 
 #: Largest places file read, in bytes.
 MAX_PLACES_BYTES = 1_000_000
@@ -81,16 +81,22 @@ def inflate(blocked: np.ndarray, radius_px: float) -> np.ndarray:
     return out
 
 
-def _edges(count: int, per_cell: float, pixels: int) -> tuple[np.ndarray, np.ndarray]:
-    """First and one-past-last pixel each cell touches (a pixel on a boundary counts for both)."""
+def _edges(count: int, per_cell: float, pixels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First and one-past-last pixel each cell touches within ``pixels`` (a pixel on a boundary
+    counts for both), and whether the cell reaches past them."""
     index = np.arange(count, dtype=np.float64)
-    start = np.floor(index * per_cell + 1e-9).astype(np.int64)
-    end = np.ceil((index + 1) * per_cell - 1e-9).astype(np.int64)
-    return np.clip(start, 0, pixels), np.clip(end, 0, pixels)
+    start = np.floor(index * per_cell + 1e-9)
+    end = np.ceil((index + 1) * per_cell - 1e-9)
+    past = end > pixels
+    return (np.clip(start, 0, pixels).astype(np.int64), np.clip(end, 0, pixels).astype(np.int64), past)
 
 
 def reduce_to_cells(unsafe: np.ndarray, resolution_m: float, cell_m: float) -> np.ndarray:
-    """Blocked cells (row 0 at the top) of a grid anchored at the image's lower-left corner."""
+    """Blocked cells (row 0 at the top) of a grid anchored at the image's lower-left corner.
+
+    A cell that reaches past the image's top or right edge covers unknown ground: it is blocked.
+    Nothing is allocated beyond the image itself, so a tiny image with huge cells costs nothing.
+    """
     height, width = unsafe.shape
     per_cell = cell_m / resolution_m
     cols = math.ceil(width / per_cell - 1e-9)
@@ -98,17 +104,14 @@ def reduce_to_cells(unsafe: np.ndarray, resolution_m: float, cell_m: float) -> n
     if rows > MAX_SIDE or cols > MAX_SIDE:
         raise MapError(f"at {cell_m:g} m cells the map is {rows}x{cols} cells; the most is {MAX_SIDE} a side "
                        "(use larger cells)")
-    # pixels counted from the bottom row, padded past the top and the right edge with unknown
-    span_y, span_x = math.ceil(rows * per_cell) + 1, math.ceil(cols * per_cell) + 1
-    grid = np.ones((span_y, span_x), dtype=np.int32)
-    grid[:height, :width] = unsafe[::-1, :]
-    integral = np.zeros((span_y + 1, span_x + 1), dtype=np.int64)
-    integral[1:, 1:] = grid.cumsum(axis=0).cumsum(axis=1)
-    y0, y1 = _edges(rows, per_cell, span_y)
-    x0, x1 = _edges(cols, per_cell, span_x)
+    # pixels counted from the bottom row
+    integral = np.zeros((height + 1, width + 1), dtype=np.int64)
+    integral[1:, 1:] = unsafe[::-1, :].astype(np.int32).cumsum(axis=0).cumsum(axis=1)
+    y0, y1, past_y = _edges(rows, per_cell, height)
+    x0, x1, past_x = _edges(cols, per_cell, width)
     counts = (integral[np.ix_(y1, x1)] - integral[np.ix_(y0, x1)] - integral[np.ix_(y1, x0)]
               + integral[np.ix_(y0, x0)])
-    return (counts > 0)[::-1, :]
+    return ((counts > 0) | past_y[:, None] | past_x[None, :])[::-1, :]
 
 
 def _region_from(open_: bytearray, width: int, start: int) -> list[int]:
@@ -179,12 +182,7 @@ def read_places_file(path: str | os.PathLike[str]) -> Any:
     p = Path(path)
     raw = read_bounded(p, "places", MAX_PLACES_BYTES, MapError)
     if p.suffix == ".toml":
-        import tomllib
-
-        try:
-            return tomllib.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise MapError(f"{p.name} is not a TOML places file: {exc}") from exc
+        return load_toml(raw, f"places file {p.name}", error=MapError)
     return load_json(raw, f"places file {p.name}", max_bytes=MAX_PLACES_BYTES, max_depth=3, error=MapError)
 
 

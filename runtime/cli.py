@@ -32,9 +32,9 @@ def cmd_decode(args: argparse.Namespace) -> int:
 
 def cmd_drive(args: argparse.Namespace) -> int:
     """``gridcourier drive``: drive one plan on the simulated robot, no network."""
-    from gridcourier.runtime.sim import sim_params_for
-    from gridcourier.runtime.sim_drive import drive_simulated
-    from gridcourier.runtime.sim_sensors import FLOORS
+    from gridcourier.runtime.hardware.sim import sim_params_for
+    from gridcourier.runtime.hardware.sim_drive import drive_simulated
+    from gridcourier.runtime.hardware.sim_sensors import FLOORS
 
     sensors = SensorConfig.of(args.sensors)
     plan = load_plan(args.plan)

@@ -305,6 +305,9 @@ class RuntimeConfig:
     state_interval_s: float = 30.0
     """Seconds between retained state messages while nothing changes (a heartbeat); a change is
     published at once (within 0.1 s)."""
+    command_link_timeout_s: float = 10.0
+    """With a broker: once the commands' connection has been down this long, a moving robot stops
+    (no e-stop could reach it) and new plans are refused until it is back; 0 never stops."""
     course: Course | None = None
     """The robot's own course (``course_file`` in TOML, ``--course``): every plan must stay inside
     it and off its obstacles, and a plan made for another course is rejected. None: the robot
@@ -351,7 +354,7 @@ class RuntimeConfig:
             if not isinstance(value, str) or not value.startswith(schemes):
                 raise ConfigError(f"{name} must start with {' or '.join(schemes)}, got {value!r}")
         for name, low, high in (("poll_interval_s", 0.1, 3600), ("telemetry_hz", 0.1, 50),
-                                ("state_interval_s", 0.1, 3600)):
+                                ("state_interval_s", 0.1, 3600), ("command_link_timeout_s", 0, 3600)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
                 raise ConfigError(f"{name} must be between {low} and {high}, got {value!r}")

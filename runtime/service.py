@@ -21,6 +21,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from datetime import datetime
+from pathlib import Path
 from typing import Any
 
 from gridcourier.decoder import Move
@@ -36,17 +37,18 @@ from gridcourier.protocol import (
     utc_now_iso,
 )
 from gridcourier.runtime.config import RuntimeConfig
-from gridcourier.runtime.control import DriveController, EStopError, StallError
-from gridcourier.runtime.drive import Progress, execute_plan
-from gridcourier.runtime.fusion import Lost
-from gridcourier.runtime.hardware import Clock, Hardware
-from gridcourier.runtime.intake import PlanChecker
-from gridcourier.runtime.job_store import JobStore
-from gridcourier.runtime.jobs import JobRunner
-from gridcourier.runtime.odometry import Pose
-from gridcourier.runtime.plan_intake import PlanIntake
-from gridcourier.runtime.state_store import SavedState, StateStore
-from gridcourier.runtime.systemd import notify, watchdog_interval_s
+from gridcourier.runtime.hardware.hardware import Clock, Hardware, sleep_or_wake
+from gridcourier.runtime.jobs.job_store import JobStore
+from gridcourier.runtime.jobs.jobs import JobRunner
+from gridcourier.runtime.jobs.refusals import Refusals
+from gridcourier.runtime.jobs.state_store import SavedState, StateStore
+from gridcourier.runtime.link.intake import PlanChecker
+from gridcourier.runtime.link.plan_intake import PlanIntake
+from gridcourier.runtime.link.systemd import notify, watchdog_interval_s
+from gridcourier.runtime.motion.control import DriveController, EStopError, StallError
+from gridcourier.runtime.motion.drive import Progress, execute_plan
+from gridcourier.runtime.motion.fusion import Lost
+from gridcourier.runtime.motion.odometry import Pose
 from gridcourier.signing import load_key
 
 log = logging.getLogger(__name__)
@@ -100,6 +102,11 @@ class RobotService(PlanIntake):
         # ignored, an older one is rejected as a replay.
         self._revisions: OrderedDict[str, int] = OrderedDict()
         self._stop_requested = False
+        self._link_down_since: float | None = None
+        """When (``clock``) the commands' connection went down; None while it is up, or with no link."""
+        self.link_problem: str | None = None
+        """Why the robot stopped and takes no plan: its commands' connection is down too long."""
+        self._link_changed = asyncio.Event()
         self.publish: Publish = publish or (lambda *_: None)
         # The latest events, newest last; bounded, since the service runs for months.
         self.events: deque[dict[str, Any]] = deque(maxlen=1000)
@@ -121,6 +128,9 @@ class RobotService(PlanIntake):
             log.warning("plans must be signed, but there is no state file: after a restart this robot "
                         "cannot tell a replayed signed plan from a new one (set state_file)")
         self._restore(saved)
+        self.refusals = Refusals(Path(config.state_file + ".refused") if config.state_file else None,
+                                 self._in_writer)
+        """Plans and jobs refused, by what they are: never taken when they come again."""
         job_store = JobStore(config.state_file) if config.state_file else None
         self.jobs = JobRunner(self, clock, job_store, self._writer, self._checker.check_job)
         """The delivery queue: jobs of stops, each leg driven as a plan."""
@@ -143,10 +153,7 @@ class RobotService(PlanIntake):
 
     def halt(self) -> None:
         """Stop the motors and drop the plan, and be idle (a job's cancel)."""
-        self._stop_requested = True
-        self._pending = None
-        self.controller.emergency_stop()
-        self.controller.resume()
+        self._halt_now()
         if self.state not in ("estop", "fault", "lost"):
             self.state = "idle"
 
@@ -179,6 +186,11 @@ class RobotService(PlanIntake):
         log.info("restored state: at %s facing %s, plan %s %d/%d directions done", list(self.cell),
                  self.heading.name, saved.plan_id, saved.done, saved.moves)
 
+    def _in_writer(self, write: Callable[[], None]) -> None:
+        """Run ``write`` on the writer thread, after every save queued before it."""
+        if self._writer is not None:
+            self._writer.submit(_logged, write)
+
     def _save(self, plan: Plan, done: int, finished: bool) -> None:
         """Queue the state after ``done`` directions of ``plan`` for writing."""
         if self._writer is None or self.store is None:
@@ -188,22 +200,89 @@ class RobotService(PlanIntake):
                            created_at=plan.created_at, finished=finished, robot_id=self.config.robot_id)
         self._writer.submit(_write_state, self.store, state)
 
-    async def on_mqtt(self, name: str, payload: bytes) -> None:
-        """Handle a message from the robot's ``plan`` or ``cmd`` topic."""
-        if name == "plan":
-            if not payload:
-                return  # a cleared retained plan
+    async def on_mqtt(self, name: str, payload: bytes, retained: bool = False) -> None:
+        """Handle a message from the robot's ``plan``, ``job`` or ``cmd`` topic; ``retained``: the
+        broker kept it from before this connection (it comes again at every reconnect)."""
+        if name == "cmd":
+            self.on_command(payload, retained)
+        elif not payload:
+            return  # a cleared retained plan or job
+        elif retained and self.store is None:
+            # nothing on disk says whether this robot drove it already: it would be driven again
+            # after every restart
+            reason = (f"a retained {name} is not taken by a robot without a state file: it cannot "
+                      f"tell a {name} it drove before a restart from a new one (set state_file)")
+            log.warning("%s", reason)
+            self._event("plan_rejected" if name == "plan" else "job_rejected", source="mqtt", reason=reason)
+        elif name == "plan":
             self.submit_payload(payload, "mqtt")
         elif name == "job":
-            if payload:  # empty: a cleared retained job
-                self.jobs.submit_payload(payload)
-        elif name == "cmd":
-            try:
-                cmd = Command.from_json(payload)
-            except PlanError as exc:
-                self._event("command_rejected", reason=str(exc))
-                return
-            self.command_message(cmd)
+            self.jobs.submit_payload(payload)
+
+    def on_command(self, payload: bytes, retained: bool = False) -> None:
+        """A command's bytes: parsed, acted on, and answered (``command_accepted``/``_rejected``)."""
+        try:
+            cmd = Command.from_json(payload)
+        except PlanError as exc:
+            self._event("command_rejected", reason=str(exc))
+            return
+        if retained:
+            log.warning("a retained %s command was ignored", cmd.command)
+            self._answer(cmd, f"{cmd.command}: a retained command is never acted on (it would be acted "
+                              "on again at every reconnect); clear it and send it unretained")
+            return
+        self.obey(cmd)
+
+    def _answer(self, cmd: Command, refusal: str | None) -> None:
+        """Tell the sender of ``cmd`` whether it was taken (``refusal`` None) or why not."""
+        fields: dict[str, Any] = {"command": cmd.command, "command_id": cmd.id}
+        if cmd.job_id is not None:
+            fields["job_id"] = cmd.job_id
+        if refusal is None:
+            self._event("command_accepted", **fields)
+        else:
+            self._event("command_rejected", reason=refusal, **fields)
+
+    def command_link(self, up: bool) -> None:
+        """The commands' connection (the link) came up or went down."""
+        if up:
+            self._link_down_since = None
+            if self.link_problem is not None:
+                log.info("the command link is back: plans are taken again (a stopped robot waits for resume)")
+                self.link_problem = None
+                self.jobs.wake()
+        elif self._link_down_since is None:
+            self._link_down_since = self.clock.now()
+        self._link_changed.set()
+
+    async def _link_guard(self) -> None:
+        """Stop the robot once its commands' connection has been down ``command_link_timeout_s``."""
+        timeout = self.config.command_link_timeout_s
+        if self._link_down_since is not None:  # counted from when the robot can move, not from its building
+            self._link_down_since = self.clock.now()
+        while True:
+            self._link_changed.clear()
+            since = self._link_down_since
+            if since is None or self.link_problem is not None or not timeout:
+                await self._link_changed.wait()
+                continue
+            if self.clock.now() < since + timeout:
+                await sleep_or_wake(self.clock, since + timeout, self._link_changed)
+                continue
+            self.link_problem = (f"the command link has been down for more than {timeout:g} s: no e-stop "
+                                 "could reach this robot")
+            log.error("%s", self.link_problem)
+            if self.state == "driving" or self._pending is not None:
+                self._halt_now()
+                self.state = "stopped"
+                self._event("stopped", reason=self.link_problem)
+
+    def _halt_now(self) -> None:
+        """Drop the plan and stop the motors (not latched: the next plan or resume may go)."""
+        self._stop_requested = True
+        self._pending = None
+        self.controller.emergency_stop()
+        self.controller.resume()
 
     def _latch_estop(self, reason: str) -> None:
         """The e-stop is latched (the controller has zeroed the motors): drop what was to come."""
@@ -213,20 +292,27 @@ class RobotService(PlanIntake):
         self._event("stopped", reason=reason)
 
     def command(self, name: str) -> None:
+        """Carry out command ``name`` and answer it, as if it came from the broker."""
+        self.obey(Command(command=name))
+
+    def obey(self, cmd: Command) -> None:
+        """Carry out ``cmd``: the job's (``confirm``, ``cancel``) or the robot's; then answer it."""
+        if cmd.command in ("confirm", "cancel"):
+            self._answer(cmd, self.jobs.command(cmd))
+        else:
+            self._answer(cmd, self._robot_command(cmd.command))
+
+    def _robot_command(self, name: str) -> str | None:
         """``estop``: motors off now, latched; ``stop``: halt after dropping the plan; ``resume``
-        (refused while the hardware e-stop button reads pressed)."""
+        (refused while the hardware e-stop button reads pressed). None when done, else why not."""
         log.info("command %s", name)
         if name == "resume" and self.controller.hw.estop_pressed():
-            self._event("command_rejected", reason="the e-stop button is pressed: release it, then resume")
-            return
+            return "the e-stop button is pressed: release it, then resume"
         if name == "estop":
             self.controller.emergency_stop()
             self._latch_estop("estop")
         elif name == "stop":
-            self._stop_requested = True
-            self._pending = None
-            self.controller.emergency_stop()
-            self.controller.resume()
+            self._halt_now()
             self.state = "stopped"
             self._event("stopped", reason="stop")
         elif name == "resume":
@@ -246,13 +332,7 @@ class RobotService(PlanIntake):
                 self.state = "idle"
             self._wake.set()
             self.jobs.wake()  # a job paused by the stop or e-stop goes on
-
-    def command_message(self, cmd: Command) -> None:
-        """A parsed command: the job's (``confirm``, ``cancel``) or the robot's."""
-        if cmd.command in ("confirm", "cancel"):
-            self.jobs.command(cmd)
-        else:
-            self.command(cmd.command)
+        return None
 
     # -- the tasks ---------------------------------------------------------------------------
     async def run(self, extra: list[Any] | None = None) -> None:
@@ -269,6 +349,7 @@ class RobotService(PlanIntake):
                 tg.create_task(self._telemetry(), name="telemetry")
                 tg.create_task(self._state_loop(), name="state")
                 tg.create_task(self.jobs.run(), name="jobs")
+                tg.create_task(self._link_guard(), name="link-guard")
                 interval = watchdog_interval_s()
                 if interval:
                     tg.create_task(self._watchdog(interval), name="watchdog")
@@ -446,3 +527,11 @@ def _write_state(store: StateStore, state: SavedState) -> None:
         store.save(state)
     except OSError as exc:  # a full or read-only disk must not stop the robot mid-move
         log.error("cannot save the runtime state to %s: %s", store.path, exc)
+
+
+def _logged(write: Callable[[], None]) -> None:
+    """A write on the writer thread: a failing disk is logged, never raised into nowhere."""
+    try:
+        write()
+    except OSError as exc:
+        log.error("cannot save: %s", exc)

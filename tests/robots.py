@@ -10,11 +10,11 @@ from typing import Any
 
 from gridcourier.launch.robot import Robot, assemble
 from gridcourier.mqtt import Backoff
-from gridcourier.runtime.clock import MonotonicClock
 from gridcourier.runtime.config import DriveConfig, RuntimeConfig
-from gridcourier.runtime.mqtt_link import MqttLink
+from gridcourier.runtime.hardware.sim import SimRobot
+from gridcourier.runtime.link.mqtt_link import MqttLink
+from gridcourier.runtime.motion.clock import MonotonicClock
 from gridcourier.runtime.service import RobotService
-from gridcourier.runtime.sim import SimRobot
 
 #: The simulated robots of the tests drive 1.7 times the calibrated speeds: the same moves and
 #: checks, less waiting (a test that needs the calibrated robot passes ``drive=``).

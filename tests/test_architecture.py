@@ -42,14 +42,14 @@ THIRD_PARTY: dict[str, set[str]] = {
     GROUND: {"aiomqtt"},
     "rl": {"numpy", "torch", "PIL"},
     "runtime": {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio"},
-    "console": {"textual", "rich", "aiomqtt", "httpx", "textual_serve"},
+    "console": {"textual", "rich", "aiomqtt", "httpx", "textual_serve", "aiohttp"},
     "hub": {"starlette", "uvicorn", "amqtt"},
     "launch": set(),
 }
 
 #: I/O libraries with one owning module per floor, so swapping one touches one file.
 OWNED = {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio", "starlette", "uvicorn", "amqtt", "torch",
-         "textual_serve", "PIL"}
+         "textual_serve", "aiohttp", "PIL"}
 
 _MODULE_STRING = re.compile(r"^gridcourier(\.\w+)+(:\w+)?$")
 
@@ -141,11 +141,11 @@ def test_only_the_dqn_module_imports_torch() -> None:
 
 
 def test_the_executor_and_the_service_know_no_simulator_and_no_transport() -> None:
-    drive = imports_of(ROOT / "runtime" / "drive.py")
-    assert not any(n.startswith("gridcourier.runtime.sim") for n in drive), sorted(drive)
+    drive = imports_of(ROOT / "runtime" / "motion" / "drive.py")
+    assert not any(n.startswith("gridcourier.runtime.hardware.sim") for n in drive), sorted(drive)
     service = imports_of(ROOT / "runtime" / "service.py")
-    links = {"gridcourier.runtime.mqtt_link", "gridcourier.runtime.blob_poller", "gridcourier.mqtt",
-             "gridcourier.runtime.sim", "aiomqtt", "httpx"}
+    links = {"gridcourier.runtime.link.mqtt_link", "gridcourier.runtime.link.blob_poller", "gridcourier.mqtt",
+             "gridcourier.runtime.hardware.sim", "aiomqtt", "httpx"}
     assert not {n for n in service if any(n == m or n.startswith(m + ".") for m in links)}
     assert "def connect_mqtt" not in (ROOT / "runtime" / "service.py").read_text()
 
@@ -158,6 +158,9 @@ def test_every_folder_is_a_package_the_wheel_installs() -> None:
         assert (ROOT / floor / "__init__.py").exists()
         assert config["package-dir"][f"gridcourier.{floor}"] == floor
         assert f"gridcourier.{floor}" in config["packages"]
+        for room in sorted(d for d in (ROOT / floor).iterdir() if d.is_dir() and any(d.glob("*.py"))):
+            assert (room / "__init__.py").exists(), room
+            assert f"gridcourier.{floor}.{room.name}" in config["packages"], room
     # no top-level name that a distribution on the package index already has
     assert all(p == GROUND or p.startswith(GROUND + ".") for p in config["packages"])
 
@@ -182,3 +185,20 @@ def test_missing_numpy_is_a_clear_error(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1, done.stderr
     assert "needs numpy, which is not installed" in done.stderr
+
+
+def test_the_ground_floor_has_no_import_cycle() -> None:
+    """No two modules of the contract import each other, however indirectly (a ``TYPE_CHECKING``
+    import counts: it is still a circle for a reader and for the type checker)."""
+    modules = {f"{GROUND}.{p.stem}": p for p in floor_files(GROUND) if p.stem != "__init__"}
+    graph = {name: {m for m in imports_of(path) if m in modules and m != name}
+             for name, path in modules.items()}
+
+    def reaches(start: str, goal: str, seen: set[str]) -> bool:
+        for nxt in graph[start]:
+            if nxt == goal or (nxt not in seen and (seen.add(nxt) or reaches(nxt, goal, seen))):
+                return True
+        return False
+
+    circles = sorted(name for name in graph if reaches(name, name, set()))
+    assert not circles, f"modules on an import circle: {circles}"

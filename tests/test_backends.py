@@ -23,9 +23,9 @@ from fake_pigpiod import FakePigpiod
 from fake_rgpiod import FakeRgpiod
 from waiting import until
 
-from gridcourier.runtime.clock import MonotonicClock, SimulatedClock
 from gridcourier.runtime.config import PinConfig
-from gridcourier.runtime.hardware import Hardware, HardwareError
+from gridcourier.runtime.hardware.hardware import Hardware, HardwareError
+from gridcourier.runtime.motion.clock import MonotonicClock, SimulatedClock
 
 PINS = PinConfig(estop=22)
 MOTOR_PINS = (PINS.ena, PINS.enb, PINS.in1, PINS.in2, PINS.in3, PINS.in4)
@@ -79,7 +79,7 @@ class PigpioRig(Rig):
     START_TICK = (1 << 32) - 3_000  # 3 ms before pigpio's 32-bit microsecond tick wraps
 
     def open(self) -> Hardware:
-        from gridcourier.runtime.pigpio_backend import PigpioHardware
+        from gridcourier.runtime.hardware.pigpio_backend import PigpioHardware
 
         self.daemon.tick = self.START_TICK
         return PigpioHardware(PINS, MonotonicClock(), port=self.daemon.port, connect_attempts=1)
@@ -117,7 +117,7 @@ class LgpioRig(Rig):
         self.daemon = FakeRgpiod(input_level={PINS.estop: 0})  # the button closed: released
 
     def open(self) -> Hardware:
-        from gridcourier.runtime.lgpio_backend import LgpioHardware
+        from gridcourier.runtime.hardware.lgpio_backend import LgpioHardware
 
         return LgpioHardware(PINS, MonotonicClock(), host="127.0.0.1", port=self.daemon.port)
 
@@ -149,7 +149,7 @@ class SimRig(Rig):
     name = "sim"
 
     def open(self) -> Hardware:
-        from gridcourier.runtime.sim import SimRobot
+        from gridcourier.runtime.hardware.sim import SimRobot
 
         self.clock = SimulatedClock()
         self.sim = SimRobot(self.clock, seed=1)
@@ -345,8 +345,8 @@ def test_the_runtime_ends_with_status_2_and_one_line_when_rgpiod_dies(tmp_path: 
 
 
 def test_auto_picks_lgpio_on_a_pi_5_and_pigpio_where_pigpiod_runs() -> None:
-    from gridcourier.runtime.backends import choose_backend
     from gridcourier.runtime.config import RuntimeConfig
+    from gridcourier.runtime.hardware.backends import choose_backend
 
     with FakePigpiod() as pigpiod:
         config = RuntimeConfig(backend="auto", pigpio_port=pigpiod.port)

@@ -10,7 +10,7 @@ import pytest
 from http_fixture import Reply, Script, http_server
 from robots import make_robot, run_until_arrived
 
-from gridcourier.runtime.blob_poller import BlobPoller
+from gridcourier.runtime.link.blob_poller import BlobPoller
 from gridcourier.runtime.service import RobotService
 
 PLAN = b'{"array": ["2"]}'

@@ -143,8 +143,9 @@ def test_blob_server_on_a_busy_port_is_one_line_exit_2() -> None:
 
 
 def test_answers_like_jsonblob_com_for_browsers_and_health_checks() -> None:
-    with blob_server() as base, httpx.Client(base_url=base) as http:
-        created = http.post("/api/jsonBlob", json=PLAN, headers={"Origin": "https://dash.example"})
+    with blob_server(write_token="t0k") as base, httpx.Client(base_url=base) as http:
+        created = http.post("/api/jsonBlob", json=PLAN, headers={"Origin": "https://dash.example",
+                                                                 "Authorization": "Bearer t0k"})
         blob_id = created.headers["X-jsonblob"]
         assert created.headers["Location"].endswith(f"/api/jsonBlob/{blob_id}")
         assert created.headers["access-control-allow-origin"] == "*"
@@ -171,3 +172,37 @@ def test_cors_can_be_narrowed_to_named_origins() -> None:
         assert ok.headers["access-control-allow-origin"] == "https://dash.example"
         other = http.get("/health", headers={"Origin": "https://evil.example"})
         assert "access-control-allow-origin" not in other.headers
+
+
+def test_without_a_token_no_other_site_writes_and_nothing_grows_without_bound() -> None:
+    """Without a token it answered every origin with ``*``, took cross-site text/plain POSTs, PUT
+    and DELETE, and stored without limit."""
+    with blob_server(max_blobs=2, max_total_bytes=200) as base, httpx.Client(base_url=base) as http:
+        mine = http.post("/api/jsonBlob", json=PLAN)
+        assert mine.status_code == 201 and "access-control-allow-origin" not in mine.headers
+        where = mine.headers["Location"]
+        foreign = {"Origin": "https://evil.example"}
+        assert http.post("/api/jsonBlob", json=PLAN, headers=foreign).status_code == 403
+        assert http.put(where, json={"array": []}, headers=foreign).status_code == 403
+        assert http.delete(where, headers=foreign).status_code == 403
+        form = http.post("/api/jsonBlob", content=json.dumps(PLAN), headers={"Content-Type": "text/plain"})
+        assert form.status_code == 415
+        assert http.get(where, headers=foreign).headers.get("access-control-allow-origin") is None
+        assert http.post("/api/jsonBlob", json=PLAN).status_code == 201
+        full = http.post("/api/jsonBlob", json=PLAN)
+        assert full.status_code == 507 and "2 blobs" in full.json()["message"]
+        big = http.put(where, json={"array": ["1"] * 60})
+        assert big.status_code == 507 and "200 bytes" in big.json()["message"]
+        assert http.get(where).json() == PLAN  # nothing lost
+
+
+def test_without_a_token_it_serves_loopback_only() -> None:
+    import os
+    import sys
+
+    exe = str(Path(sys.executable).parent / "gridcourier")
+    env = {k: v for k, v in os.environ.items() if k != "GRIDCOURIER_BLOB_TOKEN"}
+    done = subprocess.run([exe, "blob-server", "--host", "0.0.0.0", "--port", "18999", "--db", ":memory:"],
+                          capture_output=True, text=True, check=False, timeout=30, env=env)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1
+    assert "loopback only" in done.stderr

@@ -14,12 +14,12 @@ from pathlib import Path
 import pytest
 
 from gridcourier.errors import ConfigError
-from gridcourier.runtime.calibrate import calibrate
-from gridcourier.runtime.clock import SimulatedClock
 from gridcourier.runtime.config import DriveConfig
 from gridcourier.runtime.config_file import set_keys
-from gridcourier.runtime.doctor import doctor
-from gridcourier.runtime.sim import WIRING_FAULTS, MiswiredRobot, SimObserver, SimParams, SimRobot
+from gridcourier.runtime.hardware.sim import WIRING_FAULTS, MiswiredRobot, SimObserver, SimParams, SimRobot
+from gridcourier.runtime.motion.clock import SimulatedClock
+from gridcourier.runtime.tools.calibrate import calibrate
+from gridcourier.runtime.tools.doctor import doctor
 
 EXE = str(Path(sys.executable).parent / "gridcourier")
 
@@ -66,7 +66,7 @@ def test_calibrate_recovers_the_simulated_robots_true_parameters(params: SimPara
 def test_calibrate_measures_a_configured_gyros_sensitivity() -> None:
     """A gyro 2.5% too sensitive (within the datasheet's 3%): the angle it integrates over the two
     whole turns, against the angle measured, gives the correction; the ticks are as without it."""
-    from gridcourier.runtime.sim_sensors import GyroSpec
+    from gridcourier.runtime.hardware.sim_sensors import GyroSpec
 
     async def go() -> None:
         clock = SimulatedClock()

@@ -121,7 +121,7 @@ async def test_stop_estop_and_resume_keys_reach_the_robot(broker: int) -> None:
     app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
     async with robots(url, "courier-1") as (robot,), app.run_test(size=(100, 30)) as pilot:
         await connect_train_publish(pilot, app)
-        await wait_for(pilot, lambda: robot.state == "driving", 10, "driving")
+        await wait_for(pilot, lambda: robot.state == "driving", 10, "driving", lambda: list(robot.events))
         await pilot.press("e")
         await wait_for(pilot, lambda: robot.state == "estop", 5, "e-stop")
         assert robot.hw.duty == (0.0, 0.0)  # type: ignore[attr-defined]

@@ -58,7 +58,8 @@ def confirm(broker: int, stop: int) -> None:
     done = subprocess.run([EXE, "cmd", "confirm", "--mqtt", f"mqtt://127.0.0.1:{broker}", "--robot", "dl1",
                            "--stop", str(stop)], capture_output=True, text=True, check=False, timeout=30)
     assert done.returncode == 0, done.stderr
-    assert json.loads(done.stdout) == {"robot_id": "dl1", "command": "confirm", "sent": True, "stop": stop}
+    assert json.loads(done.stdout) == {"robot_id": "dl1", "command": "confirm", "sent": True, "stop": stop,
+                                       "answer": "accepted"}
 
 
 @pytest.mark.slow

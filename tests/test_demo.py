@@ -126,3 +126,29 @@ async def test_a_robot_ignores_other_robots_plans_even_when_the_broker_hands_the
         finally:
             alpha_task.cancel()
             await asyncio.gather(alpha_task, return_exceptions=True)
+
+
+async def test_the_embedded_broker_refuses_a_packet_larger_than_a_robot_takes() -> None:
+    """amqtt took a packet of any size and handed it whole to the robot, which refused it only then."""
+    import aiomqtt
+
+    from gridcourier.protocol import MAX_PLAN_BYTES
+
+    async with embedded_broker() as url:
+        port = int(url.rsplit(":", 1)[1])
+        async with aiomqtt.Client("127.0.0.1", port) as listener:
+            await listener.subscribe("gridcourier/r/plan", qos=1)
+            try:
+                async with aiomqtt.Client("127.0.0.1", port) as sender:
+                    await sender.publish("gridcourier/r/plan", b"y" * (MAX_PLAN_BYTES + 8192), qos=1,
+                                         timeout=5)
+                refused = False
+            except aiomqtt.MqttError:
+                refused = True
+            async with aiomqtt.Client("127.0.0.1", port) as sender:
+                await sender.publish("gridcourier/r/plan", b"x" * MAX_PLAN_BYTES, qos=1)
+            async with asyncio.timeout(10):
+                async for msg in listener.messages:
+                    got = len(msg.payload)  # type: ignore[arg-type]
+                    break
+    assert refused and got == MAX_PLAN_BYTES

@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from gridcourier.protocol import STATES, check_robot_id
-from gridcourier.runtime.discovery import (
+from gridcourier.runtime.link.discovery import (
     discovery_messages,
     entity_id,
     install_id,

@@ -11,14 +11,14 @@ from blocking import run_without
 
 from gridcourier.decoder import Move
 from gridcourier.grid import Direction
-from gridcourier.runtime.clock import SimulatedClock
 from gridcourier.runtime.config import DriveConfig, SensorConfig
-from gridcourier.runtime.control import DriveController, EStopError, SpeedEstimator, StallError
-from gridcourier.runtime.drive import drive
-from gridcourier.runtime.odometry import Pose
-from gridcourier.runtime.sim import SimParams, SimRobot
-from gridcourier.runtime.sim_drive import drive_simulated
-from gridcourier.runtime.sim_sensors import FLOORS
+from gridcourier.runtime.hardware.sim import SimParams, SimRobot
+from gridcourier.runtime.hardware.sim_drive import drive_simulated
+from gridcourier.runtime.hardware.sim_sensors import FLOORS
+from gridcourier.runtime.motion.clock import SimulatedClock
+from gridcourier.runtime.motion.control import DriveController, EStopError, SpeedEstimator, StallError
+from gridcourier.runtime.motion.drive import drive
+from gridcourier.runtime.motion.odometry import Pose
 
 # A 10-move course with five turns (right, left, left, right, right).
 ROUTE = [2, 2, 3, 3, 2, 2, 1, 2, 3, 3]
@@ -172,10 +172,11 @@ def test_runtime_runs_without_numpy_torch_or_textual() -> None:
     done = run_without({"numpy", "torch", "textual", "gridcourier.rl", "gridcourier.console",
                                  "gridcourier.hub", "gridcourier.launch"}, (
         "from gridcourier.grid import Direction\n"
-        "from gridcourier.runtime.sim_drive import drive_simulated\n"
-        "import gridcourier.runtime.cli, gridcourier.runtime.control, gridcourier.runtime.sim\n"
-        "import gridcourier.runtime.service, gridcourier.runtime.pigpio_backend\n"
-        "import gridcourier.runtime.mqtt_link, gridcourier.runtime.blob_poller\n"
+        "from gridcourier.runtime.hardware.sim_drive import drive_simulated\n"
+        "import gridcourier.runtime.cli, gridcourier.runtime.motion.control\n"
+        "import gridcourier.runtime.hardware.sim\n"
+        "import gridcourier.runtime.service, gridcourier.runtime.hardware.pigpio_backend\n"
+        "import gridcourier.runtime.link.mqtt_link, gridcourier.runtime.link.blob_poller\n"
         "r = drive_simulated([2, 3], (0, 0), Direction.RIGHT)\n"
         "sys.exit(0 if r.arrived else 1)\n"))
     assert done.returncode == 0, done.stderr
@@ -185,7 +186,7 @@ def test_runtime_runs_without_numpy_torch_or_textual() -> None:
 def test_service_reports_a_stall_as_a_fault_and_stops() -> None:
     from gridcourier.protocol import Plan
     from gridcourier.runtime.config import RuntimeConfig
-    from gridcourier.runtime.intake import ThreadChecker
+    from gridcourier.runtime.link.intake import ThreadChecker
     from gridcourier.runtime.service import RobotService
 
     async def go() -> tuple[RobotService, JammedRobot, float]:
@@ -213,7 +214,7 @@ def test_estop_then_resume_at_once_lets_the_next_plan_drive() -> None:
     """Regression: the aborted move's handler must not re-latch the e-stop after a quick resume."""
     from gridcourier.protocol import Plan
     from gridcourier.runtime.config import RuntimeConfig
-    from gridcourier.runtime.intake import ThreadChecker
+    from gridcourier.runtime.link.intake import ThreadChecker
     from gridcourier.runtime.service import RobotService
 
     async def go() -> RobotService:

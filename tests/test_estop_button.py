@@ -17,9 +17,9 @@ from gridcourier.errors import ConfigError
 from gridcourier.grid import Direction
 from gridcourier.launch.robot import assemble
 from gridcourier.protocol import Plan
-from gridcourier.runtime.clock import MonotonicClock, SimulatedClock
 from gridcourier.runtime.config import PinConfig, RuntimeConfig, load_runtime_config
-from gridcourier.runtime.sim import SimRobot
+from gridcourier.runtime.hardware.sim import SimRobot
+from gridcourier.runtime.motion.clock import MonotonicClock, SimulatedClock
 
 pytestmark = pytest.mark.reliability
 
@@ -82,9 +82,9 @@ def test_the_button_through_pigpio_and_the_emulated_daemon() -> None:
     from fake_pigpiod import FakePigpiod
 
     from gridcourier.runtime.config import DriveConfig
-    from gridcourier.runtime.control import DriveController
-    from gridcourier.runtime.odometry import Pose
-    from gridcourier.runtime.pigpio_backend import PigpioHardware
+    from gridcourier.runtime.hardware.pigpio_backend import PigpioHardware
+    from gridcourier.runtime.motion.control import DriveController
+    from gridcourier.runtime.motion.odometry import Pose
 
     pins = PinConfig(estop=22)
 

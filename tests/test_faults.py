@@ -28,8 +28,8 @@ from gridcourier.errors import CourseError, ModelError
 from gridcourier.grid import Course, Direction
 from gridcourier.mqtt import Backoff
 from gridcourier.protocol import Plan, topic
-from gridcourier.runtime.blob_poller import BlobPoller
-from gridcourier.runtime.state_store import SavedState, StateStore
+from gridcourier.runtime.jobs.state_store import SavedState, StateStore
+from gridcourier.runtime.link.blob_poller import BlobPoller
 
 pytestmark = pytest.mark.reliability
 EXE = str(Path(sys.executable).parent / "gridcourier")
@@ -55,7 +55,8 @@ async def test_broker_dies_mid_route_robot_finishes_and_delivers_its_events_late
         service, link = linked.service, linked.link
         assert link is not None
         task = asyncio.create_task(service.run(linked.tasks))
-        await publish(broker.url, "courier-1", RIGHT4)
+        await asyncio.wait_for(link.subscribed.wait(), 20)  # live: a robot without a state file
+        await publish(broker.url, "courier-1", RIGHT4)      # takes no retained plan
         await until(lambda: sum(e["event"] == "move_done" for e in service.events) >= 1, 20, "first move")
         broker.stop()                                              # the fault, mid-route
         await until(lambda: has_event(service, "arrived"), 30, "arrival with the broker down")
@@ -199,9 +200,12 @@ async def test_restart_after_a_signal_mid_move_resumes_without_redriving(tmp_pat
 async def test_estop_wins_within_100ms_while_plans_and_commands_flood_in(tmp_path: Path) -> None:
     broker = Broker(tmp_path, persistent=False)
     broker.start()
-    service, extra = make_robot(mqtt_url=broker.url)
-    task = asyncio.create_task(service.run(extra))
+    linked = make_linked(mqtt_url=broker.url)
+    service, link = linked.service, linked.link
+    assert link is not None
+    task = asyncio.create_task(service.run(linked.tasks))
     try:
+        await asyncio.wait_for(link.subscribed.wait(), 20)
         await publish(broker.url, "courier-1", replace(RIGHT4, robot_id="courier-1"))
         await until(lambda: service.state == "driving" and max(map(abs, service.hw.duty)) > 0.05,  # type: ignore[attr-defined]
                     20, "driving")

@@ -311,3 +311,48 @@ def test_the_readmes_floor_plan_example_runs_as_written(tmp_path: Path) -> None:
         assert png.size == (600, 400)
     job = json.loads((tmp_path / "job.json").read_text())
     assert [s["name"] for s in job["stops"]] == ["north 3", "south 5", "north 6"]
+
+
+def test_a_tiny_image_with_huge_cells_costs_nothing(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """The image was padded to whole cells before any bound was checked: a 67-byte PNG with a large
+    --cell asked numpy for terabytes (a traceback, exit 1)."""
+    from gridcourier.launch.main import main
+
+    png = tmp_path / "tiny.png"
+    Image.new("L", (1, 1), 255).save(png)
+    status = main(["course", "import", str(png), "--resolution", "0.0001", "--cell", "100",
+                   "--out", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "free" in err
+    # and the grid anchored at the lower-left corner blocks cells past the image, as before
+    unsafe = np.zeros((3, 5), dtype=bool)
+    assert reduce_to_cells(unsafe, 1.0, 2.0).tolist() == [[True, True, True], [False, False, True]]
+
+
+def test_hostile_places_and_fifos_are_one_line_errors(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """TOML places bypassed the bounded loader (deep nesting, huge integers: tracebacks), and a FIFO
+    named as the image, the places or the course hung the command for ever."""
+    import os
+
+    from gridcourier.launch.main import main
+
+    yaml = write_map(tmp_path, building(0.8))
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
+    huge = tmp_path / "huge.toml"
+    huge.write_text(f"[kitchen]\ncell = [{'9' * 4000}, 1]\n")
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    cases = [["course", "import", str(yaml), "--cell", "0.1", "--places", str(deep)],
+             ["course", "import", str(yaml), "--cell", "0.1", "--places", str(huge)],
+             ["course", "import", str(yaml), "--cell", "0.1", "--places", str(fifo)],
+             ["course", "import", str(fifo), "--cell", "0.1", "--resolution", "0.05"],
+             ["course", "show", str(fifo)],
+             ["publish", str(fifo), "--mqtt", "mqtt://127.0.0.1:1"]]
+    for argv in cases:
+        status = main([*argv, *(["--out", str(tmp_path / "c.json")] if argv[1] == "import" else [])])
+        err = capsys.readouterr().err
+        assert status == 2 and err.count("\n") == 1, (argv, err)
+    assert not (tmp_path / "c.json").exists()

@@ -13,15 +13,15 @@ import random
 import pytest
 
 from gridcourier.grid import Direction
-from gridcourier.runtime.clock import SimulatedClock
 from gridcourier.runtime.config import DriveConfig, SensorConfig
-from gridcourier.runtime.control import DriveController, EStopError
-from gridcourier.runtime.drive import drive_with
-from gridcourier.runtime.fusion import B, Estimator, FusionConfig, Lost
-from gridcourier.runtime.hardware import LineEdge
-from gridcourier.runtime.odometry import Pose
-from gridcourier.runtime.sim import SimRobot
-from gridcourier.runtime.sim_sensors import FLOORS, LineSpec, SimLines
+from gridcourier.runtime.hardware.hardware import LineEdge
+from gridcourier.runtime.hardware.sim import SimRobot
+from gridcourier.runtime.hardware.sim_sensors import FLOORS, LineSpec, SimLines
+from gridcourier.runtime.motion.clock import SimulatedClock
+from gridcourier.runtime.motion.control import DriveController, EStopError
+from gridcourier.runtime.motion.drive import drive_with
+from gridcourier.runtime.motion.fusion import B, Estimator, FusionConfig, Lost
+from gridcourier.runtime.motion.odometry import Pose
 
 DRIVE = DriveConfig()
 CPT = 1.0 / DRIVE.ticks_per_cell

@@ -29,12 +29,12 @@ from gridcourier.hub.blob_server import BlobStore, create_app
 from gridcourier.protocol import Command, Plan, RobotEvent, RobotState, check_robot_id, parse_robot_message
 from gridcourier.rl.course import parse_course
 from gridcourier.rl.qlearning import QModel
-from gridcourier.runtime.clock import SimulatedClock
 from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
-from gridcourier.runtime.intake import ThreadChecker
+from gridcourier.runtime.hardware.sim import SimRobot
+from gridcourier.runtime.jobs.state_store import SavedState
+from gridcourier.runtime.link.intake import ThreadChecker
+from gridcourier.runtime.motion.clock import SimulatedClock
 from gridcourier.runtime.service import RobotService
-from gridcourier.runtime.sim import SimRobot
-from gridcourier.runtime.state_store import SavedState
 
 pytestmark = pytest.mark.reliability
 
@@ -272,7 +272,7 @@ def test_blob_server_requests(method: str, body: bytes, headers: dict[str, str],
             response = await client.request(method, f"/api/jsonBlob{blob}", content=body, headers=headers)
             return response.status_code
 
-    assert asyncio.run(go()) in (200, 201, 304, 400, 401, 403, 404, 405, 413)
+    assert asyncio.run(go()) in (200, 201, 304, 400, 401, 403, 404, 405, 413, 415, 507)
 
 
 @fuzz

@@ -36,8 +36,8 @@ from gridcourier.protocol import (
     topic,
 )
 from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
+from gridcourier.runtime.jobs.state_store import SavedState, StateStore
 from gridcourier.runtime.service import RobotService
-from gridcourier.runtime.state_store import SavedState, StateStore
 from gridcourier.signing import sign
 
 pytestmark = pytest.mark.reliability
@@ -138,7 +138,8 @@ async def test_the_papers_bare_plan_is_driven_once_across_a_broker_restart(tmp_p
         address = BrokerAddress.parse(broker.url)
         async with connection(address) as client:
             await client.publish(topic("courier-1", "plan"), b'{"array": ["2"]}', qos=1, retain=True)
-        linked = make_linked("courier-1", broker.url, backoff=Backoff(initial_s=0.2, max_s=0.5))
+        linked = make_linked("courier-1", broker.url, backoff=Backoff(initial_s=0.2, max_s=0.5),
+                             state_file=str(tmp_path / "state.json"))  # it takes retained work
         service, link = linked.service, linked.link
         assert link is not None
         async with running([(service, linked.tasks)]):
@@ -354,7 +355,7 @@ def test_saved_files_get_the_usual_mode_and_settings_stay_private(tmp_path: Path
 
 
 async def test_a_plan_flood_is_dropped_and_reported_once_while_commands_go_first() -> None:
-    from gridcourier.runtime.plan_intake import MAX_PENDING
+    from gridcourier.runtime.link.plan_intake import MAX_PENDING
 
     robot, _ = make_robot()
     async with running([(robot, [])]):
@@ -388,7 +389,7 @@ def test_the_robots_course_comes_from_its_configuration_or_the_flag(tmp_path: Pa
 async def test_a_cancelled_link_stops_whenever_the_cancel_lands(broker: int, delay_ms: int) -> None:
     """Regression: a cancel that aiomqtt turned into an MqttError while connecting was taken for a
     lost connection, and the link reconnected forever instead of stopping."""
-    from gridcourier.runtime.mqtt_link import MqttLink
+    from gridcourier.runtime.link.mqtt_link import MqttLink
 
     async def nothing(name: str, payload: bytes) -> None:
         return None

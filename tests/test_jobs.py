@@ -19,11 +19,11 @@ from gridcourier.errors import PlanError
 from gridcourier.grid import Course, Direction, directions_to_cells
 from gridcourier.jobs import MAX_STOPS, Job, Stop
 from gridcourier.protocol import Command, RobotEvent, parse_robot_message
-from gridcourier.runtime.clock import SimulatedClock
 from gridcourier.runtime.config import RuntimeConfig
-from gridcourier.runtime.intake import ThreadChecker
+from gridcourier.runtime.hardware.sim import SimRobot
+from gridcourier.runtime.link.intake import ThreadChecker
+from gridcourier.runtime.motion.clock import SimulatedClock
 from gridcourier.runtime.service import RobotService
-from gridcourier.runtime.sim import SimRobot
 from gridcourier.signing import sign
 
 R, D, L, U = Direction.RIGHT, Direction.DOWN, Direction.LEFT, Direction.UP

@@ -38,7 +38,9 @@ def test_train_publish_mqtt_two_robots_drive_and_arrive(broker: int, tmp_path: P
         assert out["mqtt"] == "published" and out["robot_id"] == robot
     # The plans are retained: robots that connect afterwards still get them.
     async def go() -> list[tuple[RobotService, list[Any]]]:
-        robots = [make_robot("left-bot", url), make_robot("right-bot", url)]
+        # (a robot takes retained work only with a state file, which tells it what it drove before)
+        robots = [make_robot(name, url, state_file=str(tmp_path / f"{name}.json"))
+                  for name in ("left-bot", "right-bot")]
         await run_until_arrived(robots)
         return robots
 
@@ -119,7 +121,7 @@ def test_cmd_stops_a_driving_robot_and_is_one_line_when_the_broker_is_away(
     service = asyncio.run(go())
     assert service.state == "estop"
     assert json.loads(capsys.readouterr().out.splitlines()[-1]) == {
-        "robot_id": "cmd-bot", "command": "estop", "sent": True}
+        "robot_id": "cmd-bot", "command": "estop", "sent": True, "answer": "accepted"}
     assert main(["cmd", "stop", "--mqtt", f"mqtt://127.0.0.1:{free_port()}"]) == 3
     err = capsys.readouterr().err
-    assert err.startswith("gridcourier: error: cannot send stop") and err.count("\n") == 1
+    assert err.startswith("gridcourier: error: cannot reach mqtt://127.0.0.1:") and err.count("\n") == 1

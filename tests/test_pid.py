@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gridcourier.runtime.pid import PID_START, PIDGains, PIDState, pid_update
+from gridcourier.runtime.motion.pid import PID_START, PIDGains, PIDState, pid_update
 
 
 def test_proportional_only() -> None:

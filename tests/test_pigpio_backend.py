@@ -17,10 +17,10 @@ pigpio = pytest.importorskip("pigpio")
 from fake_pigpiod import FakePigpiod  # noqa: E402
 from waiting import until  # noqa: E402
 
-from gridcourier.runtime.clock import MonotonicClock  # noqa: E402
 from gridcourier.runtime.config import PinConfig  # noqa: E402
-from gridcourier.runtime.hardware import HardwareError  # noqa: E402
-from gridcourier.runtime.pigpio_backend import PigpioHardware  # noqa: E402
+from gridcourier.runtime.hardware.hardware import HardwareError  # noqa: E402
+from gridcourier.runtime.hardware.pigpio_backend import PigpioHardware  # noqa: E402
+from gridcourier.runtime.motion.clock import MonotonicClock  # noqa: E402
 
 PINS = PinConfig()
 EXE = str(Path(sys.executable).parent / "gridcourier")
@@ -158,7 +158,7 @@ def test_pin_config_validation() -> None:
 
 async def _bridge(daemon: FakePigpiod, sim: object, clock: MonotonicClock, t0: float) -> None:
     """Wire the emulated daemon's pins to a simulated robot and its encoders back, in real time."""
-    from gridcourier.runtime.sim import SimRobot
+    from gridcourier.runtime.hardware.sim import SimRobot
 
     assert isinstance(sim, SimRobot)
     sent = [0, 0]
@@ -186,8 +186,8 @@ def test_drive_through_pigpio_and_the_emulated_daemon(daemon: FakePigpiod) -> No
     """The real controller, the real pigpio client, an emulated pigpiod and a simulated robot."""
     from gridcourier.grid import Direction
     from gridcourier.runtime.config import DriveConfig
-    from gridcourier.runtime.drive import drive
-    from gridcourier.runtime.sim import SimRobot
+    from gridcourier.runtime.hardware.sim import SimRobot
+    from gridcourier.runtime.motion.drive import drive
 
     async def go() -> tuple[float, float]:
         clock = MonotonicClock()

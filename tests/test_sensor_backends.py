@@ -17,9 +17,9 @@ from fake_pigpiod import FakePigpiod
 from fake_rgpiod import FakeRgpiod
 from waiting import until
 
-from gridcourier.runtime.clock import MonotonicClock
 from gridcourier.runtime.config import PinConfig, SensorConfig
-from gridcourier.runtime.hardware import Hardware, HardwareError, LineEdge
+from gridcourier.runtime.hardware.hardware import Hardware, HardwareError, LineEdge
+from gridcourier.runtime.motion.clock import MonotonicClock
 
 PINS = PinConfig()
 BOTH = SensorConfig(gyro=True, lines=True)
@@ -41,10 +41,10 @@ class Daemon:
     def open(self, sensors: SensorConfig) -> Hardware:
         clock = MonotonicClock()
         if self.kind == "pigpio":
-            from gridcourier.runtime.pigpio_backend import PigpioHardware
+            from gridcourier.runtime.hardware.pigpio_backend import PigpioHardware
 
             return PigpioHardware(PINS, clock, port=self.d.port, connect_attempts=1, sensors=sensors)
-        from gridcourier.runtime.lgpio_backend import LgpioHardware
+        from gridcourier.runtime.hardware.lgpio_backend import LgpioHardware
 
         return LgpioHardware(PINS, clock, host="127.0.0.1", port=self.d.port, sensors=sensors)
 

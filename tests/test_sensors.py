@@ -17,8 +17,8 @@ from gridcourier.grid import Direction
 from gridcourier.launch.main import main
 from gridcourier.protocol import RobotState, Telemetry
 from gridcourier.runtime.config import RuntimeConfig, SensorConfig, load_runtime_config
-from gridcourier.runtime.sim import SimRobot
-from gridcourier.runtime.sim_drive import drive_simulated
+from gridcourier.runtime.hardware.sim import SimRobot
+from gridcourier.runtime.hardware.sim_drive import drive_simulated
 
 PLAN = {"array": ["2", "2", "3", "3", "2", "2", "1", "2", "3", "3"], "start": [2, 0]}
 

@@ -20,9 +20,9 @@ from waiting import until
 from gridcourier.grid import Course
 from gridcourier.mqtt import Backoff
 from gridcourier.protocol import Plan, parse_time, topic
-from gridcourier.runtime.discovery import install_id
+from gridcourier.runtime.hardware.sim import SimRobot
+from gridcourier.runtime.link.discovery import install_id
 from gridcourier.runtime.service import RobotService
-from gridcourier.runtime.sim import SimRobot
 
 
 async def start_robot(port: int, robot: str = "r1") -> tuple[RobotService, SimRobot, asyncio.Task[None]]:
@@ -208,15 +208,18 @@ def test_the_status_line_says_what_the_robot_is_doing() -> None:
 
 
 def test_a_second_runtime_with_the_same_robot_id_is_reported(
-        broker: int, caplog: pytest.LogCaptureFixture) -> None:
-    """The client id comes from the robot id, so a broker's ACLs can name it; two runtimes with one
-    robot id keep taking the session from each other, and that is reported, not left silent."""
+        broker: int, caplog: pytest.LogCaptureFixture, tmp_path: Path) -> None:
+    """The client id is kept beside the state file, so a second runtime of the same robot (the same
+    configuration started twice) has it too; the two keep taking the session from each other, and
+    that is reported, not left silent."""
     async def go() -> tuple[Any, Any]:
         url = f"mqtt://127.0.0.1:{broker}"
-        first = make_linked("dup-bot", url, backoff=Backoff(initial_s=0.1, max_s=0.3))
-        second = make_linked("dup-bot", url, backoff=Backoff(initial_s=0.1, max_s=0.3))
+        state = str(tmp_path / "state.json")
+        first = make_linked("dup-bot", url, backoff=Backoff(initial_s=0.1, max_s=0.3), state_file=state)
+        second = make_linked("dup-bot", url, backoff=Backoff(initial_s=0.1, max_s=0.3), state_file=state)
         assert first.link is not None and second.link is not None
-        assert first.link.client_id == "gridcourier-dup-bot"
+        assert first.link.client_id == second.link.client_id
+        assert first.link.client_id.startswith("gridcourier-dup-bot-")
         tasks = [asyncio.create_task(r.service.run(r.tasks)) for r in (first, second)]
         try:
             await until(lambda: first.link.duplicate_suspected or second.link.duplicate_suspected, 30,
@@ -227,9 +230,9 @@ def test_a_second_runtime_with_the_same_robot_id_is_reported(
             await asyncio.gather(*tasks, return_exceptions=True)
         return first.link, second.link
 
-    with caplog.at_level(logging.ERROR, logger="gridcourier.runtime.mqtt_link"):
+    with caplog.at_level(logging.ERROR, logger="gridcourier.runtime.link.mqtt_link"):
         asyncio.run(go())
-    assert any("another client seems to use MQTT client id gridcourier-dup-bot" in r.message
+    assert any("another client seems to use MQTT client id gridcourier-dup-bot-" in r.message
                for r in caplog.records)
 
 
@@ -276,7 +279,7 @@ async def _retained(port: int, pattern: str) -> dict[str, bytes]:
 def test_a_renamed_robot_clears_what_its_old_name_left(broker: int, tmp_path: Path) -> None:
     """The state file remembers the robot id; started under a new one, the runtime clears the old
     id's retained topics (Home Assistant device, state, availability, plan)."""
-    from gridcourier.runtime.state_store import SavedState, StateStore
+    from gridcourier.runtime.jobs.state_store import SavedState, StateStore
 
     async def go() -> tuple[dict[str, bytes], dict[str, bytes]]:
         url = f"mqtt://127.0.0.1:{broker}"
@@ -300,8 +303,8 @@ def test_a_renamed_robot_clears_what_its_old_name_left(broker: int, tmp_path: Pa
 
 def assemble_with_state(robot: str, url: str, store: Any) -> Any:
     from gridcourier.launch.robot import assemble
-    from gridcourier.runtime.clock import MonotonicClock
     from gridcourier.runtime.config import RuntimeConfig
+    from gridcourier.runtime.motion.clock import MonotonicClock
 
     clock = MonotonicClock()
     saved = store.load()

@@ -81,9 +81,10 @@ def test_every_command_reads_the_consoles_environment(broker: int) -> None:
     async def listen() -> bytes:
         async with aiomqtt.Client("127.0.0.1", broker) as client:
             await client.subscribe("gridcourier/env-bot/cmd", qos=1)
-            sent = gc("cmd", "estop", env=env)
-            assert sent.returncode == 0, sent.stderr
-            assert json.loads(sent.stdout) == {"robot_id": "env-bot", "command": "estop", "sent": True}
+            sent = gc("cmd", "estop", "--timeout", "0.5", env=env)
+            assert sent.returncode == 3, sent.stderr  # sent, and no robot answered
+            assert json.loads(sent.stdout) == {"robot_id": "env-bot", "command": "estop", "sent": True,
+                                               "answer": None}
             async for msg in client.messages:
                 return bytes(msg.payload) if isinstance(msg.payload, (bytes, bytearray)) else b""
         return b""
@@ -92,7 +93,7 @@ def test_every_command_reads_the_consoles_environment(broker: int) -> None:
 
     assert json.loads(asyncio.run(asyncio.wait_for(listen(), 30)))["command"] == "estop"
     # a flag still wins over the variable
-    flagged = gc("cmd", "stop", "--robot", "flag-bot", env=env)
+    flagged = gc("cmd", "stop", "--robot", "flag-bot", "--timeout", "0.5", env=env)
     assert json.loads(flagged.stdout)["robot_id"] == "flag-bot"
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from gridcourier.runtime.systemd import notify, watchdog_interval_s
+from gridcourier.runtime.link.systemd import notify, watchdog_interval_s
 
 UNIT = Path(__file__).resolve().parents[1] / "systemd" / "gridcourier-runtime.service"
 needs_systemd = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
@@ -147,7 +147,7 @@ def test_the_blob_server_unit_and_the_signed_plans_drop_in_verify(tmp_path: Path
     drop_in = tmp_path / f"{unit.name}.d"
     drop_in.mkdir()
     text = (SYSTEMD / f"{UNIT.name}.d" / "signed-plans.conf").read_text()
-    assert "LoadCredential=plan.key:" in text and "--key-file %d/plan.key" in text
+    assert "LoadCredential=plan.key:" in text and "\nExecStart" not in text
     (drop_in / "signed-plans.conf").write_text(text.replace("/opt/gridcourier/.venv/bin/gridcourier", exe))
     for name in ("gridcourier-blob-server.service", unit.name):
         done = subprocess.run(["systemd-analyze", "verify", name], cwd=tmp_path, capture_output=True,
@@ -202,6 +202,9 @@ def test_the_mosquitto_snippet_runs_and_its_acl_keeps_robots_to_their_own_topics
     async def check(port: int) -> dict[str, bool]:
         got: dict[str, bool] = {}
 
+        def login(user: str) -> aiomqtt.Client:
+            return aiomqtt.Client("127.0.0.1", port, username=user, password=f"pw-{user}")
+
         async def hears(user: str, topic: str) -> bool:
             async with aiomqtt.Client("127.0.0.1", port, username=user, password=f"pw-{user}") as listener:
                 await listener.subscribe(topic, qos=1)
@@ -218,6 +221,44 @@ def test_the_mosquitto_snippet_runs_and_its_acl_keeps_robots_to_their_own_topics
 
         got["own plan"] = await hears("courier-1", "gridcourier/courier-1/plan")
         got["another's plan"] = await hears("courier-1", "gridcourier/courier-2/plan")
+        got["own job"] = await hears("courier-1", "gridcourier/courier-1/job")
+        got["own cmd"] = await hears("courier-1", "gridcourier/courier-1/cmd")
+        got["another's cmd"] = await hears("courier-1", "gridcourier/courier-2/cmd")
+        # Home Assistant: a robot writes its own device config and nothing else under homeassistant/
+        async with login("operator") as op:
+            await op.subscribe("homeassistant/#", qos=1)
+            async with login("courier-1") as bot:
+                for where in ("device/gridcourier_courier-1", "device/gridcourier_courier-2",
+                              "sensor/another_integration"):
+                    await bot.publish(f"homeassistant/{where}/config", b"{}", qos=1)
+                await bot.publish("homeassistant/end", b"", qos=1)  # denied too: a mark to stop at
+            async with login("operator") as op2:
+                await op2.publish("homeassistant/end", b"end", qos=1)
+            written = []
+            async with asyncio.timeout(10):
+                async for msg in op.messages:
+                    if str(msg.topic) == "homeassistant/end":
+                        break
+                    written.append(str(msg.topic))
+        got["own device config"] = written == ["homeassistant/device/gridcourier_courier-1/config"]
+        # the broker refuses a packet larger than a robot takes (the sender is disconnected)
+        from gridcourier.protocol import MAX_PLAN_BYTES
+
+        async with login("courier-1") as bot:
+            await bot.subscribe("gridcourier/courier-1/plan", qos=1)
+            async with login("operator") as op:
+                await op.publish("gridcourier/courier-1/plan", b"x" * MAX_PLAN_BYTES, qos=1)
+            try:
+                async with login("operator") as op:
+                    await op.publish("gridcourier/courier-1/plan", b"y" * (MAX_PLAN_BYTES + 8192), qos=1,
+                                     timeout=5)
+                got["oversized refused"] = False
+            except aiomqtt.MqttError:
+                got["oversized refused"] = True
+            async with asyncio.timeout(10):
+                async for msg in bot.messages:
+                    got["largest plan passes"] = len(msg.payload) == MAX_PLAN_BYTES  # type: ignore[arg-type]
+                    break
         async with aiomqtt.Client("127.0.0.1", port, username="operator", password="pw-operator") as op:
             await op.subscribe("gridcourier/+/state", qos=1)
             for robot in ("courier-1", "courier-2"):
@@ -242,7 +283,9 @@ def test_the_mosquitto_snippet_runs_and_its_acl_keeps_robots_to_their_own_topics
 
     with mosquitto(tmp_path, conf) as port:
         got = asyncio.run(check(port))
-    assert got == {"own plan": True, "another's plan": False, "own state": True, "another's state": False,
+    assert got == {"own plan": True, "another's plan": False, "own job": True, "own cmd": True,
+                   "another's cmd": False, "own device config": True, "oversized refused": True,
+                   "largest plan passes": True, "own state": True, "another's state": False,
                    "wrong password": False}
 
 
@@ -258,7 +301,7 @@ def test_the_broker_password_comes_from_a_file_of_its_own(tmp_path: Path) -> Non
     from gridcourier.errors import ConfigError
 
     drop_in = (SYSTEMD / f"{UNIT.name}.d" / "broker-password.conf").read_text()
-    assert "LoadCredential=mqtt.password:" in drop_in and "--mqtt-password-file %d/mqtt.password" in drop_in
+    assert "LoadCredential=mqtt.password:" in drop_in
     passwd = tmp_path / "passwd"
     subprocess.run(["mosquitto_passwd", "-b", "-c", str(passwd), "courier-1", "s3cret word"], check=True,
                    capture_output=True)

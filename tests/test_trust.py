@@ -128,7 +128,8 @@ def test_signed_plan_published_with_the_cli_is_driven(tmp_path: Path,
         assert json.loads(capsys.readouterr().out)["signed"] is True
 
         async def go() -> RobotService:
-            service, extra = make_robot(mqtt_url=broker.url, plan_key_file=str(key))
+            service, extra = make_robot(mqtt_url=broker.url, plan_key_file=str(key),
+                                        state_file=str(tmp_path / "state.json"))  # takes the retained plan
             await run_until_arrived([(service, extra)])
             return service
 
@@ -179,7 +180,9 @@ def test_tls_and_password_login_and_secrets_stay_out_of_logs(
         kept_out = not link.connected and not link.subscribed.is_set()
         await publish_mqtt(Plan(directions=(Direction.RIGHT,), plan_id="tls-1"), good, "courier-1",
                            ca_file=str(ca))
-        robot, extra = make_robot("courier-1", mqtt_url=good, mqtt_ca_file=str(ca))
+        # the plan was retained before the robot came: it takes it with a state file
+        robot, extra = make_robot("courier-1", mqtt_url=good, mqtt_ca_file=str(ca),
+                                  state_file=str(ca.parent / "state.json"))
         await run_until_arrived([(robot, extra)])
         intruder_task.cancel()
         await asyncio.gather(intruder_task, return_exceptions=True)

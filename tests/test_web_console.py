@@ -38,6 +38,14 @@ def _wait_port(port: int, proc: subprocess.Popen[bytes], what: str, timeout_s: f
     raise AssertionError(f"{what} did not listen on {port}")
 
 
+def printed_address(server: subprocess.Popen[str]) -> str:
+    """The address with the token, as the server prints it once on starting."""
+    assert server.stdout is not None
+    line = server.stdout.readline()
+    assert line.startswith("console on http://") and "?token=" in line, line
+    return line.split()[2]
+
+
 def orange_on_grid(png: bytes) -> int:
     """Pixels of the path's orange arrows inside the grid."""
     _, _, rows = read_png(png)
@@ -101,12 +109,13 @@ def test_the_console_in_a_browser_trains_and_shows_the_path(tmp_path: Path) -> N
            "GRIDCOURIER_CONSOLE_CONFIG": str(tmp_path / "console.toml")}
     exe = Path(sys.executable).parent / "gridcourier"
     server = subprocess.Popen([str(exe), "console", "--web", "--port", str(web)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     browser = subprocess.Popen([chromium, "--headless=new", "--no-sandbox", "--disable-gpu",
                                 f"--remote-debugging-port={debug}", f"--user-data-dir={tmp_path / 'chrome'}",
                                 "--window-size=1280,800", "about:blank"],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
+        address = printed_address(server)
         _wait_port(web, server, "the web console")
         _wait_port(debug, browser, "chromium")
 
@@ -117,7 +126,7 @@ def test_the_console_in_a_browser_trains_and_shows_the_path(tmp_path: Path) -> N
                 async with http.ws_connect(page["webSocketDebuggerUrl"], max_msg_size=0) as ws:
                     tools = DevTools(ws)
                     await tools.call("Page.enable")
-                    await tools.call("Page.navigate", url=f"http://127.0.0.1:{web}/")
+                    await tools.call("Page.navigate", url=address)
                     deadline = time.monotonic() + 30
                     while not await tools.evaluate(
                             "document.body.classList.contains('-first-byte') && "

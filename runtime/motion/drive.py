@@ -1,7 +1,7 @@
 """Drive one plan: the executor hands decoded moves to the encoder-PID task, both in one TaskGroup.
 
 The executor knows only the hardware interface; driving on the simulator, with the report of how
-close it came, is :mod:`gridcourier.runtime.sim_drive`.
+close it came, is :mod:`gridcourier.runtime.hardware.sim_drive`.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from gridcourier.decoder import Move, decode_steps, heading_after
 from gridcourier.grid import Cell, Direction, step
 from gridcourier.runtime.config import DriveConfig, SensorConfig
-from gridcourier.runtime.control import DriveController
-from gridcourier.runtime.hardware import Clock, Hardware
-from gridcourier.runtime.odometry import Pose
+from gridcourier.runtime.hardware.hardware import Clock, Hardware
+from gridcourier.runtime.motion.control import DriveController
+from gridcourier.runtime.motion.odometry import Pose
 
 log = logging.getLogger(__name__)
 

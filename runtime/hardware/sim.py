@@ -26,9 +26,9 @@ from typing import Any
 
 from gridcourier.grid import Cell, Direction
 from gridcourier.runtime.config import SensorConfig
-from gridcourier.runtime.hardware import Clock, EncoderReading, LineEdge
-from gridcourier.runtime.odometry import HEADING_RAD
-from gridcourier.runtime.sim_sensors import FLOORS, GyroSpec, LineSpec, SimFloor, SimGyro, SimLines
+from gridcourier.runtime.hardware.hardware import Clock, EncoderReading, LineEdge
+from gridcourier.runtime.hardware.sim_sensors import FLOORS, GyroSpec, LineSpec, SimFloor, SimGyro, SimLines
+from gridcourier.runtime.motion.odometry import HEADING_RAD
 
 #: How soon after an edge a contact bounce repeats it.
 _BOUNCE_S = 20e-6

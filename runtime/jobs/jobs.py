@@ -24,16 +24,17 @@ import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any, Protocol
 
 from gridcourier.errors import PlanError
 from gridcourier.grid import Cell
 from gridcourier.jobs import Job
-from gridcourier.protocol import MAX_PLAN_BYTES, Command, Plan, parse_time
-from gridcourier.runtime.hardware import Clock
-from gridcourier.runtime.job_store import JobProgress, JobStore, job_document
-from gridcourier.runtime.state_store import SavedState
+from gridcourier.protocol import MAX_PLAN_BYTES, Command, Plan, future_problem, parse_time
+from gridcourier.runtime.hardware.hardware import Clock, sleep_or_wake
+from gridcourier.runtime.jobs.job_store import JobProgress, JobStore, job_document
+from gridcourier.runtime.jobs.refusals import Refusals, job_key
+from gridcourier.runtime.jobs.state_store import SavedState
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +51,8 @@ class JobHost(Protocol):
     cell: Cell
     state: str
     fault_from_state: str | None
+    link_problem: str | None
+    refusals: Refusals
 
     @property
     def latest_created(self) -> datetime | None: ...
@@ -165,11 +168,17 @@ class JobRunner:
         if job.job_id in self.jobs or job.job_id in p.finished:
             log.debug("job %s is known already; ignored", job.job_id)
             return False
+        before = self.host.refusals.reason(job_key(job))
+        if before is not None:
+            self.host.report("job_rejected", job_id=job.job_id, reason=f"refused before: {before}")
+            return False
         reason = None
         if job.robot_id not in (None, self.host.robot_id):
             reason = f"job is for robot {job.robot_id!r}, this is {self.host.robot_id!r}"
         elif self.host.fault_from_state is not None:
             reason = self.host.fault_from_state
+        elif (future := future_problem(job.created_at, datetime.now(UTC), "job")) is not None:
+            reason = future
         elif len(p.queue) >= MAX_QUEUE:
             reason = f"{len(p.queue)} jobs are queued already; the most is {MAX_QUEUE}"
         else:
@@ -185,6 +194,7 @@ class JobRunner:
                 where = "the last queued job ends at" if last is not None else "the robot is at"
                 reason = f"job starts at {list(job.start)} but {where} {list(expected)}"
         if reason is not None:
+            self.host.refusals.add(job_key(job), reason)  # never taken when it comes again
             self.host.report("job_rejected", job_id=job.job_id, reason=reason)
             return False
         if self.store is not None and self._writer is not None:
@@ -213,26 +223,15 @@ class JobRunner:
             if self._wake.is_set() or self._incoming:
                 continue
             if self.progress.phase == "waiting" and self._deadline is not None:
-                await self._sleep_or_wake(self._deadline)
+                await sleep_or_wake(self.clock, self._deadline, self._wake)
             else:
                 await self._wake.wait()
-
-    async def _sleep_or_wake(self, deadline: float) -> None:
-        """Until ``deadline`` on the robot's clock, or until woken."""
-        sleeper = asyncio.ensure_future(self.clock.sleep_until(deadline))
-        waker = asyncio.ensure_future(self._wake.wait())
-        try:
-            await asyncio.wait({sleeper, waker}, return_when=asyncio.FIRST_COMPLETED)
-        finally:
-            for task in (sleeper, waker):
-                task.cancel()
-            await asyncio.gather(sleeper, waker, return_exceptions=True)
 
     def step(self) -> None:
         """Move the current job on if it can: a leg to start, a timed wait that is over."""
         job = self.current
-        if job is None or self.host.state not in ("idle",):
-            return  # stopped, e-stopped, faulted (or driving a leg): the job waits
+        if job is None or self.host.state not in ("idle",) or self.host.link_problem is not None:
+            return  # stopped, e-stopped, faulted, cut off (or driving a leg): the job waits
         p = self.progress
         if p.phase == "driving" and not self._leg_running:
             leg = job.leg_plan(p.stop, done=p.leg_done, revision=p.leg_revision)
@@ -257,31 +256,26 @@ class JobRunner:
             self.progress.leg_revision += 1
             self._save()
 
-    def command(self, cmd: Command) -> None:
-        """``confirm`` (go on from the stop waited at) or ``cancel`` (end the current job)."""
+    def command(self, cmd: Command) -> str | None:
+        """``confirm`` (go on from the stop waited at) or ``cancel`` (end the current job); None
+        when done, else why not (the service answers the sender)."""
         self.wake()
         job = self.current
         if job is None:
-            self.host.report("command_rejected", reason=f"{cmd.command}: the robot has no job")
-            return
+            return f"{cmd.command}: the robot has no job"
         if cmd.job_id is not None and cmd.job_id != job.job_id:
-            self.host.report("command_rejected", job_id=cmd.job_id,
-                             reason=f"{cmd.command}: job {cmd.job_id} is not the current job {job.job_id}")
-            return
+            return f"{cmd.command}: job {cmd.job_id} is not the current job {job.job_id}"
         if cmd.command == "cancel":
             self._cancel(job, "cancelled")
-            return
+            return None
         p = self.progress
         if p.phase != "waiting" or job.stops[p.stop].wait != "confirm":
-            self.host.report("command_rejected", job_id=job.job_id,
-                             reason=f"confirm: the job is not waiting for a confirmation (stop {p.stop} "
-                                    f"is {'being driven to' if p.phase == 'driving' else 'a timed wait'})")
-            return
+            return (f"confirm: the job is not waiting for a confirmation (stop {p.stop} "
+                    f"is {'being driven to' if p.phase == 'driving' else 'a timed wait'})")
         if cmd.stop is not None and cmd.stop != p.stop:
-            self.host.report("command_rejected", job_id=job.job_id,
-                             reason=f"confirm: stop {cmd.stop} is not the stop waited at ({p.stop})")
-            return
+            return f"confirm: stop {cmd.stop} is not the stop waited at ({p.stop})"
         self._advance(job)
+        return None
 
     # -- moving on -----------------------------------------------------------------------------
     def _begin(self) -> None:
@@ -331,9 +325,9 @@ class JobRunner:
             self._begin()
         else:
             p.phase, p.wait_until, self._deadline = "driving", None, None
-        self._save([job.job_id])
         log.info("job %s: %s", job.job_id, event)
-        self.host.report(event, job_id=job.job_id, **fields)
+        # said once on disk, after the last stop's arrived_at (which waits for its own save)
+        self._save([job.job_id], then=lambda: self.host.report(event, job_id=job.job_id, **fields))
 
     def _save(self, drop: list[str] | None = None, then: Callable[[], None] | None = None) -> None:
         """Queue the progress for writing (on the writer thread, after the state it follows);

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from gridcourier.runtime.config import SensorConfig
-from gridcourier.runtime.hardware import HardwareError
+from gridcourier.runtime.hardware.hardware import HardwareError
 
 WHO_AM_I = 0x75
 GYRO_ZOUT = 0x47

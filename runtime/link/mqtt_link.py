@@ -1,7 +1,7 @@
 """The robot's MQTT link (the runtime's only aiomqtt user): plans and commands in, the rest out.
 
 Connects with a last will of ``offline`` on the retained availability topic, announces
-``online`` and the Home Assistant discovery configs (:mod:`gridcourier.runtime.discovery`),
+``online`` and the Home Assistant discovery configs (:mod:`gridcourier.runtime.link.discovery`),
 subscribes to ``plan``, takes ``cmd`` on a second connection of its own, and reconnects each with
 capped exponential backoff and jitter (:func:`gridcourier.mqtt.keep_connected`).
 Messages to send wait in an outbox while the broker is away: events (QoS 1) are kept, up to a
@@ -12,19 +12,22 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import secrets
 import ssl
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import aiomqtt
 
+from gridcourier.fileio import atomic_write_text
 from gridcourier.mqtt import Backoff, connection, keep_connected, publish, subscribe
 from gridcourier.mqtt import client as mqtt_client
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
-from gridcourier.runtime.discovery import discovery_messages, removal_messages
+from gridcourier.runtime.link.discovery import discovery_messages, removal_messages
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +47,39 @@ class Outgoing:
     retain: bool = False
 
 
-Handler = Callable[[str, bytes], Awaitable[None]]
+#: ``(topic name, payload, retained)``: retained is the broker's flag (a message kept from before
+#: this connection, handed out again at every reconnect).
+Handler = Callable[[str, bytes, bool], Awaitable[None]]
+
+#: Random hex digits in a client id: another broker login cannot guess it and take the session over.
+CLIENT_ID_HEX = 24
+
+
+def client_id_for(robot_id: str, state_file: str | None) -> str:
+    """The robot's MQTT client id: ``gridcourier-<robot_id>-<random hex>``, kept beside the state
+    file (``<state_file>.client-id``) so it stays the same across restarts.
+
+    A fixed, public id let any login on the broker take the robot's command session over (the
+    broker hands a client id to its newest holder) again and again, and the e-stops sent meanwhile
+    were lost. Without a state file a new random id is made for each run.
+    """
+    prefix = f"gridcourier-{robot_id}-"
+    path = Path(state_file + ".client-id") if state_file else None
+    if path is not None:
+        try:
+            kept = path.read_text(encoding="ascii").strip() if path.stat().st_size < 256 else ""
+        except (OSError, UnicodeDecodeError):
+            kept = ""
+        tail = kept[len(prefix):]
+        if kept.startswith(prefix) and len(tail) == CLIENT_ID_HEX and set(tail) <= set("0123456789abcdef"):
+            return kept
+    made = prefix + secrets.token_hex(CLIENT_ID_HEX // 2)
+    if path is not None:
+        try:
+            atomic_write_text(path, made + "\n", private=True)
+        except OSError as exc:
+            log.warning("cannot keep the MQTT client id in %s (%s): a new one is made each run", path, exc)
+    return made
 
 
 class MqttLink:
@@ -65,7 +100,12 @@ class MqttLink:
 
     def __init__(self, url: str, robot_id: str, on_message: Handler, *,
                  tls_context: ssl.SSLContext | None = None, backoff: Backoff | None = None,
-                 max_kept: int = 1000, previous_id: str | None = None, password: str | None = None) -> None:
+                 max_kept: int = 1000, previous_id: str | None = None, password: str | None = None,
+                 client_id: str | None = None,
+                 on_commands: Callable[[bool], None] | None = None) -> None:
+        """``client_id``: the main connection's (``-cmd`` is added for the commands'), by default
+        :func:`client_id_for` without a state file; ``on_commands(up)`` hears each change of the
+        commands' connection (the service stops a robot that cannot be e-stopped)."""
         self.address = BrokerAddress.parse(url)
         if password is not None:  # from a file of its own (a systemd credential), not the URL
             self.address = replace(self.address, password=password)
@@ -82,9 +122,10 @@ class MqttLink:
         self._up = {"main": False, "commands": False}
         self.failures = 0
         """Connections lost or refused so far (either of the two)."""
-        self.client_id = f"gridcourier-{robot_id}"
-        """The main connection's MQTT client id (``-cmd`` added for the commands'): stable, so a
-        broker's ACLs can name it (``%c``) and a second runtime with this robot id is noticed."""
+        self.client_id = client_id or client_id_for(robot_id, None)
+        """The main connection's MQTT client id (``-cmd`` added for the commands'): unguessable, and
+        kept across restarts, so a second runtime with this robot id is noticed."""
+        self.on_commands = on_commands or (lambda up: None)
         self.duplicate_suspected = False
         """Set once the main connection was closed soon after opening, again and again: the mark
         of another client with the same id (the broker hands the session to the newest)."""
@@ -162,16 +203,22 @@ class MqttLink:
                               identifier=f"{self.client_id}-cmd") as client:
             await subscribe(client, topic(self.robot_id, "cmd"), qos=1)
             self._mark("commands", True)
+            self.on_commands(True)
             try:
                 await self._receive(client, {topic(self.robot_id, "cmd"): "cmd"})
             finally:
                 self._mark("commands", False)
+                self.on_commands(False)
 
     async def _serve(self, client: aiomqtt.Client) -> None:
         """Announce, subscribe, then receive and transmit until the connection fails."""
         self.connected = True
         self._up_since = time.monotonic()
         log.info("MQTT connected to %s as %s (client id %s)", self.address, self.robot_id, self.client_id)
+        # subscribed before it says online: a plan sent once it is online reaches it live, never as
+        # a retained one (which a robot without a state file refuses)
+        await subscribe(client, topic(self.robot_id, "plan"), qos=1)
+        await subscribe(client, topic(self.robot_id, "job"), qos=1)
         await publish(client, topic(self.robot_id, "availability"), b"online", qos=1, retain=True)
         for config_topic, payload in discovery_messages(self.robot_id):
             await publish(client, config_topic, payload.encode(), qos=1, retain=True)
@@ -181,8 +228,6 @@ class MqttLink:
             log.info("robot id changed from %s to %s: the old id's retained topics are cleared",
                      self.previous_id, self.robot_id)
             self.previous_id = None
-        await subscribe(client, topic(self.robot_id, "plan"), qos=1)
-        await subscribe(client, topic(self.robot_id, "job"), qos=1)
         self._mark("main", True)
         # Two tasks awaited by hand, not a TaskGroup: on Python 3.11 a TaskGroup whose child fails
         # while the parent waits in __aexit__ leaves the parent's cancel count raised, and
@@ -220,7 +265,7 @@ class MqttLink:
                 log.debug("ignored a message on %s", msg.topic)
                 continue
             payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
-            await self.on_message(name, payload)
+            await self.on_message(name, payload, bool(msg.retain))
 
     async def _transmit(self, client: aiomqtt.Client) -> None:
         while True:

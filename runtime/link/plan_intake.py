@@ -12,16 +12,17 @@ import logging
 from collections import OrderedDict, deque
 from collections.abc import Sequence
 from dataclasses import replace
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any
 
 from gridcourier.errors import PlanError
 from gridcourier.grid import Cell, Course
-from gridcourier.protocol import MAX_PLAN_BYTES, Plan, parse_time
+from gridcourier.protocol import MAX_PLAN_BYTES, Plan, future_problem, parse_time
 from gridcourier.runtime.config import RuntimeConfig
-from gridcourier.runtime.intake import PlanChecker, check_route, parse_and_check
-from gridcourier.runtime.jobs import JobRunner
-from gridcourier.runtime.state_store import SavedState
+from gridcourier.runtime.jobs.jobs import JobRunner
+from gridcourier.runtime.jobs.refusals import Refusals, plan_key
+from gridcourier.runtime.jobs.state_store import SavedState
+from gridcourier.runtime.link.intake import PlanChecker, check_route, parse_and_check
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +39,9 @@ class PlanIntake:
     next_cell: Cell
     course: Course | None
     fault_from_state: str | None
+    link_problem: str | None
     jobs: JobRunner
+    refusals: Refusals
     dropped: int
     _key: bytes | None
     _checker: PlanChecker
@@ -152,9 +155,15 @@ class PlanIntake:
         """
         here = self.next_cell if self.state == "driving" else self.cell
         start = plan.start if plan.start is not None else here
-        if not trusted and self.jobs.current is not None:
+        key = None if trusted else plan_key(plan)  # a job's leg: the job's
+        before = None if key is None else self.refusals.reason(key)
+        if before is not None:
             self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"the robot is doing job {self.jobs.current.job_id}: cancel it first")
+                        reason=f"refused before: {before}")
+            return False
+        if not trusted and self.jobs.current is not None:
+            self._refuse(key, plan.plan_id, source,
+                         reason=f"the robot is doing job {self.jobs.current.job_id}: cancel it first")
             return False
         resume = self._resume
         if resume is not None and (plan.plan_id, plan.revision) == (resume.plan_id, resume.revision):
@@ -162,11 +171,13 @@ class PlanIntake:
         if checked_from != start:
             try:
                 self.check_plan(plan, start, trusted=trusted)
-            except PlanError as exc:
-                self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=str(exc))
+            except PlanError as exc:  # what the plan itself says: refused again whenever it comes
+                self._refuse(None, plan.plan_id, source, reason=str(exc))
                 return False
-        if self.fault_from_state is not None:
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source, reason=self.fault_from_state)
+        refusal = self.fault_from_state or self.link_problem or future_problem(
+            plan.created_at, datetime.now(UTC), "plan")
+        if refusal is not None:
+            self._refuse(key, plan.plan_id, source, reason=refusal)
             return False
         known = self._revisions.get(plan.plan_id)
         if known is not None and plan.revision == known:
@@ -175,29 +186,36 @@ class PlanIntake:
         created = parse_time(plan.created_at)
         if (known is None and created is not None and self._latest_created is not None
                 and created < self._latest_created):
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"plan was made at {plan.created_at}, before the current plan "
-                               "(replayed or stale plan)")
+            self._refuse(key, plan.plan_id, source,
+                          reason=f"plan was made at {plan.created_at}, before the current plan "
+                                "(replayed or stale plan)")
             return False
         if known is not None and plan.revision < known:
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"revision {plan.revision} is older than revision {known} already taken "
-                               "(replayed or stale plan)")
+            self._refuse(key, plan.plan_id, source,
+                          reason=f"revision {plan.revision} is older than revision {known} already taken "
+                                "(replayed or stale plan)")
             return False
         if plan.robot_id not in (None, self.config.robot_id):
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"plan is for robot {plan.robot_id!r}, this is {self.config.robot_id!r}")
+            self._refuse(None, plan.plan_id, source,
+                         reason=f"plan is for robot {plan.robot_id!r}, this is {self.config.robot_id!r}")
             return False
         # While driving, a new plan takes over at the next cell boundary, so it must start there.
         if start != here:
             where = "will be at" if self.state == "driving" else "is at"
-            self._event("plan_rejected", plan_id=plan.plan_id, source=source,
-                        reason=f"plan starts at {list(start)} but the robot {where} {list(here)}")
+            self._refuse(key, plan.plan_id, source,
+                         reason=f"plan starts at {list(start)} but the robot {where} {list(here)}")
             return False
         self._take(plan, 0)
         self._event("plan_accepted", plan_id=plan.plan_id, revision=plan.revision, source=source,
                     moves=len(plan.directions))
         return True
+
+    def _refuse(self, key: str | None, plan_id: str, source: str, *, reason: str) -> None:
+        """Refuse a checked plan; with ``key`` (a refusal for what the robot was doing then, which
+        may not hold later) remember it: it is never taken when it comes again."""
+        if key is not None:
+            self.refusals.add(key, reason)
+        self._event("plan_rejected", plan_id=plan_id, source=source, reason=reason)
 
     def _take(self, plan: Plan, offset: int) -> None:
         self._resume = None

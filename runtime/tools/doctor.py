@@ -29,8 +29,8 @@ import math
 import statistics
 from dataclasses import dataclass
 
-from gridcourier.runtime.calibrate import Observer, Say, gyro_offset, hold, integrate_gyro, ticks_of
-from gridcourier.runtime.hardware import Clock, Hardware, HardwareError
+from gridcourier.runtime.hardware.hardware import Clock, Hardware, HardwareError
+from gridcourier.runtime.tools.calibrate import Observer, Say, gyro_offset, hold, integrate_gyro, ticks_of
 
 SIDES = ("left", "right")
 

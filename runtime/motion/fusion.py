@@ -35,8 +35,8 @@ from collections import deque
 from dataclasses import dataclass
 
 from gridcourier.runtime.config import DriveConfig, SensorConfig
-from gridcourier.runtime.hardware import HardwareError, LineEdge
-from gridcourier.runtime.odometry import Pose
+from gridcourier.runtime.hardware.hardware import HardwareError, LineEdge
+from gridcourier.runtime.motion.odometry import Pose
 
 log = logging.getLogger(__name__)
 

@@ -9,13 +9,13 @@ from dataclasses import dataclass, replace
 
 from gridcourier.decoder import Move, decode_steps
 from gridcourier.grid import Cell, Direction, directions_to_cells
-from gridcourier.runtime.clock import SimulatedClock
 from gridcourier.runtime.config import DriveConfig, SensorConfig
-from gridcourier.runtime.control import DriveController
-from gridcourier.runtime.drive import drive_with
-from gridcourier.runtime.fusion import Lost
-from gridcourier.runtime.odometry import HEADING_RAD, Pose
-from gridcourier.runtime.sim import SimParams, SimRobot
+from gridcourier.runtime.hardware.sim import SimParams, SimRobot
+from gridcourier.runtime.motion.clock import SimulatedClock
+from gridcourier.runtime.motion.control import DriveController
+from gridcourier.runtime.motion.drive import drive_with
+from gridcourier.runtime.motion.fusion import Lost
+from gridcourier.runtime.motion.odometry import HEADING_RAD, Pose
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ import math
 import random
 from dataclasses import dataclass
 
-from gridcourier.runtime.hardware import LineEdge
+from gridcourier.runtime.hardware.hardware import LineEdge
 
 
 @dataclass(frozen=True, kw_only=True)

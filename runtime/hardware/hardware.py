@@ -7,6 +7,7 @@ knows the sign it commanded.
 
 from __future__ import annotations
 
+import asyncio
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -51,6 +52,18 @@ class Clock(Protocol):
     async def sleep_until(self, deadline: float) -> None:
         """Return once the clock reads ``deadline`` or later."""
         ...
+
+
+async def sleep_or_wake(clock: Clock, deadline: float, wake: asyncio.Event) -> None:
+    """Until ``deadline`` on ``clock``, or until ``wake`` is set, whichever comes first."""
+    sleeper = asyncio.ensure_future(clock.sleep_until(deadline))
+    waker = asyncio.ensure_future(wake.wait())
+    try:
+        await asyncio.wait({sleeper, waker}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in (sleeper, waker):
+            task.cancel()
+        await asyncio.gather(sleeper, waker, return_exceptions=True)
 
 
 class Hardware(Protocol):

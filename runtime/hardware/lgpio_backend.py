@@ -36,8 +36,8 @@ from collections.abc import Callable
 from typing import Any
 
 from gridcourier.runtime.config import PinConfig, SensorConfig
-from gridcourier.runtime.hardware import Clock, EncoderReading, HardwareError, LineEdge
-from gridcourier.runtime.mpu6050 import (
+from gridcourier.runtime.hardware.hardware import Clock, EncoderReading, HardwareError, LineEdge
+from gridcourier.runtime.hardware.mpu6050 import (
     GYRO_ZOUT,
     SETUP,
     WHO_AM_I,

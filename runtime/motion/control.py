@@ -34,10 +34,10 @@ from dataclasses import dataclass, field
 
 from gridcourier.decoder import Move
 from gridcourier.runtime.config import DriveConfig, SensorConfig
-from gridcourier.runtime.fusion import Estimator, FusionConfig, Lost
-from gridcourier.runtime.hardware import Clock, Hardware, HardwareError
-from gridcourier.runtime.odometry import Pose
-from gridcourier.runtime.pid import PID_START, PIDGains, PIDState, pid_update
+from gridcourier.runtime.hardware.hardware import Clock, Hardware, HardwareError
+from gridcourier.runtime.motion.fusion import Estimator, FusionConfig, Lost
+from gridcourier.runtime.motion.odometry import Pose
+from gridcourier.runtime.motion.pid import PID_START, PIDGains, PIDState, pid_update
 
 log = logging.getLogger(__name__)
 

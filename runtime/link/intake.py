@@ -87,7 +87,15 @@ def parse_and_check_job(payload: bytes | Any, key: bytes | None, course: Course 
     if course is not None and job.course_digest is not None and job.course_digest != course.digest:
         raise PlanError(f"job was made for another course (digest {job.course_digest}) than this robot's "
                         f"({course.digest})")
+    places = course.place_map() if course is not None else {}
     for i, stop in enumerate(job.stops):
+        # a course that names its places wins: a stop may not call a cell by another place's name
+        # (a course without names cannot judge one)
+        if places and stop.name is not None and places.get(stop.name) != stop.cell:
+            where = places.get(stop.name)
+            has = f"has it at {list(where)}" if where is not None else "has no place by that name"
+            raise PlanError(f"job stop {i} is named {stop.name!r} at {list(stop.cell)}, but this robot's "
+                            f"course {has}")
         try:
             if course is not None:
                 check_fits(course, job.leg_start(i), stop.directions)

@@ -27,9 +27,9 @@ from typing import Protocol
 from gridcourier.decoder import Move, heading_after
 from gridcourier.grid import Direction, step
 from gridcourier.runtime.config import DriveConfig
-from gridcourier.runtime.control import DriveController
-from gridcourier.runtime.hardware import Clock, Hardware, HardwareError
-from gridcourier.runtime.odometry import Pose
+from gridcourier.runtime.hardware.hardware import Clock, Hardware, HardwareError
+from gridcourier.runtime.motion.control import DriveController
+from gridcourier.runtime.motion.odometry import Pose
 
 
 class Observer(Protocol):

@@ -1,0 +1,1 @@
+"""The operator's bench tools on the robot: calibrate and doctor."""
