@@ -2,7 +2,9 @@
 
 Its rooms::
 
-    service.py, config.py, config_file.py, cli.py   the service itself, its configuration, offline commands
+    service.py, commands.py, config.py, config_file.py, cli.py
+                the service itself (plans in through link/plan_intake.py, commands through
+                commands.py), its configuration, the offline commands
     hardware/   the hardware interface and its backends (pigpio, lgpio, the simulator), the gyro's chip
     motion/     the encoder-PID controller, the plan executor, odometry, the pose filter, the clock
     link/       MQTT, the blob poller, the plan checker's process, discovery, systemd

@@ -161,6 +161,8 @@ def test_every_folder_is_a_package_the_wheel_installs() -> None:
         for room in sorted(d for d in (ROOT / floor).iterdir() if d.is_dir() and any(d.glob("*.py"))):
             assert (room / "__init__.py").exists(), room
             assert f"gridcourier.{floor}.{room.name}" in config["packages"], room
+    for room in sorted(d for d in (ROOT / GROUND).iterdir() if d.is_dir() and any(d.glob("*.py"))):
+        assert f"{GROUND}.{room.name}" in config["packages"], room
     # no top-level name that a distribution on the package index already has
     assert all(p == GROUND or p.startswith(GROUND + ".") for p in config["packages"])
 
@@ -190,7 +192,12 @@ def test_missing_numpy_is_a_clear_error(tmp_path: Path) -> None:
 def test_the_ground_floor_has_no_import_cycle() -> None:
     """No two modules of the contract import each other, however indirectly (a ``TYPE_CHECKING``
     import counts: it is still a circle for a reader and for the type checker)."""
-    modules = {f"{GROUND}.{p.stem}": p for p in floor_files(GROUND) if p.stem != "__init__"}
+    def name_of(path: Path) -> str:
+        parts = path.relative_to(ROOT / GROUND).with_suffix("").parts
+        return ".".join((GROUND, *parts[:-1], *([] if parts[-1] == "__init__" else parts[-1:])))
+
+    modules = {name_of(p): p for p in floor_files(GROUND)}
+    # a package's modules may import what its __init__ gathers, never the package itself
     graph = {name: {m for m in imports_of(path) if m in modules and m != name}
              for name, path in modules.items()}
 
