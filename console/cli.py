@@ -9,10 +9,12 @@ import os
 import sys
 import uuid
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from gridcourier.errors import ConfigError, PlanError
 from gridcourier.grid import Cell, Course
+from gridcourier.jobs import Job
 from gridcourier.protocol import CONTENT_ID_PREFIX, course_reference, load_plan, utc_now_iso
 
 
@@ -118,19 +120,42 @@ JOB_ANSWER_S = 10.0
 
 
 def cmd_deliver(args: argparse.Namespace) -> int:
-    """``gridcourier deliver``: learn each leg of a delivery and send the job to the robot."""
-    from gridcourier.console.deliveries import plan_job, stop_requests
-    from gridcourier.console.links import follow_job, publish_job, robot_state
-    from gridcourier.console.literal import literal
-    from gridcourier.places import resolve_where
-    from gridcourier.protocol import RobotEvent
-    from gridcourier.rl.cli import run_training
-    from gridcourier.rl.course import load_course
-
+    """``gridcourier deliver``: learn each leg of a delivery (or take a prepared job, ``--job``) and
+    send the job to the robot; exit 0 once the robot took it (with ``--follow``: once it is done)."""
     if not args.mqtt and not args.out:
         raise ConfigError("deliver needs a broker (--mqtt URL or GRIDCOURIER_MQTT) or a file (--out)")
     if args.follow and not args.mqtt:
         raise ConfigError("deliver --follow needs a broker: give --mqtt URL")
+    if args.job is not None and (args.course is not None or args.stops is not None):
+        raise ConfigError("deliver --job FILE sends a prepared job: give no COURSE and no --stops with it")
+    if args.job is None and (args.course is None or args.stops is None):
+        raise ConfigError("deliver needs a COURSE and --stops (or --job FILE, a job written earlier)")
+    job, summary = _prepared_job(args) if args.job is not None else _learned_job(args)
+    if args.key_file:
+        from gridcourier.signing import load_key, sign
+
+        job = sign(job, load_key(args.key_file))
+    summary["signed"] = job.signature is not None
+    if args.out:
+        from gridcourier.fileio import atomic_write_text
+
+        atomic_write_text(args.out, job.to_json() + "\n")
+        summary["out"] = args.out
+    if not args.mqtt:
+        print(json.dumps(summary) if args.json else
+              f"job {job.job_id}: {summary['moves']} moves -> {args.out}")
+        return 0
+    return _send_job(args, job, summary)
+
+
+def _learned_job(args: argparse.Namespace) -> tuple[Job, dict[str, Any]]:
+    """The job of ``args.stops`` on ``args.course``, each leg learned, and its summary."""
+    from gridcourier.console.deliveries import plan_job, stop_requests
+    from gridcourier.console.links import robot_state
+    from gridcourier.places import resolve_where
+    from gridcourier.rl.cli import run_training
+    from gridcourier.rl.course import load_course
+
     robot = args.robot or "courier-1"
     course = load_course(args.course)
     requests = stop_requests(course, args.stops, args.wait)
@@ -150,26 +175,40 @@ def cmd_deliver(args: argparse.Namespace) -> int:
         return result.path
 
     job = plan_job(course, start, requests, learn, robot_id=robot)
-    if args.key_file:
-        from gridcourier.signing import load_key, sign
+    return job, {"job_id": job.job_id, "robot_id": robot, "start": list(start), "start_from": origin,
+                 "stops": [{"where": r.where, "cell": list(r.cell), "name": r.name,
+                            "wait": "confirm" if r.wait == "confirm" else r.wait_s,
+                            "moves": len(stop.directions)}
+                           for r, stop in zip(requests, job.stops, strict=True)],
+                 "moves": sum(len(s.directions) for s in job.stops)}
 
-        job = sign(job, load_key(args.key_file))
-    summary: dict[str, Any] = {"job_id": job.job_id, "robot_id": robot, "start": list(start),
-                               "start_from": origin,
-               "stops": [{"where": r.where, "cell": list(r.cell), "name": r.name,
-                          "wait": "confirm" if r.wait == "confirm" else r.wait_s,
-                          "moves": len(stop.directions)}
-                         for r, stop in zip(requests, job.stops, strict=True)],
-               "moves": sum(len(s.directions) for s in job.stops), "signed": job.signature is not None}
-    if args.out:
-        from gridcourier.fileio import atomic_write_text
 
-        atomic_write_text(args.out, job.to_json() + "\n")
-        summary["out"] = args.out
-    if not args.mqtt:
-        print(json.dumps(summary) if args.json else
-              f"job {job.job_id}: {summary['moves']} moves -> {args.out}")
-        return 0
+def _prepared_job(args: argparse.Namespace) -> tuple[Job, dict[str, Any]]:
+    """The job in ``args.job`` (``deliver --out`` wrote it), sent as a new delivery: a new id and the
+    time now, so a robot that took work since does not refuse it as a replay. A signed job with no
+    ``--key-file`` to sign it again goes as it is."""
+    from gridcourier.jobs import load_job
+
+    job = load_job(args.job)
+    robot = args.robot or job.robot_id or "courier-1"
+    if job.robot_id not in (None, robot):
+        raise ConfigError(f"{Path(args.job).name} is a job for robot {job.robot_id!r}, not {robot!r}")
+    if job.signature is None or args.key_file:
+        job = replace(job, job_id=uuid.uuid4().hex, created_at=utc_now_iso(), robot_id=robot, signature=None)
+    return job, {"job_id": job.job_id, "robot_id": robot, "start": list(job.start), "start_from": args.job,
+                 "stops": [{"where": s.label, "cell": list(s.cell), "name": s.name,
+                            "wait": "confirm" if s.wait == "confirm" else s.wait_s,
+                            "moves": len(s.directions)} for s in job.stops],
+                 "moves": sum(len(s.directions) for s in job.stops)}
+
+
+def _send_job(args: argparse.Namespace, job: Job, summary: dict[str, Any]) -> int:
+    """Publish ``job`` and wait for the robot to take or refuse it (``--follow``: to finish it)."""
+    from gridcourier.console.links import follow_job, publish_job
+    from gridcourier.console.literal import literal
+    from gridcourier.protocol import RobotEvent
+
+    robot = summary["robot_id"]
     if not args.follow:
         answer = asyncio.run(follow_job(args.mqtt, robot, job.job_id, lambda e: None,
                                         ready=lambda: publish_job(job, args.mqtt, robot),

@@ -45,15 +45,28 @@ def parse_wait(text: str) -> tuple[str, float]:
     return "time", seconds
 
 
+def parse_waits(text: str, stops: int) -> list[tuple[str, float]]:
+    """How to wait at each of ``stops`` stops: one wait for all (``confirm``, ``30``), or one per
+    stop, comma-separated (``confirm,10,0``)."""
+    parts = [part.strip() for part in text.split(",")]
+    if len(parts) == 1:
+        return [parse_wait(parts[0])] * stops
+    if len(parts) != stops:
+        raise CourseError(f"--wait gives {len(parts)} waits for {stops} stops: give one for all, or one "
+                          "per stop (confirm,10,0)")
+    return [parse_wait(part) for part in parts]
+
+
 def stop_requests(course: Course, stops: str | Sequence[str], wait: str = "confirm") -> list[StopRequest]:
-    """The stops of ``"kitchen,4,9,lab"`` (or a list of WHEREs) on ``course``, each checked."""
-    kind, seconds = parse_wait(wait)
+    """The stops of ``"kitchen,4,9,lab"`` (or a list of WHEREs) on ``course``, each checked, and how
+    to wait at each (:func:`parse_waits`)."""
     wheres = split_stops(stops) if isinstance(stops, str) else list(stops)
     if not wheres:
         raise CourseError("a job needs at least one stop")
+    waits = parse_waits(wait, len(wheres))
     names = {cell: name for name, cell in course.places}
     out = []
-    for i, where in enumerate(wheres):
+    for i, (where, (kind, seconds)) in enumerate(zip(wheres, waits, strict=True)):
         cell = resolve_where(course, where, f"stop {i + 1}")
         out.append(StopRequest(where, cell, names.get(cell), kind, seconds))
     return out

@@ -34,7 +34,8 @@ class JobDialog(ModalScreen[tuple[str, str] | None]):
             yield Static(literal(f"places: {known}" if known else "no named places: give ROW,COL stops",
                                  oneline=True), markup=False)
             yield Input(self.initial[0], placeholder="stops: kitchen,lab,4,9", id="stops", compact=True)
-            yield Input(self.initial[1], placeholder="wait: confirm or seconds", id="wait", compact=True)
+            yield Input(self.initial[1], placeholder="wait: confirm or seconds, or one each: confirm,10,0",
+                        id="wait", compact=True)
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
         """From the stops field go to the wait field; from the wait field accept."""

@@ -229,11 +229,15 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                      help="how long to wait for the robot's answer (default 5); exit 0 only if it took "
                           "the command, 1 if it refused, 3 if nobody answered")
     deliver = sub.add_parser("deliver", help="plan a delivery of stops on a course and send it to a robot")
-    deliver.add_argument("course", metavar="COURSE", help="course file (its places name the stops)")
-    deliver.add_argument("--stops", required=True, metavar="WHERE,WHERE,...",
-                         help="stops in order: place names or ROW,COL cells")
-    deliver.add_argument("--wait", default="confirm", metavar="confirm|SECONDS",
-                         help="at each stop: wait for a confirm command (default) or this many seconds")
+    deliver.add_argument("course", metavar="COURSE", nargs="?",
+                         help="course file (its places name the stops); not with --job")
+    deliver.add_argument("--stops", metavar="WHERE,WHERE,...",
+                         help="stops in order: place names or ROW,COL cells (required unless --job)")
+    deliver.add_argument("--wait", default="confirm", metavar="confirm|SECONDS[,...]",
+                         help="at each stop: wait for a confirm command (default) or this many seconds; "
+                              "one for every stop, or one per stop (confirm,10,0)")
+    deliver.add_argument("--job", metavar="JOB.json",
+                         help="send this prepared job (from deliver --out) instead of learning one")
     deliver.add_argument("--mqtt", metavar="URL",
                          help="broker, mqtt[s]://[user:pass@]host[:port] (required unless --out)")
     deliver.add_argument("--robot", metavar="ID", help="robot id (default courier-1)")

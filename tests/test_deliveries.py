@@ -117,3 +117,40 @@ def test_a_three_stop_job_over_mqtt_survives_a_runtime_restart_between_stops(bro
     resumed = [m for m in seen if m.get("event") == "plan_accepted" and m.get("resumed_from")]
     assert resumed, "the leg was not taken up from where the restart left it"
 
+
+
+async def test_per_stop_waits_and_a_prepared_job_sent_later(broker: int, tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """Per-stop waits existed on the wire, but deliver could not set them, and a job written earlier
+    (deliver --out) could not be sent."""
+    import asyncio
+
+    from robots import make_linked, running
+    from waiting import until
+
+    from gridcourier.grid import Course
+    from gridcourier.launch.main import main
+
+    course_file = tmp_path / "building.json"
+    course_file.write_text(json.dumps(COURSE))
+    job_file = tmp_path / "job.json"
+    assert main(["deliver", str(course_file), "--stops", "mail room,lab", "--wait", "0,confirm",
+                 "--robot", "dl2", "--out", str(job_file), "--json"]) == 0
+    written = json.loads(capsys.readouterr().out)
+    assert [s["wait"] for s in written["stops"]] == [0.0, "confirm"]
+    assert main(["deliver", str(course_file), "--stops", "mail room,lab", "--wait", "confirm,10,0",
+                 "--out", str(job_file)]) == 2
+    assert "3 waits for 2 stops" in capsys.readouterr().err
+    assert main(["deliver", str(course_file), "--job", str(job_file), "--out", str(job_file)]) == 2
+    assert "no COURSE" in capsys.readouterr().err
+    url = f"mqtt://127.0.0.1:{broker}"
+    robot = make_linked("dl2", url, course=Course.from_dict(COURSE), state_file=str(tmp_path / "state.json"))
+    async with running([robot]):
+        service = robot.service
+        status = await asyncio.to_thread(main, ["deliver", "--job", str(job_file), "--mqtt", url, "--json"])
+        sent = json.loads(capsys.readouterr().out)
+        assert status == 0 and sent["answer"] == "accepted" and sent["job_id"] != written["job_id"]
+        await until(lambda: any(e["event"] == "arrived_at" and e.get("stop") == 1 for e in service.events),
+                    60, "the second stop")
+        arrived = [e for e in service.events if e["event"] == "arrived_at"]
+        assert [(e["place"], e["waiting"]) for e in arrived] == [("mail room", "time"), ("lab", "confirm")]

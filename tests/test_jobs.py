@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 from collections.abc import Awaitable, Callable
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -331,5 +332,21 @@ def test_a_corrupt_jobs_file_is_moved_aside_and_the_robot_starts_without_jobs(tm
             status = robot.service.status()
             assert status.job_id is None and "jobs file" in (status.state_problem or "")
             assert (folder / "progress.json.corrupt").exists()
+
+    run(go)
+
+
+def test_jobs_dropped_in_a_burst_are_refused_by_their_own_id() -> None:
+    """A job dropped unread in a burst was refused without its job_id: its sender never heard."""
+    from gridcourier.runtime.jobs.jobs import MAX_PENDING
+
+    async def go() -> None:
+        async with Robot() as robot:
+            jobs = [replace(three_stops(), job_id=f"burst-{i}") for i in range(MAX_PENDING + 2)]
+            for job in jobs:  # all at once: the checker sees the first only after the burst
+                robot.service.jobs.submit_payload(job.to_json().encode())
+            await robot.until(lambda: answered(robot, len(jobs)))
+            dropped = [e for e in robot.of("job_rejected") if "dropped unread" in e["reason"]]
+            assert [e["job_id"] for e in dropped] == ["burst-0", "burst-1"]
 
     run(go)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import re
 import time
 from collections import deque
 from collections.abc import Callable
@@ -138,9 +139,10 @@ class JobRunner:
                              reason=f"job is {len(payload)} bytes; the most is {MAX_PLAN_BYTES}")
             return
         if len(self._incoming) >= MAX_PENDING:
-            self._incoming.popleft()
-            self.host.report("job_rejected", reason="a job document was dropped unread: they came faster "
-                                                    "than they could be checked")
+            dropped = self._incoming.popleft()
+            self.host.report("job_rejected", job_id=_named_job_id(dropped),
+                             reason="a job document was dropped unread: they came faster than they could be "
+                                    "checked; send it again")
         self._incoming.append(payload)
         self.wake()
 
@@ -345,6 +347,17 @@ class JobRunner:
         if wall is None:
             return None
         return self.clock.now() + max(0.0, wall - time.time())
+
+
+#: Where a job document names its id, looked for in its first bytes only.
+_JOB_ID = re.compile(rb'"job_id"\s*:\s*"([A-Za-z0-9_.:-]{1,64})"')
+
+
+def _named_job_id(document: bytes) -> str | None:
+    """The id a job document dropped unread names for itself, so its sender hears of the drop
+    (a label for the answer only: nothing else is taken from a document that was not checked)."""
+    found = _JOB_ID.search(document[:4096])
+    return found.group(1).decode("ascii") if found else None
 
 
 def _quietly(func: Callable[..., None], *args: Any) -> None:
