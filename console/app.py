@@ -36,7 +36,7 @@ from gridcourier.console.course_grid import CourseGrid
 from gridcourier.console.help_screen import HelpScreen
 from gridcourier.console.jobs_app import JobsApp
 from gridcourier.console.jobs_panel import JobsPanel
-from gridcourier.console.links import PublishError, RobotWatcher, send_command
+from gridcourier.console.links import PublishError, RobotWatcher, answer_taken, answered, send_command
 from gridcourier.console.messages import (
     LinkChanged,
     Published,
@@ -99,6 +99,9 @@ class ConsoleApp(JobsApp):
         Binding("f", "confirm", "Confirm", show=False),
         Binding("ctrl+x", "cancel_job", "Cancel job", show=False),
         Binding("question_mark", "help", "Help"),
+        Binding("right_square_bracket", "tab(1)", "Tabs", key_display="[ ]"),
+        Binding("left_square_bracket", "tab(-1)", "Previous tab", show=False),
+        Binding("F", "follow", "Follow", show=False),
         Binding("escape", "focus_grid", "Grid", show=False),
         Binding("ctrl+q", "quit", "Quit"),
     ]
@@ -120,6 +123,8 @@ class ConsoleApp(JobsApp):
         self.watcher: RobotWatcher | None = None
         self.link_text = "mqtt: not configured" if not self.settings.mqtt else "mqtt: connecting"
         self._robot_dirty = False
+        self.following = False
+        """Whether the grid keeps the watched robot in its middle (``F``)."""
 
     @property
     def results(self) -> dict[str, TrainResult]:
@@ -378,7 +383,10 @@ class ConsoleApp(JobsApp):
         if event.robot_id == self.settings.robot:
             bad = ("plan_rejected", "fault", "job_rejected", "lost")
             if isinstance(msg, RobotEvent) and msg.event in bad:
-                self.notify(f"{event.robot_id}: {msg.event}: {msg.reason}", severity="error")
+                hint = ""
+                if msg.event == "plan_rejected" and "plan starts at" in (msg.reason or ""):
+                    hint = " (ctrl+r replans from where the robot is)"
+                self.notify(f"{event.robot_id}: {msg.event}: {msg.reason}{hint}", severity="error")
             if isinstance(msg, RobotEvent) and msg.event == "arrived_at":
                 then = "f confirms" if msg.waiting == "confirm" else "it goes on after its wait"
                 self.notify(f"{event.robot_id} arrived at {msg.place} (stop {(msg.stop or 0) + 1} of "
@@ -402,6 +410,29 @@ class ConsoleApp(JobsApp):
             robot = (view.cell, view.heading) if view and view.cell is not None and view.heading is not None \
                 else None
             self.grid.set_robot(robot, view.trail if view else [])
+            self.grid.set_others([(v.cell, v.heading) for rid, v in self.book.robots.items()
+                                  if rid != self.settings.robot and v.online and v.cell is not None
+                                  and v.heading is not None
+                                  and 0 <= v.cell[0] < self.draft.rows and 0 <= v.cell[1] < self.draft.cols])
+            running = view.job.job_id if view is not None and view.job is not None else None
+            sent = next((s for s in reversed(self.sent_jobs) if s.job_id == running), None)
+            self.grid.set_legs(list(sent.route) if sent else None)
+            if self.following and robot is not None:
+                self.grid.centre_on(robot[0])
+
+    def action_tab(self, step: int) -> None:
+        """The previous (-1) or next (1) panel tab: Q, DQN, Result, Robot, Jobs."""
+        tabs = self.query_one("#side", TabbedContent)
+        ids = [pane.id for pane in tabs.query(TabPane) if pane.id]
+        now = ids.index(tabs.active) if tabs.active in ids else 0
+        tabs.active = ids[(now + step) % len(ids)]
+
+    def action_follow(self) -> None:
+        """Keep the watched robot in the middle of the grid, or stop doing so."""
+        self.following = not self.following
+        self.notify("following the robot" if self.following else "no longer following the robot")
+        self._robot_dirty = True
+        self._redraw_robot_now()
 
     def action_next_robot(self) -> None:
         """Watch the next robot seen on the broker."""
@@ -429,8 +460,11 @@ class ConsoleApp(JobsApp):
             if self.watcher is not None and self.watcher.connected:
                 await self.watcher.command(self.settings.robot, command)
             else:  # the watcher's link is down: a connection of its own, now, with a short timeout
-                await send_command(self.settings.mqtt, self.settings.robot, command, timeout_s=2.0,
-                                   ca_file=self.settings.ca_file or None)
+                answer = await send_command(self.settings.mqtt, self.settings.robot, command, timeout_s=2.0,
+                                            ca_file=self.settings.ca_file or None)
+                self.notify(answered(command, self.settings.robot, answer),
+                            severity="information" if answer_taken(answer) else "error")
+                return
         except (PublishError, GridcourierError) as exc:
             self.notify(f"{command} NOT sent: {exc}", severity="error")
             return

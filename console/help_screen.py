@@ -21,6 +21,13 @@ KEYS: list[tuple[str, list[tuple[str, str]]]] = [
         ("ctrl+o / ctrl+s", "open / save a course (.json or .txt map)"),
         ("g", "go to a place (by name) or ROW,COL"),
     ]),
+    ("View", [
+        ("- / + or =", "zoom out / in (zoomed out, each character shows a block of cells)"),
+        ("0", "the whole map"),
+        (".", "centre on the cursor"),
+        ("F", "follow the watched robot (again: stop following)"),
+        ("[ / ]", "the previous / next panel: Q, DQN, Result, Robot, Jobs"),
+    ]),
     ("Training", [
         ("1 / 2", "train Q-learning / DQN on the course"),
         ("c", "cancel training"),

@@ -18,12 +18,19 @@ from gridcourier.console.course_files import CourseFilesApp
 from gridcourier.console.deliveries import StopRequest, plan_job, stop_requests
 from gridcourier.console.job_dialog import JobDialog
 from gridcourier.console.jobs_panel import SentJob
-from gridcourier.console.links import PublishError, RobotWatcher, publish_job, send_command
+from gridcourier.console.links import (
+    PublishError,
+    RobotWatcher,
+    answer_taken,
+    answered,
+    publish_job,
+    send_command,
+)
 from gridcourier.console.path_dialog import PathDialog
 from gridcourier.console.robots import RobotBook, RobotView
 from gridcourier.console.settings import ConsoleSettings
 from gridcourier.errors import GridcourierError
-from gridcourier.grid import Cell, Course
+from gridcourier.grid import Cell, Course, directions_to_cells
 from gridcourier.jobs import Job
 from gridcourier.places import resolve_where
 from gridcourier.rl.qlearning import QConfig
@@ -46,6 +53,14 @@ class JobFailed(Message):
     def __init__(self, reason: str) -> None:
         super().__init__()
         self.reason = reason
+
+
+def job_route(job: Job) -> list[Cell]:
+    """The cells ``job`` drives through, leg after leg, from its start."""
+    route = [job.start]
+    for i, stop in enumerate(job.stops):
+        route.extend(directions_to_cells(job.leg_start(i), stop.directions)[1:])
+    return route
 
 
 class JobsApp(CourseFilesApp):
@@ -159,7 +174,7 @@ class JobsApp(CourseFilesApp):
             self.notify(f"job NOT sent: {exc}", severity="error")
             return
         self.sent_jobs.append(SentJob(job.job_id, robot, stops, sum(len(s.directions) for s in job.stops),
-                                      self.clock()))
+                                      self.clock(), tuple(job_route(job))))
         del self.sent_jobs[:-50]
         self.notify(f"job of {len(job.stops)} stops sent to {robot}")
         self.jobs_changed()
@@ -188,8 +203,11 @@ class JobsApp(CourseFilesApp):
             if self.watcher is not None and self.watcher.connected:
                 await self.watcher.command(robot, name, job_id=job_id, stop=stop)
             else:
-                await send_command(self.settings.mqtt, robot, name, timeout_s=2.0, job_id=job_id, stop=stop,
-                                   ca_file=self.settings.ca_file or None)
+                answer = await send_command(self.settings.mqtt, robot, name, timeout_s=2.0, job_id=job_id,
+                                            stop=stop, ca_file=self.settings.ca_file or None)
+                self.notify(answered(name, robot, answer),
+                            severity="information" if answer_taken(answer) else "error")
+                return
         except (PublishError, GridcourierError) as exc:
             self.notify(f"{name} NOT sent: {exc}", severity="error")
             return

@@ -10,6 +10,7 @@ from textual.widgets import Static
 
 from gridcourier.console.literal import literal
 from gridcourier.console.robots import RobotView
+from gridcourier.grid import Cell
 
 
 @dataclass(frozen=True)
@@ -23,6 +24,8 @@ class SentJob:
     moves: int
     at: float
     """Console clock time it was sent."""
+    route: tuple[Cell, ...] = ()
+    """Every cell of its legs, one after another (drawn on the grid while it runs)."""
 
 
 def _short(job_id: str) -> str:

@@ -187,7 +187,9 @@ async def test_help_screen_lists_every_binding_and_palette_has_the_actions() -> 
             for key in binding.key.split(","):  # type: ignore[union-attr]
                 shown = {"question_mark": "?", "space": "space", "up": "arrows", "down": "arrows",
                          "left": "arrows", "right": "arrows", "pageup": "page up", "pagedown": "page down",
-                         "home": "home", "end": "end"}.get(key, key)
+                         "home": "home", "end": "end", "minus": "-", "plus": "+", "equals_sign": "=",
+                         "full_stop": ".", "left_square_bracket": "[",
+                         "right_square_bracket": "]"}.get(key, key)
                 assert shown in listed, key
         await pilot.press("escape")
         titles = [c.title for c in app.get_system_commands(app.screen)]
@@ -210,6 +212,9 @@ async def test_200x200_course_scrolls_to_the_cursor() -> None:
 
     app = ConsoleApp(random_course(200, 200, 0.2, seed=3), settings=ConsoleSettings(), torch_present=True)
     async with app.run_test(size=(80, 24)) as pilot:
+        await wait_for(pilot, lambda: app.grid.zoom > 1, 5, "the whole map on screen")
+        while app.grid.zoom > 1:
+            await pilot.press("plus")
         for _ in range(3):
             await pilot.press("pagedown")
         await pilot.press("end")
@@ -294,3 +299,57 @@ def test_moves_are_decoded_from_the_robot_heading() -> None:
     assert moves_text(down_right, Direction.RIGHT).splitlines()[0] == "RIGHT FORWARD LEFT FORWARD"
     assert moves_text(down_right, Direction.UP).startswith("U-TURN FORWARD")
     assert moves_text([]).startswith("(none")
+
+
+async def test_a_floor_plan_opens_whole_zooms_follows_and_draws_every_robot() -> None:
+    """On a floor plan the console opened on a wall corner, with no zoom-out, no overview, no
+    follow-the-robot; it drew neither the other robots nor the job's legs."""
+    from gridcourier.console.course_grid import ZOOMS
+    from gridcourier.console.jobs_panel import SentJob
+    from gridcourier.grid import Direction
+    from gridcourier.protocol import RobotState
+    from gridcourier.rl.generate import random_course
+
+    course = random_course(300, 240, 0.2, seed=5)
+    app = ConsoleApp(course, settings=ConsoleSettings(robot="me"), torch_present=True)
+    async with app.run_test(size=(100, 30)) as pilot:
+        grid = app.grid
+        await wait_for(pilot, lambda: grid.zoom > 1, 5, "the whole map on screen")
+        assert grid.virtual_size.width <= grid.size.width and grid.virtual_size.height <= grid.size.height
+        fit = grid.zoom
+        await pilot.press("minus")                        # no further out than the whole map
+        assert grid.zoom == fit
+        await pilot.press("plus", "plus")
+        assert grid.zoom == ZOOMS[ZOOMS.index(fit) - 2]
+        await pilot.press("0")
+        assert grid.zoom == fit
+        # a block of all obstacles is solid; a free block is a dot
+        line = "".join(s.text for s in grid.render_line(0))
+        assert "██" in line or "▓▓" in line or "▒▒" in line
+        # robots: the watched one and another; the job the console sent is drawn as its route
+        now = app.clock()
+        for rid, cell in (("me", (150, 120)), ("other", (10, 10))):
+            app.book.apply(rid, "online", now)
+            app.book.apply(rid, RobotState(state="driving", cell=cell, heading=Direction.RIGHT,
+                                           job_id="j1" if rid == "me" else None, stop=0, stops=1), now)
+        route = tuple((150, c) for c in range(120, 140))
+        app.sent_jobs.append(SentJob("j1", "me", ("dock",), 19, now, route))
+        await pilot.press("plus")  # in closer: the robot and route are larger than the blocks
+        app._robot_dirty = True
+        app._redraw_robot_now()
+        assert grid.overlay.others == (((10, 10), Direction.RIGHT),)
+        assert len(grid.overlay.legs) == 19
+        await pilot.press("F")                                   # follow
+        app._robot_dirty = True
+        app._redraw_robot_now()
+        await pilot.pause()
+        z = grid.zoom
+        middle = grid.scroll_offset.y + grid.size.height // 2
+        assert abs(middle - 150 // z) <= 1
+        text = "\n".join("".join(s.text for s in grid.render_line(y)) for y in range(grid.size.height))
+        assert "▶" in text and "→" in text
+        # and the keys for the tabs
+        await pilot.press("right_square_bracket")
+        assert app.query_one("#side").active == "tab-dqn"  # type: ignore[attr-defined]
+        await pilot.press("left_square_bracket", "left_square_bracket")
+        assert app.query_one("#side").active == "tab-jobs"  # type: ignore[attr-defined]

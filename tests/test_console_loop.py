@@ -19,6 +19,7 @@ from robots import has_event, make_linked, running
 from gridcourier.console.app import ConsoleApp
 from gridcourier.console.settings import ConsoleSettings
 from gridcourier.grid import Course, directions_to_cells
+from gridcourier.runtime.config import DriveConfig
 from gridcourier.runtime.service import RobotService
 
 # The straight plan is RIGHT x3; blocking [0, 2] forces a detour through row 1.
@@ -26,9 +27,10 @@ OPEN = Course(rows=3, cols=4, source=(0, 0), destination=(0, 3), name="open")
 
 
 
-def robots(url: str, *names: str) -> contextlib.AbstractAsyncContextManager[list[RobotService]]:
+def robots(url: str, *names: str,
+           **config: Any) -> contextlib.AbstractAsyncContextManager[list[RobotService]]:
     """Simulated robot services on the broker, running beside the console in its loop."""
-    return running([make_linked(name, url) for name in names])
+    return running([make_linked(name, url, **config) for name in names])
 
 
 async def retained_plan(url_port: int, robot: str) -> dict[str, Any]:
@@ -135,12 +137,16 @@ async def test_stop_estop_and_resume_keys_reach_the_robot(broker: int) -> None:
 async def test_live_replanning_switches_at_the_next_cell_and_arrives(broker: int) -> None:
     url = f"mqtt://127.0.0.1:{broker}"
     app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
-    async with robots(url, "courier-1") as (robot,), app.run_test(size=(100, 30)) as pilot:
+    # a slow robot: the replan must land while it is still on its way to [0, 1], however loaded the
+    # machine (at the tests' usual speed a busy loop let it reach [0, 1] and go on into [0, 2])
+    slow = DriveConfig().faster(0.6)
+    async with robots(url, "courier-1", drive=slow) as (robot,), app.run_test(size=(100, 30)) as pilot:
         await connect_train_publish(pilot, app)
         await wait_for(pilot, lambda: app.watched() is not None and app.watched().state == "driving"
                        and app.watched().next_cell == (0, 1), 10, "first move under way")
         await pilot.press("l", "l", "space")          # an obstacle on [0, 2], ahead of the robot
-        await wait_for(pilot, lambda: has_event(robot, "arrived"), 40, "arrival after the replan")
+        await wait_for(pilot, lambda: has_event(robot, "arrived"), 90, "arrival after the replan",
+                       lambda: list(robot.events))
         arrived = [e for e in robot.events if e["event"] == "arrived"][-1]
         assert arrived["cell"] == [0, 3] and arrived["revision"] == 2
         driven = [tuple(e["cell"]) for e in robot.events if e["event"] == "move_done"]
