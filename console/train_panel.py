@@ -95,7 +95,7 @@ class TrainPanel(Vertical):
         """A run began."""
         self.running = True
         self.curve = []
-        self.query_one(f"#{self.algo}-curve", Sparkline).data = []
+        self._draw_curve()
         self._show("starting...")
 
     def progress(self, p: Progress) -> None:
@@ -107,7 +107,15 @@ class TrainPanel(Vertical):
                    f"path {length}  elapsed {p.elapsed_s:.2f}s   (c cancels)")
         if p.mean_return is not None:
             self.curve.append(p.mean_return)
-            self.query_one(f"#{self.algo}-curve", Sparkline).data = list(self.curve[-200:])
+            self._draw_curve()
+
+    def _draw_curve(self) -> None:
+        """One column per report, never stretched: a few reports stretched over the panel's width
+        (a small course converges in a handful) drew as one solid block."""
+        shown = self.curve[-200:]
+        sparkline = self.query_one(f"#{self.algo}-curve", Sparkline)
+        sparkline.styles.max_width = max(1, len(shown))
+        sparkline.data = list(shown)
 
     def finished(self, result: TrainResult) -> None:
         """Show how the run ended."""

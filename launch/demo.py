@@ -22,8 +22,10 @@ import contextlib
 import json
 import logging
 import math
+import sys
 import threading
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from importlib import resources
 from types import TracebackType
@@ -161,11 +163,13 @@ async def _publish_and_wait(plan: Any, backend: DemoBackend, robot: str, timeout
 
 
 def run_headless(course: Course, backend: DemoBackend, algo: str, robot: str,
-                 timeout_s: float) -> dict[str, Any]:
-    """Train, publish to the broker and the blob server, wait for the robot to arrive."""
+                 timeout_s: float, say: Callable[[str], None] = lambda line: None) -> dict[str, Any]:
+    """Train, publish to the broker and the blob server, wait for the robot to arrive; ``say`` hears
+    each step as it begins (the JSON summary is the result)."""
     from gridcourier.protocol import Plan
     from gridcourier.rl.cli import run_training
 
+    say(f"training {algo} on {course.name or 'the course'} ({course.rows}x{course.cols})")
     result, _ = run_training(course, algo, 0, None, False)
     if result.path is None:
         raise ConfigError(f"{algo} found no path")
@@ -176,6 +180,7 @@ def run_headless(course: Course, backend: DemoBackend, algo: str, robot: str,
                                "mqtt": backend.mqtt_url, "robot": robot}
     from gridcourier.mqtt import MqttError
 
+    say(f"plan of {result.path_length} moves published; {robot} is driving it (at most {timeout_s:g} s)")
     for attempt in range(3):
         try:
             summary |= asyncio.run(_publish_and_wait(plan, backend, robot, timeout_s))
@@ -208,8 +213,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not math.isfinite(args.speed) or not 0.1 <= args.speed <= 3.0:
         raise ConfigError(f"--speed must be between 0.1 and 3, got {args.speed}")
     if args.headless:
+        def say(line: str) -> None:  # progress on stderr, so stdout stays one JSON object
+            if not (args.quiet or getattr(args, "quiet_after", False)):
+                print(f"demo: {line}", file=sys.stderr, flush=True)
+
+        say(f"starting {'the embedded broker, ' if not args.mqtt else ''}the blob server and "
+            f"{len(robots)} simulated robot{'s' if len(robots) > 1 else ''}")
         with DemoBackend(course, robots, args.mqtt, args.speed) as backend:
-            summary = run_headless(course, backend, args.algo, robots[0], args.timeout)
+            say(f"broker {backend.mqtt_url}, blob server {backend.blob_url}: {', '.join(robots)} online")
+            summary = run_headless(course, backend, args.algo, robots[0], args.timeout, say)
         print(json.dumps(summary))
         return 0 if summary.get("arrived") else 1
 

@@ -345,9 +345,12 @@ def _journal() -> bool:
 
 def _set_up_logging(args: argparse.Namespace) -> None:
     """Warnings by default, ``-v`` info, ``-vv`` debug, ``-q`` errors only. Into the journal: no
-    timestamp of our own (the journal has one) and info by default, so a service's news is there."""
+    timestamp of our own (the journal has one) and info by default, so a service's news is there;
+    ``gridcourier runtime`` gives its info by default in a terminal too."""
     journal = _journal()
-    verbose = args.verbose + getattr(args, "verbose_after", 0) + (1 if journal else 0)
+    # a service says what it is doing (connected, ready, each plan) by default, as in the journal
+    service = getattr(args, "command", None) == "runtime"
+    verbose = args.verbose + getattr(args, "verbose_after", 0) + (1 if journal or service else 0)
     quiet = args.quiet or getattr(args, "quiet_after", False)
     if quiet:
         level = logging.ERROR

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import os
 import signal
 from collections.abc import Coroutine, Mapping
@@ -34,6 +35,8 @@ from gridcourier.runtime.link.mqtt_link import MqttLink, client_id_for
 from gridcourier.runtime.motion.drive import unwrap_group
 from gridcourier.runtime.service import RobotService
 from gridcourier.signing import read_secret
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -141,6 +144,10 @@ def cmd_runtime(args: argparse.Namespace) -> int:
     config = load_runtime_config(args.config, backend=args.backend, mqtt_url=args.mqtt,
                                  robot_id=args.robot, jsonblob_url=args.jsonblob, course_file=args.course,
                                  state_file=args.state_file, **(given | secrets))
+
+    if config.mqtt_url and not config.state_file:
+        log.warning("no state file: this robot takes no retained plan or job (it could not tell one it "
+                    "drove before a restart from a new one); set state_file (--state-file)")
 
     async def serve() -> None:
         main_task = asyncio.current_task()

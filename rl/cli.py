@@ -196,6 +196,12 @@ def cmd_course_import(args: argparse.Namespace) -> int:
     course = require_solvable(report.course)
     save_course(args.out, course)
     summary = report.summary()
+    if report.unreachable:
+        shown = ", ".join(repr(name) for name in report.unreachable[:8])
+        more = f" and {len(report.unreachable) - 8} more" if len(report.unreachable) > 8 else ""
+        print(f"gridcourier: warning: {len(report.unreachable)} places cannot be reached from the source "
+              f"{list(course.source)}: {shown}{more} (a door narrower than the robot and its margin? a "
+              "smaller --robot-radius, --margin or --cell may open it)", file=sys.stderr)
     if args.json:
         print(json.dumps(summary | {"out": args.out}))
     else:

@@ -27,7 +27,14 @@ GLYPHS = {"free": ".", "obstacle": "#", "source": "S", "destination": "D", "path
 def require_solvable(course: Course) -> Course:
     """Return ``course`` if its destination is reachable from its source, else raise CourseError."""
     if not connected(course):
-        raise CourseError(f"no path from {list(course.source)} to {list(course.destination)}")
+        names = course.place_map()
+        here = {cell: name for name, cell in names.items()}
+
+        def named(cell: Cell) -> str:
+            return f"{list(cell)} ({here[cell]})" if cell in here else str(list(cell))
+
+        raise CourseError(f"no path from {named(course.source)} to {named(course.destination)}: they lie in "
+                          "parts of the course that no free cell joins")
     return course
 
 

@@ -46,6 +46,8 @@ class ImportReport:
     inflation_px: int
     """The inflation radius, in pixels."""
     seconds: float
+    unreachable: tuple[str, ...] = ()
+    """Places the robot cannot reach from the source."""
 
     def summary(self) -> dict[str, Any]:
         """One JSON object."""
@@ -54,7 +56,8 @@ class ImportReport:
                 "blocked": len(c.obstacles), "cell_m": c.frame.cell_m if c.frame else None,
                 "pixels": list(self.pixels), "inflation_px": self.inflation_px,
                 "source": list(c.source), "destination": list(c.destination),
-                "places": {n: list(cell) for n, cell in c.places}, "seconds": round(self.seconds, 3)}
+                "places": {n: list(cell) for n, cell in c.places}, "unreachable": list(self.unreachable),
+                "seconds": round(self.seconds, 3)}
 
 
 def inflate(blocked: np.ndarray, radius_px: float) -> np.ndarray:
@@ -134,6 +137,14 @@ def _padded(free: np.ndarray) -> tuple[bytearray, int]:
     pad = np.zeros((rows + 2, cols + 2), dtype=np.uint8)
     pad[1:-1, 1:-1] = free
     return bytearray(pad.tobytes()), cols + 2
+
+
+def unreachable_places(blocked: np.ndarray, course: Course) -> list[str]:
+    """The places the robot cannot drive to from the course's source (a door narrower than the
+    robot and its margin, a closed room): a delivery to one would only fail later."""
+    open_, width = _padded(~blocked)
+    region = set(_region_from(open_, width, (course.source[0] + 1) * width + course.source[1] + 1))
+    return [name for name, (r, c) in course.places if (r + 1) * width + c + 1 not in region]
 
 
 def default_ends(blocked: np.ndarray, frame: MapFrame, source: Cell | None = None) -> tuple[Cell, Cell]:
@@ -243,4 +254,5 @@ def import_map(map_path: str | os.PathLike[str], *, cell_m: float, robot_radius_
         src, dst = src or default_src, dst or far
     course = course.with_changes(source=src, destination=dst)
     return ImportReport(course=course, pixels=(free.shape[1], free.shape[0]),
-                        inflation_px=math.floor(radius_px + 1e-9), seconds=time.perf_counter() - begun)
+                        inflation_px=math.floor(radius_px + 1e-9), seconds=time.perf_counter() - begun,
+                        unreachable=tuple(unreachable_places(blocked, course)))

@@ -126,9 +126,6 @@ class RobotService(PlanIntake, CommandDesk):
         if self._key is not None and self.store is None:
             log.warning("plans must be signed, but there is no state file: after a restart this robot "
                         "cannot tell a replayed signed plan from a new one (set state_file)")
-        if config.mqtt_url and self.store is None:
-            log.warning("no state file: this robot takes no retained plan or job (it could not tell one "
-                        "it drove before a restart from a new one); set state_file (--state-file)")
         self._restore(saved)
         self.refusals = Refusals(Path(config.state_file + ".refused") if config.state_file else None,
                                  self._in_writer)

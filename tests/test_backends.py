@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import importlib.util
 import json
 import signal
 import subprocess
@@ -417,3 +418,23 @@ def test_on_a_real_backend_without_a_terminal_the_tools_say_so_in_one_line(comma
         assert rig.motor_pins_low()
     finally:
         rig.daemon.kill()
+
+
+def test_a_gpio_chip_that_cannot_be_opened_says_what_to_check() -> None:
+    """lgpio's "can not open gpiochip" came with no hint of the chip number, the drop-in or the group."""
+    from gridcourier.runtime.hardware.hardware import HardwareError
+    from gridcourier.runtime.hardware.lgpio_backend import LgpioHardware
+
+    pytest.importorskip("rgpio")
+    daemon = FakeRgpiod()
+    try:
+        with pytest.raises(HardwareError, match="lgpio_chip = 3") as remote:
+            LgpioHardware(PINS, MonotonicClock(), chip=3, host="127.0.0.1", port=daemon.port)
+        assert "\n" not in str(remote.value)
+    finally:
+        daemon.kill()
+    if importlib.util.find_spec("lgpio") is None or Path("/dev/gpiochip7").exists():
+        return
+    with pytest.raises(HardwareError, match=r"lgpio-local\.conf") as local:  # lg in this process
+        LgpioHardware(PINS, MonotonicClock(), chip=7)
+    assert "gpio group" in str(local.value) and "/dev/gpiochip7" in str(local.value)

@@ -112,7 +112,13 @@ async def test_train_both_learners_to_the_optimal_path_and_compare() -> None:
         await train(pilot, app, "dqn", timeout_s=120)
         dqn = app.results["dqn"]
         assert dqn.optimal
-        assert app.query_one("#panel-dqn").curve      # the learning curve was drawn as it trained
+        curve = app.query_one("#panel-dqn").curve    # the learning curve was drawn as it trained
+        assert curve
+        assert app.query_one("#side").active == "tab-dqn"  # type: ignore[attr-defined]
+        await pilot.pause()
+        drawn, room = app.query_one("#dqn-curve"), app.query_one("#panel-dqn").size.width
+        # one column a report, not a few reports stretched into one solid block
+        assert 0 < drawn.size.width == min(len(curve), 200, room)
         assert set(app.query_one("#result", ResultPanel).compared) == {"q", "dqn"}
         summary = text_of(app, "#summary")
         assert f"{dqn.path_length} moves, shortest {q.bfs_length}: optimal" in summary

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -14,12 +15,12 @@ import pytest
 from blob_fixture import blob_server
 from console_helpers import text_of, train, wait_for
 from mosquitto import free_port
-from robots import has_event, make_linked, running
+from robots import BRISK, has_event, make_linked, running
 
 from gridcourier.console.app import ConsoleApp
 from gridcourier.console.settings import ConsoleSettings
 from gridcourier.grid import Course, directions_to_cells
-from gridcourier.runtime.config import DriveConfig
+from gridcourier.runtime.hardware.sim import SimRobot
 from gridcourier.runtime.service import RobotService
 
 # The straight plan is RIGHT x3; blocking [0, 2] forces a detour through row 1.
@@ -137,15 +138,22 @@ async def test_stop_estop_and_resume_keys_reach_the_robot(broker: int) -> None:
 async def test_live_replanning_switches_at_the_next_cell_and_arrives(broker: int) -> None:
     url = f"mqtt://127.0.0.1:{broker}"
     app = ConsoleApp(OPEN, settings=ConsoleSettings(mqtt=url), torch_present=True)
-    # a slow robot: the replan must land while it is still on its way to [0, 1], however loaded the
-    # machine (at the tests' usual speed a busy loop let it reach [0, 1] and go on into [0, 2])
-    slow = DriveConfig().faster(0.6)
-    async with robots(url, "courier-1", drive=slow) as (robot,), app.run_test(size=(100, 30)) as pilot:
+    # the robot is held on its way to [0, 1] until the replan has landed, however loaded the machine
+    # (left to drive, a busy loop let it reach [0, 1] and go on into [0, 2]); it waits, no stall
+    patient = replace(BRISK, stall_s=60.0)
+    async with robots(url, "courier-1", drive=patient) as (robot,), app.run_test(size=(100, 30)) as pilot:
+        sim = robot.hw
+        assert isinstance(sim, SimRobot)
+        sim.held = True
         await connect_train_publish(pilot, app)
         await wait_for(pilot, lambda: app.watched() is not None and app.watched().state == "driving"
                        and app.watched().next_cell == (0, 1), 10, "first move under way")
         await pilot.press("l", "l", "space")          # an obstacle on [0, 2], ahead of the robot
-        await wait_for(pilot, lambda: has_event(robot, "arrived"), 90, "arrival after the replan",
+        await wait_for(pilot, lambda: any(e["event"] == "plan_accepted" and e.get("revision") == 2
+                                          for e in robot.events), 20, "the replan taken",
+                       lambda: list(robot.events))
+        sim.held = False
+        await wait_for(pilot, lambda: has_event(robot, "arrived"), 40, "arrival after the replan",
                        lambda: list(robot.events))
         arrived = [e for e in robot.events if e["event"] == "arrived"][-1]
         assert arrived["cell"] == [0, 3] and arrived["revision"] == 2

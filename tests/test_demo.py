@@ -48,8 +48,12 @@ def test_demo_headless_trains_publishes_and_the_robot_arrives(tmp_path: Path,
     course = tmp_path / "short.json"
     course.write_text(SHORT)
     assert main(["demo", str(course), "--headless", "--timeout", "60", "--speed", "1.8"]) == 0
-    summary = json.loads(capsys.readouterr().out)
+    out, err = capsys.readouterr()
+    summary = json.loads(out)
     assert summary["arrived"] is True and summary["cell"] == [0, 2]
+    # it says what it is doing meanwhile (it was silent until the end), on stderr
+    steps = [line for line in err.splitlines() if line.startswith("demo: ")]
+    assert [s.split()[1] for s in steps] == ["starting", "broker", "training", "plan"], err
     assert summary["optimal"] and summary["moves"] == 2
     assert summary["mqtt"].startswith("mqtt://127.0.0.1:")
     assert "/api/jsonBlob/" in summary["blob_url"]

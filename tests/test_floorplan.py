@@ -356,3 +356,23 @@ def test_hostile_places_and_fifos_are_one_line_errors(tmp_path: Path,
         err = capsys.readouterr().err
         assert status == 2 and err.count("\n") == 1, (argv, err)
     assert not (tmp_path / "c.json").exists()
+
+
+def test_places_the_robot_cannot_reach_are_named_at_import_and_train_names_them(tmp_path: Path) -> None:
+    """course import accepted places no robot can reach without a word, and train's "no path"
+    named only cells."""
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "office.json"
+    done = subprocess.run([EXE, "course", "import", str(root / "examples" / "office.yaml"), "--cell", "0.1",
+                           "--robot-radius", "0.18", "--margin", "0.05", "--places",
+                           str(root / "examples" / "office-places.toml"), "--source", "south 1", "--out",
+                           str(out), "--json"], capture_output=True, text=True, check=False)
+    assert done.returncode == 0
+    summary = json.loads(done.stdout)
+    assert summary["unreachable"] and set(summary["unreachable"]) <= set(summary["places"])
+    assert done.stderr.count("\n") == 1 and repr(summary["unreachable"][0]) in done.stderr
+    shut = summary["unreachable"][0]
+    train = subprocess.run([EXE, "train", str(out), "--algo", "q", "--from", "south 1", "--to", shut],
+                           capture_output=True,
+                           text=True, check=False)
+    assert train.returncode == 2 and f"({shut})" in train.stderr and "(south 1)" in train.stderr

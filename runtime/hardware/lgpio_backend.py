@@ -109,7 +109,14 @@ class LgpioHardware:
 
     def _setup(self) -> None:
         lg, api, p = self._lg, self._api, self.pins
-        self._handle = self._check(api.gpiochip_open(self._chip), f"open gpiochip{self._chip}")
+        try:
+            status = api.gpiochip_open(self._chip)
+        except self._errors as exc:
+            raise HardwareError(f"lg failed to open gpiochip{self._chip}: {exc}{self._chip_hint()}") from exc
+        if isinstance(status, int) and status < 0:
+            raise HardwareError(f"lg refused to open gpiochip{self._chip}: {self._lg.error_text(status)} "
+                                f"({status}){self._chip_hint()}")
+        self._handle = status
         h = self._handle
         for gpio in (p.in1, p.in2, p.in3, p.in4, p.ena, p.enb):
             self._check(api.gpio_claim_output(h, gpio, 0), f"claim GPIO {gpio} as an output")
@@ -186,6 +193,15 @@ class LgpioHardware:
             self._ticks[side] += 1
 
     # -- failures -----------------------------------------------------------------------------
+    def _chip_hint(self) -> str:
+        """What to look at when the GPIO chip cannot be opened."""
+        if self.where.startswith("rgpiod"):
+            return f" (is lgpio_chip = {self._chip} the header's chip on the rgpiod host?)"
+        return (f". Check that /dev/gpiochip{self._chip} exists (a Pi 5 on a kernel before 6.6.45 calls the "
+                "header's chip gpiochip4: lgpio_chip = 4) and that this user may open it: under systemd "
+                "install the drop-in gridcourier-runtime.service.d/lgpio-local.conf; by hand, add the user "
+                "to the gpio group (sudo usermod -aG gpio $USER, then log in again)")
+
     def _check(self, status: Any, what: str) -> Any:
         if isinstance(status, int) and status < 0:
             raise HardwareError(f"lg refused to {what}: {self._lg.error_text(status)} ({status})")

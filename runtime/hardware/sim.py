@@ -113,6 +113,9 @@ class SimRobot:
                      1.0 + self._rng.uniform(-p.imbalance, p.imbalance))
         self._duty = [0.0, 0.0]
         self.button_pressed = False
+        self.held = False
+        """The robot is held where it is (by a hand, or against something): the wheels do not turn,
+        whatever the motors are told, as a test that must act before the robot moves on needs."""
         """The hardware e-stop button, as a normally-closed one reads: True when pressed."""
         self._omega = [0.0, 0.0]  # wheel speed, rad/s
         self._phase = [0.0, 0.0]  # signed wheel angle in edge units; an edge at each integer
@@ -178,7 +181,7 @@ class SimRobot:
         p = self.params
         duty = self._duty[side]
         mag = abs(duty)
-        if mag <= p.deadband:
+        if mag <= p.deadband or self.held:
             return 0.0
         frac = (mag - p.deadband) / (1.0 - p.deadband)
         return math.copysign(frac * p.max_rev_s * 2 * math.pi * self.gain[side], duty)
