@@ -1,9 +1,9 @@
 """Staying on the grid over long routes: encoders alone, with a gyro, with a gyro and line sensors.
 
 Routes of 100-420 moves (mazes and spirals as BFS solves them, serpentines, a staircase with a turn
-every cell), 20 seeds each, on the simulator's default floor (:data:`runtime.sim_sensors.FLOORS`:
+every cell), 20 seeds each, on the simulator's default floor (:data:`runtime.hardware.sim_sensors.FLOORS`:
 3% systematic and 2% random turn slip, 0.5% rolling error, the gyro and line sensors of
-:mod:`runtime.sim_sensors`). Every run gets the same route, seed, floor and drive calibration; only
+:mod:`runtime.hardware.sim_sensors`). Every run gets the same route, seed, floor and drive calibration; only
 the sensors differ. Errors are the simulator's truth against the plan:
 
 - final: distance of the robot's centre from the destination cell's centre, and heading error;

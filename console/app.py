@@ -36,7 +36,7 @@ from gridcourier.console.course_grid import CourseGrid
 from gridcourier.console.help_screen import HelpScreen
 from gridcourier.console.jobs_app import JobsApp
 from gridcourier.console.jobs_panel import JobsPanel
-from gridcourier.console.links import PublishError, RobotWatcher, answer_taken, answered, send_command
+from gridcourier.console.links import RobotWatcher
 from gridcourier.console.messages import (
     LinkChanged,
     Published,
@@ -456,19 +456,7 @@ class ConsoleApp(JobsApp):
         if not self.settings.mqtt:
             self.notify(f"cannot send {command}: no broker configured (o)", severity="error")
             return
-        try:
-            if self.watcher is not None and self.watcher.connected:
-                await self.watcher.command(self.settings.robot, command)
-            else:  # the watcher's link is down: a connection of its own, now, with a short timeout
-                answer = await send_command(self.settings.mqtt, self.settings.robot, command, timeout_s=2.0,
-                                            ca_file=self.settings.ca_file or None)
-                self.notify(answered(command, self.settings.robot, answer),
-                            severity="information" if answer_taken(answer) else "error")
-                return
-        except (PublishError, GridcourierError) as exc:
-            self.notify(f"{command} NOT sent: {exc}", severity="error")
-            return
-        self.notify(f"{command} sent to {self.settings.robot}")
+        await self.send_to_robot(command)
 
     def jobs_changed(self) -> None:
         """Show the jobs view."""

@@ -94,7 +94,7 @@ def cmd_robot_command(args: argparse.Namespace) -> int:
         raise ConfigError("cmd needs a broker: give --mqtt URL or set GRIDCOURIER_MQTT")
     robot = args.robot or "courier-1"
     job_id, stop = getattr(args, "job", None), getattr(args, "stop", None)
-    timeout_s = getattr(args, "timeout", None) or 5.0
+    timeout_s = args.timeout
     if not 0 < timeout_s <= 600:
         raise ConfigError(f"--timeout must be between 0 and 600 seconds, got {timeout_s:g}")
     answer = asyncio.run(send_command(args.mqtt, robot, args.command, job_id=job_id, stop=stop,
@@ -175,12 +175,7 @@ def _learned_job(args: argparse.Namespace) -> tuple[Job, dict[str, Any]]:
         return result.path
 
     job = plan_job(course, start, requests, learn, robot_id=robot)
-    return job, {"job_id": job.job_id, "robot_id": robot, "start": list(start), "start_from": origin,
-                 "stops": [{"where": r.where, "cell": list(r.cell), "name": r.name,
-                            "wait": "confirm" if r.wait == "confirm" else r.wait_s,
-                            "moves": len(stop.directions)}
-                           for r, stop in zip(requests, job.stops, strict=True)],
-                 "moves": sum(len(s.directions) for s in job.stops)}
+    return job, _job_summary(job, robot, origin, [r.where for r in requests])
 
 
 def _prepared_job(args: argparse.Namespace) -> tuple[Job, dict[str, Any]]:
@@ -195,11 +190,16 @@ def _prepared_job(args: argparse.Namespace) -> tuple[Job, dict[str, Any]]:
         raise ConfigError(f"{Path(args.job).name} is a job for robot {job.robot_id!r}, not {robot!r}")
     if job.signature is None or args.key_file:
         job = replace(job, job_id=uuid.uuid4().hex, created_at=utc_now_iso(), robot_id=robot, signature=None)
-    return job, {"job_id": job.job_id, "robot_id": robot, "start": list(job.start), "start_from": args.job,
-                 "stops": [{"where": s.label, "cell": list(s.cell), "name": s.name,
-                            "wait": "confirm" if s.wait == "confirm" else s.wait_s,
-                            "moves": len(s.directions)} for s in job.stops],
-                 "moves": sum(len(s.directions) for s in job.stops)}
+    return job, _job_summary(job, robot, args.job, [s.label for s in job.stops])
+
+
+def _job_summary(job: Job, robot: str, start_from: str, wheres: list[str]) -> dict[str, Any]:
+    """What ``deliver`` prints of ``job``: each stop as the operator named it (``wheres``)."""
+    return {"job_id": job.job_id, "robot_id": robot, "start": list(job.start), "start_from": start_from,
+            "stops": [{"where": where, "cell": list(s.cell), "name": s.name,
+                       "wait": "confirm" if s.wait == "confirm" else s.wait_s, "moves": len(s.directions)}
+                      for where, s in zip(wheres, job.stops, strict=True)],
+            "moves": sum(len(s.directions) for s in job.stops)}
 
 
 def _send_job(args: argparse.Namespace, job: Job, summary: dict[str, Any]) -> int:

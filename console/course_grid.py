@@ -21,7 +21,7 @@ Zoomed out, as map viewers do, one character cell shows a block of ``zoom`` x ``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from rich.segment import Segment
 from rich.style import Style
@@ -69,8 +69,8 @@ class Overlay:
     path: dict[Cell, Direction]
     robot: tuple[Cell, Direction] | None
     trail: frozenset[Cell]
-    others: tuple[tuple[Cell, Direction], ...] = ()
-    legs: tuple[tuple[Cell, Direction], ...] = ()
+    others: dict[Cell, Direction] = field(default_factory=dict)
+    legs: dict[Cell, Direction] = field(default_factory=dict)
 
 
 #: A zoomed-out view's overlay glyphs by block, and what they were made for (zoom, course revision, overlay).
@@ -143,20 +143,17 @@ class CourseGrid(ScrollView, can_focus=True):
         z = self.zoom
         self.virtual_size = Size(math.ceil(self.draft.cols / z) * CELL_W, math.ceil(self.draft.rows / z))
 
-    def _changed(self) -> None:
-        self.refresh()
-
     def course_changed(self) -> None:
         """Redraw after the draft changed (size included); keeps the cursor on the grid."""
         self._sync_size()
         r, c = self.cursor
         self.cursor = (min(r, self.draft.rows - 1), min(c, self.draft.cols - 1))
-        self._changed()
+        self.refresh()
 
     def _set_overlay(self, new: Overlay) -> None:
         if new != self.overlay:
             self.overlay = new
-            self._changed()
+            self.refresh()
 
     def set_path(self, cells: list[Cell] | None) -> None:
         """Overlay ``cells`` (a path), or nothing."""
@@ -171,12 +168,12 @@ class CourseGrid(ScrollView, can_focus=True):
     def set_others(self, robots: list[tuple[Cell, Direction]]) -> None:
         """Overlay the other robots heard on the broker."""
         o = self.overlay
-        self._set_overlay(Overlay(o.path, o.robot, o.trail, tuple(sorted(robots)), o.legs))
+        self._set_overlay(Overlay(o.path, o.robot, o.trail, dict(robots), o.legs))
 
     def set_legs(self, cells: list[Cell] | None) -> None:
         """Overlay the watched robot's job: its legs, one after another, as one route."""
         o = self.overlay
-        self._set_overlay(Overlay(o.path, o.robot, o.trail, o.others, tuple(_moves(cells).items())))
+        self._set_overlay(Overlay(o.path, o.robot, o.trail, o.others, _moves(cells)))
 
     # -- zoom and view --------------------------------------------------------------------------
     def set_zoom(self, zoom: int) -> None:
@@ -185,7 +182,7 @@ class CourseGrid(ScrollView, can_focus=True):
         if zoom != self.zoom:
             self.zoom = zoom
             self._sync_size()
-            self._changed()
+            self.refresh()
             self.call_after_refresh(self.centre_on, self.cursor)
 
     def fitting_zoom(self) -> int:
@@ -240,12 +237,12 @@ class CourseGrid(ScrollView, can_focus=True):
         direction = o.path.get(cell)
         if direction is not None:
             return PATH_GLYPHS[direction], STYLES["path"]
-        for other, heading in o.others:
-            if other == cell:
-                return OTHER_GLYPHS[heading], STYLES["other"]
-        for leg, heading in o.legs:
-            if leg == cell:
-                return PATH_GLYPHS[heading], STYLES["leg"]
+        heading = o.others.get(cell)
+        if heading is not None:
+            return OTHER_GLYPHS[heading], STYLES["other"]
+        direction = o.legs.get(cell)
+        if direction is not None:
+            return PATH_GLYPHS[direction], STYLES["leg"]
         if cell in o.trail:
             return GLYPHS["trail"], STYLES["trail"]
         return GLYPHS["free"], STYLES["free"]
@@ -346,7 +343,7 @@ class CourseGrid(ScrollView, can_focus=True):
         if what == "obstacle" and self.zoom == 1:
             self._refresh_rows(self.cursor[0])   # one cell changed: repaint its row only
         else:
-            self._changed()
+            self.refresh()
         self.post_message(self.Edited(self.cursor, what))
 
     def action_toggle_obstacle(self) -> None:
@@ -402,7 +399,7 @@ def _marks(d: CourseDraft, o: Overlay, z: int) -> dict[tuple[int, int], tuple[st
 
     if o.robot is not None:
         mark(o.robot[0], ROBOT_GLYPHS[o.robot[1]], STYLES["robot"])
-    for cell, heading in o.others:
+    for cell, heading in o.others.items():
         mark(cell, OTHER_GLYPHS[heading], STYLES["other"])
     mark(d.source, GLYPHS["source"], STYLES["source"])
     mark(d.destination, GLYPHS["destination"], STYLES["destination"])
@@ -410,7 +407,7 @@ def _marks(d: CourseDraft, o: Overlay, z: int) -> dict[tuple[int, int], tuple[st
         mark(cell, _place_glyph(name), STYLES["place"])
     for cell, direction in o.path.items():
         mark(cell, PATH_GLYPHS[direction], STYLES["path"])
-    for cell, direction in o.legs:
+    for cell, direction in o.legs.items():
         mark(cell, PATH_GLYPHS[direction], STYLES["leg"])
     for cell in o.trail:
         mark(cell, GLYPHS["trail"], STYLES["trail"])

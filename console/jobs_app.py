@@ -18,14 +18,7 @@ from gridcourier.console.course_files import CourseFilesApp
 from gridcourier.console.deliveries import StopRequest, plan_job, stop_requests
 from gridcourier.console.job_dialog import JobDialog
 from gridcourier.console.jobs_panel import SentJob
-from gridcourier.console.links import (
-    PublishError,
-    RobotWatcher,
-    answer_taken,
-    answered,
-    publish_job,
-    send_command,
-)
+from gridcourier.console.links import PublishError, RobotWatcher, publish_job, send_command
 from gridcourier.console.path_dialog import PathDialog
 from gridcourier.console.robots import RobotBook, RobotView
 from gridcourier.console.settings import ConsoleSettings
@@ -198,17 +191,26 @@ class JobsApp(CourseFilesApp):
 
     @work(group="command", exit_on_error=False)
     async def _job_command(self, name: str, job_id: str, stop: int | None) -> None:
+        await self.send_to_robot(name, job_id=job_id, stop=stop)
+
+    async def send_to_robot(self, name: str, *, job_id: str | None = None, stop: int | None = None) -> None:
+        """Send command ``name`` to the watched robot and say how it went: on the watcher's
+        connection, or, with that down, at once on one of its own (then with the robot's answer)."""
         robot = self.settings.robot
         try:
             if self.watcher is not None and self.watcher.connected:
                 await self.watcher.command(robot, name, job_id=job_id, stop=stop)
-            else:
-                answer = await send_command(self.settings.mqtt, robot, name, timeout_s=2.0, job_id=job_id,
-                                            stop=stop, ca_file=self.settings.ca_file or None)
-                self.notify(answered(name, robot, answer),
-                            severity="information" if answer_taken(answer) else "error")
+                self.notify(f"{name} sent to {robot}")
                 return
+            answer = await send_command(self.settings.mqtt, robot, name, timeout_s=2.0, job_id=job_id,
+                                        stop=stop, ca_file=self.settings.ca_file or None)
         except (PublishError, GridcourierError) as exc:
             self.notify(f"{name} NOT sent: {exc}", severity="error")
             return
-        self.notify(f"{name} sent to {robot}")
+        if answer is None:
+            self.notify(f"{name} sent to {robot}, but it did not answer (offline, or another robot id?)",
+                        severity="error")
+        elif answer.event == "command_accepted":
+            self.notify(f"{name} taken by {robot}")
+        else:
+            self.notify(f"{robot} refused {name}: {answer.reason}", severity="error")

@@ -93,22 +93,6 @@ async def send_command(url: str, robot_id: str, name: str, *, timeout_s: float =
         return None
 
 
-def answer_taken(answer: RobotEvent | None) -> bool:
-    """Whether ``answer`` (from :func:`send_command`) says the robot took the command."""
-    return answer is not None and answer.event == "command_accepted"
-
-
-def answered(name: str, robot_id: str, answer: RobotEvent | None) -> str:
-    """One line for the operator about command ``name``'s answer (robot text shown literally)."""
-    from gridcourier.console.literal import literal
-
-    if answer is None:
-        return f"{name} sent to {robot_id}, but it did not answer (offline, or another robot id?)"
-    if answer_taken(answer):
-        return f"{name} taken by {robot_id}"
-    return f"{robot_id} refused {name}: {literal(answer.reason or '', oneline=True, limit=200)}"
-
-
 async def robot_state(url: str, robot_id: str, *, timeout_s: float = 2.0,
                       ca_file: str | None = None) -> RobotState | None:
     """The robot's retained state, None when the broker holds none (or it is unreadable)."""

@@ -96,6 +96,7 @@ class Gate:
         self.hosts = hosts
         self.max_sessions = max_sessions
         self.sessions = 0
+        self.origins = frozenset(f"{scheme}://{h}" for h in hosts for scheme in ("http", "https"))
 
     def refusal(self, path: str, host: str | None, origin: str | None, token: str | None,
                 cookie: str | None) -> tuple[int, str] | None:
@@ -104,8 +105,7 @@ class Gate:
             return 403, f"host {host!r:.80} is not this console's"
         if path.startswith("/static/"):
             return None
-        if origin is not None and origin.lower() not in {f"http://{h}" for h in self.hosts} | {
-                f"https://{h}" for h in self.hosts}:
+        if origin is not None and origin.lower() not in self.origins:
             return 403, f"origin {origin!r:.80} is not this console's"
         if path not in ("/", "/ws"):
             return 403, "not served"
@@ -132,7 +132,7 @@ def serve(args: argparse.Namespace, settings: ConsoleSettings) -> int:
         from textual_serve.server import Server
     except ModuleNotFoundError:
         raise ConfigError("--web needs textual-serve (pip install 'gridcourier[web]')") from None
-    token = os.environ.get("GRIDCOURIER_WEB_TOKEN") or secrets.token_urlsafe(24)
+    token = secrets.token_urlsafe(24)
     gate = Gate(token, allowed_hosts(args.host, args.port, getattr(args, "allow_host", None) or ()),
                 max_sessions=getattr(args, "max_sessions", None) or MAX_SESSIONS)
     os.environ.update(child_environment(settings))
@@ -167,8 +167,7 @@ def serve(args: argparse.Namespace, settings: ConsoleSettings) -> int:
                     response.set_cookie(COOKIE, token, httponly=True, samesite="Strict", path="/")
                 return response
 
-            app.middlewares.append(check)
-            app.on_shutdown.append(self.on_shutdown)
+            app.middlewares.append(check)  # (textual-serve registers on_startup and on_shutdown)
             return app
 
         async def handle_websocket(self, request: Any) -> Any:

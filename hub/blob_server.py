@@ -53,7 +53,7 @@ from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
 from starlette.routing import Route
 
-from gridcourier.errors import ConfigError, PlanError
+from gridcourier.errors import ConfigError, GridcourierError, PlanError
 from gridcourier.signing import read_secret
 from gridcourier.untrusted import load_json
 
@@ -69,8 +69,8 @@ DEFAULT_MAX_BLOBS = 1000
 DEFAULT_MAX_TOTAL_BYTES = 200_000_000
 
 
-class StoreFull(ConfigError):
-    """The store holds as many blobs, or bytes, as it may."""
+class StoreFull(GridcourierError, OSError):
+    """The store holds as many blobs, or bytes, as it may (HTTP 507)."""
 
 
 class BlobStore:

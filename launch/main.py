@@ -27,7 +27,7 @@ OPTIONAL_PACKAGES = {"numpy": "rl", "PIL": "rl", "torch": "dqn", "textual": "con
                      "aiomqtt": "all", "httpx": "all", "starlette": "server", "uvicorn": "server",
                      "amqtt": "demo", "lgpio": "lgpio"}
 
-#: Wiring faults the simulator can be built with (runtime.sim.WIRING_FAULTS; listed here so the
+#: Wiring faults the simulator can be built with (runtime.hardware.sim.WIRING_FAULTS; listed here so the
 #: parser needs nothing beyond the standard library).
 SIM_FAULTS = ("swapped-motor-left", "swapped-motor-right", "swapped-encoders", "dead-encoder-left",
               "dead-encoder-right", "disconnected-motor-left", "disconnected-motor-right", "gyro-upside-down")

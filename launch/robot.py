@@ -140,10 +140,10 @@ def cmd_runtime(args: argparse.Namespace) -> int:
     Settings come from the command line, else systemd's credentials, else the TOML file.
     """
     given = {"plan_key_file": args.key_file, "mqtt_password_file": args.mqtt_password_file}
-    secrets = {k: v for k, v in credential_files(os.environ).items() if given[k] is None}
+    from_systemd = {k: v for k, v in credential_files(os.environ).items() if given[k] is None}
     config = load_runtime_config(args.config, backend=args.backend, mqtt_url=args.mqtt,
                                  robot_id=args.robot, jsonblob_url=args.jsonblob, course_file=args.course,
-                                 state_file=args.state_file, **(given | secrets))
+                                 state_file=args.state_file, **(given | from_systemd))
 
     if config.mqtt_url and not config.state_file:
         log.warning("no state file: this robot takes no retained plan or job (it could not tell one it "

@@ -16,7 +16,7 @@ from gridcourier.untrusted import load_json_file, load_toml_file
 class DriveConfig:
     """Calibration and gains of the encoder-PID drive.
 
-    The defaults are calibrated for the simulated robot (:class:`runtime.sim.SimParams`); a real
+    The defaults are calibrated for the simulated robot (:class:`runtime.hardware.sim.SimParams`); a real
     robot is calibrated as the README describes and sets them in its TOML file.
     """
 
@@ -283,7 +283,7 @@ class RuntimeConfig:
     """This robot's id: its MQTT topics are ``gridcourier/<robot_id>/...``."""
     backend: str = "sim"
     """``sim`` (the simulated robot), ``pigpio`` (a Pi 3/4 with pigpiod), ``lgpio`` (a Pi 5 or
-    current Raspberry Pi OS: lg, locally or through rgpiod) or ``auto`` (:mod:`runtime.backends`)."""
+    current Raspberry Pi OS: lg, locally or through rgpiod) or ``auto`` (:mod:`runtime.hardware.backends`)."""
     mqtt_url: str | None = None
     """Broker, ``mqtt://[user:password@]host[:port]`` or ``mqtts://...``; None: no MQTT."""
     mqtt_ca_file: str | None = None

@@ -135,7 +135,7 @@ class RobotService(PlanIntake, CommandDesk):
         """The delivery queue: jobs of stops, each leg driven as a plan."""
         self.jobs.resume_leg(saved)
 
-    # -- what the job runner needs (runtime.jobs.JobHost) ---------------------------------------
+    # -- what the job runner needs (runtime.jobs.jobs.JobHost) ---------------------------------------
     @property
     def robot_id(self) -> str:
         """This robot's id."""

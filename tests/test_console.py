@@ -343,7 +343,7 @@ async def test_a_floor_plan_opens_whole_zooms_follows_and_draws_every_robot() ->
         await pilot.press("plus")  # in closer: the robot and route are larger than the blocks
         app._robot_dirty = True
         app._redraw_robot_now()
-        assert grid.overlay.others == (((10, 10), Direction.RIGHT),)
+        assert grid.overlay.others == {(10, 10): Direction.RIGHT}
         assert len(grid.overlay.legs) == 19
         await pilot.press("F")                                   # follow
         app._robot_dirty = True

@@ -1,6 +1,6 @@
 """The pose estimate: gyro offset, line fixes, the heading from two sensors, and ``lost``.
 
-The estimator is fed what the simulator's sensors produce (:mod:`runtime.sim_sensors`), driven
+The estimator is fed what the simulator's sensors produce (:mod:`runtime.hardware.sim_sensors`), driven
 along known true motions, so each test compares the estimate with a truth it never sees.
 """
 

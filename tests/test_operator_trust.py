@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import subprocess
 import sys
 from datetime import UTC, datetime, timedelta
@@ -218,6 +219,9 @@ def test_the_client_id_is_unguessable_and_kept(tmp_path: Path) -> None:
     assert client_id_for("courier-1", None) != client_id_for("courier-1", None)
     (tmp_path / "state.json.client-id").write_text("gridcourier-courier-1-chosen-by-someone\n")
     assert client_id_for("courier-1", state) != "gridcourier-courier-1-chosen-by-someone"
+    (tmp_path / "state.json.client-id").unlink()
+    os.mkfifo(tmp_path / "state.json.client-id")  # no hang: it is read through the bounded reader
+    assert client_id_for("courier-1", state).startswith("gridcourier-courier-1-")
 
 
 def test_credentials_come_from_systemd_without_an_execstart_of_their_own(tmp_path: Path) -> None:

@@ -8,7 +8,7 @@ module (the only one that imports either) takes both:
 - ``rgpio``, the client of lg's daemon ``rgpiod``, when ``rgpiod_host`` is configured (a socket
   protocol; the tests exercise this client against an emulated daemon).
 
-Wiring as for pigpio (:mod:`runtime.pigpio_backend`). The enables get lg's PWM (``tx_pwm``, duty in
+Wiring as for pigpio (:mod:`runtime.hardware.pigpio_backend`). The enables get lg's PWM (``tx_pwm``, duty in
 percent), the direction pins are plain outputs, the encoders are claimed for alerts on both edges
 with a debounce of ``glitch_filter_us`` (the equivalent of pigpio's glitch filter), the e-stop
 input with its pull-up::
@@ -22,7 +22,7 @@ is the smallest ``read - stamped`` seen (an edge is never read before it happens
 time is known to within the quickest hand-over.
 
 Any lg failure (the daemon gone, a refused call) zeroes the motor pins if it still can and raises
-:class:`runtime.hardware.HardwareError`.
+:class:`runtime.hardware.hardware.HardwareError`.
 """
 
 from __future__ import annotations
@@ -69,7 +69,8 @@ def _library(remote: bool) -> Any:
 
 
 class LgpioHardware:
-    """:class:`runtime.hardware.Hardware` through lg: the local library, or rgpiod when ``host`` is set."""
+    """:class:`runtime.hardware.hardware.Hardware` through lg: the local library, or rgpiod when
+    ``host`` is set."""
 
     def __init__(self, pins: PinConfig, clock: Clock, *, chip: int = 0, host: str | None = None,
                  port: int = 8889, sbc_factory: Callable[..., Any] | None = None,

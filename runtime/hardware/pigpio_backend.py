@@ -19,7 +19,7 @@ counts are only ever touched on the loop's thread::
     unwrapped (us)      ... 4294967290 | 4294967300 (delta taken modulo 2**32)
 
 Any pigpio failure (the daemon gone, a refused command) stops the motors if it still can and
-raises :class:`runtime.hardware.HardwareError`: pigpiod keeps PWM running after its client dies,
+raises :class:`runtime.hardware.hardware.HardwareError`: pigpiod keeps PWM running after its client dies,
 so a silent failure would leave the robot driving.
 """
 
@@ -62,7 +62,7 @@ def _pigpio() -> Any:
 
 
 class PigpioHardware:
-    """:class:`runtime.hardware.Hardware` on a Raspberry Pi through the pigpio daemon."""
+    """:class:`runtime.hardware.hardware.Hardware` on a Raspberry Pi through the pigpio daemon."""
 
     def __init__(self, pins: PinConfig, clock: Clock, *, host: str = "127.0.0.1", port: int = 8888,
                  connect_attempts: int = 5, retry_delay_s: float = 0.5,

@@ -8,8 +8,8 @@ What it models, per side (the two wheels of a side share one L298N channel):
   happen, now and then a missed edge or a contact bounce that counts twice;
 - kinematics: skid-steer turning, whose effective track is wider than the wheels' spacing, differs
   on this floor from the one the robot was calibrated on and wanders from turn to turn (slip),
-  on a floor (:mod:`runtime.sim_sensors`) that also changes the rolling distance a little;
-- the optional sensors: a gyro and two grid-line sensors (:mod:`runtime.sim_sensors`);
+  on a floor (:mod:`runtime.hardware.sim_sensors`) that also changes the rolling distance a little;
+- the optional sensors: a gyro and two grid-line sensors (:mod:`runtime.hardware.sim_sensors`);
 - a true pose the controller never sees: it reads only ticks and the sensors.
 
 Positions are in cells (x = column, y = row, cell centres at .5), the heading is in radians with
@@ -101,7 +101,7 @@ class TruePose:
 
 
 class SimRobot:
-    """A simulated robot implementing :class:`runtime.hardware.Hardware`, advanced by its clock."""
+    """A simulated robot implementing :class:`runtime.hardware.hardware.Hardware`, advanced by its clock."""
 
     def __init__(self, clock: Clock, *, cell: Cell = (0, 0), heading: Direction = Direction.RIGHT,
                  params: SimParams | None = None, seed: int = 0, trail_points: int = TRAIL_POINTS) -> None:

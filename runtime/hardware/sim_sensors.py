@@ -18,7 +18,7 @@ Each model is what a datasheet or a real floor gives, so the fusion has to earn 
         output                 ______/^^^^^^^^\\__      (latency later)
         fix                           ^ mid-pulse: the sensor was on the line's centre
 
-Positions are in cells, as in :mod:`runtime.sim`.
+Positions are in cells, as in :mod:`runtime.hardware.sim`.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@
 
 Each leg is an ordinary plan for the service's executor, so the encoder-PID, the e-stop and the
 crash-safe plan progress are the ones every plan has. The job's own progress (which stop, waiting
-or driving) is written at each change (:mod:`runtime.job_store`); after a restart the leg goes on
+or driving) is written at each change (:mod:`runtime.jobs.job_store`); after a restart the leg goes on
 from the last move done, and no stop is reported arrived twice.
 """
 

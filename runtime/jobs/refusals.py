@@ -16,6 +16,7 @@ Without a state file it is kept in memory for the run (and retained work is refu
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -39,7 +40,8 @@ MAX_REFUSALS = 500
 #: Longest reason kept, in characters.
 MAX_REASON = 300
 
-MAX_FILE_BYTES = 400_000
+#: The file's bound: every refusal at its longest reason, each character escaped (``\uXXXX``).
+MAX_FILE_BYTES = MAX_REFUSALS * (MAX_REASON * 6 + 100)
 
 
 class Refusals:
@@ -55,7 +57,8 @@ class Refusals:
                 self._refused = _read(path)
             except (OSError, ValueError) as exc:
                 log.error("cannot read %s (%s): moved aside, the robot starts remembering anew", path, exc)
-                path.replace(path.with_name(path.name + ".corrupt"))
+                with contextlib.suppress(OSError):
+                    path.replace(path.with_name(path.name + ".corrupt"))
 
     def reason(self, key: str) -> str | None:
         """Why ``key`` was refused, None if it never was."""

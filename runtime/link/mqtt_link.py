@@ -22,12 +22,14 @@ from pathlib import Path
 
 import aiomqtt
 
+from gridcourier.errors import ConfigError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.mqtt import Backoff, connection, keep_connected, publish, subscribe
 from gridcourier.mqtt import client as mqtt_client
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
 from gridcourier.runtime.link.discovery import discovery_messages, removal_messages
+from gridcourier.untrusted import read_bounded
 
 log = logging.getLogger(__name__)
 
@@ -66,9 +68,9 @@ def client_id_for(robot_id: str, state_file: str | None) -> str:
     prefix = f"gridcourier-{robot_id}-"
     path = Path(state_file + ".client-id") if state_file else None
     if path is not None:
-        try:
-            kept = path.read_text(encoding="ascii").strip() if path.stat().st_size < 256 else ""
-        except (OSError, UnicodeDecodeError):
+        try:  # through the bounded reader: a FIFO or a huge file there is no id, never a hang
+            kept = read_bounded(path, "client id", 256, ConfigError).decode("ascii").strip()
+        except (ConfigError, UnicodeDecodeError):
             kept = ""
         tail = kept[len(prefix):]
         if kept.startswith(prefix) and len(tail) == CLIENT_ID_HEX and set(tail) <= set("0123456789abcdef"):

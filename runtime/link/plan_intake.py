@@ -151,7 +151,7 @@ class PlanIntake:
 
         ``checked_from``: :meth:`check_plan` has passed already from this start cell (the intake
         ran it off the loop); it runs again here only if the robot has moved since. ``trusted``: a
-        leg of the current job (:mod:`runtime.jobs`), signed as part of it.
+        leg of the current job (:mod:`runtime.jobs.jobs`), signed as part of it.
         """
         here = self.next_cell if self.state == "driving" else self.cell
         start = plan.start if plan.start is not None else here

@@ -1,6 +1,6 @@
 """The encoder-PID task: executes one move at a time at a fixed rate on absolute deadlines.
 
-The controller keeps a pose estimate (:mod:`runtime.fusion`: the ticks' odometry, fused with the
+The controller keeps a pose estimate (:mod:`runtime.motion.fusion`: the ticks' odometry, fused with the
 gyro and the line sensors' fixes where the robot has them) and drives each move towards a target
 pose (the next cell's centre, or the new heading), so an error in one move is made up in the
 next instead of piling up. A line fix the estimate cannot explain stops the robot (``Lost``).

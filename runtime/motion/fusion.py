@@ -3,7 +3,7 @@
 In the manner of ROS's robot_localization, but for one robot on a taped grid, in pure Python (the
 Pi runs no numpy). The state is the pose ``(x, y, heading)`` in cells and radians, the floor's
 rolling scale ``k`` (cells driven per cell counted), the gyro's offset ``b`` and the correction
-``g`` of its sensitivity, with their 6x6 covariance ``P``; the frame is :mod:`runtime.odometry`'s.
+``g`` of its sensitivity, with their 6x6 covariance ``P``; the frame is :mod:`runtime.motion.odometry`'s.
 Each control period:
 
     predict   distance from the encoders (sub-tick, times k); heading change from the gyro,

@@ -1,8 +1,8 @@
 """The robot's pose: a position in cells and a heading, and the headings of the four directions.
 
-The robot reports its estimate of it (:mod:`runtime.fusion`), not the truth (the simulator knows
+The robot reports its estimate of it (:mod:`runtime.motion.fusion`), not the truth (the simulator knows
 the truth, the controller does not). Units: cells for position, radians for heading, with the same
-frame as :mod:`runtime.sim` (x = column, y = row, 0 rad facing RIGHT, a right turn increases it).
+frame as :mod:`runtime.hardware.sim` (x = column, y = row, 0 rad facing RIGHT, a right turn increases it).
 """
 
 from __future__ import annotations
