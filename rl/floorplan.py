@@ -60,6 +60,11 @@ class ImportReport:
                 "seconds": round(self.seconds, 3)}
 
 
+BAND_ROWS = 256
+"""Rows of pixels worked on at a time: whole-image prefix sums of a 25-megapixel plan are
+hundreds of megabytes, a band's are a few."""
+
+
 def inflate(blocked: np.ndarray, radius_px: float) -> np.ndarray:
     """``blocked`` grown by a disc of ``radius_px`` pixels (pixel centres within the radius)."""
     reach = math.floor(radius_px + 1e-9)
@@ -67,20 +72,27 @@ def inflate(blocked: np.ndarray, radius_px: float) -> np.ndarray:
         return blocked.copy()
     height, width = blocked.shape
     out = np.zeros_like(blocked)
-    # prefix sums along each row, padded so that a window can run past either edge
-    padded = np.zeros((height, width + 2 * reach + 1), dtype=np.int32)
-    padded[:, reach + 1:reach + 1 + width] = blocked
-    prefix = np.cumsum(padded, axis=1, dtype=np.int32)
-    for dy in range(-reach, reach + 1):
-        half = math.floor(math.sqrt(max(radius_px * radius_px - dy * dy, 0.0)) + 1e-9)
-        # run of half-width `half` around each pixel: prefix[x + half + 1] - prefix[x - half]
-        lo = reach - half
-        run = prefix[:, lo + 2 * half + 1:lo + 2 * half + 1 + width] - prefix[:, lo:lo + width]
-        hit = run > 0
-        if dy >= 0:
-            out[dy:, :] |= hit[:height - dy, :]
-        else:
-            out[:dy, :] |= hit[-dy:, :]
+    halves = [math.floor(math.sqrt(max(radius_px * radius_px - dy * dy, 0.0)) + 1e-9)
+              for dy in range(-reach, reach + 1)]
+    for top in range(0, height, BAND_ROWS):
+        bottom = min(top + BAND_ROWS, height)
+        # the band's source rows: reach more on each side, clipped to the image
+        src_top, src_bottom = max(top - reach, 0), min(bottom + reach, height)
+        # prefix sums along each row, padded so that a window can run past either edge
+        padded = np.zeros((src_bottom - src_top, width + 2 * reach + 1), dtype=np.int32)
+        padded[:, reach + 1:reach + 1 + width] = blocked[src_top:src_bottom]
+        prefix = np.cumsum(padded, axis=1, dtype=np.int32)
+        band = out[top:bottom]
+        for dy, half in zip(range(-reach, reach + 1), halves, strict=True):
+            # output row y takes source row y - dy; keep the rows where that is on the image
+            first, last = max(top, dy), min(bottom, height + dy)
+            if first >= last:
+                continue
+            # run of half-width `half` around each pixel: prefix[x + half + 1] - prefix[x - half]
+            lo = reach - half
+            src = prefix[first - dy - src_top:last - dy - src_top]
+            band[first - top:last - top] |= (src[:, lo + 2 * half + 1:lo + 2 * half + 1 + width]
+                                             - src[:, lo:lo + width]) > 0
     return out
 
 
@@ -107,14 +119,17 @@ def reduce_to_cells(unsafe: np.ndarray, resolution_m: float, cell_m: float) -> n
     if rows > MAX_SIDE or cols > MAX_SIDE:
         raise MapError(f"at {cell_m:g} m cells the map is {rows}x{cols} cells; the most is {MAX_SIDE} a side "
                        "(use larger cells)")
-    # pixels counted from the bottom row
-    integral = np.zeros((height + 1, width + 1), dtype=np.int64)
-    integral[1:, 1:] = unsafe[::-1, :].astype(np.int32).cumsum(axis=0).cumsum(axis=1)
+    # a band of pixel rows a cell row at a time, counted from the bottom row
+    flipped = unsafe[::-1, :]
     y0, y1, past_y = _edges(rows, per_cell, height)
     x0, x1, past_x = _edges(cols, per_cell, width)
-    counts = (integral[np.ix_(y1, x1)] - integral[np.ix_(y0, x1)] - integral[np.ix_(y1, x0)]
-              + integral[np.ix_(y0, x0)])
-    return ((counts > 0) | past_y[:, None] | past_x[None, :])[::-1, :]
+    blocked = np.zeros((rows, cols), dtype=bool)
+    for row in range(rows):
+        hit = np.zeros(width + 1, dtype=np.int32)
+        if y1[row] > y0[row]:
+            hit[1:] = np.cumsum(flipped[y0[row]:y1[row]].any(axis=0), dtype=np.int32)
+        blocked[row] = (hit[x1] - hit[x0]) > 0
+    return (blocked | past_y[:, None] | past_x[None, :])[::-1, :]
 
 
 def _region_from(open_: bytearray, width: int, start: int) -> list[int]:
@@ -221,13 +236,15 @@ def import_map(map_path: str | os.PathLike[str], *, cell_m: float, robot_radius_
             raise MapError(f"{path.name} is an image without a map YAML: give its --resolution "
                            "(metres per pixel)")
         info = MapInfo(image=path, resolution_m=resolution_m, origin=origin)
-    image = read_image(info.image)
-    free, _ = occupancy(image, info)
+    free, _ = occupancy(read_image(info.image), info)  # the shades (4 bytes a pixel) go here
     radius_px = (robot_radius_m + margin_m) / info.resolution_m
     if radius_px > 500:
         raise MapError(f"robot radius plus margin is {radius_px:.0f} pixels at {info.resolution_m:g} m; "
                        "the most is 500")
-    unsafe = inflate(~free, radius_px)  # unknown is an obstacle: everything not free is inflated
+    np.logical_not(free, out=free)  # unknown is an obstacle: everything not free is inflated
+    unsafe = inflate(free, radius_px)
+    pixels = (free.shape[1], free.shape[0])
+    del free
     blocked = reduce_to_cells(unsafe, info.resolution_m, cell_m)
     image_ref = str(info.image.resolve())
     if course_dir is not None:
@@ -253,6 +270,6 @@ def import_map(map_path: str | os.PathLike[str], *, cell_m: float, robot_radius_
         default_src, far = default_ends(blocked, frame, src)
         src, dst = src or default_src, dst or far
     course = course.with_changes(source=src, destination=dst)
-    return ImportReport(course=course, pixels=(free.shape[1], free.shape[0]),
+    return ImportReport(course=course, pixels=pixels,
                         inflation_px=math.floor(radius_px + 1e-9), seconds=time.perf_counter() - begun,
                         unreachable=tuple(unreachable_places(blocked, course)))

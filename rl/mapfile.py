@@ -248,7 +248,8 @@ def read_pgm(raw: bytes, name: str) -> Image:
         pixels = ints.astype(np.float32)
     if pixels.max() > maxval:
         raise MapError(f"{name}: a pixel value is above the maxval {maxval}")
-    shade = (pixels / np.float32(maxval)).reshape(height, width)
+    pixels /= np.float32(maxval)  # in place: a second float copy of a big plan is 100 MB
+    shade = pixels.reshape(height, width)
     return Image(shade=shade, opaque=np.ones((height, width), dtype=bool))
 
 
@@ -275,16 +276,26 @@ def occupancy(image: Image, info: MapInfo) -> tuple[np.ndarray, np.ndarray]:
     In raw mode the shade times 255 is the occupancy in percent (0 free, 100 occupied, above 100
     unknown), read against the same thresholds.
     """
-    shade = image.shade
+    height, width = image.shade.shape
+    free = np.empty((height, width), dtype=bool)
+    occupied = np.empty((height, width), dtype=bool)
+    for top in range(0, height, BAND_ROWS):  # a band at a time: no float copies of the whole image
+        rows = slice(top, top + BAND_ROWS)
+        free[rows], occupied[rows] = _occupancy_band(image.shade[rows], info)
+        if info.mode == "scale":
+            free[rows] &= image.opaque[rows]
+            occupied[rows] &= image.opaque[rows]
+    return free, occupied
+
+
+BAND_ROWS = 256
+
+
+def _occupancy_band(shade: np.ndarray, info: MapInfo) -> tuple[np.ndarray, np.ndarray]:
     if info.mode == "raw":
         percent = np.rint(shade * 255)
         known = percent <= 100
         occ = percent / 100
         return known & (occ < info.free_thresh), known & (occ > info.occupied_thresh)
     occ = shade if info.negate else 1 - shade
-    free = occ < info.free_thresh
-    occupied = occ > info.occupied_thresh
-    if info.mode == "scale":
-        free &= image.opaque
-        occupied &= image.opaque
-    return free, occupied
+    return occ < info.free_thresh, occ > info.occupied_thresh

@@ -9,10 +9,14 @@ from __future__ import annotations
 import io
 import warnings
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gridcourier.errors import MapError
+
+if TYPE_CHECKING:
+    from PIL import Image as PILImage
 
 
 def read_png(raw: bytes, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -36,18 +40,35 @@ def read_png(raw: bytes, name: str) -> tuple[np.ndarray, np.ndarray]:
                 return values / np.float32(top), np.ones(values.shape, dtype=bool)
             if img.mode not in ("L", "LA", "RGB", "RGBA"):
                 img = img.convert("RGBA")
-            pixels = np.asarray(img)
+            return _shades(img)
     except MapError:
         raise
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError,
             Image.DecompressionBombWarning) as exc:
         raise MapError(f"{name} is not a readable PNG: {exc}") from exc
-    if pixels.ndim == 2:
-        return pixels.astype(np.float32) / np.float32(255), np.ones(pixels.shape, dtype=bool)
-    colour = pixels[..., :3] if pixels.shape[2] >= 3 else pixels[..., :1]
-    shade = colour.astype(np.float32).mean(axis=2) / np.float32(255)
-    alpha = pixels.shape[2] in (2, 4)
-    opaque = pixels[..., -1] == 255 if alpha else np.ones(shade.shape, dtype=bool)
+
+
+BAND_ROWS = 256
+"""Rows converted at a time: a whole-image copy of an RGBA plan, and its float channels, would
+take several times the shades themselves."""
+
+
+def _shades(img: PILImage.Image) -> tuple[np.ndarray, np.ndarray]:
+    """Shades and opacity of an L, LA, RGB or RGBA image, a band of rows at a time."""
+    width, height = img.size
+    channels = len(img.getbands())
+    shade = np.empty((height, width), dtype=np.float32)
+    opaque = np.ones((height, width), dtype=bool)
+    colours = 1 if channels <= 2 else 3
+    for top in range(0, height, BAND_ROWS):
+        bottom = min(top + BAND_ROWS, height)
+        pixels = np.asarray(img.crop((0, top, width, bottom)))
+        if pixels.ndim == 2:
+            pixels = pixels[..., None]
+        total = pixels[..., :colours].sum(axis=2, dtype=np.uint16)
+        shade[top:bottom] = total.astype(np.float32) / np.float32(255 * colours)
+        if channels in (2, 4):
+            opaque[top:bottom] = pixels[..., -1] == 255
     return shade, opaque
 
 

@@ -218,6 +218,49 @@ def test_cells_that_do_not_divide_the_pixels_are_blocked_if_any_pixel_they_touch
     assert blocked[0].all()  # the top cell row reaches past the image: unknown
 
 
+def test_bands_give_what_the_whole_image_gives(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Inflation and the reduction to cells work a band of rows at a time: the bands' edges (a disc
+    reaching across one, a cell straddling one) change nothing."""
+    from gridcourier.rl import floorplan
+
+    rng = np.random.default_rng(9)
+    grid = rng.random((97, 61)) < 0.01
+    whole_inflated = inflate(grid, 4.6)
+    whole_cells = reduce_to_cells(whole_inflated, 0.05, 0.17)
+    for rows in (1, 5, 13):
+        monkeypatch.setattr(floorplan, "BAND_ROWS", rows)
+        assert (inflate(grid, 4.6) == whole_inflated).all(), rows
+    assert (reduce_to_cells(whole_inflated, 0.05, 0.17) == whole_cells).all()
+    # the reduction against a cell-by-cell count of the pixels each cell touches
+    per_cell = 0.17 / 0.05
+    flipped = whole_inflated[::-1]
+    for row in range(whole_cells.shape[0]):
+        for col in range(whole_cells.shape[1]):
+            y0, y1 = math.floor(row * per_cell + 1e-9), math.ceil((row + 1) * per_cell - 1e-9)
+            x0, x1 = math.floor(col * per_cell + 1e-9), math.ceil((col + 1) * per_cell - 1e-9)
+            want = y1 > grid.shape[0] or x1 > grid.shape[1] or bool(flipped[y0:y1, x0:x1].any())
+            assert whole_cells[-1 - row, col] == want, (row, col)
+
+
+def test_a_big_plan_costs_a_few_bytes_a_pixel(tmp_path: Path) -> None:
+    """A 35 KB PNG of 25 megapixels took 730 MB to import (whole-image RGBA copies, float channels
+    and 64-bit prefix sums); now the shades and a few boolean planes."""
+    import tracemalloc
+
+    img = np.full((5000, 5000), FREE, dtype=np.uint8)
+    img[100:200, 100:4000] = WALL
+    png = tmp_path / "big.png"
+    Image.fromarray(img, "L").save(png)
+    tracemalloc.start()
+    try:
+        report = import_map(png, cell_m=0.3, robot_radius_m=0.1, resolution_m=0.01)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert report.course.rows == report.course.cols == 167
+    assert peak < 10 * 25_000_000, f"{peak / 1e6:.0f} MB"
+
+
 @pytest.mark.parametrize(("setup", "message"), [
     (lambda d: (d / "map.pgm").unlink(), "map image file '.*map.pgm' does not exist"),
     (lambda d: (d / "map.yaml").write_text("image: map.pgm\nresolution: 0.05\nfree_thresh: 0.7\n"),
