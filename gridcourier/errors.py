@@ -31,5 +31,9 @@ class NetworkError(GridcourierError, ConnectionError):
     """A broker or server could not be reached, or refused what was sent (not bad input)."""
 
 
+class FleetError(GridcourierError, ValueError):
+    """A fleet problem (map, scenario, robots file) is malformed or does not fit its map."""
+
+
 class MapError(CourseError):
     """A floor-plan file (map YAML, PGM or PNG image, places file) is malformed or out of limits."""

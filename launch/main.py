@@ -304,6 +304,49 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     completion.set_defaults(handler=_lazy("gridcourier.launch.completion:cmd_completion"))
 
 
+def _add_fleet_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
+    fleet = sub.add_parser("fleet", help="plan many robots on one map at once")
+    fleet_sub = fleet.add_subparsers(dest="fleet_command", required=True, metavar="ACTION")
+    solve = fleet_sub.add_parser("solve", help="collision-free paths for every robot (LaCAM and LNS, or CBS)")
+    solve.add_argument("map", help="a course (JSON or text map) or a MovingAI .map file")
+    who = solve.add_mutually_exclusive_group(required=True)
+    who.add_argument("--scen", help="a MovingAI .scen file (with --agents: its first N robots)")
+    who.add_argument("--robots", help='JSON [{"id": ..., "start": [row, col], "goal": [row, col]}, ...]')
+    solve.add_argument("--agents", type=int, help="how many robots of --scen")
+    solve.add_argument("--time-limit", type=float, default=10.0,
+                       help="seconds in all (default 10): the first solution, then improving it")
+    solve.add_argument("--optimal", action="store_true",
+                       help="the least sum of costs, proven (conflict-based search; a few robots)")
+    solve.add_argument("--no-rotations", action="store_true",
+                       help="no cycle of robots moving into each other's cells (plans robots will drive)")
+    solve.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    solve.add_argument("--out", required=True, help="where to write PATHS.json")
+    solve.add_argument("--json", action="store_true", help="print a JSON summary")
+    solve.set_defaults(handler=_needs_agents(_lazy("gridcourier.fleet.cli:cmd_fleet_solve")))
+    scen = fleet_sub.add_parser("scen", help="a MovingAI .scen of random starts and goals for a map")
+    scen.add_argument("map", help="a course (JSON or text map) or a MovingAI .map file")
+    scen.add_argument("--agents", type=int, required=True, help="how many robots")
+    scen.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    scen.add_argument("--out", required=True, help="where to write the .scen")
+    scen.add_argument("--json", action="store_true", help="print a JSON summary")
+    scen.set_defaults(handler=_lazy("gridcourier.fleet.cli:cmd_fleet_scen"))
+
+
+def _needs_agents(handler: Handler) -> Handler:
+    """``--scen`` needs ``--agents``; ``--robots`` takes none."""
+
+    def run(args: argparse.Namespace) -> int:
+        if args.scen is not None and args.agents is None:
+            print("gridcourier fleet solve: error: --scen needs --agents N", file=sys.stderr)
+            return EXIT_USAGE
+        if args.robots is not None and args.agents is not None:
+            print("gridcourier fleet solve: error: --agents goes with --scen, not --robots", file=sys.stderr)
+            return EXIT_USAGE
+        return handler(args)
+
+    return run
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser."""
     parser = _Parser(prog="gridcourier",
@@ -316,6 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_course_commands(sub)
     _add_robot_commands(sub)
     _add_server_commands(sub)
+    _add_fleet_commands(sub)
     parser.add_argument("-q", "--quiet", action="store_true", help="errors only")
     _verbosity_after(sub)
     return parser

@@ -1,10 +1,10 @@
-"""The house's floors, checked rather than hoped for.
+r"""The house's floors, checked rather than hoped for.
 
 ::
 
     top floor      launch/ (composition roots)   hub/ (blob server, embedded broker)
                        |  imports everything         |  ground only
-    middle         console/ --> rl/              runtime/
+    middle         console/ --> fleet/ --> rl/   runtime/  (console/ may import rl/ too)
                        |          |                  |
     ground floor   gridcourier/ (the contract: course, wire messages, signing, files, errors,
                                  the move table, the MQTT client and reconnect loop)
@@ -25,22 +25,24 @@ from blocking import run_without
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUND = "gridcourier"
-FLOORS = ("rl", "runtime", "console", "hub", "launch")
+FLOORS = ("rl", "fleet", "runtime", "console", "hub", "launch")
 
 #: floor -> the project floors it may import (the ground floor always).
 MAY_IMPORT: dict[str, set[str]] = {
     GROUND: set(),
     "rl": set(),
+    "fleet": {"rl"},
     "runtime": set(),
-    "console": {"rl"},
+    "console": {"rl", "fleet"},
     "hub": set(),
-    "launch": {"rl", "runtime", "console", "hub"},
+    "launch": {"rl", "fleet", "runtime", "console", "hub"},
 }
 
 #: floor -> third-party packages it may import anywhere in it.
 THIRD_PARTY: dict[str, set[str]] = {
     GROUND: {"aiomqtt"},
     "rl": {"numpy", "torch", "PIL"},
+    "fleet": set(),
     "runtime": {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio"},
     "console": {"textual", "rich", "aiomqtt", "httpx", "textual_serve", "aiohttp"},
     "hub": {"starlette", "uvicorn", "amqtt"},

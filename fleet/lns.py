@@ -1,0 +1,361 @@
+"""Large neighbourhood search: a solution's sum of costs improved while time is left.
+
+A few robots' paths are taken out (a neighbourhood: robots chosen at random, around the most
+delayed robot, or around a junction of the map, in proportion to how well each choice has paid),
+planned again one by one with space-time A* around everyone else, and the new paths kept only if
+their sum is smaller (Li et al., *Anytime multi-agent path finding via large neighborhood search*,
+IJCAI 2021; lacam3 refines its solutions the same way).
+"""
+
+from __future__ import annotations
+
+import heapq
+import random
+import time
+from bisect import bisect_left
+from collections.abc import Callable, Sequence
+
+STEP_LIMIT = 20_000
+"""space-time states one replan may expand before it gives up (the neighbourhood is then kept)"""
+
+
+FOREVER = 1 << 40
+
+
+class Table:
+    """Who is where when: every robot's path, and its goal held from its arrival on."""
+
+    def __init__(self, size: int, agents: int) -> None:
+        self.size = size
+        self.at: dict[int, int] = {}  # t * size + v -> robot
+        self.hold: dict[int, int] = {}  # v -> the time from which a finished robot sits on it
+        self.times: list[dict[int, int]] = [{} for _ in range(size)]  # v -> t -> robot
+        self.visits: list[dict[int, int]] = [{} for _ in range(size)]  # v -> robot -> how often
+        self.paths: list[list[int]] = [[] for _ in range(agents)]
+        self._safe: dict[int, tuple[list[tuple[int, int]], list[int]]] = {}
+
+    def add(self, i: int, path: list[int]) -> None:
+        self.paths[i] = path
+        size = self.size
+        for t, v in enumerate(path):
+            self.at[t * size + v] = i
+            self.times[v][t] = i
+            self._safe.pop(v, None)
+            seen = self.visits[v]
+            seen[i] = seen.get(i, 0) + 1
+        self.hold[path[-1]] = len(path) - 1
+
+    def remove(self, i: int) -> None:
+        path = self.paths[i]
+        size = self.size
+        for t, v in enumerate(path):
+            del self.at[t * size + v]
+            del self.times[v][t]
+            self._safe.pop(v, None)
+            seen = self.visits[v]
+            seen[i] -= 1
+            if not seen[i]:
+                del seen[i]
+        del self.hold[path[-1]]
+        self.paths[i] = []
+
+    def where(self, j: int, t: int) -> int:
+        path = self.paths[j]
+        return path[t] if t < len(path) else path[-1]
+
+    def who(self, t: int, v: int) -> int | None:
+        j = self.at.get(t * self.size + v)
+        if j is not None:
+            return j
+        start = self.hold.get(v)
+        if start is not None and start <= t:
+            return self.at[start * self.size + v]
+        return None
+
+    def last_visit(self, v: int) -> int:
+        """The last time anyone is on ``v`` (-1 if nobody ever is)."""
+        times = self.times[v]
+        return max(times) if times else -1
+
+    def safe(self, v: int) -> tuple[list[tuple[int, int]], list[int]]:
+        """The safe intervals of ``v``: ``(first, last)`` times nobody is on it, the last one
+        ending at :data:`FOREVER` unless a finished robot sits on it for good; and their ends."""
+        got = self._safe.get(v)
+        if got is not None:
+            return got
+        held = self.hold.get(v)
+        out = []
+        free_from = 0
+        for t in sorted(self.times[v]):
+            if t > free_from:
+                out.append((free_from, t - 1))
+            free_from = t + 1
+            if held is not None and t >= held:
+                break
+        else:
+            out.append((free_from, FOREVER))
+        got = self._safe[v] = (out, [e for _, e in out])
+        return got
+
+
+def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequence[int], table: Table,
+             horizon: int, limit: int | None = None) -> list[int] | None:
+    """The cheapest path from ``start`` to ``goal`` through everyone in ``table`` (no shared cell,
+    no swap, nobody's held goal), ending where nobody passes later; None if it would cost more than
+    ``limit`` moves, or past the horizon or the step limit.
+
+    Safe-interval path planning (Phillips and Likhachev, ICRA 2011): a state is a cell and one of
+    its intervals free of others, reached as early as possible, so waiting costs no states.
+    """
+    size = table.size
+    at = table.at
+    bound = max(horizon, table.last_visit(goal) + 1) + 1
+    if limit is not None:
+        bound = min(bound, limit)
+    if dist[start] > bound:
+        return None
+    safe = table.safe
+    first = safe(start)[0]
+    if not first or first[0][0] != 0:
+        return None
+    # a state: (cell, interval index); its best arrival time, and where it came from
+    best: dict[tuple[int, int], int] = {(start, 0): 0}
+    parent: dict[tuple[int, int], tuple[int, int] | None] = {(start, 0): None}
+    closed: set[tuple[int, int]] = set()
+    heap = [(dist[start], dist[start], 0, start, 0)]
+    expanded = 0
+    while heap:
+        _, _, t, v, k = heapq.heappop(heap)
+        state = (v, k)
+        if state in closed or best[state] != t:
+            continue
+        closed.add(state)
+        end = safe(v)[0][k][1]
+        if v == goal and end == FOREVER:
+            return _unfold(state, best, parent)
+        expanded += 1
+        if expanded > STEP_LIMIT:
+            return None
+        for w in nbrs[v]:
+            hw = dist[w]
+            spans, ends = safe(w)
+            for k2 in range(bisect_left(ends, t + 1), len(spans)):
+                s2, e2 = spans[k2]
+                if s2 > end + 1:
+                    break
+                t2 = max(t + 1, s2)
+                last = min(e2, end + 1)
+                while t2 <= last:  # leaving v at t2 - 1 for w: not while someone comes the other way
+                    j = at.get((t2 - 1) * size + w)
+                    if j is None or at.get(t2 * size + v) != j:
+                        break
+                    t2 += 1
+                if t2 > last or t2 + hw > bound:
+                    continue
+                nxt = (w, k2)
+                if nxt in closed or best.get(nxt, FOREVER) <= t2:
+                    continue
+                best[nxt] = t2
+                parent[nxt] = state
+                heapq.heappush(heap, (t2 + hw, hw, t2, w, k2))
+    return None
+
+
+def _unfold(state: tuple[int, int], best: dict[tuple[int, int], int],
+            parent: dict[tuple[int, int], tuple[int, int] | None]) -> list[int]:
+    """The cell at every time step along the states ending at ``state`` (waits filled in)."""
+    chain = []
+    at: tuple[int, int] | None = state
+    while at is not None:
+        chain.append(at)
+        at = parent[at]
+    chain.reverse()
+    path: list[int] = []
+    for (v, _), nxt in zip(chain, [*chain[1:], None], strict=True):
+        until = best[nxt] if nxt is not None else best[chain[-1]] + 1
+        path.extend([v] * (until - len(path)))
+    return path
+
+
+def rotation_free(table: Table, i: int) -> bool:
+    """Whether no move of robot ``i`` is part of a cycle of robots moving into each other's cells."""
+    path = table.paths[i]
+    for t in range(len(path) - 1):
+        here, nxt = path[t], path[t + 1]
+        if here == nxt:
+            continue
+        cell = nxt
+        for _ in range(len(table.paths)):
+            j = table.who(t, cell)
+            if j is None:
+                break
+            after = table.where(j, t + 1)
+            if after == cell:
+                break
+            if after == here:
+                return False
+            cell = after
+    return True
+
+
+def prioritized(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[int],
+                dist: Sequence[Sequence[int]], *, rotations: bool, rng: random.Random,
+                deadline: float, clock: Callable[[], float] = time.perf_counter) -> list[list[int]] | None:
+    """Prioritized planning: robots planned one after another, each around those before it (longest
+    first, then in random orders, until one order works or the deadline passes)."""
+    agents = len(starts)
+    order = sorted(range(agents), key=lambda i: -dist[i][starts[i]])
+    horizon = len(nbrs) + max(dist[i][starts[i]] for i in range(agents))
+    while clock() < deadline:
+        table = Table(len(nbrs), agents)
+        for i in order:
+            if clock() > deadline:
+                return None
+            path = plan_one(nbrs, starts[i], goals[i], dist[i], table, horizon)
+            if path is None:
+                break
+            table.add(i, path)
+            if not rotations and not rotation_free(table, i):
+                break
+        else:
+            return table.paths
+        order = rng.sample(range(agents), agents)
+    return None
+
+
+class Refiner:
+    """Improves ``paths`` (each robot's, trimmed at its last arrival) until ``deadline``."""
+
+    def __init__(self, nbrs: Sequence[Sequence[int]], goals: Sequence[int], dist: Sequence[Sequence[int]],
+                 paths: list[list[int]], *, rotations: bool, seed: int, neighbourhood: int = 8) -> None:
+        self.nbrs, self.goals, self.dist = nbrs, goals, dist
+        self.rotations = rotations
+        self.rng = random.Random(seed)
+        self.k = max(2, min(neighbourhood, len(goals)))
+        self.table = Table(len(nbrs), len(goals))
+        for i, path in enumerate(paths):
+            self.table.add(i, path)
+        self.junctions = [v for v, n in enumerate(nbrs) if len(n) >= 3] or list(range(len(nbrs)))
+        self.weights = [1.0, 1.0, 1.0]
+        self.iterations = 0
+        self.improvements = 0
+
+    @property
+    def paths(self) -> list[list[int]]:
+        return self.table.paths
+
+    def cost(self) -> int:
+        return sum(len(p) - 1 for p in self.table.paths)
+
+    def run(self, deadline: float, clock: Callable[[], float] = time.perf_counter) -> None:
+        agents = len(self.goals)
+        if agents < 2:
+            return
+        while clock() < deadline:
+            if all(len(p) - 1 == self.dist[i][p[0]] for i, p in enumerate(self.table.paths)):
+                return  # every robot on a shortest path: the lower bound, nothing to gain
+            self.iterations += 1
+            choice = self.rng.choices(range(3), weights=self.weights)[0]
+            group = (self._random, self._delayed, self._junction)[choice]()
+            if len(group) < 2:
+                continue
+            gain = self._replan(group)
+            self.weights[choice] = 0.9 * self.weights[choice] + 0.1 * max(gain, 0.0) + 0.01
+            if gain > 0:
+                self.improvements += 1
+
+    def _replan(self, group: list[int]) -> float:
+        table = self.table
+        old = {i: table.paths[i] for i in group}
+        before = sum(len(p) - 1 for p in old.values())
+        for i in group:
+            table.remove(i)
+        self.rng.shuffle(group)
+        horizon = max((len(p) for p in table.paths if p), default=0) + len(self.nbrs)
+        done: list[int] = []
+        ok = True
+        after = 0
+        rest = sum(self.dist[i][old[i][0]] for i in group)  # what the robots still to plan cost at least
+        for i in group:
+            rest -= self.dist[i][old[i][0]]
+            path = plan_one(self.nbrs, old[i][0], self.goals[i], self.dist[i], table, horizon,
+                            limit=before - after - rest - 1)
+            if path is None:
+                ok = False
+                break
+            table.add(i, path)
+            done.append(i)
+            after += len(path) - 1
+        if ok and not self.rotations:
+            ok = all(rotation_free(table, i) for i in group)
+        if ok:
+            return float(before - after)
+        for i in done:
+            table.remove(i)
+        for i in group:
+            table.add(i, old[i])
+        return 0.0
+
+    def _random(self) -> list[int]:
+        return self.rng.sample(range(len(self.goals)), self.k)
+
+    def _delayed(self) -> list[int]:
+        """The robot furthest behind its shortest path, and the robots in the way of one: on its
+        cells when it would be there, sitting on them, or passing its goal after it arrives."""
+        table = self.table
+        delays = [len(p) - 1 - self.dist[i][p[0]] for i, p in enumerate(table.paths)]
+        if max(delays) <= 0:
+            return []
+        a = self.rng.choices(range(len(delays)), weights=[d + 0.01 if d > 0 else 0.0 for d in delays])[0]
+        group = [a]
+        found = {a}
+
+        def meet(j: int | None) -> bool:
+            if j is not None and j not in found:
+                found.add(j)
+                group.append(j)
+            return len(group) >= self.k
+
+        path = table.paths[a]
+        for t, j in table.times[path[-1]].items():  # whoever passes its goal keeps it from stopping
+            if t >= len(path) - 1 and meet(j):
+                return group
+        # a shortest path of its own, and who stands on it when it would pass
+        dist, v = self.dist[a], path[0]
+        for t in range(dist[path[0]] + 1):
+            for dt in (0, 1):
+                if meet(table.who(t + dt, v)):
+                    return group
+            start = table.hold.get(v)
+            if start is not None and meet(table.who(start, v)):
+                return group
+            if dist[v] == 0:
+                break
+            v = self.rng.choice([w for w in self.nbrs[v] if dist[w] < dist[v]])
+        cells = list(dict.fromkeys(path))
+        self.rng.shuffle(cells)
+        for v in cells:
+            for w in (v, *self.nbrs[v]):
+                for j in table.visits[w]:
+                    if meet(j):
+                        return group
+        return group
+
+    def _junction(self) -> list[int]:
+        """Robots that pass near a junction of the map, found outwards from it."""
+        start = self.rng.choice(self.junctions)
+        group: set[int] = set()
+        seen = {start}
+        queue = [start]
+        for v in queue:
+            for j in self.table.visits[v]:
+                group.add(j)
+                if len(group) >= self.k:
+                    return list(group)
+            if len(seen) > 4 * self.k * self.k:
+                break
+            for w in self.nbrs[v]:
+                if w not in seen:
+                    seen.add(w)
+                    queue.append(w)
+        return list(group)

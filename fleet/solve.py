@@ -1,0 +1,111 @@
+"""One entry point: plan every robot of an instance at once, and say how well it went.
+
+The default is LaCAM for a first solution (complete: it finds one whenever one exists, and proves
+there is none when its search runs dry), then large neighbourhood search on the sum of costs until
+the time limit or the lower bound. ``optimal`` runs conflict-based search instead: the least sum
+of costs, proven, or nothing.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from gridcourier.fleet.cbs import cbs
+from gridcourier.fleet.distance import UNREACHABLE, tables
+from gridcourier.fleet.instance import Cell, Instance
+from gridcourier.fleet.lacam import lacam
+from gridcourier.fleet.lns import Refiner, prioritized
+
+
+@dataclass
+class Result:
+    solved: bool
+    paths: list[list[Cell]]
+    """one per robot, in input order: a cell per time step from its start to its last arrival"""
+    sum_of_costs: int
+    makespan: int
+    lower_bound: int
+    seconds: float
+    solver: str
+    optimal: bool = False
+    """the sum of costs is proven the least there is"""
+    unsolvable: str | None = None
+    """why no plan exists, when that is proven"""
+    first: dict[str, Any] = field(default_factory=dict)
+    """the first solution's sum of costs and time, and the search's counts"""
+
+    def to_dict(self) -> dict[str, Any]:
+        doc: dict[str, Any] = {
+            "solved": self.solved, "paths": [[list(c) for c in p] for p in self.paths],
+            "sum_of_costs": self.sum_of_costs, "makespan": self.makespan,
+            "lower_bound": self.lower_bound, "seconds": round(self.seconds, 4), "solver": self.solver,
+            "optimal": self.optimal, "rotations": self.first.get("rotations", True)}
+        if self.unsolvable is not None:
+            doc["unsolvable"] = self.unsolvable
+        doc["search"] = {k: v for k, v in self.first.items() if k != "rotations"}
+        return doc
+
+
+def trim(path: Sequence[int], goal: int) -> list[int]:
+    """``path`` up to the robot's last arrival at ``goal`` (it waits there afterwards)."""
+    end = len(path)
+    while end > 1 and path[end - 1] == goal and path[end - 2] == goal:
+        end -= 1
+    return list(path[:end])
+
+
+def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False, rotations: bool = True,
+          seed: int = 0, clock: Callable[[], float] = time.perf_counter) -> Result:
+    """Plan ``instance`` within ``time_limit`` seconds (from the call, the distance tables included)."""
+    began = clock()
+    deadline = began + time_limit
+    graph = instance.graph
+    solver = "cbs" if optimal else "lacam+lns"
+    info: dict[str, Any] = {"rotations": rotations}
+
+    def result(paths: list[list[int]] | None, **extra: Any) -> Result:
+        cells = [[graph.cells[v] for v in p] for p in paths] if paths else []
+        costs = [len(p) - 1 for p in paths] if paths else []
+        return Result(solved=paths is not None, paths=cells, sum_of_costs=sum(costs),
+                      makespan=max(costs, default=0), lower_bound=bound, seconds=clock() - began,
+                      solver=solver, first=info, **extra)
+
+    bound = 0
+    reason = instance.unreachable()
+    if reason is not None:
+        return result(None, unsolvable=reason)
+    dist = tables(graph, instance.goals)
+    bound = sum(d[s] for d, s in zip(dist, instance.starts, strict=True))
+    assert all(d[s] < UNREACHABLE for d, s in zip(dist, instance.starts, strict=True))
+    if optimal:
+        found = cbs(graph.nbrs, instance.starts, instance.goals, dist, deadline=deadline,
+                    rotations=rotations, clock=clock)
+        info["nodes"] = found.nodes
+        return result(found.paths, optimal=found.paths is not None)
+    outcome = lacam(graph.nbrs, instance.starts, instance.goals, dist, deadline=deadline,
+                    rotations=rotations, seed=seed, clock=clock)
+    info["nodes"] = outcome.nodes
+    if outcome.configs is None:
+        if outcome.exhausted:
+            return result(None, unsolvable="no plan exists: every configuration the robots can reach "
+                                           "was searched")
+        return result(None)
+    paths = [trim([c[i] for c in outcome.configs], g) for i, g in enumerate(instance.goals)]
+    info["first_sum_of_costs"] = sum(len(p) - 1 for p in paths)
+    info["first_seconds"] = round(clock() - began, 4)
+    # prioritized planning's first success is often far cheaper than LaCAM's; a share of the time
+    others = prioritized(graph.nbrs, instance.starts, instance.goals, dist, rotations=rotations,
+                         rng=random.Random(seed), deadline=clock() + (deadline - clock()) / 4, clock=clock)
+    if others is not None and sum(len(p) - 1 for p in others) < info["first_sum_of_costs"]:
+        paths = others
+        info["prioritized_sum_of_costs"] = sum(len(p) - 1 for p in others)
+    refiner = Refiner(graph.nbrs, instance.goals, dist, paths, rotations=rotations, seed=seed)
+    refiner.run(deadline, clock)
+    info["lns_iterations"] = refiner.iterations
+    info["lns_improvements"] = refiner.improvements
+    paths = refiner.paths
+    return result(paths, optimal=sum(len(p) - 1 for p in paths) == bound)
