@@ -122,10 +122,86 @@ class CbsOutcome:
     nodes: int
 
 
+def all_conflicts(paths: Sequence[Sequence[int]], rotations: bool) -> list[tuple[int, Conflict]]:
+    """The first conflict of every pair of robots that has one (and with ``rotations=False`` the
+    first cycle of moves), each with its time."""
+    span = max(len(p) for p in paths)
+    agents = range(len(paths))
+    found: dict[tuple[int, ...], tuple[int, Conflict]] = {}
+    cycle_seen = False
+    for t in range(span):
+        where: dict[int, int] = {}
+        for i in agents:
+            v = _at(paths[i], t)
+            j = where.get(v)
+            if j is not None and (j, i) not in found:
+                found[(j, i)] = (t, Conflict((j, i), ((t, -1, v), (t, -1, v))))
+            where[v] = i
+        if t + 1 >= span:
+            break
+        moves = {i: (_at(paths[i], t), _at(paths[i], t + 1)) for i in agents}
+        for i in agents:
+            u, v = moves[i]
+            if u == v:
+                continue
+            j = where.get(v)
+            if j is not None and j > i and moves[j] == (v, u) and (i, j) not in found:
+                found[(i, j)] = (t, Conflict((i, j), ((t, u, v), (t, v, u))))
+        if not rotations and not cycle_seen:
+            cycle = _cycle(moves, where)
+            if cycle:
+                cycle_seen = True
+                found[tuple(cycle)] = (t, Conflict(tuple(cycle), tuple((t, *moves[i]) for i in cycle)))
+    return list(found.values())
+
+
+def mdd(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequence[int],
+        constraints: Sequence[Constraint], cost: int) -> list[set[int]]:
+    """The cells each step of some path of ``cost`` moves keeping ``constraints`` may be on (a
+    multi-valued decision diagram, level by level)."""
+    size = len(nbrs)
+    banned_at = {t * size + v for t, u, v in constraints if u == -1}
+    banned_move = {(t, u, v) for t, u, v in constraints if u != -1}
+    forward = [{start}]
+    for t in range(cost):
+        level = set()
+        for v in forward[-1]:
+            for w in (*nbrs[v], v):
+                if dist[w] <= cost - t - 1 and (t + 1) * size + w not in banned_at and (t, v, w) not in banned_move:
+                    level.add(w)
+        forward.append(level)
+    levels = [set() for _ in range(cost + 1)]
+    levels[cost] = {goal} & forward[cost]
+    for t in range(cost - 1, -1, -1):
+        after = levels[t + 1]
+        levels[t] = {v for v in forward[t] if any(w in after and (t, v, w) not in banned_move
+                                                  for w in (*nbrs[v], v))}
+    return levels
+
+
+def _vertex_cover(edges: list[tuple[int, int]], budget: int) -> int:
+    """The size of a smallest vertex cover of ``edges`` (at most ``budget``; more: ``budget + 1``)."""
+    if not edges:
+        return 0
+    if budget <= 0:
+        return 1
+    a, b = edges[0]
+    best = budget + 1
+    for pick in (a, b):
+        rest = [e for e in edges if pick not in e]
+        best = min(best, 1 + _vertex_cover(rest, min(best - 2, budget - 1)))
+    return best
+
+
 def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[int],
         dist: Sequence[Sequence[int]], *, deadline: float, rotations: bool = True,
         clock: Callable[[], float] = time.perf_counter) -> CbsOutcome:
-    """Optimal paths (sum of costs) before ``deadline``; ``exhausted`` when there are none."""
+    """Optimal paths (sum of costs) before ``deadline``; ``exhausted`` when there are none.
+
+    Improved CBS (Boyarski et al., IJCAI 2015): conflicts that raise a robot's cost whichever way
+    they are split (cardinal, told by each robot's MDD) are split first; and the cardinal conflicts'
+    graph gives an admissible heuristic, its smallest vertex cover (Felner et al., ICAPS 2018).
+    """
     agents = len(starts)
     root_paths: list[list[int]] = []
     for i in range(agents):
@@ -133,16 +209,61 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
         if path is None:
             return CbsOutcome(None, True, 0)
         root_paths.append(path)
+    mdds: dict[tuple[int, tuple[Constraint, ...], int], list[set[int]]] = {}
+
+    def diagram(i: int, constraints: tuple[Constraint, ...], path: Sequence[int]) -> list[set[int]]:
+        key = (i, constraints, len(path) - 1)
+        got = mdds.get(key)
+        if got is None:
+            got = mdds[key] = mdd(nbrs, starts[i], goals[i], dist[i], constraints, len(path) - 1)
+        return got
+
+    def sides(conflict: Conflict, t: int, constraints: tuple[tuple[Constraint, ...], ...],
+              paths: list[list[int]]) -> int:
+        """How many of the conflict's robots must pay for any way round it (0, 1 or 2)."""
+        if len(conflict.agents) != 2:
+            return 0
+        count = 0
+        for i, (_, u, v) in zip(conflict.agents, conflict.constraints, strict=True):
+            path = paths[i]
+            if t >= len(path) - 1 and u == -1:
+                count += 1  # it sits on its goal there: any way round ends later
+                continue
+            levels = diagram(i, constraints[i], path)
+            if u == -1:
+                count += t < len(levels) and levels[t] == {v}
+            else:
+                count += t + 1 < len(levels) and levels[t] == {u} and levels[t + 1] == {v}
+        return count
+
+    def evaluate(constraints: tuple[tuple[Constraint, ...], ...], paths: list[list[int]]
+                 ) -> tuple[int, Conflict | None]:
+        """The node's heuristic and the conflict to split on (None: no conflict)."""
+        found = all_conflicts(paths, rotations)
+        if not found:
+            return 0, None
+        ranked = []
+        cardinal_edges = []
+        for t, conflict in found:
+            kind = sides(conflict, t, constraints, paths)
+            if kind == 2:
+                cardinal_edges.append((conflict.agents[0], conflict.agents[1]))
+            ranked.append((-kind, t, conflict.agents, conflict))
+        ranked.sort(key=lambda r: r[:3])
+        h = _vertex_cover(cardinal_edges, len(cardinal_edges)) if cardinal_edges else 0
+        return h, ranked[0][3]
+
     tie = itertools.count()
     no_constraints: tuple[tuple[Constraint, ...], ...] = tuple(() for _ in range(agents))
-    heap = [(_cost(root_paths), 0, next(tie), no_constraints, root_paths)]
+    h, split = evaluate(no_constraints, root_paths)
+    root_cost = _cost(root_paths)
+    heap = [(root_cost + h, root_cost, next(tie), no_constraints, root_paths, split)]
     nodes = 0
     while heap:
         nodes += 1
         if nodes % 16 == 1 and clock() > deadline:
             return CbsOutcome(None, False, nodes)
-        _, _, _, constraints, paths = heapq.heappop(heap)
-        conflict = first_conflict(paths, rotations)
+        _, _, _, constraints, paths, conflict = heapq.heappop(heap)
         if conflict is None:
             return CbsOutcome(paths, False, nodes)
         for i, rule in zip(conflict.agents, conflict.constraints, strict=True):
@@ -153,20 +274,11 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
                 continue
             child_paths = [*paths[:i], path, *paths[i + 1:]]
             child_constraints = (*constraints[:i], mine, *constraints[i + 1:])
-            heapq.heappush(heap, (_cost(child_paths), _count(child_paths), next(tie), child_constraints,
-                                  child_paths))
+            h, split = evaluate(child_constraints, child_paths)
+            cost = _cost(child_paths)
+            heapq.heappush(heap, (cost + h, cost, next(tie), child_constraints, child_paths, split))
     return CbsOutcome(None, True, nodes)
 
 
 def _cost(paths: Sequence[Sequence[int]]) -> int:
     return sum(len(p) - 1 for p in paths)
-
-
-def _count(paths: Sequence[Sequence[int]]) -> int:
-    """How many robot pairs share a cell at some time (the tie-break between equal costs)."""
-    span = max(len(p) for p in paths)
-    clashes = 0
-    for t in range(span):
-        cells = [_at(p, t) for p in paths]
-        clashes += len(cells) - len(set(cells))
-    return clashes
