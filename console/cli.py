@@ -81,6 +81,16 @@ def cmd_console(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fleet_show(args: argparse.Namespace) -> int:
+    """``gridcourier fleet show``: a fleet solution on its map, step by step."""
+    from gridcourier.console.fleet_view import FleetApp
+    from gridcourier.fleet.instance import read_map, read_paths
+
+    graph = read_map(args.map)
+    FleetApp(graph, read_paths(args.paths, graph)).run()
+    return 0
+
+
 def cmd_robot_command(args: argparse.Namespace) -> int:
     """``gridcourier cmd``: send a command and wait for the robot's answer; prints one JSON object.
 

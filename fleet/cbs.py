@@ -167,10 +167,11 @@ def mdd(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequence[int
         level = set()
         for v in forward[-1]:
             for w in (*nbrs[v], v):
-                if dist[w] <= cost - t - 1 and (t + 1) * size + w not in banned_at and (t, v, w) not in banned_move:
+                if (dist[w] <= cost - t - 1 and (t + 1) * size + w not in banned_at
+                        and (t, v, w) not in banned_move):
                     level.add(w)
         forward.append(level)
-    levels = [set() for _ in range(cost + 1)]
+    levels: list[set[int]] = [set() for _ in range(cost + 1)]
     levels[cost] = {goal} & forward[cost]
     for t in range(cost - 1, -1, -1):
         after = levels[t + 1]

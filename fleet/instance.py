@@ -331,3 +331,32 @@ def scen_text(graph: Graph, robots: Sequence[tuple[str, Cell, Cell]], map_name: 
         lines.append(f"{n // 10}\t{map_name}\t{graph.cols}\t{graph.rows}\t{start[1]}\t{start[0]}\t"
                      f"{goal[1]}\t{goal[0]}\t{length}")
     return "\n".join(lines) + "\n"
+
+
+MAX_PATHS_BYTES = 64_000_000
+
+
+def read_paths(path: str | Path, graph: Graph) -> dict[str, Any]:
+    """A PATHS.json written by ``gridcourier fleet solve``, checked against ``graph``: each path a
+    list of free cells on the map, one step (or a wait) at a time."""
+    p = Path(path)
+    doc: Any = load_json_file(p, "paths", max_bytes=MAX_PATHS_BYTES, max_depth=6, error=FleetError)
+    if not isinstance(doc, dict) or not isinstance(doc.get("paths"), list):
+        raise FleetError(f"{p.name}: not a fleet solution: no 'paths' list")
+    paths: list[list[Cell]] = []
+    for n, cells in enumerate(doc["paths"]):
+        if not isinstance(cells, list) or not cells:
+            raise FleetError(f"{p.name}: path {n} is not a list of [row, col]")
+        steps = [_cell(c, f"{p.name}: path {n}, step {t},") for t, c in enumerate(cells)]
+        for t, cell in enumerate(steps):
+            graph.vertex(cell, f"{p.name}: path {n}, step {t}:")
+            if t and abs(cell[0] - steps[t - 1][0]) + abs(cell[1] - steps[t - 1][1]) > 1:
+                raise FleetError(f"{p.name}: path {n} jumps from {list(steps[t - 1])} to {list(cell)} "
+                                 f"at step {t}")
+        paths.append(steps)
+    ids = doc.get("ids")
+    if not (isinstance(ids, list) and len(ids) == len(paths) and all(isinstance(i, str) for i in ids)):
+        ids = [str(i) for i in range(len(paths))]
+    summary = {k: doc[k] for k in ("solved", "sum_of_costs", "makespan", "lower_bound", "solver")
+               if isinstance(doc.get(k), (bool, int, str)) and not isinstance(doc.get(k), float)}
+    return {"paths": paths, "ids": ids, **summary}

@@ -32,7 +32,7 @@ class Table:
         self.times: list[dict[int, int]] = [{} for _ in range(size)]  # v -> t -> robot
         self.visits: list[dict[int, int]] = [{} for _ in range(size)]  # v -> robot -> how often
         self.paths: list[list[int]] = [[] for _ in range(agents)]
-        self._safe: dict[int, tuple[list[tuple[int, int]], list[int]]] = {}
+        self._safe: dict[int, tuple[list[int], list[int]]] = {}
 
     def add(self, i: int, path: list[int]) -> None:
         self.paths[i] = path
@@ -77,24 +77,27 @@ class Table:
         times = self.times[v]
         return max(times) if times else -1
 
-    def safe(self, v: int) -> tuple[list[tuple[int, int]], list[int]]:
-        """The safe intervals of ``v``: ``(first, last)`` times nobody is on it, the last one
-        ending at :data:`FOREVER` unless a finished robot sits on it for good; and their ends."""
+    def safe(self, v: int) -> tuple[list[int], list[int]]:
+        """The safe intervals of ``v``, times nobody is on it: their first and their last times
+        (the last interval ends at :data:`FOREVER` unless a finished robot sits on ``v`` for good)."""
         got = self._safe.get(v)
         if got is not None:
             return got
         held = self.hold.get(v)
-        out = []
+        firsts: list[int] = []
+        lasts: list[int] = []
         free_from = 0
         for t in sorted(self.times[v]):
             if t > free_from:
-                out.append((free_from, t - 1))
+                firsts.append(free_from)
+                lasts.append(t - 1)
             free_from = t + 1
             if held is not None and t >= held:
                 break
         else:
-            out.append((free_from, FOREVER))
-        got = self._safe[v] = (out, [e for _, e in out])
+            firsts.append(free_from)
+            lasts.append(FOREVER)
+        got = self._safe[v] = (firsts, lasts)
         return got
 
 
@@ -105,46 +108,53 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
     ``limit`` moves, or past the horizon or the step limit.
 
     Safe-interval path planning (Phillips and Likhachev, ICRA 2011): a state is a cell and one of
-    its intervals free of others, reached as early as possible, so waiting costs no states.
+    its intervals free of others, reached as early as possible, so waiting costs no states. A state
+    is the number ``interval * size + cell``.
     """
     size = table.size
     at = table.at
     bound = max(horizon, table.last_visit(goal) + 1) + 1
-    if limit is not None:
-        bound = min(bound, limit)
+    if limit is not None and limit < bound:
+        bound = limit
     if dist[start] > bound:
         return None
     safe = table.safe
-    first = safe(start)[0]
-    if not first or first[0][0] != 0:
+    firsts0, _ = safe(start)
+    if not firsts0 or firsts0[0] != 0:
         return None
-    # a state: (cell, interval index); its best arrival time, and where it came from
-    best: dict[tuple[int, int], int] = {(start, 0): 0}
-    parent: dict[tuple[int, int], tuple[int, int] | None] = {(start, 0): None}
-    closed: set[tuple[int, int]] = set()
-    heap = [(dist[start], dist[start], 0, start, 0)]
+    best = {start: 0}  # state -> earliest arrival
+    parent = {start: -1}
+    closed = set()
+    heap = [(dist[start], dist[start], 0, start)]
+    pop, push = heapq.heappop, heapq.heappush
     expanded = 0
     while heap:
-        _, _, t, v, k = heapq.heappop(heap)
-        state = (v, k)
+        _, _, t, state = pop(heap)
         if state in closed or best[state] != t:
             continue
         closed.add(state)
-        end = safe(v)[0][k][1]
+        k, v = divmod(state, size)
+        end = safe(v)[1][k]
         if v == goal and end == FOREVER:
-            return _unfold(state, best, parent)
+            return _unfold(state, size, best, parent)
         expanded += 1
         if expanded > STEP_LIMIT:
             return None
+        leave_by = end + 1
         for w in nbrs[v]:
             hw = dist[w]
-            spans, ends = safe(w)
-            for k2 in range(bisect_left(ends, t + 1), len(spans)):
-                s2, e2 = spans[k2]
-                if s2 > end + 1:
+            if t + 1 + hw > bound:
+                continue
+            firsts, lasts = safe(w)
+            for k2 in range(bisect_left(lasts, t + 1), len(firsts)):
+                t2 = firsts[k2]
+                if t2 > leave_by:
                     break
-                t2 = max(t + 1, s2)
-                last = min(e2, end + 1)
+                if t2 <= t:
+                    t2 = t + 1
+                last = lasts[k2]
+                if last > leave_by:
+                    last = leave_by
                 while t2 <= last:  # leaving v at t2 - 1 for w: not while someone comes the other way
                     j = at.get((t2 - 1) * size + w)
                     if j is None or at.get(t2 * size + v) != j:
@@ -152,28 +162,27 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
                     t2 += 1
                 if t2 > last or t2 + hw > bound:
                     continue
-                nxt = (w, k2)
+                nxt = k2 * size + w
                 if nxt in closed or best.get(nxt, FOREVER) <= t2:
                     continue
                 best[nxt] = t2
                 parent[nxt] = state
-                heapq.heappush(heap, (t2 + hw, hw, t2, w, k2))
+                push(heap, (t2 + hw, hw, t2, nxt))
     return None
 
 
-def _unfold(state: tuple[int, int], best: dict[tuple[int, int], int],
-            parent: dict[tuple[int, int], tuple[int, int] | None]) -> list[int]:
+def _unfold(state: int, size: int, best: dict[int, int], parent: dict[int, int]) -> list[int]:
     """The cell at every time step along the states ending at ``state`` (waits filled in)."""
     chain = []
-    at: tuple[int, int] | None = state
-    while at is not None:
+    at = state
+    while at != -1:
         chain.append(at)
         at = parent[at]
     chain.reverse()
     path: list[int] = []
-    for (v, _), nxt in zip(chain, [*chain[1:], None], strict=True):
-        until = best[nxt] if nxt is not None else best[chain[-1]] + 1
-        path.extend([v] * (until - len(path)))
+    for n, here in enumerate(chain):
+        until = best[chain[n + 1]] if n + 1 < len(chain) else best[here] + 1
+        path.extend([here % size] * (until - len(path)))
     return path
 
 
@@ -236,7 +245,7 @@ class Refiner:
         for i, path in enumerate(paths):
             self.table.add(i, path)
         self.junctions = [v for v, n in enumerate(nbrs) if len(n) >= 3] or list(range(len(nbrs)))
-        self.weights = [1.0, 1.0, 1.0]
+        self.weights = [1.0, 1.0, 1.0, 1.0]
         self.iterations = 0
         self.improvements = 0
 
@@ -255,22 +264,27 @@ class Refiner:
             if all(len(p) - 1 == self.dist[i][p[0]] for i, p in enumerate(self.table.paths)):
                 return  # every robot on a shortest path: the lower bound, nothing to gain
             self.iterations += 1
-            choice = self.rng.choices(range(3), weights=self.weights)[0]
-            group = (self._random, self._delayed, self._junction)[choice]()
+            choice = self.rng.choices(range(4), weights=self.weights)[0]
+            group = (self._random, self._delayed, self._junction, self._passed)[choice]()
             if len(group) < 2:
                 continue
-            gain = self._replan(group)
+            gain = self._replan(group, ordered=choice == 3)
             self.weights[choice] = 0.9 * self.weights[choice] + 0.1 * max(gain, 0.0) + 0.01
             if gain > 0:
                 self.improvements += 1
 
-    def _replan(self, group: list[int]) -> float:
+    def _replan(self, group: list[int], ordered: bool = False) -> float:
         table = self.table
         old = {i: table.paths[i] for i in group}
         before = sum(len(p) - 1 for p in old.values())
         for i in group:
             table.remove(i)
-        self.rng.shuffle(group)
+        if ordered:  # the first robot first, the rest in random order
+            others = group[1:]
+            self.rng.shuffle(others)
+            group = [group[0], *others]
+        else:
+            self.rng.shuffle(group)
         horizon = max((len(p) for p in table.paths if p), default=0) + len(self.nbrs)
         done: list[int] = []
         ok = True
@@ -340,6 +354,24 @@ class Refiner:
                     if meet(j):
                         return group
         return group
+
+    def _passed(self) -> list[int]:
+        """A robot kept from stopping on its goal by others passing it later, and those others: it
+        is planned first, so they must pass earlier or go round."""
+        table = self.table
+        waits = []
+        for i, path in enumerate(table.paths):
+            goal, end = path[-1], len(path) - 1
+            first = path.index(goal)
+            waits.append(end - first if end > first and self.dist[i][path[0]] < end else 0)
+        if max(waits) <= 0:
+            return []
+        a = self.rng.choices(range(len(waits)), weights=[float(w) for w in waits])[0]
+        path = table.paths[a]
+        first = path.index(path[-1])
+        passers = sorted({j for t, j in table.times[path[-1]].items() if t > first and j != a})
+        self.rng.shuffle(passers)
+        return [a, *passers[:self.k - 1]]
 
     def _junction(self) -> list[int]:
         """Robots that pass near a junction of the map, found outwards from it."""

@@ -59,8 +59,9 @@ def trim(path: Sequence[int], goal: int) -> list[int]:
 
 
 def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False, rotations: bool = True,
-          seed: int = 0, clock: Callable[[], float] = time.perf_counter) -> Result:
-    """Plan ``instance`` within ``time_limit`` seconds (from the call, the distance tables included)."""
+          seed: int = 0, refine: bool = True, clock: Callable[[], float] = time.perf_counter) -> Result:
+    """Plan ``instance`` within ``time_limit`` seconds (from the call, the distance tables included);
+    ``refine=False`` stops at the first solution."""
     began = clock()
     deadline = began + time_limit
     graph = instance.graph
@@ -97,6 +98,8 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
     paths = [trim([c[i] for c in outcome.configs], g) for i, g in enumerate(instance.goals)]
     info["first_sum_of_costs"] = sum(len(p) - 1 for p in paths)
     info["first_seconds"] = round(clock() - began, 4)
+    if not refine:
+        return result(paths, optimal=info["first_sum_of_costs"] == bound)
     # prioritized planning's first success is often far cheaper than LaCAM's; a share of the time
     others = prioritized(graph.nbrs, instance.starts, instance.goals, dist, rotations=rotations,
                          rng=random.Random(seed), deadline=clock() + (deadline - clock()) / 4, clock=clock)

@@ -354,3 +354,53 @@ def test_a_generated_scenario_reads_back_as_movingai(tmp_path: Path) -> None:
     assert main(["fleet", "solve", str(MAPS / "room-32-32-4.map"), "--scen", str(scen), "--agents", "30",
                  "--time-limit", "0.5", "--out", str(out)]) == 0
     assert json.loads(out.read_text())["solved"]
+
+
+async def test_the_console_steps_through_a_fleet_solution(tmp_path: Path) -> None:
+    """Every robot drawn where the solution has it at each step; the keys step, jump and pick."""
+    from gridcourier.console.fleet_view import FleetApp
+    from gridcourier.fleet.instance import read_map, read_paths
+
+    course = tmp_path / "c.txt"
+    course.write_text("......\n.##...\n......\n")
+    robots = tmp_path / "robots.json"
+    robots.write_text(json.dumps([{"id": "left", "start": [0, 0], "goal": [2, 5]},
+                                  {"id": "right", "start": [2, 5], "goal": [0, 0]},
+                                  {"id": "still", "start": [1, 4], "goal": [1, 4]}]))
+    out = tmp_path / "paths.json"
+    assert main(["fleet", "solve", str(course), "--robots", str(robots), "--optimal", "--out", str(out)]) == 0
+    graph = read_map(course)
+    solution = read_paths(out, graph)
+    app = FleetApp(graph, solution)
+    async with app.run_test(size=(60, 12)) as pilot:
+        grid = app.grid
+        assert app.t == 0 and grid.overlay.robot is not None and grid.overlay.robot[0] == (0, 0)
+        assert set(grid.overlay.others) == {(2, 5), (1, 4)}
+        await pilot.press("right", "right")
+        assert app.t == 2
+        assert grid.overlay.robot[0] == solution["paths"][0][2]
+        await pilot.press("end")
+        assert app.t == app.span == solution["makespan"]
+        assert grid.overlay.robot[0] == (2, 5) and set(grid.overlay.others) == {(0, 0), (1, 4)}
+        await pilot.press("t")
+        assert app.picked == 1 and grid.overlay.robot[0] == (0, 0)
+        await pilot.press("home")
+        assert app.t == 0 and grid.overlay.robot[0] == (2, 5)
+        status = str(app.query_one("#status").render())
+        assert "step 0/" in status and "3 robots" in status and "robot right" in status
+        await pilot.press("space")  # plays to the end, then stops
+        while app.playing:
+            await pilot.pause(0.05)
+        assert app.t == app.span and grid.overlay.robot[0] == (0, 0)
+
+
+def test_a_hostile_paths_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    course = tmp_path / "c.txt"
+    course.write_text("....\n.#..\n")
+    paths = tmp_path / "paths.json"
+    for doc, message in (({"paths": [[[0, 0], [0, 2]]]}, "jumps"), ({"paths": [[[1, 1]]]}, "obstacle"),
+                         ({"paths": [[[0, "x"]]]}, "[row, col]"), ([1], "no 'paths' list")):
+        paths.write_text(json.dumps(doc))
+        assert main(["fleet", "show", str(course), str(paths)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, err

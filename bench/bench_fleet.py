@@ -1,0 +1,185 @@
+"""The fleet planner on the MovingAI benchmark: success within 10 s and sum of costs / lower bound.
+
+Maps (bench/mapf/, MovingAI's, as lacam3 ships them): random-32-32-10, random-32-32-20,
+room-32-32-4, maze-32-32-2, warehouse-10-20-10-2-1. Scenarios: MovingAI's random-32-32-10-random-1
+(the one public scenario file at hand) and, for the rest, scenarios drawn the way MovingAI's random
+ones are (``gridcourier fleet scen``: starts and goals uniform over the largest connected region,
+seeds 1001-1025); the first N robots of each, N from 50 to the most MovingAI's scenario files for
+that map hold.
+
+In the same run, on the same instances and the same 10 s: ours (``gridcourier.fleet.solve``: the
+first solution, and the sum of costs after the time limit), with the standard rules and with
+``--no-rotations``; prioritized planning with space-time A* (``bench/baseline_mapf.py``); pymapf's
+LaCAM and its LNS (in processes of their own, ended 5 s past the limit when they overrun it).
+Every solution is checked by ``tests/mapf_check.py``, which shares no code with the planner.
+
+Run: python bench/bench_fleet.py [--scens 5] [--workers 2] [--quality-at 100] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent / "tests"))
+sys.path.insert(0, str(HERE))
+
+from baseline_mapf import prioritized  # noqa: E402
+from common import machine, median, write_csv  # noqa: E402
+from mapf_check import bfs_length, check, free_cells  # noqa: E402
+
+from gridcourier.fleet.instance import Instance, random_robots, read_map, read_scen, scen_text  # noqa: E402
+from gridcourier.fleet.solve import solve  # noqa: E402
+
+MAPS = HERE / "mapf"
+SCENS = HERE / "out" / "mapf-scen"
+LIMIT = 10.0
+
+#: map -> robot counts (the last: the most MovingAI's scenarios for it hold, warehouse capped at 500)
+COUNTS = {
+    "random-32-32-10": [50, 100, 200, 300, 400, 461],
+    "random-32-32-20": [50, 100, 200, 300, 409],
+    "room-32-32-4": [50, 100, 150, 200, 300, 341],
+    "maze-32-32-2": [50, 100, 150, 200, 333],
+    "warehouse-10-20-10-2-1": [50, 100, 200, 300, 500],
+}
+
+
+def scenario(name: str, k: int) -> Path:
+    """The k-th scenario of a map (1-based): MovingAI's own where we have it, else one drawn."""
+    public = MAPS / f"{name}-random-{k}.scen"
+    if public.exists():
+        return public
+    SCENS.mkdir(parents=True, exist_ok=True)
+    path = SCENS / f"{name}-drawn-{k}.scen"
+    if not path.exists():
+        graph = read_map(MAPS / f"{name}.map")
+        robots = random_robots(graph, max(COUNTS[name]), 1000 + k)
+        path.write_text(scen_text(graph, robots, f"{name}.map"))
+    return path
+
+
+def robots_of(scen: Path, n: int) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    rows = [line.split("\t") for line in scen.read_text().splitlines()[1:n + 1]]
+    return [((int(f[5]), int(f[4])), (int(f[7]), int(f[6]))) for f in rows]
+
+
+def costs_doc(free: set, robots: list, paths: list) -> dict[str, Any]:
+    """The validator's document for paths from another planner (costs counted to the last arrival)."""
+    costs = []
+    for path, (_, goal) in zip(paths, robots, strict=True):
+        end = len(path) - 1
+        while end > 0 and tuple(path[end - 1]) == goal:
+            end -= 1
+        costs.append(end)
+    bound = sum(bfs_length(free, s, g) or 0 for s, g in robots)
+    return {"paths": paths, "sum_of_costs": sum(costs), "makespan": max(costs), "lower_bound": bound}
+
+
+def run_job(job: dict[str, Any]) -> dict[str, Any]:
+    name, k, n, kind = job["map"], job["scen"], job["n"], job["kind"]
+    map_path = MAPS / f"{name}.map"
+    scen = scenario(name, k)
+    free = free_cells(map_path.read_text())
+    robots = robots_of(scen, n)
+    out: dict[str, Any] = {**job, "solved": False, "seconds": None, "ratio": None, "valid": None}
+    if kind.startswith("ours"):
+        rotations = not kind.endswith("norot")
+        graph = read_map(map_path)
+        instance = Instance.build(graph, read_scen(scen, graph, n))
+        result = solve(instance, time_limit=LIMIT, rotations=rotations, refine=job["refine"], seed=k)
+        doc = result.to_dict()
+        out["seconds"] = result.first.get("first_seconds", result.seconds)
+        if result.solved:
+            problems = check(free, robots, doc, rotations=rotations)
+            ratio = doc["sum_of_costs"] / doc["lower_bound"]
+            out.update(solved=not problems, valid=not problems, ratio=ratio)
+        return out
+    if kind == "pp":
+        began = time.perf_counter()
+        paths = prioritized(free, robots, LIMIT, seed=k)
+        out["seconds"] = time.perf_counter() - began
+    else:
+        solver = kind.split("-")[1]
+        try:
+            command = [sys.executable, str(HERE / "pymapf_run.py"), str(map_path), str(scen), str(n), solver,
+                       str(LIMIT)]
+            run = subprocess.run(command, capture_output=True, text=True, timeout=LIMIT + 5)
+            answer = json.loads(run.stdout) if run.returncode == 0 else {"paths": None, "seconds": None}
+        except subprocess.TimeoutExpired:
+            answer = {"paths": None, "seconds": None, "overran": True}
+        paths, out["seconds"] = answer["paths"], answer["seconds"]
+        out["overran"] = answer.get("overran", False)
+        if answer["seconds"] is not None and answer["seconds"] > LIMIT:
+            paths = None
+    if paths is not None:
+        doc = costs_doc(free, robots, [[list(c) for c in p] for p in paths])
+        problems = check(free, robots, doc)
+        out.update(solved=not problems, valid=not problems, ratio=doc["sum_of_costs"] / doc["lower_bound"])
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scens", type=int, default=5)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--quality-at", type=int, nargs="*", default=[100])
+    parser.add_argument("--quick", action="store_true", help="two scenarios, N up to 200, no pymapf")
+    args = parser.parse_args()
+    counts = {m: [n for n in ns if n <= 200] for m, ns in COUNTS.items()} if args.quick else COUNTS
+    scens = range(1, (2 if args.quick else args.scens) + 1)
+    jobs = []
+    for name, ns in counts.items():
+        for n in ns:
+            for k in scens:
+                base = {"map": name, "n": n, "scen": k, "refine": False}
+                jobs += [{**base, "kind": "ours"}, {**base, "kind": "ours-norot"}, {**base, "kind": "pp"}]
+                if not args.quick:
+                    jobs.append({**base, "kind": "pymapf-lacam"})
+                if n in args.quality_at:
+                    jobs += [{**base, "kind": "ours-10s", "refine": True},
+                             {**base, "kind": "ours-10s-norot", "refine": True}]
+                    if not args.quick:
+                        jobs.append({**base, "kind": "pymapf-lns"})
+    print(f"{machine()}; {len(jobs)} runs on {args.workers} workers", flush=True)
+    began = time.perf_counter()
+    with ProcessPoolExecutor(args.workers) as pool:
+        results = list(pool.map(run_job, jobs))
+    print(f"{time.perf_counter() - began:.0f} s", flush=True)
+    write_csv("fleet.csv", ["map", "n", "scen", "kind", "solved", "seconds", "ratio", "valid"],
+              [[r["map"], r["n"], r["scen"], r["kind"], r["solved"], r["seconds"], r["ratio"], r["valid"]]
+               for r in results])
+    table: dict[tuple[str, int, str], list[dict[str, Any]]] = defaultdict(list)
+    for r in results:
+        table[(r["map"], r["n"], r["kind"])].append(r)
+    kinds = ["ours", "ours-norot", "pp", "pymapf-lacam", "ours-10s", "ours-10s-norot", "pymapf-lns"]
+    heads = " | ".join(f"{k} solved | {k} median s | {k} median SOC/LB" for k in kinds)
+    print(f"\n| map | N | {heads} |")
+    print("|---|---|" + "---|" * (3 * len(kinds)))
+    for name, ns in counts.items():
+        for n in ns:
+            cells = []
+            for kind in kinds:
+                rows = table.get((name, n, kind), [])
+                if not rows:
+                    cells += ["-", "-", "-"]
+                    continue
+                good = [r for r in rows if r["solved"]]
+                cells.append(f"{len(good)}/{len(rows)}")
+                cells.append(f"{median(r['seconds'] for r in good):.2f}" if good else "-")
+                cells.append(f"{median(r['ratio'] for r in good):.3f}" if good else "-")
+            print(f"| {name} | {n} | " + " | ".join(cells) + " |")
+    invalid = [r for r in results if r["valid"] is False]
+    print(f"\ninvalid solutions: {len(invalid)}", invalid[:5])
+
+
+if __name__ == "__main__":
+    main()
