@@ -33,8 +33,9 @@ def bfs(free: set[Cell], goal: Cell) -> dict[Cell, int]:
 
 def space_time_astar(free: set[Cell], start: Cell, goal: Cell, h: dict[Cell, int],
                      taken: dict[tuple[Cell, int], int], parked: dict[Cell, int], last_seen: dict[Cell, int],
-                     horizon: int) -> list[Cell] | None:
+                     horizon: int, deadline: float) -> list[Cell] | None:
     earliest_stop = last_seen.get(goal, -1) + 1
+    expanded = 0
     heap = [(h[start], 0, start)]
     came: dict[tuple[Cell, int], tuple[Cell, int] | None] = {(start, 0): None}
     while heap:
@@ -46,6 +47,9 @@ def space_time_astar(free: set[Cell], start: Cell, goal: Cell, h: dict[Cell, int
                 path.append(key[0])
                 key = came[key]
             return path[::-1]
+        expanded += 1
+        if expanded % 1000 == 0 and time.perf_counter() > deadline:
+            return None
         if t >= horizon:
             continue
         r, c = cell
@@ -79,7 +83,7 @@ def prioritized(free: set[Cell], robots: list[tuple[Cell, Cell]], time_limit: fl
             if time.perf_counter() > deadline:
                 return None
             start, goal = robots[i]
-            path = space_time_astar(free, start, goal, tables[i], taken, parked, last_seen, horizon)
+            path = space_time_astar(free, start, goal, tables[i], taken, parked, last_seen, horizon, deadline)
             if path is None:
                 break
             for t, cell in enumerate(path):

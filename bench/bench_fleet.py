@@ -151,8 +151,12 @@ def main() -> None:
                         jobs.append({**base, "kind": "pymapf-lns"})
     print(f"{machine()}; {len(jobs)} runs on {args.workers} workers", flush=True)
     began = time.perf_counter()
+    results = []
     with ProcessPoolExecutor(args.workers) as pool:
-        results = list(pool.map(run_job, jobs))
+        for r in pool.map(run_job, jobs):
+            results.append(r)
+            print(json.dumps({k: r[k] for k in ("map", "n", "scen", "kind", "solved", "seconds", "ratio")}),
+                  file=sys.stderr, flush=True)
     print(f"{time.perf_counter() - began:.0f} s", flush=True)
     write_csv("fleet.csv", ["map", "n", "scen", "kind", "solved", "seconds", "ratio", "valid"],
               [[r["map"], r["n"], r["scen"], r["kind"], r["solved"], r["seconds"], r["ratio"], r["valid"]]

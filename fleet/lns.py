@@ -102,10 +102,11 @@ class Table:
 
 
 def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequence[int], table: Table,
-             horizon: int, limit: int | None = None) -> list[int] | None:
+             horizon: int, limit: int | None = None, deadline: float | None = None,
+             clock: Callable[[], float] = time.perf_counter) -> list[int] | None:
     """The cheapest path from ``start`` to ``goal`` through everyone in ``table`` (no shared cell,
     no swap, nobody's held goal), ending where nobody passes later; None if it would cost more than
-    ``limit`` moves, or past the horizon or the step limit.
+    ``limit`` moves, past the horizon or the step limit, or when the ``deadline`` passes.
 
     Safe-interval path planning (Phillips and Likhachev, ICRA 2011): a state is a cell and one of
     its intervals free of others, reached as early as possible, so waiting costs no states. A state
@@ -119,6 +120,7 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
     if dist[start] > bound:
         return None
     safe = table.safe
+    cached = table._safe  # noqa: SLF001  (the hot loop reads the table's cache directly)
     firsts0, _ = safe(start)
     if not firsts0 or firsts0[0] != 0:
         return None
@@ -130,28 +132,29 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
     expanded = 0
     while heap:
         _, _, t, state = pop(heap)
-        if state in closed or best[state] != t:
+        if state in closed:
             continue
         closed.add(state)
         k, v = divmod(state, size)
-        end = safe(v)[1][k]
+        end = (cached.get(v) or safe(v))[1][k]
         if v == goal and end == FOREVER:
             return _unfold(state, size, best, parent)
         expanded += 1
-        if expanded > STEP_LIMIT:
+        if expanded > STEP_LIMIT or (not expanded & 255 and deadline is not None and clock() > deadline):
             return None
         leave_by = end + 1
+        t1 = t + 1
         for w in nbrs[v]:
             hw = dist[w]
-            if t + 1 + hw > bound:
+            if t1 + hw > bound:
                 continue
-            firsts, lasts = safe(w)
-            for k2 in range(bisect_left(lasts, t + 1), len(firsts)):
+            firsts, lasts = cached.get(w) or safe(w)
+            for k2 in range(bisect_left(lasts, t1), len(firsts)):
                 t2 = firsts[k2]
                 if t2 > leave_by:
                     break
-                if t2 <= t:
-                    t2 = t + 1
+                if t2 < t1:
+                    t2 = t1
                 last = lasts[k2]
                 if last > leave_by:
                     last = leave_by
@@ -163,7 +166,7 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
                 if t2 > last or t2 + hw > bound:
                     continue
                 nxt = k2 * size + w
-                if nxt in closed or best.get(nxt, FOREVER) <= t2:
+                if best.get(nxt, FOREVER) <= t2 or nxt in closed:
                     continue
                 best[nxt] = t2
                 parent[nxt] = state
@@ -220,7 +223,8 @@ def prioritized(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Seq
         for i in order:
             if clock() > deadline:
                 return None
-            path = plan_one(nbrs, starts[i], goals[i], dist[i], table, horizon)
+            path = plan_one(nbrs, starts[i], goals[i], dist[i], table, horizon, deadline=deadline,
+                            clock=clock)
             if path is None:
                 break
             table.add(i, path)
@@ -248,6 +252,8 @@ class Refiner:
         self.weights = [1.0, 1.0, 1.0, 1.0]
         self.iterations = 0
         self.improvements = 0
+        self.deadline: float | None = None
+        self.clock: Callable[[], float] = time.perf_counter
 
     @property
     def paths(self) -> list[list[int]]:
@@ -257,6 +263,7 @@ class Refiner:
         return sum(len(p) - 1 for p in self.table.paths)
 
     def run(self, deadline: float, clock: Callable[[], float] = time.perf_counter) -> None:
+        self.deadline, self.clock = deadline, clock
         agents = len(self.goals)
         if agents < 2:
             return
@@ -293,7 +300,7 @@ class Refiner:
         for i in group:
             rest -= self.dist[i][old[i][0]]
             path = plan_one(self.nbrs, old[i][0], self.goals[i], self.dist[i], table, horizon,
-                            limit=before - after - rest - 1)
+                            limit=before - after - rest - 1, deadline=self.deadline, clock=self.clock)
             if path is None:
                 ok = False
                 break

@@ -195,7 +195,7 @@ def test_movingai_maps_with_hundreds_of_robots(rotations: bool) -> None:
         starts, goals = rng.sample(component, count), rng.sample(component, count)
         robots = list(zip(starts, goals, strict=True))
         instance = Instance.build(graph, [(str(i), s, g) for i, (s, g) in enumerate(robots)])
-        doc = solve(instance, time_limit=4.0, rotations=rotations).to_dict()
+        doc = solve(instance, time_limit=1.5, rotations=rotations).to_dict()
         assert doc["solved"], name
         assert check(free, robots, doc, rotations=rotations) == [], name
 
