@@ -32,7 +32,7 @@ class Table:
         self.times: list[dict[int, int]] = [{} for _ in range(size)]  # v -> t -> robot
         self.visits: list[dict[int, int]] = [{} for _ in range(size)]  # v -> robot -> how often
         self.paths: list[list[int]] = [[] for _ in range(agents)]
-        self._safe: dict[int, tuple[list[int], list[int]]] = {}
+        self.safe_cache: dict[int, tuple[list[int], list[int]]] = {}  # v -> its safe intervals (see safe)
 
     def add(self, i: int, path: list[int]) -> None:
         self.paths[i] = path
@@ -40,7 +40,7 @@ class Table:
         for t, v in enumerate(path):
             self.at[t * size + v] = i
             self.times[v][t] = i
-            self._safe.pop(v, None)
+            self.safe_cache.pop(v, None)
             seen = self.visits[v]
             seen[i] = seen.get(i, 0) + 1
         self.hold[path[-1]] = len(path) - 1
@@ -51,7 +51,7 @@ class Table:
         for t, v in enumerate(path):
             del self.at[t * size + v]
             del self.times[v][t]
-            self._safe.pop(v, None)
+            self.safe_cache.pop(v, None)
             seen = self.visits[v]
             seen[i] -= 1
             if not seen[i]:
@@ -80,7 +80,7 @@ class Table:
     def safe(self, v: int) -> tuple[list[int], list[int]]:
         """The safe intervals of ``v``, times nobody is on it: their first and their last times
         (the last interval ends at :data:`FOREVER` unless a finished robot sits on ``v`` for good)."""
-        got = self._safe.get(v)
+        got = self.safe_cache.get(v)
         if got is not None:
             return got
         held = self.hold.get(v)
@@ -97,7 +97,7 @@ class Table:
         else:
             firsts.append(free_from)
             lasts.append(FOREVER)
-        got = self._safe[v] = (firsts, lasts)
+        got = self.safe_cache[v] = (firsts, lasts)
         return got
 
 
@@ -120,7 +120,7 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
     if dist[start] > bound:
         return None
     safe = table.safe
-    cached = table._safe  # noqa: SLF001  (the hot loop reads the table's cache directly)
+    cached = table.safe_cache  # the hot loop reads the cache itself
     firsts0, _ = safe(start)
     if not firsts0 or firsts0[0] != 0:
         return None
