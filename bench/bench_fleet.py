@@ -127,14 +127,68 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def print_tables(results: list[dict[str, Any]], counts: dict[str, list[int]], quality_at: list[int]) -> None:
+    """Two tables: success and time to the first solution at every N; quality where it was run."""
+    table: dict[tuple[str, int, str], list[dict[str, Any]]] = defaultdict(list)
+    for r in results:
+        table[(r["map"], r["n"], r["kind"])].append(r)
+
+    def cell(name: str, n: int, kind: str, what: str) -> str:
+        rows = table.get((name, n, kind), [])
+        good = [r for r in rows if r["solved"]]
+        if not rows:
+            return "-"
+        if what == "solved":
+            return f"{len(good)}/{len(rows)}"
+        if not good:
+            return "-"
+        return f"{median(float(r[what]) for r in good):.{2 if what == 'seconds' else 3}f}"
+
+    print("\n| map | N | ours solved | median s to the first | no rotations solved | median s | "
+          "prioritized solved | median s | pymapf LaCAM solved | median s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name, ns in counts.items():
+        for n in ns:
+            cells = [cell(name, n, k, w) for k in ("ours", "ours-norot", "pp", "pymapf-lacam")
+                     for w in ("solved", "seconds")]
+            print(f"| {name} | {n} | " + " | ".join(cells) + " |")
+    print("\n| map | N | ours first | ours after 10 s | no rotations after 10 s | prioritized | "
+          "pymapf LaCAM | pymapf LNS (solved) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, ns in counts.items():
+        for n in ns:
+            if n not in quality_at:
+                continue
+            kinds = ("ours", "ours-10s", "ours-10s-norot", "pp", "pymapf-lacam")
+            cells = [cell(name, n, k, "ratio") for k in kinds]
+            lns = f"{cell(name, n, 'pymapf-lns', 'ratio')} ({cell(name, n, 'pymapf-lns', 'solved')})"
+            print(f"| {name} | {n} | " + " | ".join(cells) + f" | {lns} |")
+
+
+def from_csv() -> list[dict[str, Any]]:
+    """The last run's results, read back from bench/out/fleet.csv."""
+    import csv
+
+    with (HERE / "out" / "fleet.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows:
+        r["n"], r["scen"] = int(r["n"]), int(r["scen"])
+        r["solved"] = r["solved"] == "True"
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scens", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--quality-at", type=int, nargs="*", default=[100])
     parser.add_argument("--quick", action="store_true", help="two scenarios, N up to 200, no pymapf")
+    parser.add_argument("--tables", action="store_true", help="only print the last run's tables again")
     args = parser.parse_args()
     counts = {m: [n for n in ns if n <= 200] for m, ns in COUNTS.items()} if args.quick else COUNTS
+    if args.tables:
+        print_tables(from_csv(), counts, args.quality_at)
+        return
     scens = range(1, (2 if args.quick else args.scens) + 1)
     jobs = []
     for name, ns in counts.items():
@@ -161,26 +215,7 @@ def main() -> None:
     write_csv("fleet.csv", ["map", "n", "scen", "kind", "solved", "seconds", "ratio", "valid"],
               [[r["map"], r["n"], r["scen"], r["kind"], r["solved"], r["seconds"], r["ratio"], r["valid"]]
                for r in results])
-    table: dict[tuple[str, int, str], list[dict[str, Any]]] = defaultdict(list)
-    for r in results:
-        table[(r["map"], r["n"], r["kind"])].append(r)
-    kinds = ["ours", "ours-norot", "pp", "pymapf-lacam", "ours-10s", "ours-10s-norot", "pymapf-lns"]
-    heads = " | ".join(f"{k} solved | {k} median s | {k} median SOC/LB" for k in kinds)
-    print(f"\n| map | N | {heads} |")
-    print("|---|---|" + "---|" * (3 * len(kinds)))
-    for name, ns in counts.items():
-        for n in ns:
-            cells = []
-            for kind in kinds:
-                rows = table.get((name, n, kind), [])
-                if not rows:
-                    cells += ["-", "-", "-"]
-                    continue
-                good = [r for r in rows if r["solved"]]
-                cells.append(f"{len(good)}/{len(rows)}")
-                cells.append(f"{median(r['seconds'] for r in good):.2f}" if good else "-")
-                cells.append(f"{median(r['ratio'] for r in good):.3f}" if good else "-")
-            print(f"| {name} | {n} | " + " | ".join(cells) + " |")
+    print_tables(results, counts, args.quality_at)
     invalid = [r for r in results if r["valid"] is False]
     print(f"\ninvalid solutions: {len(invalid)}", invalid[:5])
 

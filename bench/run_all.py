@@ -33,6 +33,8 @@ BENCHMARKS: list[tuple[str, list[str], str | None]] = [
     ("bench_floorplan.py", ["--seeds", "2", "--presses", "40"], "textual"),
     ("bench_runtime_cpu.py", ["--seconds", "10"], "mosquitto"),
     ("bench_soak.py", ["--minutes", "2", "--restart-every", "30"], "mosquitto"),
+    ("bench_fleet.py", ["--quick"], None),
+    ("bench_fleet_optimal.py", ["--instances", "8"], None),
 ]
 
 

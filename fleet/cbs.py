@@ -30,35 +30,6 @@ def _at(path: Sequence[int], t: int) -> int:
     return path[t] if t < len(path) else path[-1]
 
 
-def first_conflict(paths: Sequence[Sequence[int]], rotations: bool) -> Conflict | None:
-    """The earliest conflict between ``paths`` (each robot waits at its end for ever)."""
-    span = max(len(p) for p in paths)
-    agents = range(len(paths))
-    for t in range(span):
-        where: dict[int, int] = {}
-        for i in agents:
-            v = _at(paths[i], t)
-            j = where.get(v)
-            if j is not None:
-                return Conflict((j, i), ((t, -1, v), (t, -1, v)))
-            where[v] = i
-        if t + 1 >= span:
-            break
-        moves = {i: (_at(paths[i], t), _at(paths[i], t + 1)) for i in agents}
-        for i in agents:
-            u, v = moves[i]
-            if u == v:
-                continue
-            j = where.get(v)
-            if j is not None and moves[j] == (v, u):
-                return Conflict((i, j), ((t, u, v), (t, v, u)))
-        if not rotations:
-            cycle = _cycle(moves, where)
-            if cycle:
-                return Conflict(tuple(cycle), tuple((t, *moves[i]) for i in cycle))
-    return None
-
-
 def _cycle(moves: dict[int, tuple[int, int]], where: dict[int, int]) -> list[int]:
     done: set[int] = set()
     for s in moves:
