@@ -184,6 +184,8 @@ def main() -> None:
     parser.add_argument("--quality-at", type=int, nargs="*", default=[100])
     parser.add_argument("--quick", action="store_true", help="two scenarios, N up to 200, no pymapf")
     parser.add_argument("--tables", action="store_true", help="only print the last run's tables again")
+    parser.add_argument("--quality-only", action="store_true",
+                        help="only ours after 10 s at --quality-at (merged into the last run's results)")
     args = parser.parse_args()
     counts = {m: [n for n in ns if n <= 200] for m, ns in COUNTS.items()} if args.quick else COUNTS
     if args.tables:
@@ -191,17 +193,20 @@ def main() -> None:
         return
     scens = range(1, (2 if args.quick else args.scens) + 1)
     jobs = []
+    if args.quality_only:
+        counts = {m: [n for n in ns if n in args.quality_at] for m, ns in counts.items()}
     for name, ns in counts.items():
         for n in ns:
             for k in scens:
                 base = {"map": name, "n": n, "scen": k, "refine": False}
-                jobs += [{**base, "kind": "ours"}, {**base, "kind": "ours-norot"}, {**base, "kind": "pp"}]
-                if not args.quick:
+                if not args.quality_only:
+                    jobs += [{**base, "kind": "ours"}, {**base, "kind": "ours-norot"}, {**base, "kind": "pp"}]
+                if not args.quick and not args.quality_only:
                     jobs.append({**base, "kind": "pymapf-lacam"})
                 if n in args.quality_at:
                     jobs += [{**base, "kind": "ours-10s", "refine": True},
                              {**base, "kind": "ours-10s-norot", "refine": True}]
-                    if not args.quick:
+                    if not args.quick and not args.quality_only:
                         jobs.append({**base, "kind": "pymapf-lns"})
     print(f"{machine()}; {len(jobs)} runs on {args.workers} workers", flush=True)
     began = time.perf_counter()
@@ -212,6 +217,10 @@ def main() -> None:
             print(json.dumps({k: r[k] for k in ("map", "n", "scen", "kind", "solved", "seconds", "ratio")}),
                   file=sys.stderr, flush=True)
     print(f"{time.perf_counter() - began:.0f} s", flush=True)
+    if args.quality_only:  # the new runs replace their kind's in the last run's results
+        fresh = {(r["map"], r["n"], r["scen"], r["kind"]) for r in results}
+        results += [r for r in from_csv() if (r["map"], r["n"], r["scen"], r["kind"]) not in fresh]
+        counts = COUNTS
     write_csv("fleet.csv", ["map", "n", "scen", "kind", "solved", "seconds", "ratio", "valid"],
               [[r["map"], r["n"], r["scen"], r["kind"], r["solved"], r["seconds"], r["ratio"], r["valid"]]
                for r in results])

@@ -244,7 +244,10 @@ class Refiner:
         self.nbrs, self.goals, self.dist = nbrs, goals, dist
         self.rotations = rotations
         self.rng = random.Random(seed)
-        self.k = max(2, min(neighbourhood, len(goals)))
+        self.sizes = sorted({max(2, min(n, len(goals))) for n in (neighbourhood // 2, neighbourhood)})
+        """neighbourhood sizes tried, each chosen in proportion to the gain a second it has paid"""
+        self.size_weights = [1.0] * len(self.sizes)
+        self.k = self.sizes[-1]
         self.table = Table(len(nbrs), len(goals))
         for i, path in enumerate(paths):
             self.table.add(i, path)
@@ -271,12 +274,17 @@ class Refiner:
             if all(len(p) - 1 == self.dist[i][p[0]] for i, p in enumerate(self.table.paths)):
                 return  # every robot on a shortest path: the lower bound, nothing to gain
             self.iterations += 1
+            size = self.rng.choices(range(len(self.sizes)), weights=self.size_weights)[0]
+            self.k = self.sizes[size]
             choice = self.rng.choices(range(4), weights=self.weights)[0]
+            began = clock()
             group = (self._random, self._delayed, self._junction, self._passed)[choice]()
             if len(group) < 2:
                 continue
             gain = self._replan(group, ordered=choice == 3)
             self.weights[choice] = 0.9 * self.weights[choice] + 0.1 * max(gain, 0.0) + 0.01
+            per_ms = max(gain, 0.0) / max(1000 * (clock() - began), 1.0)
+            self.size_weights[size] = 0.9 * self.size_weights[size] + 0.1 * per_ms + 0.01
             if gain > 0:
                 self.improvements += 1
 
@@ -300,7 +308,7 @@ class Refiner:
         for i in group:
             rest -= self.dist[i][old[i][0]]
             path = plan_one(self.nbrs, old[i][0], self.goals[i], self.dist[i], table, horizon,
-                            limit=before - after - rest - 1, deadline=self.deadline, clock=self.clock)
+                            limit=before - after - rest, deadline=self.deadline, clock=self.clock)
             if path is None:
                 ok = False
                 break
