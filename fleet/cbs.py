@@ -61,7 +61,9 @@ def low_level(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequen
         for t, v in enumerate(path):
             cat[t * size + v] = cat.get(t * size + v, 0) + 1
         hold[path[-1]] = len(path) - 1
-    heap = [(dist[start], 0, dist[start], 0, start)]
+    # the robot cannot stop before `finish`: max(t + dist, finish) bounds its cost, so the states
+    # that could only wait out the time before it are not all opened first
+    heap = [(max(dist[start], finish), 0, dist[start], 0, start)]
     parent = {start: -1}
     while heap:
         _, conflicts, _, t, v = heapq.heappop(heap)
@@ -82,7 +84,7 @@ def low_level(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequen
             parent[key] = t * size + v
             held = hold.get(w)
             extra = cat.get(key, 0) + (1 if held is not None and held < nt else 0)
-            heapq.heappush(heap, (nt + dist[w], conflicts + extra, dist[w], nt, w))
+            heapq.heappush(heap, (max(nt + dist[w], finish), conflicts + extra, dist[w], nt, w))
     return None
 
 
@@ -98,19 +100,20 @@ def all_conflicts(paths: Sequence[Sequence[int]], rotations: bool) -> list[tuple
     first cycle of moves), each with its time."""
     span = max(len(p) for p in paths)
     agents = range(len(paths))
+    padded = [[*p, *[p[-1]] * (span - len(p))] for p in paths]  # each robot waits at its end
     found: dict[tuple[int, ...], tuple[int, Conflict]] = {}
     cycle_seen = False
     for t in range(span):
         where: dict[int, int] = {}
         for i in agents:
-            v = _at(paths[i], t)
+            v = padded[i][t]
             j = where.get(v)
             if j is not None and (j, i) not in found:
                 found[(j, i)] = (t, Conflict((j, i), ((t, -1, v), (t, -1, v))))
             where[v] = i
         if t + 1 >= span:
             break
-        moves = {i: (_at(paths[i], t), _at(paths[i], t + 1)) for i in agents}
+        moves = {i: (padded[i][t], padded[i][t + 1]) for i in agents}
         for i in agents:
             u, v = moves[i]
             if u == v:
