@@ -31,6 +31,8 @@ class Result:
     lower_bound: int
     seconds: float
     solver: str
+    rotations: bool = True
+    """planned with rotations allowed (else no cycle of moves anywhere)"""
     optimal: bool = False
     """the sum of costs is proven the least there is"""
     unsolvable: str | None = None
@@ -43,10 +45,10 @@ class Result:
             "solved": self.solved, "paths": [[list(c) for c in p] for p in self.paths],
             "sum_of_costs": self.sum_of_costs, "makespan": self.makespan,
             "lower_bound": self.lower_bound, "seconds": round(self.seconds, 4), "solver": self.solver,
-            "optimal": self.optimal, "rotations": self.first.get("rotations", True)}
+            "optimal": self.optimal, "rotations": self.rotations}
         if self.unsolvable is not None:
             doc["unsolvable"] = self.unsolvable
-        doc["search"] = {k: v for k, v in self.first.items() if k != "rotations"}
+        doc["search"] = dict(self.first)
         return doc
 
 
@@ -66,14 +68,14 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
     deadline = began + time_limit
     graph = instance.graph
     solver = "cbs" if optimal else "lacam+lns"
-    info: dict[str, Any] = {"rotations": rotations}
+    info: dict[str, Any] = {}
 
     def result(paths: list[list[int]] | None, **extra: Any) -> Result:
         cells = [[graph.cells[v] for v in p] for p in paths] if paths else []
         costs = [len(p) - 1 for p in paths] if paths else []
         return Result(solved=paths is not None, paths=cells, sum_of_costs=sum(costs),
                       makespan=max(costs, default=0), lower_bound=bound, seconds=clock() - began,
-                      solver=solver, first=info, **extra)
+                      solver=solver, rotations=rotations, first=info, **extra)
 
     bound = 0
     reason = instance.unreachable()

@@ -264,6 +264,7 @@ def test_the_command_writes_the_paths_file_it_promises(tmp_path: Path) -> None:
     doc = json.loads(out.read_text())
     assert {"solved", "paths", "sum_of_costs", "makespan", "lower_bound", "seconds", "solver"} <= set(doc)
     assert summary["solved"] and summary["robots"] == 60 and "paths" not in summary
+    assert doc["rotations"] is False and doc["solver"] == "lacam+lns" and len(doc["ids"]) == 60
     text = (MAPS / "random-32-32-10.map").read_text()
     lines = (MAPS / "random-32-32-10-random-1.scen").read_text().splitlines()[1:61]
     robots = [((int(f[5]), int(f[4])), (int(f[7]), int(f[6]))) for f in (x.split("\t") for x in lines)]
