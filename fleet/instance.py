@@ -18,6 +18,9 @@ from gridcourier.untrusted import load_json_file, read_bounded
 
 MAX_MAP_BYTES = 16_000_000
 MAX_SIDE = 2048
+MAX_CELLS = 1_100_000
+"""the most cells a map may have (MovingAI's largest MAPF map, orz900d, has 978,000): about 320 MB
+of graph in Python"""
 MAX_ROBOTS = 10_000
 MAX_SCEN_BYTES = 32_000_000
 MAX_ROBOTS_BYTES = 8_000_000
@@ -45,6 +48,8 @@ class Graph:
     def from_free(cls, free: Sequence[Sequence[bool]], name: str = "") -> Graph:
         rows = len(free)
         cols = len(free[0]) if rows else 0
+        if rows * cols > MAX_CELLS:
+            raise FleetError(f"{name or 'the map'} is {rows}x{cols} cells; the most is {MAX_CELLS:,}")
         cells = [(r, c) for r in range(rows) for c in range(cols) if free[r][c]]
         index = {cell: v for v, cell in enumerate(cells)}
         nbrs = []
@@ -175,6 +180,8 @@ def parse_movingai_map(text: str, name: str = "map") -> Graph:
     if header["type"] != "octile":
         raise FleetError(f"{name}: map type {header['type'][:20]!r}; only 'octile' grids are read")
     height, width = (_side(header[k], k, name) for k in ("height", "width"))
+    if height * width > MAX_CELLS:
+        raise FleetError(f"{name} is {height}x{width} cells; the most is {MAX_CELLS:,}")
     body = lines[at + 1:at + 1 + height]
     if len(body) < height:
         raise FleetError(f"{name}: the header says {height} rows; the file has {len(body)}")

@@ -303,6 +303,8 @@ def test_bad_robots_are_one_line_and_exit_2(tmp_path: Path, capsys: pytest.Captu
     ("type octile\nheight 2\nwidth 3\nmap\n...\n.x.\n", None, 1, "no MovingAI terrain"),
     ("type octile\nheight 99999999\nwidth 3\nmap\n", None, 1, "height"),
     ("type hex\nheight 1\nwidth 1\nmap\n.\n", None, 1, "only 'octile'"),
+    ("type octile\nheight 2000\nwidth 2000\nmap\n" + ("." * 2000 + "\n") * 2000, None, 1,
+     "the most is 1,100,000"),
     (None, "version 2\n", 1, "not 'version 1'"),
     (None, "version 1\n0\tm.map\t4\t2\t0\t0\t3\t0\t3\n", 2, "has 1 robots; --agents asked for 2"),
     (None, "version 1\n0\tm.map\t5\t5\t0\t0\t3\t0\t3\n", 1, "for a 5x5 map"),
