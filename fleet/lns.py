@@ -1,10 +1,11 @@
 """Large neighbourhood search: a solution's sum of costs improved while time is left.
 
-A few robots' paths are taken out (a neighbourhood: robots chosen at random, around the most
-delayed robot, or around a junction of the map, in proportion to how well each choice has paid),
-planned again one by one with space-time A* around everyone else, and the new paths kept only if
-their sum is smaller (Li et al., *Anytime multi-agent path finding via large neighborhood search*,
-IJCAI 2021; lacam3 refines its solutions the same way).
+A few robots' paths are taken out (a neighbourhood of 4 or 8: robots chosen at random, around the
+most delayed robot, around a junction of the map, or a robot and those passing its goal after it
+arrives; each choice drawn in proportion to how well it has paid), planned again one by one with
+safe-interval path planning around everyone else, and the new paths kept unless their sum is
+larger (Li et al., *Anytime multi-agent path finding via large neighborhood search*, IJCAI 2021;
+lacam3 refines its solutions the same way).
 """
 
 from __future__ import annotations
