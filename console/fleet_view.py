@@ -17,6 +17,7 @@ from textual.widgets import Footer, Static
 
 from gridcourier.console.course_grid import CourseGrid
 from gridcourier.console.editing import CourseDraft
+from gridcourier.errors import FleetError
 from gridcourier.fleet.instance import Cell, Graph
 from gridcourier.grid import Course, Direction, cells_to_directions
 
@@ -27,6 +28,8 @@ def course_of(graph: Graph, first: list[Cell] | None) -> Course:
     """The map as a course to draw (its ends: the first robot's start and goal, where it has two)."""
     obstacles = frozenset((r, c) for r in range(graph.rows) for c in range(graph.cols)
                           if (r, c) not in graph.index)
+    if graph.size < 2:
+        raise FleetError(f"{graph.name or 'the map'} has fewer than two free cells: nothing to show")
     ends = [first[0], first[-1]] if first and first[0] != first[-1] else graph.cells[:2]
     return Course(rows=graph.rows, cols=graph.cols, source=ends[0], destination=ends[1],
                   obstacles=obstacles, name=graph.name)

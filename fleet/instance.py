@@ -364,6 +364,7 @@ def read_paths(path: str | Path, graph: Graph) -> dict[str, Any]:
     ids = doc.get("ids")
     if not (isinstance(ids, list) and len(ids) == len(paths) and all(isinstance(i, str) for i in ids)):
         ids = [str(i) for i in range(len(paths))]
-    summary = {k: doc[k] for k in ("solved", "sum_of_costs", "makespan", "lower_bound", "solver")
-               if isinstance(doc.get(k), (bool, int, str)) and not isinstance(doc.get(k), float)}
+    kinds = {"solved": bool, "sum_of_costs": int, "makespan": int, "lower_bound": int, "solver": str}
+    summary = {k: doc[k] for k, kind in kinds.items()
+               if isinstance(doc.get(k), kind) and (kind is bool or not isinstance(doc[k], bool))}
     return {"paths": paths, "ids": ids, **summary}

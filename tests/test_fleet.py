@@ -407,3 +407,14 @@ def test_a_hostile_paths_file_is_one_line(tmp_path: Path, capsys: pytest.Capture
         assert main(["fleet", "show", str(course), str(paths)]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and message in err, err
+    # numbers of the wrong kind are left out, never divided by
+    paths.write_text(json.dumps({"paths": [[[0, 0]]], "sum_of_costs": "many", "lower_bound": True,
+                                 "solver": 3, "ids": [7]}))
+    from gridcourier.fleet.instance import read_map, read_paths
+
+    got = read_paths(paths, read_map(course))
+    assert got["ids"] == ["0"] and not {"sum_of_costs", "lower_bound", "solver"} & set(got)
+    course.write_text("#.#\n")
+    paths.write_text(json.dumps({"paths": []}))
+    assert main(["fleet", "show", str(course), str(paths)]) == 2
+    assert "fewer than two free cells" in capsys.readouterr().err
