@@ -103,11 +103,14 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
     if not refine:
         return result(paths, optimal=info["first_sum_of_costs"] == bound)
     # prioritized planning's first success is often far cheaper than LaCAM's; a share of the time
+    started = clock()
     others = prioritized(graph.nbrs, instance.starts, instance.goals, dist, rotations=rotations,
-                         rng=random.Random(seed), deadline=clock() + (deadline - clock()) / 4, clock=clock)
-    if others is not None and sum(len(p) - 1 for p in others) < info["first_sum_of_costs"]:
-        paths = others
+                         rng=random.Random(seed), deadline=started + (deadline - started) / 4, clock=clock)
+    info["prioritized_seconds"] = round(clock() - started, 4)
+    if others is not None:
         info["prioritized_sum_of_costs"] = sum(len(p) - 1 for p in others)
+        if info["prioritized_sum_of_costs"] < info["first_sum_of_costs"]:
+            paths = others
     refiner = Refiner(graph.nbrs, instance.goals, dist, paths, rotations=rotations, seed=seed)
     refiner.run(deadline, clock)
     info["lns_iterations"] = refiner.iterations
