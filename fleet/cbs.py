@@ -15,6 +15,8 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from gridcourier.fleet.distance import sum_of_costs
+
 Constraint = tuple[int, int, int]
 """(t, u, v): no move from ``u`` at ``t`` to ``v`` at ``t + 1``; ``u == -1`` forbids ``v`` at ``t``."""
 
@@ -24,10 +26,6 @@ class Conflict:
     agents: tuple[int, ...]
     constraints: tuple[Constraint, ...]
     """one per robot in ``agents``: what its child forbids it"""
-
-
-def _at(path: Sequence[int], t: int) -> int:
-    return path[t] if t < len(path) else path[-1]
 
 
 def _cycle(moves: dict[int, tuple[int, int]], where: dict[int, int]) -> list[int]:
@@ -231,7 +229,7 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
     tie = itertools.count()
     no_constraints: tuple[tuple[Constraint, ...], ...] = tuple(() for _ in range(agents))
     h, split = evaluate(no_constraints, root_paths)
-    root_cost = _cost(root_paths)
+    root_cost = sum_of_costs(root_paths)
     heap = [(root_cost + h, root_cost, next(tie), no_constraints, root_paths, split)]
     nodes = 0
     while heap:
@@ -250,10 +248,6 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
             child_paths = [*paths[:i], path, *paths[i + 1:]]
             child_constraints = (*constraints[:i], mine, *constraints[i + 1:])
             h, split = evaluate(child_constraints, child_paths)
-            cost = _cost(child_paths)
+            cost = sum_of_costs(child_paths)
             heapq.heappush(heap, (cost + h, cost, next(tie), child_constraints, child_paths, split))
     return CbsOutcome(None, True, nodes)
-
-
-def _cost(paths: Sequence[Sequence[int]]) -> int:
-    return sum(len(p) - 1 for p in paths)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 from gridcourier.fleet.instance import Graph
 
@@ -26,3 +26,8 @@ def distances_to(graph: Graph, goal: int) -> list[int]:
 
 def tables(graph: Graph, goals: Sequence[int]) -> list[list[int]]:
     return [distances_to(graph, g) for g in goals]
+
+
+def sum_of_costs(paths: Iterable[Sequence[int]]) -> int:
+    """Each robot's moves to its last arrival, summed (paths trimmed there, as every planner keeps them)."""
+    return sum(len(p) - 1 for p in paths)

@@ -16,6 +16,8 @@ import time
 from bisect import bisect_left
 from collections.abc import Callable, Sequence
 
+from gridcourier.fleet.distance import sum_of_costs
+
 STEP_LIMIT = 20_000
 """space-time states one replan may expand before it gives up (the neighbourhood is then kept)"""
 
@@ -263,9 +265,6 @@ class Refiner:
     def paths(self) -> list[list[int]]:
         return self.table.paths
 
-    def cost(self) -> int:
-        return sum(len(p) - 1 for p in self.table.paths)
-
     def run(self, deadline: float, clock: Callable[[], float] = time.perf_counter) -> None:
         self.deadline, self.clock = deadline, clock
         agents = len(self.goals)
@@ -292,7 +291,7 @@ class Refiner:
     def _replan(self, group: list[int], ordered: bool = False) -> float:
         table = self.table
         old = {i: table.paths[i] for i in group}
-        before = sum(len(p) - 1 for p in old.values())
+        before = sum_of_costs(old.values())
         for i in group:
             table.remove(i)
         if ordered:  # the first robot first, the rest in random order

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gridcourier.fleet.cbs import cbs
-from gridcourier.fleet.distance import UNREACHABLE, tables
+from gridcourier.fleet.distance import sum_of_costs, tables
 from gridcourier.fleet.instance import Cell, Instance
 from gridcourier.fleet.lacam import lacam
 from gridcourier.fleet.lns import Refiner, prioritized
@@ -72,10 +72,10 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
 
     def result(paths: list[list[int]] | None, **extra: Any) -> Result:
         cells = [[graph.cells[v] for v in p] for p in paths] if paths else []
-        costs = [len(p) - 1 for p in paths] if paths else []
-        return Result(solved=paths is not None, paths=cells, sum_of_costs=sum(costs),
-                      makespan=max(costs, default=0), lower_bound=bound, seconds=clock() - began,
-                      solver=solver, rotations=rotations, first=info, **extra)
+        found = paths or []
+        return Result(solved=paths is not None, paths=cells, sum_of_costs=sum_of_costs(found),
+                      makespan=max((len(p) - 1 for p in found), default=0), lower_bound=bound,
+                      seconds=clock() - began, solver=solver, rotations=rotations, first=info, **extra)
 
     bound = 0
     reason = instance.unreachable()
@@ -83,7 +83,6 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
         return result(None, unsolvable=reason)
     dist = tables(graph, instance.goals)
     bound = sum(d[s] for d, s in zip(dist, instance.starts, strict=True))
-    assert all(d[s] < UNREACHABLE for d, s in zip(dist, instance.starts, strict=True))
     if optimal:
         found = cbs(graph.nbrs, instance.starts, instance.goals, dist, deadline=deadline,
                     rotations=rotations, clock=clock)
@@ -98,7 +97,7 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
                                            "was searched")
         return result(None)
     paths = [trim([c[i] for c in outcome.configs], g) for i, g in enumerate(instance.goals)]
-    info["first_sum_of_costs"] = sum(len(p) - 1 for p in paths)
+    info["first_sum_of_costs"] = sum_of_costs(paths)
     info["first_seconds"] = round(clock() - began, 4)
     if not refine:
         return result(paths, optimal=info["first_sum_of_costs"] == bound)
@@ -108,7 +107,7 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
                          rng=random.Random(seed), deadline=started + (deadline - started) / 4, clock=clock)
     info["prioritized_seconds"] = round(clock() - started, 4)
     if others is not None:
-        info["prioritized_sum_of_costs"] = sum(len(p) - 1 for p in others)
+        info["prioritized_sum_of_costs"] = sum_of_costs(others)
         if info["prioritized_sum_of_costs"] < info["first_sum_of_costs"]:
             paths = others
     refiner = Refiner(graph.nbrs, instance.goals, dist, paths, rotations=rotations, seed=seed)
@@ -116,4 +115,4 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
     info["lns_iterations"] = refiner.iterations
     info["lns_improvements"] = refiner.improvements
     paths = refiner.paths
-    return result(paths, optimal=sum(len(p) - 1 for p in paths) == bound)
+    return result(paths, optimal=sum_of_costs(paths) == bound)

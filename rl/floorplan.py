@@ -29,7 +29,7 @@ import numpy as np
 from gridcourier.errors import CourseError, MapError
 from gridcourier.grid import MAX_SIDE, Cell, Course
 from gridcourier.places import MapFrame, read_places, resolve_where
-from gridcourier.rl.mapfile import MapInfo, occupancy, read_image, read_map_yaml
+from gridcourier.rl.mapfile import BAND_ROWS, MapInfo, occupancy, read_image, read_map_yaml
 from gridcourier.untrusted import load_json, load_toml, read_bounded
 
 #: Largest places file read, in bytes.
@@ -60,9 +60,6 @@ class ImportReport:
                 "seconds": round(self.seconds, 3)}
 
 
-BAND_ROWS = 256
-"""Rows of pixels worked on at a time: whole-image prefix sums of a 25-megapixel plan are
-hundreds of megabytes, a band's are a few."""
 
 
 def inflate(blocked: np.ndarray, radius_px: float) -> np.ndarray:

@@ -37,6 +37,11 @@ MAX_IMAGE_BYTES = 200_000_000
 #: Most pixels an image may have (a 250 m square at 5 cm is 25 million).
 MAX_PIXELS = 25_000_000
 
+BAND_ROWS = 256
+"""Rows of pixels a floor plan is worked on at a time (reading, occupancy, inflation, cells): the
+whole-image copies, float channels and prefix sums of a 25-megapixel plan are hundreds of
+megabytes, a band's a few."""
+
 MODES = ("trinary", "scale", "raw")
 
 
@@ -286,9 +291,6 @@ def occupancy(image: Image, info: MapInfo) -> tuple[np.ndarray, np.ndarray]:
             free[rows] &= image.opaque[rows]
             occupied[rows] &= image.opaque[rows]
     return free, occupied
-
-
-BAND_ROWS = 256
 
 
 def _occupancy_band(shade: np.ndarray, info: MapInfo) -> tuple[np.ndarray, np.ndarray]:

@@ -48,13 +48,12 @@ def read_png(raw: bytes, name: str) -> tuple[np.ndarray, np.ndarray]:
         raise MapError(f"{name} is not a readable PNG: {exc}") from exc
 
 
-BAND_ROWS = 256
-"""Rows converted at a time: a whole-image copy of an RGBA plan, and its float channels, would
-take several times the shades themselves."""
 
 
 def _shades(img: PILImage.Image) -> tuple[np.ndarray, np.ndarray]:
     """Shades and opacity of an L, LA, RGB or RGBA image, a band of rows at a time."""
+    from gridcourier.rl.mapfile import BAND_ROWS
+
     width, height = img.size
     channels = len(img.getbands())
     shade = np.empty((height, width), dtype=np.float32)
