@@ -39,9 +39,12 @@ class Pibt:
         self.q_to: list[int] = []
 
     def step(self, q_from: Sequence[int], order: Sequence[int],
-             fixed: Sequence[tuple[int, int]] = ()) -> list[int] | None:
+             fixed: Sequence[tuple[int, int]] = (), *, strict: bool = True) -> list[int] | None:
         """The next configuration after ``q_from``: robots in ``order`` (highest priority first),
-        each robot ``i`` of ``fixed`` made to move to ``v``; None when there is none that way."""
+        each robot ``i`` of ``fixed`` made to move to ``v``; None when there is none that way.
+
+        ``strict=False`` (lifelong planning) keeps a robot that found no way on, where it is, and
+        goes on with the others instead of giving up the step."""
         occ_now, occ_next = self.occ_now, self.occ_next
         q_to = [NONE] * len(q_from)
         self.q_from, self.q_to = list(q_from), q_to
@@ -59,7 +62,7 @@ class Pibt:
             ok = not has_rotation(q_from, q_to, occ_now)
         if ok:
             for i in order:
-                if q_to[i] == NONE and not self._move(i):
+                if q_to[i] == NONE and not self._move(i) and strict:
                     ok = False
                     break
         for v in q_from:
@@ -69,12 +72,16 @@ class Pibt:
                 occ_next[v] = NONE
         return q_to if ok else None
 
+    def rank(self, i: int, cands: list[int]) -> None:
+        """Order robot ``i``'s candidate cells, the one it wants most first: nearest its goal."""
+        cands.sort(key=self.dist[i].__getitem__)
+
     def _move(self, i: int) -> bool:
         q_from, q_to, occ_now, occ_next = self.q_from, self.q_to, self.occ_now, self.occ_next
         here = q_from[i]
         cands = [*self.nbrs[here], here]
         self.rng.shuffle(cands)
-        cands.sort(key=self.dist[i].__getitem__)
+        self.rank(i, cands)
         partner = self._swap_partner(i, cands[0])
         if partner != NONE:
             cands.reverse()  # back away first, and pull the partner along behind

@@ -17,14 +17,14 @@ from gridcourier.protocol.plans import PROTOCOL_VERSION
 from gridcourier.untrusted import load_json
 
 #: Topic names under ``gridcourier/<robot-id>/``.
-TOPICS = ("plan", "telemetry", "state", "availability", "cmd", "event", "job")
+TOPICS = ("plan", "telemetry", "state", "availability", "cmd", "event", "job", "release")
 
 #: Commands a robot accepts on its ``cmd`` topic: ``confirm`` lets a job go on from the stop it
 #: waits at, ``cancel`` ends the current job (the next queued one then begins).
 COMMANDS = ("stop", "resume", "estop", "confirm", "cancel")
 
 #: Events a robot reports on its ``event`` topic.
-EVENTS = ("plan_accepted", "plan_rejected", "move_done", "arrived", "fault", "stopped",
+EVENTS = ("plan_accepted", "plan_rejected", "move_start", "move_done", "arrived", "fault", "stopped",
           "command_accepted", "command_rejected", "job_accepted", "job_rejected", "arrived_at", "waiting",
           "job_done", "job_cancelled", "lost")
 

@@ -48,9 +48,11 @@ _PLAN_FIELDS = {"array", "version", "plan_id", "revision", "robot_id", "course",
 MAX_PLAN_COURSE_OBSTACLES = 40_000
 
 
-def utc_now_iso() -> str:
-    """The current UTC time as an ISO 8601 string with a ``Z`` suffix, to the millisecond."""
-    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+def utc_now_iso(*, micro: bool = False) -> str:
+    """The current UTC time as an ISO 8601 string with a ``Z`` suffix, to the millisecond (to
+    the microsecond with ``micro``: move events, which an observer orders across robots)."""
+    text = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")
+    return (text if micro else text[:-3]) + "Z"
 
 
 def parse_time(text: str | None) -> datetime | None:

@@ -74,10 +74,13 @@ class _RobotMessage:
     KIND: ClassVar[str]
     #: field name -> kind, as :func:`_robot_field` reads it
     FIELDS: ClassVar[dict[str, str]]
+    #: wire name -> attribute, where the wire's name is a Python keyword (``from``)
+    ATTRS: ClassVar[dict[str, str]] = {}
 
     def fields(self) -> dict[str, Any]:
         """The fields that are set, in their JSON form."""
-        return {k: _wire(getattr(self, k)) for k in self.FIELDS if getattr(self, k) is not None}
+        values = {k: getattr(self, self.ATTRS.get(k, k)) for k in self.FIELDS}
+        return {k: _wire(v) for k, v in values.items() if v is not None}
 
     def to_json(self) -> str:
         """The message as compact JSON, with its version and kind."""
@@ -93,7 +96,8 @@ class _RobotMessage:
             raise PlanError(f"{cls.KIND} message version {data.get('version')!r:.20} is not supported")
         if data.get("kind", cls.KIND) != cls.KIND:
             raise PlanError(f"a {data.get('kind')!r:.40} message on the {cls.KIND} topic")
-        return cls(**{name: _robot_field(data, name, kind) for name, kind in cls.FIELDS.items()})
+        return cls(**{cls.ATTRS.get(name, name): _robot_field(data, name, kind)
+                      for name, kind in cls.FIELDS.items()})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -203,7 +207,8 @@ class RobotEvent(_RobotMessage):
         "source": "text",
         "reason": "text", "moves": "int", "move": "int", "cell": "cell", "heading": "heading",
         "resumed_from": "int", "job_id": "text", "stop": "int", "stops": "int", "place": "text",
-        "waiting": "text", "command": "text", "command_id": "text"}
+        "waiting": "text", "command": "text", "command_id": "text", "from": "cell", "to": "cell"}
+    ATTRS: ClassVar[dict[str, str]] = {"from": "from_cell"}
 
     event: str
     robot_id: str | None = None
@@ -232,6 +237,10 @@ class RobotEvent(_RobotMessage):
     """``command_accepted``/``command_rejected``: the command answered."""
     command_id: str | None = None
     """That command's ``id``: the sender waits for the answer that carries it."""
+    from_cell: Cell | None = None
+    """``move_start``: the cell the move leaves (``from`` on the wire)."""
+    to: Cell | None = None
+    """``move_start``: the cell the move enters (``cell`` is ``move_done``'s)."""
 
     def __post_init__(self) -> None:
         if self.event not in EVENTS:

@@ -1,0 +1,262 @@
+"""Lifelong planning: tasks arrive while robots drive; one PIBT step at a time, turns included.
+
+Each call to :meth:`Lifelong.plan_step` extends the plan by one time step for every robot at
+once and queues the moves on the :class:`~gridcourier.fleet.schedule.Schedule`, which releases
+them as the cells ahead clear. The step is PIBT's (priority inheritance with backtracking, the
+engine of the League of Robot Runners' winning planners), with the swap for corridors and with
+rotations forbidden, so that the schedule stays free of deadlocks.
+
+Our robots turn in place, and a turn takes time: among cells as near the goal, a robot takes the
+one it needs the least turning for (``quarter_turn_steps`` a quarter). The plan's steps do not
+wait for turns: a schedule is executed by its order, not its clock, so a turning robot is a late
+robot, and the one behind it waits for its ``move_done`` as it would for any other delay. (Plans
+that stood still for each turn made PIBT change its mind mid-turn and loop in narrow aisles.)
+
+Tasks are errands, a start then a goal. A robot that has planned its way to the end of one takes
+the nearest waiting task; a task that arrives takes the nearest free robot. A free robot stays
+where it finished, at the lowest priority, and PIBT pushes it aside when another needs the cell.
+Time here is plan time: a robot that is late only makes the others wait for it.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import OrderedDict, deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from gridcourier.errors import FleetError
+from gridcourier.fleet.distance import UNREACHABLE
+from gridcourier.fleet.instance import Graph
+from gridcourier.fleet.lacam import Pibt
+from gridcourier.fleet.schedule import Move, Schedule
+
+#: (row step, column step) -> heading code, as the wire has them: LEFT=0, UP=1, RIGHT=2, DOWN=3.
+HEADING = {(0, -1): 0, (-1, 0): 1, (0, 1): 2, (1, 0): 3}
+
+
+@dataclass
+class Task:
+    """An errand: drive to ``start``, then to ``goal`` (vertices)."""
+
+    id: str
+    start: int
+    goal: int
+    robot: int | None = None
+    """who does it, once assigned"""
+    stage: int = 0
+    """0 on the way to the start, 1 on the way to the goal"""
+    reached: int | None = None
+    """the robot's move number that reaches the start (stage 1 from then on)"""
+    finish: tuple[int, int] | None = None
+    """(robot, move number): the task is done when that move is"""
+
+
+@dataclass
+class RobotPlan:
+    heading: int
+    task: Task | None = None
+    priority: float = 0.0
+    finished: list[Task] = field(default_factory=list)
+    """tasks planned to their end, for the caller to collect"""
+
+
+class _Ranked(Pibt):
+    """PIBT whose candidates are ranked by distance, then by the time the turn to face them takes."""
+
+    def __init__(self, planner: Lifelong, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.planner = planner
+        self.headings: list[int] = []
+
+    def rank(self, i: int, cands: list[int]) -> None:
+        here, dist, turn = self.q_from[i], self.dist[i], self.planner.turn_steps
+        h = self.headings[i]
+        cands.sort(key=lambda v: (dist[v], 0 if v == here else turn(h, here, v)))
+
+
+class Lifelong:
+    """The planner a coordinator runs: robots, their headings and tasks, one step at a time."""
+
+    def __init__(self, graph: Graph, schedule: Schedule, *, quarter_turn_steps: int = 1, seed: int = 0,
+                 max_tables: int | None = None) -> None:
+        if quarter_turn_steps < 0:
+            raise FleetError(f"quarter_turn_steps must be 0 or more, got {quarter_turn_steps}")
+        self.graph = graph
+        self.schedule = schedule
+        self.quarter_turn_steps = quarter_turn_steps
+        self.rng = random.Random(seed)
+        self.step = 0
+        """the plan's time frontier: every robot's moves up to it are queued"""
+        self.robots: dict[int, RobotPlan] = {}
+        self.waiting: deque[Task] = deque()
+        """tasks no robot has taken yet, oldest first"""
+        self.blocked: set[int] = set()
+        self._nbrs: list[list[int]] = graph.nbrs
+        self._tables: OrderedDict[int, list[int]] = OrderedDict()
+        self._max_tables = max_tables or max(64, 30_000_000 // max(graph.size, 1))
+
+    # -- robots and tasks
+
+    def add_robot(self, robot: int, heading: int) -> None:
+        """Plan for ``robot`` (already on the schedule), facing ``heading``."""
+        if not 0 <= heading <= 3:
+            raise FleetError(f"heading must be 0-3, got {heading}")
+        self.robots[robot] = RobotPlan(heading=heading, priority=self.rng.random() / 2)
+        self.take_task(robot)
+
+    def remove_robot(self, robot: int) -> Task | None:
+        """Stop planning for ``robot``; its task, if it had one, goes back to the queue."""
+        state = self.robots.pop(robot)
+        task = state.task
+        if task is not None and task.finish is None:
+            task.robot, task.stage = None, 0
+            self.waiting.appendleft(task)
+            return task
+        return None
+
+    def add_task(self, task: Task) -> None:
+        """Queue ``task``; the nearest free robot takes it (else the next robot to free up)."""
+        for cell, what in ((task.start, "start"), (task.goal, "goal")):
+            if not 0 <= cell < self.graph.size:
+                raise FleetError(f"task {task.id!r:.40} {what} is not a free cell of the map")
+        free = [r for r, s in self.robots.items() if s.task is None]
+        if free:
+            table = self.table(task.start)
+            robot = min(free, key=lambda r: (table[self.schedule.end(r)], r))
+            if table[self.schedule.end(robot)] < UNREACHABLE:
+                self._assign(robot, task)
+                return
+        self.waiting.append(task)
+
+    def block(self, cells: Iterable[int]) -> None:
+        """Plan around ``cells`` from now on (what a robot that stopped for good holds)."""
+        self._set_blocked(self.blocked | set(cells))
+
+    def unblock(self, cells: Iterable[int]) -> None:
+        self._set_blocked(self.blocked - set(cells))
+
+    def _set_blocked(self, blocked: set[int]) -> None:
+        if blocked == self.blocked:
+            return
+        self.blocked = blocked
+        self._nbrs = [[w for w in ws if w not in blocked] for ws in self.graph.nbrs]
+        self._tables.clear()
+
+    def _assign(self, robot: int, task: Task) -> None:
+        task.robot, task.stage = robot, 0
+        self.robots[robot].task = task
+        self._advance(robot)
+
+    def take_task(self, robot: int) -> None:
+        """Give a free ``robot`` the nearest waiting task it can reach, if there is one."""
+        if not self.waiting:
+            return
+        here = self.schedule.end(robot)
+        best, best_d = None, UNREACHABLE
+        for task in self.waiting:
+            d = self.table(task.start)[here]
+            if d < best_d:
+                best, best_d = task, d
+        if best is not None:
+            self.waiting.remove(best)
+            self._assign(robot, best)
+
+    def _advance(self, robot: int, move: Move | None = None) -> None:
+        """Move ``robot``'s task on to its next stage where the plan reached its target."""
+        state = self.robots[robot]
+        task = state.task
+        here = self.schedule.end(robot)
+        sched = self.schedule
+        seq = move.seq if move is not None else sched.done[robot] + len(sched.pending[robot]) - 1
+        while task is not None and here == (task.start if task.stage == 0 else task.goal):
+            if task.stage == 0:
+                task.stage, task.reached = 1, seq
+                continue
+            task.finish = (robot, seq)
+            state.task = None
+            state.finished.append(task)
+            self.take_task(robot)
+            task = state.task
+
+    def goal(self, robot: int) -> int:
+        """Where ``robot`` heads now: its task's next stop, else nowhere (where it stands)."""
+        state = self.robots[robot]
+        task = state.task
+        if task is not None:
+            return task.start if task.stage == 0 else task.goal
+        return self.schedule.end(robot)
+
+    # -- the step
+
+    def plan_step(self) -> dict[int, Move]:
+        """Plan one more time step for every robot; robot -> the move queued (robots that wait
+        have none)."""
+        order_ids = sorted(self.robots)
+        if not order_ids:
+            self.step += 1
+            return {}
+        sched = self.schedule
+        q_from = [sched.end(r) for r in order_ids]
+        goals = [self.goal(r) for r in order_ids]
+        states = [self.robots[r] for r in order_ids]
+        pibt = _Ranked(self, self._nbrs, [self.table(g) for g in goals], goals, rotations=False, rng=self.rng)
+        pibt.headings = [s.heading for s in states]
+        order = sorted(range(len(order_ids)), key=lambda k: states[k].priority, reverse=True)
+        q_to = pibt.step(q_from, order, strict=False) or list(q_from)
+        self.step += 1
+        moves: dict[int, Move] = {}
+        for k, robot in enumerate(order_ids):
+            if q_to[k] != q_from[k]:
+                moves[robot] = sched.append(robot, q_to[k], self.step)
+                states[k].heading = self.heading_of(q_from[k], q_to[k])
+                self._advance(robot, moves[robot])
+            state = states[k]
+            at_goal = q_to[k] == goals[k]
+            busy = state.task is not None and not at_goal
+            state.priority = state.priority + 1 if busy else state.priority - int(state.priority)
+        return moves
+
+    def heading_of(self, u: int, v: int) -> int:
+        (r0, c0), (r1, c1) = self.graph.cells[u], self.graph.cells[v]
+        return HEADING[(r1 - r0, c1 - c0)]
+
+    def turn_steps(self, heading: int, u: int, v: int) -> int:
+        """Plan steps a robot facing ``heading`` at ``u`` turns before it can move to ``v``."""
+        diff = (self.heading_of(u, v) - heading) % 4
+        return (2 if diff == 2 else min(diff, 1)) * self.quarter_turn_steps
+
+    # -- distances and parking
+
+    def table(self, goal: int) -> list[int]:
+        """Moves from every cell to ``goal`` around the blocked cells (cached, least recently used out)."""
+        tables = self._tables
+        found = tables.get(goal)
+        if found is not None:
+            tables.move_to_end(goal)
+            return found
+        dist = [UNREACHABLE] * self.graph.size
+        if goal not in self.blocked:
+            dist[goal] = 0
+            queue = [goal]
+            nbrs = self._nbrs
+            for u in queue:
+                du = dist[u] + 1
+                for w in nbrs[u]:
+                    if dist[w] == UNREACHABLE:
+                        dist[w] = du
+                        queue.append(w)
+        tables[goal] = dist
+        if len(tables) > self._max_tables:
+            tables.popitem(last=False)
+        return dist
+
+    # -- what a caller asks
+
+    def busy(self) -> int:
+        """Robots with a task."""
+        return sum(1 for s in self.robots.values() if s.task is not None)
+
+    def idle(self, robot: int) -> bool:
+        return self.robots[robot].task is None
+

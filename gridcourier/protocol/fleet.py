@@ -1,0 +1,157 @@
+"""The fleet's part of the wire: releases to a robot, and the coordinator's own topics.
+
+A coordinator drives a robot by *releases*, never by plans (a robot without a fleet goes on
+taking plans exactly as before). A release says which moves the robot may drive::
+
+    gridcourier/<robot-id>/release   QoS 1, not retained
+    {"version": 1, "kind": "release", "robot_id": "courier-2", "epoch": "9f1c…",
+     "first": 12, "cells": [[3, 4], [3, 5]], "created_at": "…", "signature": "hmac-sha256:…"}
+
+Moves are numbered from when the robot joined the fleet (``epoch``): ``cells[k]`` is the cell
+move ``first + k`` enters. Each release repeats every released move the robot has not reported
+done, so a lost or repeated one does no harm and a robot that restarts picks up where it was;
+the robot drives the moves in order, then holds at the last one and waits for more. Releases are
+never revoked. It reports each move on its ``event`` topic as ``move_start``
+(``{"from": [r, c], "to": [r, c], "move": n, "plan_id": epoch}``) and ``move_done``
+(``{"cell": [r, c], ...}``), ISO time stamps to the microsecond.
+
+The coordinator's own topics sit beside the robots' (``gridcourier-fleet/<name>``, its name a
+robot-id-like word): ``tasks`` (errands in, QoS 1), ``events`` (``task_assigned``, ``task_done``,
+out) and ``state`` (retained: what it knows, for dashboards and the console).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from gridcourier.errors import PlanError
+from gridcourier.fields import text_field
+from gridcourier.grid import Cell
+from gridcourier.protocol.commands import MAX_MESSAGE_BYTES, check_robot_id
+from gridcourier.protocol.plans import PROTOCOL_VERSION
+from gridcourier.untrusted import load_json
+
+#: The most moves one release carries (a coordinator releases a few steps ahead, never thousands).
+MAX_RELEASE_MOVES = 1000
+
+#: The coordinator's topics, under ``gridcourier-fleet/<name>/``.
+FLEET_TOPICS = ("tasks", "events", "state")
+
+FLEET_ROOT = "gridcourier-fleet"
+
+
+def fleet_topic(name: str, which: str) -> str:
+    """The topic ``gridcourier-fleet/<name>/<which>``."""
+    if which not in FLEET_TOPICS:
+        raise ValueError(f"unknown fleet topic {which!r}; they are {', '.join(FLEET_TOPICS)}")
+    return f"{FLEET_ROOT}/{check_robot_id(name)}/{which}"
+
+
+def _cell(value: object, what: str) -> Cell:
+    if (isinstance(value, list) and len(value) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 65536 for v in value)):
+        return (value[0], value[1])
+    raise PlanError(f"{what} must be a [row, col] pair of small integers, got {value!r:.60}")
+
+
+def _count(value: object, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**53:
+        raise PlanError(f"{what} must be a whole number 0 or more, got {value!r:.40}")
+    return value
+
+
+def _object(payload: bytes | str, what: str, fields: set[str]) -> Mapping[str, Any]:
+    data = load_json(payload, what, max_bytes=MAX_MESSAGE_BYTES, max_depth=4)
+    if not isinstance(data, Mapping):
+        raise PlanError(f"a {what} must be a JSON object, got {type(data).__name__}")
+    if data.get("version", PROTOCOL_VERSION) != PROTOCOL_VERSION:
+        raise PlanError(f"{what} version {data.get('version')!r:.20} is not supported")
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        raise PlanError(f"{what} has unknown field {unknown[0]!r:.60}")
+    return data
+
+
+@dataclass(frozen=True, kw_only=True)
+class Release:
+    """Moves a coordinator lets one robot drive: ``cells[k]`` is what move ``first + k`` enters."""
+
+    robot_id: str
+    epoch: str
+    """Names the robot's time in the fleet: a release of another epoch is not for this robot now."""
+    first: int
+    cells: tuple[Cell, ...]
+    created_at: str | None = None
+    signature: str | None = None
+
+    KIND = "release"
+
+    def __post_init__(self) -> None:
+        check_robot_id(self.robot_id)
+        if len(self.cells) > MAX_RELEASE_MOVES:
+            raise PlanError(f"a release has {len(self.cells)} moves; the most is {MAX_RELEASE_MOVES}")
+        for a, b in zip(self.cells, self.cells[1:], strict=False):
+            if abs(a[0] - b[0]) + abs(a[1] - b[1]) != 1:
+                raise PlanError(f"released cells {list(a)} and {list(b)} are not neighbours")
+
+    @property
+    def end(self) -> int:
+        """The number of the first move not released."""
+        return self.first + len(self.cells)
+
+    def to_dict(self) -> dict[str, Any]:
+        data: dict[str, Any] = {"version": PROTOCOL_VERSION, "kind": self.KIND, "robot_id": self.robot_id,
+                                "epoch": self.epoch, "first": self.first,
+                                "cells": [list(c) for c in self.cells]}
+        if self.created_at is not None:
+            data["created_at"] = self.created_at
+        if self.signature is not None:
+            data["signature"] = self.signature
+        return data
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, payload: bytes | str) -> Release:
+        """Parse a release from untrusted bytes, bounded; PlanError names the field at fault."""
+        data = _object(payload, "release", {"version", "kind", "robot_id", "epoch", "first", "cells",
+                                            "created_at", "signature"})
+        if data.get("kind", cls.KIND) != cls.KIND:
+            raise PlanError(f"a {data.get('kind')!r:.40} message on the release topic")
+        cells = data.get("cells")
+        if not isinstance(cells, list) or len(cells) > MAX_RELEASE_MOVES:
+            raise PlanError(f"release cells must be a list of at most {MAX_RELEASE_MOVES} cells")
+        epoch = text_field(data.get("epoch"), "epoch")
+        if not epoch:
+            raise PlanError("release has no epoch")
+        return cls(robot_id=check_robot_id(data.get("robot_id")), epoch=epoch,
+                   first=_count(data.get("first"), "release first"),
+                   cells=tuple(_cell(c, "released cell") for c in cells),
+                   created_at=text_field(data.get("created_at"), "created_at"),
+                   signature=text_field(data.get("signature"), "signature"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class FleetTask:
+    """An errand for the fleet: go to ``start``, then to ``goal`` (``gridcourier-fleet/<name>/tasks``)."""
+
+    id: str
+    start: Cell
+    goal: Cell
+
+    def to_json(self) -> str:
+        return json.dumps({"version": PROTOCOL_VERSION, "id": self.id, "start": list(self.start),
+                           "goal": list(self.goal)}, separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, payload: bytes | str) -> FleetTask:
+        data = _object(payload, "task", {"version", "id", "start", "goal"})
+        task_id = text_field(data.get("id"), "id")
+        if not task_id or len(task_id) > 64 or not task_id.isprintable():
+            raise PlanError(f"task id must be 1-64 printable characters, got {data.get('id')!r:.60}")
+        return cls(id=task_id, start=_cell(data.get("start"), "task start"),
+                   goal=_cell(data.get("goal"), "task goal"))

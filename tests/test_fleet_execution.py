@@ -1,0 +1,191 @@
+"""Fleet execution, pure: the schedule (action dependency graph), lifelong planning, the simulation.
+
+The guarantee under test: with any delays, no two robots ever hold one cell and nothing
+deadlocks. Plans come from the real planner (part 1, rotations forbidden); delays are random;
+the occupancy is rebuilt from the move events by a checker that knows nothing of the schedule.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from pathlib import Path
+
+import pytest
+
+from gridcourier.errors import FleetError
+from gridcourier.fleet.coordination import Coordination
+from gridcourier.fleet.instance import Graph, Instance, parse_text_map, random_robots, read_map
+from gridcourier.fleet.kinematic import Delays, Occupancy
+from gridcourier.fleet.schedule import Schedule, Violation, acyclic
+from gridcourier.fleet.simulate import SimConfig, simulate
+from gridcourier.fleet.solve import solve
+
+MAPS = Path(__file__).resolve().parents[1] / "bench" / "mapf"
+
+
+def schedule_of(graph: Graph, paths: list[list[tuple[int, int]]]) -> Schedule:
+    """The schedule of timed paths: robots on their starts, moves queued step by step."""
+    schedule = Schedule(graph.size)
+    vertex = [[graph.index[c] for c in p] for p in paths]
+    for robot, path in enumerate(vertex):
+        schedule.join(robot, path[0])
+    for t in range(1, max(len(p) for p in vertex)):
+        for robot, path in enumerate(vertex):
+            if t < len(path) and path[t] != path[t - 1]:
+                schedule.append(robot, path[t], t)
+    return schedule
+
+
+def execute(schedule: Schedule, rng: random.Random, p_delay: float) -> tuple[int, list[str]]:
+    """Drive every planned move in random order with random delays; (ticks, collisions)."""
+    occupancy = Occupancy()
+    for robot in schedule.robots:
+        occupancy.place(str(robot), schedule.at[robot])
+    ticks = 0
+    while any(schedule.pending[r] for r in schedule.robots):
+        schedule.release()
+        ready = [r for r in schedule.robots if schedule.next_move(r) is not None]
+        assert ready, "deadlock: moves are planned and none can be released"
+        rng.shuffle(ready)
+        starting = [r for r in ready if rng.random() >= p_delay] or ready[:1]
+        moves = []
+        for r in starting:  # every chosen robot starts before any finishes: the worst overlap
+            move = schedule.next_move(r)
+            assert move is not None
+            occupancy.start(str(r), move.src, move.dst)
+            schedule.start(r, move.seq, move.src, move.dst)
+            moves.append((r, move))
+        for r, move in moves:
+            occupancy.done(str(r), move.dst)
+            schedule.finish(r, move.seq, move.dst)
+        ticks += 1
+    return ticks, occupancy.collisions
+
+
+@pytest.mark.parametrize("name, agents", [("random-32-32-10", 60), ("room-32-32-4", 30),
+                                          ("warehouse-10-20-10-2-1", 80)])
+def test_a_rotation_free_plan_executes_with_any_delays_and_never_shares_a_cell(name: str,
+                                                                               agents: int) -> None:
+    graph = read_map(MAPS / f"{name}.map")
+    instance = Instance.build(graph, random_robots(graph, agents, seed=3))
+    result = solve(instance, time_limit=20, rotations=False, refine=False)
+    assert result.solved
+    for seed in range(3):
+        schedule = schedule_of(graph, result.paths)
+        assert acyclic(schedule)
+        ticks, collisions = execute(schedule, random.Random(seed), p_delay=0.5)
+        assert collisions == []
+        assert ticks >= result.makespan
+        assert all(schedule.at[r] == graph.index[p[-1]] for r, p in enumerate(result.paths))
+
+
+def test_a_rotation_is_a_cycle_in_the_dependency_graph_and_nothing_can_be_released() -> None:
+    graph = parse_text_map("..\n..")
+    ring = [(0, 0), (0, 1), (1, 1), (1, 0)]
+    paths = [[ring[k], ring[(k + 1) % 4]] for k in range(4)]  # four robots turn the ring a step
+    schedule = schedule_of(graph, paths)
+    assert not acyclic(schedule)
+    assert schedule.release() == {}
+
+
+def test_a_robot_that_never_leaves_a_cell_another_must_pass_is_caught() -> None:
+    graph = parse_text_map("...")
+    schedule = Schedule(graph.size)
+    schedule.join(0, 1)  # stays in the middle for good
+    schedule.join(1, 0)
+    schedule.append(1, 1, 1)
+    schedule.append(1, 2, 2)
+    assert not acyclic(schedule)
+
+
+def test_only_released_moves_may_be_driven_and_repeats_are_harmless() -> None:
+    graph = parse_text_map("....")
+    schedule = Schedule(graph.size)
+    schedule.join(0, 1)
+    schedule.join(1, 0)
+    schedule.append(0, 2, 1)
+    schedule.append(1, 1, 1)  # follows robot 0 into the cell it leaves
+    assert {r: [m.dst for m in ms] for r, ms in schedule.release().items()} == {0: [2]}
+    with pytest.raises(Violation):
+        schedule.start(1, 0, 0, 1)  # not released: robot 0 has not left yet
+    assert schedule.start(0, 0, 1, 2)
+    assert not schedule.start(0, 0, 1, 2)  # QoS 1 delivers twice
+    assert schedule.release() == {}  # started is not done: robot 0 still holds both cells
+    schedule.finish(0, 0, 2)
+    assert schedule.finish(0, 0, 2) is None
+    assert [m.dst for m in schedule.release()[1]] == [1]
+
+
+def test_the_schedule_survives_its_own_file_and_rejects_a_tampered_one() -> None:
+    graph = read_map(MAPS / "random-32-32-10.map")
+    instance = Instance.build(graph, random_robots(graph, 20, seed=1))
+    schedule = schedule_of(graph, solve(instance, time_limit=10, rotations=False, refine=False).paths)
+    schedule.release()
+    data = json.loads(json.dumps(schedule.to_dict()))
+    again = Schedule.from_dict(data, graph.size)
+    assert again.to_dict() == schedule.to_dict()
+    robot = next(iter(data["robots"]))
+    data["robots"][robot]["released"] = 10**6
+    with pytest.raises(FleetError):
+        Schedule.from_dict(data, graph.size)
+    with pytest.raises(FleetError):
+        Schedule.from_dict({"size": graph.size, "robots": {"0": {"at": "x"}}, "queues": {}}, graph.size)
+
+
+@pytest.mark.parametrize("name, robots, tasks, delays", [
+    ("random-32-32-10", 40, 300, Delays()),
+    ("random-32-32-10", 30, 150, Delays(p=0.05, max_ticks=20)),
+    ("warehouse-10-20-10-2-1", 50, 120, Delays(p=0.02, max_ticks=200)),
+    ("maze-32-32-2", 12, 40, Delays(p=0.1, max_ticks=5)),
+])
+def test_lifelong_tasks_are_all_done_without_collision_or_deadlock(name: str, robots: int, tasks: int,
+                                                                   delays: Delays) -> None:
+    graph = read_map(MAPS / f"{name}.map")
+    for seed in (0, 1):
+        result = simulate(graph, SimConfig(robots=robots, tasks=tasks, delays=delays, seed=seed))
+        assert result["collisions"] == 0, result["first_collision"]
+        assert result["deadlocks"] == 0
+        assert result["tasks_done"] == tasks, result
+
+
+def test_a_robot_that_stops_for_good_is_planned_around_and_rejoins_when_it_is_back() -> None:
+    graph = read_map(MAPS / "random-32-32-10.map")
+    base = simulate(graph, SimConfig(robots=20, steps=400, seed=4))
+    failing = simulate(graph, SimConfig(robots=20, steps=400, seed=4,
+                                        failures=((50, 3, None), (80, 7, 200), (120, 11, None))))
+    for result in (base, failing):
+        assert result["collisions"] == 0 and result["deadlocks"] == 0, result
+    assert failing["tasks_done"] > base["tasks_done"] // 2  # the others carried on
+
+
+def test_the_coordinator_restarted_from_its_state_goes_on_as_if_nothing_happened() -> None:
+    graph = read_map(MAPS / "warehouse-10-20-10-2-1.map")
+    result = simulate(graph, SimConfig(robots=30, tasks=100, seed=5, delays=Delays(p=0.05, max_ticks=10),
+                                       restart_at=(7, 40, 41, 150)))
+    assert result["collisions"] == 0 and result["deadlocks"] == 0
+    assert result["tasks_done"] == 100
+
+
+def test_coordinator_state_that_does_not_fit_the_course_is_one_error() -> None:
+    graph = read_map(MAPS / "random-32-32-10.map")
+    core = Coordination(graph)
+    core.join("a", 0, 2)
+    data = core.to_dict()
+    small = parse_text_map("....")
+    with pytest.raises(FleetError):
+        Coordination.from_dict(data, small)
+    with pytest.raises(FleetError):
+        Coordination.from_dict({**data, "version": 7}, graph)
+    with pytest.raises(FleetError):
+        Coordination.from_dict({"version": 1}, graph)
+
+
+def test_two_robots_cannot_join_on_one_cell() -> None:
+    graph = parse_text_map("...")
+    core = Coordination(graph)
+    core.join("a", 0, 2)
+    with pytest.raises(FleetError):
+        core.join("b", 0, 2)
+    with pytest.raises(FleetError):
+        core.join("a", 1, 2)
