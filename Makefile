@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 TORCH  ?= torch==2.13.0
-FLOORS := rl runtime console hub launch examples fleet
+FLOORS := rl runtime console hub launch examples fleet coordinator
 
 .PHONY: setup test test-tools test-pythons lint typecheck-tree demo demo-headless bench clean
 

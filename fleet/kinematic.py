@@ -58,13 +58,21 @@ class KinematicRobot:
         self.halted = False
         """stopped for good (a failure the simulation injects)"""
 
-    def release(self, first: int, cells: list[int]) -> None:
-        """Moves ``first``, ``first + 1``, ... go to ``cells``; a repeat of known ones is ignored."""
+    def release(self, first: int, cells: list[int]) -> int:
+        """Moves ``first``, ``first + 1``, ... go to ``cells``; a repeat of known ones is ignored,
+        and so is a move that does not lead on from the last (the robot drives only a path it
+        can). How many moves were new."""
         known = self.next_seq + len(self.released) + (1 if self.moving else 0)
+        end = self.released[-1][1] if self.released else self.moving[2] if self.moving else self.cell
+        added = 0
         for seq, cell in enumerate(cells, start=first):
-            if seq == known:
-                self.released.append((seq, cell))
-                known += 1
+            if seq < known:
+                continue
+            if seq > known or (end, cell) not in self.heading_of:
+                break
+            self.released.append((seq, cell))
+            known, end, added = known + 1, cell, added + 1
+        return added
 
     def tick(self, delays: Delays, rng: random.Random) -> list[Event]:
         """One tick: the events it produced, in order."""

@@ -65,6 +65,11 @@ async def connection(address: BrokerAddress, tls: ssl.SSLContext | None = None, 
         raise
 
 
+def last_will(topic: str, payload: bytes) -> aiomqtt.Will:
+    """What the broker publishes for a client whose connection dies (QoS 1, retained)."""
+    return aiomqtt.Will(topic, payload, qos=1, retain=True)
+
+
 def checkpoint() -> None:
     """Raise CancelledError if the current task has a cancel pending.
 

@@ -334,6 +334,38 @@ def _add_fleet_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     scen.add_argument("--out", required=True, help="where to write the .scen")
     scen.add_argument("--json", action="store_true", help="print a JSON summary")
     scen.set_defaults(handler=_lazy("gridcourier.fleet.cli:cmd_fleet_scen"))
+    _add_fleet_service_commands(fleet_sub)
+
+
+def _add_fleet_service_commands(fleet_sub: argparse._SubParsersAction[_Parser]) -> None:
+    serve = fleet_sub.add_parser("serve", help="the fleet coordinator: releases moves so robots never meet")
+    serve.add_argument("--mqtt", required=True, help="broker URL, mqtt://host:1883 or mqtts://...")
+    serve.add_argument("--course", required=True, help="the course: JSON, text map or MovingAI .map")
+    serve.add_argument("--state", help="crash-safe state file (kept across restarts)")
+    serve.add_argument("--name", default="fleet", help="the coordinator's name in its topics (default fleet)")
+    serve.add_argument("--robot-prefix", help="take part only robots whose id starts with this")
+    serve.add_argument("--lookahead", type=int, default=4, help="plan steps ahead of the robots (default 4)")
+    serve.add_argument("--quarter-turn-steps", type=int, default=1,
+                       help="plan steps a quarter turn takes (default 1)")
+    serve.add_argument("--key", help="sign releases with this key file (robots that take only signed plans)")
+    serve.add_argument("--ca-file", help="CA certificate for mqtts://")
+    serve.set_defaults(handler=_lazy("gridcourier.coordinator.cli:cmd_fleet_serve"))
+    sim = fleet_sub.add_parser("sim", help="the coordinator and N simulated robots through a real broker")
+    sim.add_argument("map", help="a course (JSON or text map) or a MovingAI .map file")
+    sim.add_argument("--robots", type=int, required=True, help="how many robots")
+    until = sim.add_mutually_exclusive_group(required=True)
+    until.add_argument("--tasks", type=int, help="random tasks to do (the run ends when all are done)")
+    until.add_argument("--steps", type=int, help="ticks to run, tasks without end")
+    sim.add_argument("--delay-p", type=float, default=0.0, help="each tick, the chance a robot is delayed")
+    sim.add_argument("--delay-max", type=int, default=1, help=
+                     "a delay lasts 1 to this many ticks (default 1)")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--mqtt", help="broker URL (default: an embedded broker)")
+    sim.add_argument("--robot-prefix", default="robot", help="robot ids are PREFIX-1..N (default robot)")
+    sim.add_argument("--runtime", choices=("kinematic", "full"), default="kinematic",
+                     help="kinematic robots (default), or the real runtime on the simulator backend")
+    sim.add_argument("--json", action="store_true", help="print one JSON object")
+    sim.set_defaults(handler=_lazy("gridcourier.launch.fleet_sim:cmd_fleet_sim"))
 
 
 def _needs_agents(handler: Handler) -> Handler:

@@ -5,6 +5,7 @@ r"""The house's floors, checked rather than hoped for.
     top floor      launch/ (composition roots)   hub/ (blob server, embedded broker)
                        |  imports everything         |  ground only
     middle         console/ --> fleet/ --> rl/   runtime/  (console/ may import rl/ too)
+                   coordinator/ --> fleet/        (the fleet's service; nobody below imports it)
                        |          |                  |
     ground floor   gridcourier/ (the contract: course, wire messages, signing, files, errors,
                                  the move table, the MQTT client and reconnect loop)
@@ -25,17 +26,18 @@ from blocking import run_without
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUND = "gridcourier"
-FLOORS = ("rl", "fleet", "runtime", "console", "hub", "launch")
+FLOORS = ("rl", "fleet", "coordinator", "runtime", "console", "hub", "launch")
 
 #: floor -> the project floors it may import (the ground floor always).
 MAY_IMPORT: dict[str, set[str]] = {
     GROUND: set(),
     "rl": set(),
     "fleet": {"rl"},
+    "coordinator": {"fleet", "rl"},
     "runtime": set(),
     "console": {"rl", "fleet"},
     "hub": set(),
-    "launch": {"rl", "fleet", "runtime", "console", "hub"},
+    "launch": {"rl", "fleet", "coordinator", "runtime", "console", "hub"},
 }
 
 #: floor -> third-party packages it may import anywhere in it.
@@ -43,6 +45,7 @@ THIRD_PARTY: dict[str, set[str]] = {
     GROUND: {"aiomqtt"},
     "rl": {"numpy", "torch", "PIL"},
     "fleet": set(),
+    "coordinator": set(),
     "runtime": {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio"},
     "console": {"textual", "rich", "aiomqtt", "httpx", "textual_serve", "aiohttp"},
     "hub": {"starlette", "uvicorn", "amqtt"},
@@ -117,11 +120,11 @@ def test_each_io_library_has_one_owning_module_per_floor(floor: str) -> None:
 
 
 def test_nothing_imports_the_top_floor() -> None:
-    for floor in (GROUND, "rl", "runtime", "console", "hub"):
+    for floor in (GROUND, "rl", "fleet", "coordinator", "runtime", "console", "hub"):
         for path in floor_files(floor):
             bad = {n for n in imports_of(path) if floor_of(n) == "launch"}
             assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
-    for floor in (GROUND, "rl", "runtime", "console"):
+    for floor in (GROUND, "rl", "fleet", "coordinator", "runtime", "console"):
         for path in floor_files(floor):
             bad = {n for n in imports_of(path) if floor_of(n) == "hub"}
             assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"

@@ -189,3 +189,34 @@ def test_two_robots_cannot_join_on_one_cell() -> None:
         core.join("b", 0, 2)
     with pytest.raises(FleetError):
         core.join("a", 1, 2)
+
+
+def test_fleet_sim_over_a_real_broker_does_every_task_and_the_observer_sees_no_collision(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from mosquitto import mosquitto
+
+    from gridcourier.launch.main import main
+
+    with mosquitto(tmp_path) as port:
+        args = ["fleet", "sim", str(MAPS / "random-32-32-10.map"), "--robots", "8", "--tasks", "20",
+                "--delay-p", "0.05", "--delay-max", "4", "--seed", "3", "--mqtt", f"mqtt://127.0.0.1:{port}",
+                "--robot-prefix", "sim", "--json"]
+        assert main(args) == 0
+        first = json.loads(capsys.readouterr().out)
+        assert main([*args[:4], "5", *args[5:]]) == 0  # the same broker again, fewer robots: the
+        again = json.loads(capsys.readouterr().out)    # first run's retained robots stay out of it
+    for result in (first, again):
+        assert result["collisions"] == 0 and result["deadlocks"] == 0, result
+        assert result["tasks_done"] == 20 and result["dropped"] == 0 and result["refused"] == 0
+        assert result["events"] > 0
+
+
+def test_fleet_sim_refuses_what_it_cannot_do_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    from gridcourier.launch.main import main
+
+    base = ["fleet", "sim", str(MAPS / "random-32-32-10.map"), "--robots", "4", "--tasks", "3"]
+    assert main([*base, "--runtime", "full"]) == 2
+    assert main([*base, "--delay-p", "2"]) == 2
+    assert main(["fleet", "sim", str(MAPS / "random-32-32-10.map"), "--robots", "4000", "--tasks", "3"]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert len(errors) == 3 and all(line.startswith("gridcourier") for line in errors), errors

@@ -1,0 +1,315 @@
+"""The fleet coordinator: a thin MQTT shell around :class:`~gridcourier.fleet.coordination.Coordination`.
+
+::
+
+    robots' retained state ---> join (a robot on the course, idle)   estop/fault/lost/offline ---> fail
+    move_start / move_done ---> the schedule                          tasks topic ---> the task queue
+                                   |
+                  after each batch of messages: plan ahead, release, write the state file,
+                  then publish: releases (gridcourier/<id>/release), task events, the fleet's state
+
+The state file is written before anything it promises is sent, so a coordinator that crashes and
+restarts never releases a cell twice; while it is down the robots hold at the ends of their
+released segments, and they go on when it is back (it sends every outstanding release again).
+A message that does not parse, or a robot that reports a move it was not released, is logged and
+counted; a robot caught moving unreleased becomes an obstacle like a failed one.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import ssl
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from gridcourier.errors import FleetError, PlanError
+from gridcourier.fileio import atomic_write_text
+from gridcourier.fleet.coordination import Coordination
+from gridcourier.fleet.instance import Graph
+from gridcourier.mqtt import Backoff, connection, keep_connected, publish, subscribe
+from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.protocol import (
+    FleetTask,
+    Release,
+    RobotEvent,
+    RobotState,
+    check_robot_id,
+    fleet_topic,
+    parse_robot_message,
+    topic,
+    utc_now_iso,
+)
+from gridcourier.signing import sign
+from gridcourier.untrusted import load_json_file
+
+log = logging.getLogger(__name__)
+
+#: Robot states after which a robot is an obstacle until it reports ``idle`` again.
+STOPPED_FOR_GOOD = ("estop", "fault", "lost")
+
+#: The most state-file bytes read back at a restart.
+MAX_STATE_BYTES = 64_000_000
+
+
+@dataclass(frozen=True, kw_only=True)
+class CoordinatorConfig:
+    """How the coordinator runs."""
+
+    name: str = "fleet"
+    """Its topics are ``gridcourier-fleet/<name>/...``."""
+    robot_prefix: str | None = None
+    """Take part only robots whose id starts with this (all robots on the course when None)."""
+    robots: frozenset[str] | None = None
+    """Take part only these robots (with ``robot_prefix``, robots matching both)."""
+    state_path: Path | None = None
+    """The crash-safe state file; None keeps the state in memory only."""
+    lookahead: int = 4
+    """Plan steps planned ahead of the robots."""
+    quarter_turn_steps: int = 1
+    """Plan steps a quarter turn takes (a U-turn twice that)."""
+    key: bytes | None = None
+    """Sign releases with this key, as the robots that take only signed plans require."""
+    seed: int = 0
+    state_interval_s: float = 1.0
+    """Publish the retained fleet state at most this often."""
+
+    def __post_init__(self) -> None:
+        check_robot_id(self.name)
+        if not 0 <= self.state_interval_s <= 3600:
+            raise FleetError(f"state_interval_s must be 0 to 3600, got {self.state_interval_s}")
+
+
+class Coordinator:
+    """Joins robots, takes tasks, releases moves; one broker session at a time."""
+
+    def __init__(self, graph: Graph, config: CoordinatorConfig, *,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.graph = graph
+        self.config = config
+        self.clock = clock
+        self.epochs: dict[str, str] = {}
+        self.core = self._load() or Coordination(graph, quarter_turn_steps=config.quarter_turn_steps,
+                                                 lookahead=config.lookahead, seed=config.seed)
+        self.handled = 0
+        """robot and task messages taken in"""
+        self.flushed = 0
+        """of those, how many the last finished flush had taken in: everything they caused is
+        published (a simulator's barrier waits for it)"""
+        self.sent: dict[str, int] = {}
+        """robot -> releases published to it"""
+        self.events_sent = 0
+        """fleet events published"""
+        self.dropped = 0
+        """messages refused as malformed or impossible"""
+        self.release_ms: list[float] = []
+        """per batch that released something: first message in to last release out"""
+        self.progress = asyncio.Condition()
+        self._batch_began: float | None = None
+        self._dirty: set[str] = set()
+        self._events: list[dict[str, Any]] = []
+        self._state_at = -1e9
+
+    # -- state file
+
+    def _load(self) -> Coordination | None:
+        path = self.config.state_path
+        if path is None or not path.exists():
+            return None
+        data = load_json_file(path, "coordinator state", max_bytes=MAX_STATE_BYTES, max_depth=8,
+                              error=FleetError)
+        if not isinstance(data, dict) or not isinstance(data.get("epochs"), dict):
+            raise FleetError(f"{path.name}: not a coordinator state file")
+        core = Coordination.from_dict(data.get("core", {}), self.graph,
+                                      quarter_turn_steps=self.config.quarter_turn_steps,
+                                      seed=self.config.seed)
+        self.epochs = {str(k): str(v) for k, v in data["epochs"].items()}
+        if set(self.epochs) != set(core.names):
+            raise FleetError(f"{path.name}: the epochs do not match the robots")
+        log.info("coordinator: took up %d robots and %d tasks from %s", len(core.names), core.open_tasks(),
+                 path)
+        return core
+
+    def _save(self) -> None:
+        if self.config.state_path is not None:
+            atomic_write_text(self.config.state_path,
+                              json.dumps({"epochs": self.epochs, "core": self.core.to_dict()},
+                                         separators=(",", ":")))
+
+    # -- messages in
+
+    def handle(self, name: str, payload: bytes) -> None:
+        """Take in one message on topic ``name``; a bad one is logged and counted, never raised."""
+        if self._batch_began is None:
+            self._batch_began = self.clock()
+        self.handled += 1
+        try:
+            self._handle(name, payload)
+        except (PlanError, FleetError) as exc:
+            self.dropped += 1
+            log.warning("coordinator: dropped a message on %r: %s", name[:100], exc)
+
+    def _handle(self, name: str, payload: bytes) -> None:
+        if name == fleet_topic(self.config.name, "tasks"):
+            self._task(FleetTask.from_json(payload))
+            return
+        parts = name.split("/")
+        if len(parts) != 3 or parts[0] != "gridcourier":
+            return
+        robot = check_robot_id(parts[1])
+        if self.config.robot_prefix is not None and not robot.startswith(self.config.robot_prefix):
+            return
+        if self.config.robots is not None and robot not in self.config.robots:
+            return
+        if not payload:
+            return  # a retained message cleared
+        report = parse_robot_message(parts[2], payload)
+        if isinstance(report, RobotState):
+            self._state(robot, report)
+        elif isinstance(report, RobotEvent):
+            self._event(robot, report)
+        elif report == "offline" and robot in self.core.index:
+            self._fail(robot, "went offline")
+
+    def _task(self, task: FleetTask) -> None:
+        start, goal = (self.graph.vertex(c, what) for c, what in ((task.start, "task start"),
+                                                                 (task.goal, "task goal")))
+        self.core.add_task(task.id, start, goal)
+        self._events.append({"event": "task_queued", "id": task.id})
+
+    def _state(self, robot: str, state: RobotState) -> None:
+        known = robot in self.core.index
+        failed = known and self.core.index[robot] in self.core.failed
+        if state.state in STOPPED_FOR_GOOD:
+            if known and not failed:
+                self._fail(robot, f"reported {state.state}")
+            return
+        if state.cell is None or (known and not failed):
+            return
+        if state.state != "idle":
+            return  # joins (and rejoins) only from rest, its old release given up
+        cell = self.graph.vertex(state.cell, f"{robot}'s cell")
+        self.core.join(robot, cell, int(state.heading) if state.heading is not None else 0)
+        self.epochs[robot] = uuid.uuid4().hex[:16]
+        self._dirty.add(robot)
+        log.info("coordinator: %s %s at %s", robot, "rejoined" if failed else "joined", state.cell)
+
+    def _event(self, robot: str, event: RobotEvent) -> None:
+        if event.event not in ("move_start", "move_done") or robot not in self.core.index:
+            return
+        if event.plan_id != self.epochs.get(robot) or event.move is None:
+            return  # from another time in the fleet
+        if self.core.index[robot] in self.core.failed:
+            return
+        try:
+            if event.event == "move_start":
+                if event.from_cell is None or event.to is None:
+                    raise PlanError("move_start without from and to")
+                self.core.started(robot, event.move, self.graph.vertex(event.from_cell, "from"),
+                                  self.graph.vertex(event.to, "to"))
+            else:
+                if event.cell is None:
+                    raise PlanError("move_done without cell")
+                for task_id in self.core.finished(robot, event.move, self.graph.vertex(event.cell, "cell")):
+                    self._events.append({"event": "task_done", "id": task_id, "robot": robot})
+        except FleetError as exc:
+            self._fail(robot, f"reported a move it was not released: {exc}")
+            raise
+
+    def _fail(self, robot: str, why: str) -> None:
+        log.warning("coordinator: %s %s; the others are planned around it", robot, why)
+        self.core.fail(robot)
+        self._events.append({"event": "robot_out", "robot": robot, "reason": why[:200]})
+
+    # -- messages out
+
+    def release_of(self, robot: str) -> Release:
+        """Every released move ``robot`` has not reported done, as one message."""
+        sched = self.core.schedule
+        r = self.core.index[robot]
+        k = sched.released[r] - sched.done[r]
+        cells = tuple(self.graph.cells[m.dst] for m in list(sched.pending[r])[:k])
+        release = Release(robot_id=robot, epoch=self.epochs[robot], first=sched.done[r], cells=cells,
+                          created_at=utc_now_iso())
+        return sign(release, self.config.key) if self.config.key else release
+
+    async def flush(self, client: Any) -> None:
+        """Plan, release, save, then publish what changed."""
+        core = self.core
+        handled = self.handled
+        for task_id in core.settled():
+            self._events.append({"event": "task_done", "id": task_id})
+        for release in core.advance():
+            self._dirty.add(release.robot)
+        for robot in core.names:  # a failed robot gets no more; what it had stays its own
+            if core.index[robot] in core.failed:
+                self._dirty.discard(robot)
+        self._save()
+        dirty, self._dirty = sorted(self._dirty), set()
+        events, self._events = self._events, []
+        for robot in dirty:
+            await publish(client, topic(robot, "release"), self.release_of(robot).to_json(), qos=1)
+            self.sent[robot] = self.sent.get(robot, 0) + 1
+        for event in events:
+            await publish(client, fleet_topic(self.config.name, "events"),
+                          json.dumps({"version": 1, **event}, separators=(",", ":")), qos=1)
+            self.events_sent += 1
+        if dirty and self._batch_began is not None:
+            self.release_ms.append(1000 * (self.clock() - self._batch_began))
+        self._batch_began = None
+        now = self.clock()
+        if now - self._state_at >= self.config.state_interval_s:
+            self._state_at = now
+            await publish(client, fleet_topic(self.config.name, "state"), json.dumps(self.summary()),
+                          qos=1, retain=True)
+        self.flushed = handled
+        async with self.progress:
+            self.progress.notify_all()
+
+    def summary(self) -> dict[str, Any]:
+        """What the fleet state topic carries: every robot, the task queue."""
+        core = self.core
+        return {"version": 1, "name": self.config.name, "ts": utc_now_iso(), "tasks_open": core.open_tasks(),
+                "tasks_waiting": len(core.planner.waiting), "tasks_done": core.done_count,
+                "robots": {name: _cells(core.robot_view(name)) for name in core.names}}
+
+    # -- the session
+
+    async def session(self, address: BrokerAddress, tls: ssl.SSLContext | None = None,
+                      ready: Callable[[], None] | None = None) -> None:
+        """One broker session: subscribe, send every outstanding release again, serve."""
+        async with connection(address, tls, logger=log, keepalive=10) as client:
+            for name in ("state", "event", "availability"):
+                await subscribe(client, f"gridcourier/+/{name}", qos=1)
+            await subscribe(client, fleet_topic(self.config.name, "tasks"), qos=1)
+            self._dirty.update(n for n in self.core.names if self.core.index[n] not in self.core.failed)
+            await self.flush(client)
+            if ready is not None:
+                ready()
+            async for message in client.messages:
+                payload = message.payload if isinstance(message.payload, bytes) else b""
+                self.handle(str(message.topic), payload)
+                if len(client.messages) == 0:
+                    await self.flush(client)
+
+    async def run(self, address: BrokerAddress, tls: ssl.SSLContext | None = None,
+                  ready: Callable[[], None] | None = None) -> None:
+        """Serve through broker restarts, until cancelled."""
+
+        def lost(exc: Exception, wait_s: float) -> None:
+            log.warning("coordinator: broker %s lost (%s); again in %.1f s", address, exc, wait_s)
+
+        await keep_connected(lambda: self.session(address, tls, ready), backoff=Backoff(), on_lost=lost)
+
+
+def _cells(view: dict[str, Any]) -> dict[str, Any]:
+    return {k: ([list(c) for c in v] if k in ("released", "horizon") else list(v) if k == "cell" else v)
+            for k, v in view.items()}
+
+
+

@@ -1,0 +1,303 @@
+"""``gridcourier fleet sim``: the coordinator and N kinematic robots through a real MQTT broker.
+
+Every robot is its own MQTT client, speaking the robot's contract: retained ``availability`` and
+``state``, ``move_start``/``move_done`` events (QoS 1), releases in. An observer on the broker
+rebuilds every cell's occupancy from the move events alone and counts each breach, and a feeder
+publishes tasks to the coordinator as robots free up. Ticks run as fast as the machine keeps
+up: a tick starts once everything the last one caused has been delivered (the coordinator has
+taken in every event and its releases have reached the robots), so a run is the same run on a
+loaded machine, only slower.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
+from gridcourier.errors import FleetError, PlanError
+from gridcourier.fleet.instance import Graph
+from gridcourier.fleet.kinematic import Delays, KinematicRobot, Occupancy
+from gridcourier.fleet.simulate import TaskFeed, heading_table, percentile, placements
+from gridcourier.mqtt import connection, last_will, publish, subscribe
+from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.protocol import (
+    FleetTask,
+    Release,
+    RobotEvent,
+    RobotState,
+    fleet_topic,
+    parse_robot_message,
+    topic,
+    utc_now_iso,
+)
+
+log = logging.getLogger(__name__)
+
+#: How long the robots have to join the coordinator before a run gives up.
+JOIN_TIMEOUT_S = 60.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class FleetSimConfig:
+    """One ``fleet sim`` run."""
+
+    robots: int
+    tasks: int | None = None
+    steps: int | None = None
+    delays: Delays = field(default_factory=Delays)
+    seed: int = 0
+    prefix: str = "robot"
+    quarter_turn_ticks: int = 1
+    lookahead: int = 4
+    stall_ticks: int | None = None
+
+    def __post_init__(self) -> None:
+        if (self.tasks is None) == (self.steps is None):
+            raise FleetError("give exactly one of --tasks and --steps")
+        if not 1 <= self.robots <= 1000:
+            raise FleetError(f"--robots must be 1 to 1000 for a simulation over MQTT, got {self.robots}")
+
+
+class _Robot:
+    """A kinematic robot's MQTT side: what it publishes, what it has been released."""
+
+    def __init__(self, name: str, model: KinematicRobot, graph: Graph) -> None:
+        self.name = name
+        self.model = model
+        self.graph = graph
+        self.epoch: str | None = None
+        self.received = 0
+        self.refused = 0
+        self.client: Any = None
+
+    def state(self) -> RobotState:
+        return RobotState(robot_id=self.name, ts=utc_now_iso(), state="idle",
+                          cell=self.graph.cells[self.model.cell], heading=self.model.heading)  # type: ignore[arg-type]
+
+    def take(self, payload: bytes) -> None:
+        self.received += 1
+        try:
+            release = Release.from_json(payload)
+        except PlanError as exc:
+            self.refused += 1
+            log.warning("%s: refused a release: %s", self.name, exc)
+            return
+        if release.robot_id != self.name:
+            self.refused += 1
+            return
+        if release.epoch != self.epoch:
+            if release.first != 0 or self.model.moving or self.model.released:
+                self.refused += 1  # a release of another time in the fleet
+                return
+            self.epoch = release.epoch
+            self.model.next_seq = 0
+        cells = []
+        for cell in release.cells:
+            v = self.graph.index.get(cell)
+            if v is None:  # the robot's own map wins over any message
+                break
+            cells.append(v)
+        self.model.release(release.first, cells)
+
+    def event(self, kind: str, seq: int, a: int, b: int) -> str:
+        cells = self.graph.cells
+        if kind == "move_start":
+            event = RobotEvent(event=kind, robot_id=self.name, ts=utc_now_iso(micro=True), move=seq,
+                               plan_id=self.epoch, from_cell=cells[a], to=cells[b])
+        else:
+            event = RobotEvent(event=kind, robot_id=self.name, ts=utc_now_iso(micro=True), move=seq,
+                               plan_id=self.epoch, cell=cells[a])
+        return event.to_json()
+
+
+class _Observer:
+    @property
+    def tasks_done(self) -> int:
+        return len(self.done_ids)
+
+    """Occupancy from the move events on the broker, and the tasks done from the fleet's events."""
+
+    def __init__(self, graph: Graph, names: set[str]) -> None:
+        self.graph = graph
+        self.names = names
+        self.occupancy = Occupancy()
+        self.events = 0
+        self.fleet_events = 0
+        self.done_ids: set[str] = set()
+
+    def take(self, name: str, payload: bytes) -> None:
+        parts = name.split("/")
+        if parts[0] != "gridcourier":
+            self.fleet_events += 1
+            data = json.loads(payload)
+            if data.get("event") == "task_done":
+                self.done_ids.add(str(data.get("id")))
+            return
+        if len(parts) != 3 or parts[1] not in self.names:
+            return
+        report = parse_robot_message(parts[2], payload)
+        if isinstance(report, RobotState):
+            if report.cell is not None and parts[1] not in self.occupancy.at:
+                self.occupancy.place(parts[1], self.graph.index[report.cell])
+            return
+        if not isinstance(report, RobotEvent) or report.event not in ("move_start", "move_done"):
+            return
+        self.events += 1
+        index = self.graph.index
+        if report.event == "move_start" and report.from_cell and report.to:
+            self.occupancy.start(parts[1], index[report.from_cell], index[report.to])
+        elif report.cell:
+            self.occupancy.done(parts[1], index[report.cell])
+
+
+async def run_fleet_sim(graph: Graph, config: FleetSimConfig, url: str,
+                        clock: Callable[[], float] = time.perf_counter) -> dict[str, Any]:
+    """Run the simulation through the broker at ``url``; the JSON summary."""
+    address = BrokerAddress.parse(url)
+    rng = random.Random(config.seed)
+    starts, cells = placements(graph, config.robots, rng)
+    heading_of = heading_table(graph)
+    robots = [_Robot(f"{config.prefix}-{k + 1}",
+                     KinematicRobot(cell, rng.randrange(4), heading_of=heading_of,
+                                    quarter_turn_ticks=config.quarter_turn_ticks), graph)
+              for k, cell in enumerate(starts)]
+    await _clear_retained(address, [r.name for r in robots])
+    coordinator = Coordinator(graph, CoordinatorConfig(robot_prefix=f"{config.prefix}-",
+                                                       robots=frozenset(r.name for r in robots),
+                                                       lookahead=config.lookahead,
+                                                       quarter_turn_steps=config.quarter_turn_ticks,
+                                                       seed=config.seed, state_interval_s=1.0))
+    observer = _Observer(graph, {r.name for r in robots})
+    progress = coordinator.progress
+    feed = TaskFeed(cells, config.robots, config.tasks, random.Random(config.seed + 1))
+    delay_rng = random.Random(config.seed + 2)
+    published = 0
+
+    async def poke() -> None:
+        async with progress:
+            progress.notify_all()
+
+    async def robot_session(robot: _Robot, ready: asyncio.Event) -> None:
+        will = last_will(topic(robot.name, "availability"), b"offline")
+        async with connection(address, logger=log, keepalive=30, will=will) as client:
+            robot.client = client
+            await subscribe(client, topic(robot.name, "release"), qos=1)
+            await publish(client, topic(robot.name, "availability"), "online", qos=1, retain=True)
+            await publish(client, topic(robot.name, "state"), robot.state().to_json(), qos=1, retain=True)
+            ready.set()
+            mine = topic(robot.name, "release")
+            async for message in client.messages:
+                if str(message.topic) == mine:  # a broker may hand a client more than it asked for
+                    robot.take(message.payload if isinstance(message.payload, bytes) else b"")
+                    await poke()
+
+    async def observer_session(ready: asyncio.Event) -> None:
+        async with connection(address, logger=log, keepalive=30) as client:
+            await subscribe(client, "gridcourier/+/event", qos=1)
+            await subscribe(client, "gridcourier/+/state", qos=1)
+            await subscribe(client, fleet_topic("fleet", "events"), qos=1)
+            ready.set()
+            async for message in client.messages:
+                payload = message.payload if isinstance(message.payload, bytes) else b""
+                observer.take(str(message.topic), payload)
+                await poke()
+
+    def quiet() -> bool:
+        return (coordinator.flushed >= handled_target and observer.events >= published
+                and observer.fleet_events >= coordinator.events_sent
+                and all(r.received >= coordinator.sent.get(r.name, 0) for r in robots))
+
+    async with asyncio.TaskGroup() as group:
+        coordinator_ready = asyncio.Event()
+        tasks = [group.create_task(coordinator.run(address, ready=coordinator_ready.set))]
+        await coordinator_ready.wait()
+        seen = asyncio.Event()
+        tasks.append(group.create_task(observer_session(seen)))
+        await seen.wait()
+        for robot in robots:
+            up = asyncio.Event()
+            tasks.append(group.create_task(robot_session(robot, up)))
+            await up.wait()
+        try:
+            async with asyncio.timeout(JOIN_TIMEOUT_S), progress:  # every robot has joined
+                await progress.wait_for(lambda: len(coordinator.core.names) == config.robots)
+        except TimeoutError:
+            raise FleetError(f"only {len(coordinator.core.names)} of {config.robots} robots joined the "
+                             f"coordinator within {JOIN_TIMEOUT_S:g} s") from None
+        feeder = robots[0].client
+        handled_target = coordinator.handled
+        began = clock()
+        ticks = idle = deadlocks = 0
+        stall = config.stall_ticks or 2000 + 10 * config.delays.max_ticks
+        while True:
+            open_tasks = feed.fed - observer.tasks_done
+            for task_id, start, goal in feed.more(open_tasks, coordinator.core.planner.blocked):
+                errand = FleetTask(id=task_id, start=graph.cells[start], goal=graph.cells[goal])
+                await publish(feeder, fleet_topic("fleet", "tasks"), errand.to_json(), qos=1)
+                handled_target += 1
+            async with progress:
+                await progress.wait_for(quiet)
+            if config.tasks is not None and observer.tasks_done >= config.tasks:
+                break
+            if config.steps is not None and ticks >= config.steps:
+                break
+            if _deadlocked(coordinator, robots):
+                deadlocks = 1
+                break
+            ticks += 1
+            before = observer.tasks_done
+            acts = [(robot, robot.model.tick(config.delays, delay_rng)) for robot in robots]
+            count = sum(len(events) for _, events in acts)
+            published += count
+            handled_target += count
+            await asyncio.gather(*(_report(robot, events) for robot, events in acts if events))
+            async with progress:
+                await progress.wait_for(quiet)
+            idle = 0 if observer.tasks_done > before else idle + 1
+            if idle >= stall:
+                break
+        seconds = clock() - began
+        for running in tasks:
+            running.cancel()
+    latencies = sorted(coordinator.release_ms)
+    return {"robots": config.robots, "tasks_done": observer.tasks_done, "tasks": config.tasks, "ticks": ticks,
+            "seconds": round(seconds, 3), "collisions": len(observer.occupancy.collisions),
+            "deadlocks": deadlocks, "stalled": idle >= stall, "max_wait_ticks": None,
+            "p99_release_ms": round(percentile(latencies, 0.99), 3),
+            "median_release_ms": round(percentile(latencies, 0.5), 3), "events": observer.events,
+            "dropped": coordinator.dropped, "refused": sum(r.refused for r in robots),
+            "first_collision": observer.occupancy.collisions[0] if observer.occupancy.collisions else None}
+
+
+async def _clear_retained(address: BrokerAddress, names: list[str]) -> None:
+    """Clear what an earlier run on this broker left retained for these robots."""
+    async with connection(address, logger=log, keepalive=30) as client:
+        for name in names:
+            for which in ("state", "availability"):
+                await publish(client, topic(name, which), b"", qos=1, retain=True)
+
+
+async def _report(robot: _Robot, events: list[tuple[str, int, int, int]]) -> None:
+    """One robot's events of a tick, in order (the robots of a tick report side by side)."""
+    for kind, seq, a, b in events:
+        await publish(robot.client, topic(robot.name, "event"), robot.event(kind, seq, a, b), qos=1)
+
+
+def _deadlocked(coordinator: Coordinator, robots: list[_Robot]) -> bool:
+    sched = coordinator.core.schedule
+    planned = False
+    for robot in robots:
+        m = robot.model
+        if m.delay_left or m.busy_left or m.moving or m.released:
+            return False
+        r = coordinator.core.index[robot.name]
+        planned = planned or (bool(sched.pending[r]) and r not in coordinator.core.failed)
+    return planned
+

@@ -1,0 +1,41 @@
+"""``gridcourier fleet sim``: the coordinator and simulated robots on a broker (embedded by default)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from typing import Any
+
+from gridcourier.coordinator.sim import FleetSimConfig, run_fleet_sim
+from gridcourier.errors import FleetError
+from gridcourier.fleet.instance import Graph, read_map
+from gridcourier.fleet.kinematic import Delays
+from gridcourier.hub.broker import embedded_broker
+
+
+async def _run(graph: Graph, config: FleetSimConfig, url: str | None) -> dict[str, Any]:
+    if url is not None:
+        return await run_fleet_sim(graph, config, url)
+    async with embedded_broker() as embedded:
+        return await run_fleet_sim(graph, config, embedded)
+
+
+def cmd_fleet_sim(args: argparse.Namespace) -> int:
+    """Run the fleet simulation; one JSON object on stdout (``--json``) or a line on stderr."""
+    if args.runtime == "full":
+        raise FleetError("--runtime full (the real runtime on the simulator backend) is not built yet; "
+                         "use --runtime kinematic")
+    graph = read_map(args.map)
+    config = FleetSimConfig(robots=args.robots, tasks=args.tasks, steps=args.steps,
+                            delays=Delays(p=args.delay_p, max_ticks=args.delay_max), seed=args.seed,
+                            prefix=args.robot_prefix)
+    result = asyncio.run(_run(graph, config, args.mqtt))
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"fleet sim: {result['robots']} robots, {result['tasks_done']} tasks done in {result['ticks']} "
+              f"ticks ({result['seconds']:.1f} s), {result['collisions']} collisions, "
+              f"{result['deadlocks']} deadlocks, release p99 {result['p99_release_ms']} ms", file=sys.stderr)
+    return 0 if result["collisions"] == 0 and result["deadlocks"] == 0 else 1
