@@ -17,14 +17,13 @@ import logging
 import random
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
 from gridcourier.errors import FleetError, PlanError
 from gridcourier.fleet.instance import Graph
-from gridcourier.fleet.kinematic import Delays, KinematicRobot, Occupancy
-from gridcourier.fleet.simulate import TaskFeed, heading_table, percentile, placements
+from gridcourier.fleet.kinematic import KinematicRobot, Occupancy
+from gridcourier.fleet.simulate import SimConfig, TaskFeed, heading_table, percentile, placements
 from gridcourier.mqtt import connection, last_will, publish, subscribe
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import (
@@ -44,25 +43,8 @@ log = logging.getLogger(__name__)
 JOIN_TIMEOUT_S = 60.0
 
 
-@dataclass(frozen=True, kw_only=True)
-class FleetSimConfig:
-    """One ``fleet sim`` run."""
-
-    robots: int
-    tasks: int | None = None
-    steps: int | None = None
-    delays: Delays = field(default_factory=Delays)
-    seed: int = 0
-    prefix: str = "robot"
-    quarter_turn_ticks: int = 1
-    lookahead: int = 4
-    stall_ticks: int | None = None
-
-    def __post_init__(self) -> None:
-        if (self.tasks is None) == (self.steps is None):
-            raise FleetError("give exactly one of --tasks and --steps")
-        if not 1 <= self.robots <= 1000:
-            raise FleetError(f"--robots must be 1 to 1000 for a simulation over MQTT, got {self.robots}")
+#: The most robots one simulation over MQTT runs (each is a broker connection).
+MAX_MQTT_ROBOTS = 1000
 
 
 class _Robot:
@@ -157,19 +139,22 @@ class _Observer:
             self.occupancy.done(parts[1], index[report.cell])
 
 
-async def run_fleet_sim(graph: Graph, config: FleetSimConfig, url: str,
+async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: str = "robot",
                         clock: Callable[[], float] = time.perf_counter) -> dict[str, Any]:
-    """Run the simulation through the broker at ``url``; the JSON summary."""
+    """Run ``config`` (its tasks or steps, delays, seed) through the broker at ``url``, robots
+    ``<prefix>-1..N``; the JSON summary."""
+    if config.robots > MAX_MQTT_ROBOTS:
+        raise FleetError(f"--robots must be at most {MAX_MQTT_ROBOTS} over MQTT, got {config.robots}")
     address = BrokerAddress.parse(url)
     rng = random.Random(config.seed)
     starts, cells = placements(graph, config.robots, rng)
     heading_of = heading_table(graph)
-    robots = [_Robot(f"{config.prefix}-{k + 1}",
+    robots = [_Robot(f"{prefix}-{k + 1}",
                      KinematicRobot(cell, rng.randrange(4), heading_of=heading_of,
                                     quarter_turn_ticks=config.quarter_turn_ticks), graph)
               for k, cell in enumerate(starts)]
     await _clear_retained(address, [r.name for r in robots])
-    coordinator = Coordinator(graph, CoordinatorConfig(robot_prefix=f"{config.prefix}-",
+    coordinator = Coordinator(graph, CoordinatorConfig(robot_prefix=f"{prefix}-",
                                                        robots=frozenset(r.name for r in robots),
                                                        lookahead=config.lookahead,
                                                        quarter_turn_steps=config.quarter_turn_ticks,

@@ -8,18 +8,20 @@ import json
 import sys
 from typing import Any
 
-from gridcourier.coordinator.sim import FleetSimConfig, run_fleet_sim
+from gridcourier.coordinator.sim import run_fleet_sim
 from gridcourier.errors import FleetError
 from gridcourier.fleet.instance import Graph, read_map
 from gridcourier.fleet.kinematic import Delays
+from gridcourier.fleet.simulate import SimConfig
 from gridcourier.hub.broker import embedded_broker
+from gridcourier.protocol import check_robot_id
 
 
-async def _run(graph: Graph, config: FleetSimConfig, url: str | None) -> dict[str, Any]:
+async def _run(graph: Graph, config: SimConfig, url: str | None, prefix: str) -> dict[str, Any]:
     if url is not None:
-        return await run_fleet_sim(graph, config, url)
+        return await run_fleet_sim(graph, config, url, prefix=prefix)
     async with embedded_broker() as embedded:
-        return await run_fleet_sim(graph, config, embedded)
+        return await run_fleet_sim(graph, config, embedded, prefix=prefix)
 
 
 def cmd_fleet_sim(args: argparse.Namespace) -> int:
@@ -28,10 +30,10 @@ def cmd_fleet_sim(args: argparse.Namespace) -> int:
         raise FleetError("--runtime full (the real runtime on the simulator backend) is not built yet; "
                          "use --runtime kinematic")
     graph = read_map(args.map)
-    config = FleetSimConfig(robots=args.robots, tasks=args.tasks, steps=args.steps,
-                            delays=Delays(p=args.delay_p, max_ticks=args.delay_max), seed=args.seed,
-                            prefix=args.robot_prefix)
-    result = asyncio.run(_run(graph, config, args.mqtt))
+    check_robot_id(f"{args.robot_prefix}-{args.robots}")
+    config = SimConfig(robots=args.robots, tasks=args.tasks, steps=args.steps,
+                       delays=Delays(p=args.delay_p, max_ticks=args.delay_max), seed=args.seed)
+    result = asyncio.run(_run(graph, config, args.mqtt, args.robot_prefix))
     if args.json:
         print(json.dumps(result))
     else:
