@@ -23,7 +23,8 @@ from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
 from gridcourier.errors import FleetError, PlanError
 from gridcourier.fleet.instance import Graph
 from gridcourier.fleet.kinematic import KinematicRobot, Occupancy
-from gridcourier.fleet.simulate import SimConfig, TaskFeed, heading_table, percentile, placements
+from gridcourier.fleet.simulate import SimConfig, TaskFeed, Watch, heading_table, percentile, placements
+from gridcourier.grid import Direction
 from gridcourier.mqtt import connection, last_will, publish, subscribe
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import (
@@ -61,7 +62,7 @@ class _Robot:
 
     def state(self) -> RobotState:
         return RobotState(robot_id=self.name, ts=utc_now_iso(), state="idle",
-                          cell=self.graph.cells[self.model.cell], heading=self.model.heading)  # type: ignore[arg-type]
+                          cell=self.graph.cells[self.model.cell], heading=Direction(self.model.heading))
 
     def take(self, payload: bytes) -> None:
         self.received += 1
@@ -164,6 +165,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
     feed = TaskFeed(cells, config.robots, config.tasks, random.Random(config.seed + 1))
     delay_rng = random.Random(config.seed + 2)
     published = 0
+    watch = Watch({r.name: r.model for r in robots})
 
     async def poke() -> None:
         async with progress:
@@ -233,7 +235,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
                 break
             if config.steps is not None and ticks >= config.steps:
                 break
-            if _deadlocked(coordinator, robots):
+            if watch.deadlocked(coordinator.core):
                 deadlocks = 1
                 break
             ticks += 1
@@ -245,6 +247,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
             await asyncio.gather(*(_report(robot, events) for robot, events in acts if events))
             async with progress:
                 await progress.wait_for(quiet)
+            watch.tick(coordinator.core)
             idle = 0 if observer.tasks_done > before else idle + 1
             if idle >= stall:
                 break
@@ -254,7 +257,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
     latencies = sorted(coordinator.release_ms)
     return {"robots": config.robots, "tasks_done": observer.tasks_done, "tasks": config.tasks, "ticks": ticks,
             "seconds": round(seconds, 3), "collisions": len(observer.occupancy.collisions),
-            "deadlocks": deadlocks, "stalled": idle >= stall, "max_wait_ticks": None,
+            "deadlocks": deadlocks, "stalled": idle >= stall, "max_wait_ticks": watch.longest,
             "p99_release_ms": round(percentile(latencies, 0.99), 3),
             "median_release_ms": round(percentile(latencies, 0.5), 3), "events": observer.events,
             "dropped": coordinator.dropped, "refused": sum(r.refused for r in robots),
@@ -273,16 +276,3 @@ async def _report(robot: _Robot, events: list[tuple[str, int, int, int]]) -> Non
     """One robot's events of a tick, in order (the robots of a tick report side by side)."""
     for kind, seq, a, b in events:
         await publish(robot.client, topic(robot.name, "event"), robot.event(kind, seq, a, b), qos=1)
-
-
-def _deadlocked(coordinator: Coordinator, robots: list[_Robot]) -> bool:
-    sched = coordinator.core.schedule
-    planned = False
-    for robot in robots:
-        m = robot.model
-        if m.delay_left or m.busy_left or m.moving or m.released:
-            return False
-        r = coordinator.core.index[robot.name]
-        planned = planned or (bool(sched.pending[r]) and r not in coordinator.core.failed)
-    return planned
-

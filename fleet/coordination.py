@@ -10,7 +10,7 @@ robot that stopped for good) costs little. Its state is one JSON-ready value (:m
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -98,16 +98,10 @@ class Coordination:
         self.failed.discard(robot)
 
     def _reset(self, robot: int, cell: int, done: int) -> None:
-        sched = self.schedule
-        sched.released[robot] = sched.done[robot]
-        sched.cut([robot])
-        sched.queues[sched.at[robot]].remove((robot, sched.done[robot] - 1))
-        for table in (sched.at, sched.done, sched.released, sched.pending):
-            del table[robot]
-        sched.moving.pop(robot, None)
-        sched.join(robot, cell, done)
+        self.schedule.leave(robot)
+        self.schedule.join(robot, cell, done)
 
-    def _replan(self, change: Any) -> None:
+    def _replan(self, change: Callable[[], None]) -> None:
         """Drop every move not yet released, make ``change``, and plan again from the ends of
         the released segments."""
         self.schedule.cut()

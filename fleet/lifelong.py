@@ -105,15 +105,12 @@ class Lifelong:
         self.robots[robot] = RobotPlan(heading=heading, priority=self.rng.random() / 2)
         self.take_task(robot)
 
-    def remove_robot(self, robot: int) -> Task | None:
+    def remove_robot(self, robot: int) -> None:
         """Stop planning for ``robot``; its task, if it had one, goes back to the queue."""
-        state = self.robots.pop(robot)
-        task = state.task
-        if task is not None and task.finish is None:
-            task.robot, task.stage = None, 0
+        task = self.robots.pop(robot).task
+        if task is not None:
+            task.robot, task.stage, task.reached = None, 0, None
             self.waiting.appendleft(task)
-            return task
-        return None
 
     def add_task(self, task: Task) -> None:
         """Queue ``task``; the nearest free robot takes it (else the next robot to free up)."""
@@ -250,13 +247,3 @@ class Lifelong:
         if len(tables) > self._max_tables:
             tables.popitem(last=False)
         return dist
-
-    # -- what a caller asks
-
-    def busy(self) -> int:
-        """Robots with a task."""
-        return sum(1 for s in self.robots.values() if s.task is not None)
-
-    def idle(self, robot: int) -> bool:
-        return self.robots[robot].task is None
-

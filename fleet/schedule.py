@@ -88,12 +88,11 @@ class Schedule:
         self.queues[cell].append((robot, done - 1))
 
     def leave(self, robot: int) -> None:
-        """Take ``robot`` off the schedule, every visit of it with it (it must hold one cell only)."""
+        """Take ``robot`` off the schedule with every visit of it, released ones too: a robot
+        that has given up its release (it came back from a stop and reported itself idle)."""
+        self.released[robot] = self.done[robot]
         self._drop_unreleased([robot])
-        if self.released[robot] != self.done[robot]:
-            raise FleetError(f"robot {robot} still has released moves")
-        queue = self.queues[self.at[robot]]
-        queue.remove((robot, self.done[robot] - 1))
+        self.queues[self.at[robot]].remove((robot, self.done[robot] - 1))
         for table in (self.at, self.done, self.released, self.pending):
             del table[robot]
         self.moving.pop(robot, None)

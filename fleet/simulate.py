@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import random
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -94,7 +94,7 @@ class TaskFeed:
         self.rng = rng
         self.fed = 0
 
-    def more(self, open_tasks: int, blocked: set[int] = frozenset()) -> list[tuple[str, int, int]]:  # type: ignore[assignment]
+    def more(self, open_tasks: int, blocked: Collection[int] = frozenset()) -> list[tuple[str, int, int]]:
         """New tasks to keep enough open, none on a ``blocked`` cell."""
         out: list[tuple[str, int, int]] = []
         while open_tasks + len(out) < self.keep_open and (self.total is None or self.fed < self.total):
@@ -128,8 +128,8 @@ def simulate(graph: Graph, config: SimConfig, *, clock: Any = time.perf_counter)
     began = clock()
     release_s: list[float] = []
     ticks = idle = deadlocks = 0
-    done = longest = 0
-    waits = dict.fromkeys(names, 0)
+    done = 0
+    watch = Watch(robots)
     while True:
         for tick, number, back in config.failures:
             name = names[number - 1]
@@ -152,11 +152,13 @@ def simulate(graph: Graph, config: SimConfig, *, clock: Any = time.perf_counter)
         for release in core.advance():
             robots[release.robot].release(release.first, release.cells)
         release_s.append(clock() - t0)
+        if ticks:
+            watch.tick(core)  # after the releases its moves led to, as the MQTT simulation counts
         if config.tasks is not None and done >= config.tasks:
             break
         if config.steps is not None and ticks >= config.steps:
             break
-        if _deadlocked(core, robots):
+        if watch.deadlocked(core):
             deadlocks = 1
             break
         ticks += 1
@@ -171,12 +173,6 @@ def simulate(graph: Graph, config: SimConfig, *, clock: Any = time.perf_counter)
             else:
                 occupancy.done(name, a)
                 done += len(core.finished(name, seq, a))
-        for name, robot in robots.items():
-            r = core.index[name]
-            stuck = (not robot.released and not robot.moving and not robot.delay_left and not robot.busy_left
-                     and bool(core.schedule.pending[r]))
-            waits[name] = waits[name] + 1 if stuck else 0
-            longest = max(longest, waits[name])
         idle = 0 if done > before else idle + 1
         if idle >= stall:
             break
@@ -185,7 +181,7 @@ def simulate(graph: Graph, config: SimConfig, *, clock: Any = time.perf_counter)
     return {"robots": config.robots, "tasks_done": done, "tasks": config.tasks, "ticks": ticks,
             "seconds": round(seconds, 3), "collisions": len(occupancy.collisions),
             "deadlocks": deadlocks, "stalled": idle >= stall,
-            "max_wait_ticks": longest,
+            "max_wait_ticks": watch.longest,
             "p99_release_ms": round(1000 * percentile(release_s, 0.99), 3),
             "first_collision": occupancy.collisions[0] if occupancy.collisions else None}
 
@@ -195,16 +191,31 @@ def percentile(values: Sequence[float], q: float) -> float:
     return values[int(q * (len(values) - 1))] if values else 0.0
 
 
-def _deadlocked(core: Coordination, robots: dict[str, KinematicRobot]) -> bool:
-    """Nobody delayed, moving, turning or released anything, yet moves are planned: nothing can
-    ever be released again (releases follow only from moves done)."""
-    sched = core.schedule
-    planned = False
-    for name, robot in robots.items():
-        if robot.delay_left or robot.busy_left or robot.moving or robot.released:
+class Watch:
+    """What both simulations watch a tick at a time: how long robots wait for a release, and
+    whether the run is deadlocked."""
+
+    def __init__(self, robots: Mapping[str, KinematicRobot]) -> None:
+        self.robots = robots
+        self.waits = dict.fromkeys(robots, 0)
+        self.longest = 0
+        """the most ticks in a row any robot had planned moves and none released"""
+
+    def tick(self, core: Coordination) -> None:
+        """Count a tick's waits: a robot with nothing to do now while moves are planned for it."""
+        for name, robot in self.robots.items():
+            waiting = not _busy(robot) and bool(core.schedule.pending[core.index[name]])
+            self.waits[name] = self.waits[name] + 1 if waiting else 0
+            self.longest = max(self.longest, self.waits[name])
+
+    def deadlocked(self, core: Coordination) -> bool:
+        """Nobody delayed, moving, turning or released anything, yet moves are planned for a robot
+        still taking part: nothing can ever be released again (releases follow only from moves done)."""
+        if any(_busy(robot) for robot in self.robots.values()):
             return False
-        r = core.index[name]
-        if r in core.failed:
-            continue
-        planned = planned or bool(sched.pending[r])
-    return planned
+        return any(core.schedule.pending[core.index[name]] and core.index[name] not in core.failed
+                   for name in self.robots)
+
+
+def _busy(robot: KinematicRobot) -> bool:
+    return bool(robot.delay_left or robot.busy_left or robot.moving or robot.released)
