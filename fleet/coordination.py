@@ -3,9 +3,11 @@
 The MQTT coordinator (``gridcourier fleet serve``) and the fleet simulator are thin shells around
 one :class:`Coordination`: they feed it the robots' reports (:meth:`join`, :meth:`started`,
 :meth:`finished`, :meth:`fail`) and tasks, call :meth:`advance`, and send the releases it returns.
-It plans a few steps ahead of the robots (``lookahead``): far enough that a robot on time always
-has its next move released as soon as its cell clears, near enough that a change of plan (a
-robot that stopped for good) costs little. Its state is one JSON-ready value (:meth:`to_dict`).
+It plans a few steps ahead of the median robot (``lookahead``): far enough that a robot on time
+has its next move released as soon as its cell clears, near enough that robots do not queue for
+cells behind visits planned for late robots (2 did 12% more tasks than 4 on random-32-32-20 with
+100 robots; replanning the unreleased moves every tick did worse). Its state is one JSON-ready
+value (:meth:`to_dict`).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ class Release:
 class Coordination:
     """Everything the coordinator knows and decides, as a value."""
 
-    def __init__(self, graph: Graph, *, quarter_turn_steps: int = 1, lookahead: int = 4,
+    def __init__(self, graph: Graph, *, quarter_turn_steps: int = 1, lookahead: int = 2,
                  seed: int = 0) -> None:
         if not 1 <= lookahead <= 1000:
             raise FleetError(f"lookahead must be 1 to 1000 steps, got {lookahead}")

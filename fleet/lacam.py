@@ -32,6 +32,9 @@ class Pibt:
         self.goals = goals
         self.rotations = rotations
         self.rng = rng
+        self.goals_hold = True
+        """a robot on its goal stays there for good (one-shot planning); lifelong planning sets it
+        False: a robot on its goal frees up, and can then be pushed on like any other"""
         size = len(nbrs)
         self.occ_now = [NONE] * size
         self.occ_next = [NONE] * size
@@ -141,9 +144,14 @@ class Pibt:
 
     def _swap_needed(self, pusher: int, puller: int, v_pusher: int, v_puller: int) -> bool:
         """Whether ``pusher`` driving ``puller`` ahead of it meets a dead end or no branch before
-        they could pass, while both want to go the other's way."""
+        they could pass, while both want to go the other's way. Unless goals hold, never when the
+        one ahead would reach its goal on the way: it frees up there and is pushed on (two
+        lifelong robots bound for one cell, or the one ahead bound for a cell before the other's,
+        were swapped back and forth for ever)."""
         d_push, d_pull = self.dist[pusher], self.dist[puller]
         while d_push[v_puller] < d_push[v_pusher]:
+            if not self.goals_hold and d_pull[v_puller] == 0:
+                return False
             ways, other = self._side_ways(v_puller, v_pusher)
             if ways >= 2:
                 return False  # the one ahead can step aside there

@@ -199,6 +199,7 @@ class Lifelong:
         states = [self.robots[r] for r in order_ids]
         pibt = _Ranked(self, self._nbrs, [self.table(g) for g in goals], goals, rotations=False, rng=self.rng)
         pibt.headings = [s.heading for s in states]
+        pibt.goals_hold = False
         order = sorted(range(len(order_ids)), key=lambda k: states[k].priority, reverse=True)
         q_to = pibt.step(q_from, order, strict=False) or list(q_from)
         self.step += 1

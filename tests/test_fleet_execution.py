@@ -17,6 +17,7 @@ from gridcourier.errors import FleetError
 from gridcourier.fleet.coordination import Coordination
 from gridcourier.fleet.instance import Graph, Instance, parse_text_map, random_robots, read_map
 from gridcourier.fleet.kinematic import Delays, Occupancy
+from gridcourier.fleet.lifelong import Lifelong, Task
 from gridcourier.fleet.schedule import Schedule, Violation, acyclic
 from gridcourier.fleet.simulate import SimConfig, simulate
 from gridcourier.fleet.solve import solve
@@ -220,3 +221,32 @@ def test_fleet_sim_refuses_what_it_cannot_do_in_one_line(capsys: pytest.CaptureF
     assert main(["fleet", "sim", str(MAPS / "random-32-32-10.map"), "--robots", "4000", "--tasks", "3"]) == 2
     errors = [line for line in capsys.readouterr().err.splitlines() if line]
     assert len(errors) == 3 and all(line.startswith("gridcourier") for line in errors), errors
+
+
+def test_lifelong_robots_bound_for_one_cell_do_not_swap_back_and_forth() -> None:
+    # the corridor swap took them for robots that must pass each other (true when a robot stays
+    # on its goal for good, not when it frees up there), backed them out and did it again for ever
+    graph = parse_text_map(".######\n.......\n.######")
+    schedule = Schedule(graph.size)
+    planner = Lifelong(graph, schedule)
+    a, b = graph.index[(1, 1)], graph.index[(1, 2)]
+    for robot, cell in enumerate((a, b)):
+        schedule.join(robot, cell)
+        planner.add_robot(robot, 2)
+    planner.add_task(Task("A", a, graph.index[(1, 4)]))
+    planner.add_task(Task("B", b, graph.index[(1, 4)]))
+    for _ in range(12):
+        planner.plan_step()
+    assert sorted(t.id for s in planner.robots.values() for t in s.finished) == ["A", "B"]
+    assert acyclic(schedule)
+
+
+@pytest.mark.parametrize("seed", [9, 13])
+def test_the_warehouse_runs_that_stalled_on_corridor_swaps_do_every_task(seed: int) -> None:
+    # bench_fleet_exec.py's seeds 9 (two robots bound for one cell) and 13 (the one ahead bound for
+    # a cell before the other's): lifelong PIBT swapped them back and forth and no task got done
+    draw = random.Random(seed)
+    delays = Delays(p=round(draw.uniform(0.0, 0.02), 4), max_ticks=draw.randint(1, 200))
+    graph = read_map(MAPS / "warehouse-10-20-10-2-1.map")
+    result = simulate(graph, SimConfig(robots=50, tasks=100, delays=delays, seed=seed, lookahead=4))
+    assert result["tasks_done"] == 100 and result["collisions"] == 0 and result["deadlocks"] == 0
