@@ -35,6 +35,7 @@ BENCHMARKS: list[tuple[str, list[str], str | None]] = [
     ("bench_soak.py", ["--minutes", "2", "--restart-every", "30"], "mosquitto"),
     ("bench_fleet.py", ["--quick"], None),
     ("bench_fleet_optimal.py", ["--instances", "8"], None),
+    ("bench_fleet_exec.py", ["--runs", "5"], None),
 ]
 
 

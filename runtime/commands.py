@@ -21,6 +21,7 @@ from gridcourier.protocol import Command, Plan
 from gridcourier.runtime.config import RuntimeConfig
 from gridcourier.runtime.hardware.hardware import Clock, sleep_or_wake
 from gridcourier.runtime.jobs.jobs import JobRunner
+from gridcourier.runtime.link.releases import Releases
 from gridcourier.runtime.motion.control import DriveController
 from gridcourier.runtime.motion.odometry import Pose
 
@@ -34,6 +35,7 @@ class CommandDesk:
     clock: Clock
     controller: DriveController
     jobs: JobRunner
+    releases: Releases
     state: str
     cell: Cell
     heading: Direction
@@ -118,6 +120,7 @@ class CommandDesk:
         """The e-stop is latched (the controller has zeroed the motors): drop what was to come."""
         log.warning("e-stop: %s", reason)
         self._pending = None
+        self.releases.forget()
         self.state = "estop"
         self._event("stopped", reason=reason)
 
@@ -162,5 +165,6 @@ class CommandDesk:
                 self.state = "idle"
             self._wake.set()
             self.jobs.wake()  # a job paused by the stop or e-stop goes on
+            self.releases.resume()  # so do released fleet moves after a stop (an e-stop forgot them)
         return None
 

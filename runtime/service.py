@@ -43,6 +43,7 @@ from gridcourier.runtime.jobs.refusals import Refusals
 from gridcourier.runtime.jobs.state_store import SavedState, StateStore
 from gridcourier.runtime.link.intake import PlanChecker
 from gridcourier.runtime.link.plan_intake import PlanIntake
+from gridcourier.runtime.link.releases import Releases
 from gridcourier.runtime.link.systemd import notify, watchdog_interval_s
 from gridcourier.runtime.motion.control import DriveController, EStopError, StallError
 from gridcourier.runtime.motion.drive import Progress, execute_plan
@@ -134,6 +135,8 @@ class RobotService(PlanIntake, CommandDesk):
         self.jobs = JobRunner(self, clock, job_store, self._writer, self._checker.check_job)
         """The delivery queue: jobs of stops, each leg driven as a plan."""
         self.jobs.resume_leg(saved)
+        self.releases = Releases(self)
+        """Moves a fleet coordinator released (a robot without a fleet never hears of one)."""
 
     # -- what the job runner needs (runtime.jobs.jobs.JobHost) ---------------------------------------
     @property
@@ -206,6 +209,8 @@ class RobotService(PlanIntake, CommandDesk):
             self.on_command(payload, retained)
         elif not payload:
             return  # a cleared retained plan or job
+        elif name == "release":
+            self.releases.on_payload(payload, retained)
         elif retained and self.store is None:
             # nothing on disk says whether this robot drove it already: it would be driven again
             # after every restart
@@ -264,6 +269,7 @@ class RobotService(PlanIntake, CommandDesk):
         self._stop_requested = False
         self.moves_total, self.move_index = offset + len(plan.directions), offset
         self._save(plan, offset, finished=False)
+        fleet = plan.plan_id == self.releases.epoch  # released moves: each one's start is reported
 
         def moved(p: Progress) -> None:
             self.cell, self.heading = p.cell, p.heading
@@ -272,11 +278,16 @@ class RobotService(PlanIntake, CommandDesk):
             if p.move is Move.FORWARD:
                 self.move_index = done
                 self._event("move_done", plan_id=plan.plan_id, move=done - 1, cell=p.cell)
+                if fleet:
+                    self.releases.moved(done - 1, p.cell)
 
         def interrupted() -> bool:
             return self._pending is not None or self._stop_requested
 
         def begin(cell: Cell, heading: Direction) -> None:
+            if fleet and cell != self.cell:
+                self._event("move_start", plan_id=plan.plan_id, move=self.move_index, from_cell=self.cell,
+                            to=cell)
             self.next_cell = cell
 
         try:
@@ -291,6 +302,7 @@ class RobotService(PlanIntake, CommandDesk):
             self.next_cell = self.cell
             self._save(plan, self.move_index, finished=True)
             self.state, self.fault = "fault", str(exc)
+            self.releases.forget()
             self._event("fault", reason=str(exc), plan_id=plan.plan_id)
             self.jobs.plan_ended(plan, False, self.move_index)
             return
@@ -299,6 +311,7 @@ class RobotService(PlanIntake, CommandDesk):
             self._save(plan, self.move_index, finished=True)
             where = f"put the robot on cell {list(self.cell)} facing {self.heading.name} and send resume"
             self.state, self.fault = "lost", f"{exc}; {where}"[:500]
+            self.releases.forget()
             self._event("lost", reason=self.fault, plan_id=plan.plan_id, cell=self.cell)
             self.jobs.plan_ended(plan, False, self.move_index)
             return
@@ -397,7 +410,7 @@ class RobotService(PlanIntake, CommandDesk):
         return "; ".join(problems) or None
 
     def _event(self, event: str, **fields: Any) -> None:
-        report = RobotEvent(event=event, robot_id=self.config.robot_id, ts=utc_now_iso(), **fields)
+        report = RobotEvent(event=event, robot_id=self.config.robot_id, ts=utc_now_iso(micro=True), **fields)
         record = report.fields()
         del record["robot_id"]
         self.events.append(record)

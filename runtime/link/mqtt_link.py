@@ -2,8 +2,8 @@
 
 Connects with a last will of ``offline`` on the retained availability topic, announces
 ``online`` and the Home Assistant discovery configs (:mod:`gridcourier.runtime.link.discovery`),
-subscribes to ``plan``, takes ``cmd`` on a second connection of its own, and reconnects each with
-capped exponential backoff and jitter (:func:`gridcourier.mqtt.keep_connected`).
+subscribes to ``plan``, ``job`` and ``release``, takes ``cmd`` on a second connection of its own,
+and reconnects each with capped exponential backoff and jitter (:func:`gridcourier.mqtt.keep_connected`).
 Messages to send wait in an outbox while the broker is away: events (QoS 1) are kept, up to a
 bound, and delivered once it is back; telemetry is dropped (only the newest matters).
 """
@@ -89,7 +89,7 @@ class MqttLink:
 
     Two connections, each reconnecting on its own::
 
-        main      last will, online, discovery, ``plan`` in, telemetry / state / events out
+        main      last will, online, discovery, plan / job / release in, telemetry / state / events out
         commands  ``cmd`` in, nothing else
 
     A broker keeps one queue of messages per connection, so on a single connection an e-stop
@@ -221,6 +221,7 @@ class MqttLink:
         # a retained one (which a robot without a state file refuses)
         await subscribe(client, topic(self.robot_id, "plan"), qos=1)
         await subscribe(client, topic(self.robot_id, "job"), qos=1)
+        await subscribe(client, topic(self.robot_id, "release"), qos=1)
         await publish(client, topic(self.robot_id, "availability"), b"online", qos=1, retain=True)
         for config_topic, payload in discovery_messages(self.robot_id):
             await publish(client, config_topic, payload.encode(), qos=1, retain=True)
@@ -235,7 +236,8 @@ class MqttLink:
         # while the parent waits in __aexit__ leaves the parent's cancel count raised, and
         # checkpoint() would then take the next connection for a cancelled one and stop the link.
         receive = asyncio.create_task(self._receive(client, {topic(self.robot_id, "plan"): "plan",
-                                                             topic(self.robot_id, "job"): "job"}))
+                                                             topic(self.robot_id, "job"): "job",
+                                                             topic(self.robot_id, "release"): "release"}))
         transmit = asyncio.create_task(self._transmit(client))
         try:
             done, _ = await asyncio.wait({receive, transmit}, return_when=asyncio.FIRST_EXCEPTION)

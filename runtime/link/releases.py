@@ -1,0 +1,128 @@
+"""Releases from a fleet coordinator: the moves this robot may drive, and no more.
+
+A robot in a fleet takes no timed plan: a coordinator releases moves as the cells ahead clear
+(:mod:`gridcourier.protocol.fleet`). The robot drives what is released, in order, reports each
+move (``move_start``, ``move_done``) and holds at the last released cell until more comes. A robot
+that never hears of a fleet works exactly as before::
+
+    release (QoS 1) --> checked: for this robot, its epoch, signed if plans must be, every cell a
+                        free cell of the robot's own course, each a step from the last
+                    --> the moves not yet known are added; the robot drives them as one plan from
+                        its next cell boundary (a plan under way is extended there)
+
+The robot's own knowledge wins: a release that leaves its course, jumps a cell, or comes retained
+(it would come again at every reconnect) is refused, and nothing moves.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import TYPE_CHECKING
+
+from gridcourier.errors import PlanError
+from gridcourier.fields import check_fits
+from gridcourier.grid import Cell, cells_to_directions
+from gridcourier.protocol import Plan, Release, utc_now_iso
+from gridcourier.signing import verify
+
+if TYPE_CHECKING:
+    from gridcourier.runtime.service import RobotService
+
+log = logging.getLogger(__name__)
+
+
+class Releases:
+    """This robot's time in a fleet: its epoch, the moves done and the cells released beyond them."""
+
+    def __init__(self, host: RobotService) -> None:
+        self.host = host
+        self.epoch: str | None = None
+        self.done = 0
+        """fleet moves driven (numbered from 0 when the robot joined, the epoch)"""
+        self.cells: list[Cell] = []
+        """cells of the released moves ``done``, ``done + 1``, ... not yet driven"""
+        self.refused = 0
+        self.revision = 0
+
+    @property
+    def driving(self) -> bool:
+        """Whether the robot is driving released moves now."""
+        plan = self.host.plan
+        return self.host.state == "driving" and plan is not None and plan.plan_id == self.epoch
+
+    def on_payload(self, payload: bytes, retained: bool) -> None:
+        """Take a release message; a bad one is refused in a log line and an event, never raised."""
+        try:
+            if retained:
+                raise PlanError("a retained release is not taken: it would come again at every reconnect")
+            self._take(Release.from_json(payload))
+        except PlanError as exc:
+            self.refused += 1
+            log.warning("release refused: %s", exc)
+            self.host.report("plan_rejected", source="fleet", reason=str(exc)[:500])
+
+    def _take(self, release: Release) -> None:
+        host = self.host
+        if release.robot_id != host.robot_id:
+            raise PlanError(f"release is for robot {release.robot_id!r:.40}, this is {host.robot_id!r}")
+        if host._key is not None:
+            verify(release, host._key)
+        if host.state in ("estop", "fault", "lost"):
+            raise PlanError(f"the robot is in {host.state}: a release waits for resume and a new epoch")
+        if release.epoch != self.epoch:
+            if release.first != 0 or self.driving:
+                raise PlanError(f"release of epoch {release.epoch:.20} starts at move {release.first}; "
+                                "a new epoch starts at 0, with the robot at rest")
+            self.epoch, self.done, self.cells = release.epoch, 0, []
+            log.info("fleet epoch %s from %s", release.epoch, list(host.cell))
+        known = self.done + len(self.cells)
+        fresh = list(release.cells[known - release.first:]) if release.end > known else []
+        if release.first > known:
+            raise PlanError(f"release starts at move {release.first}, but this robot knows {known} moves")
+        if not fresh:
+            return
+        end = self.cells[-1] if self.cells else self._position()
+        directions = cells_to_directions([end, *fresh])  # PlanError for a cell that is not a step on
+        if host.course is not None:
+            check_fits(host.course, end, directions)
+        self.cells.extend(fresh)
+        self._drive()
+
+    def _position(self) -> Cell:
+        """Where the robot will be at its next cell boundary."""
+        return self.host.next_cell if self.host.state == "driving" else self.host.cell
+
+    def forget(self) -> None:
+        """An e-stop, a fault or a lost position: the coordinator takes this robot for an obstacle
+        and plans the others around it; it must drive nothing more of this epoch (it joins again,
+        in a new one, once it reports itself idle)."""
+        if self.epoch is not None:
+            log.info("fleet epoch %s given up at %s", self.epoch, list(self.host.cell))
+        self.epoch, self.done, self.cells = None, 0, []
+
+    def resume(self) -> None:
+        """After a stop is lifted: drive on through what was released (nothing was revoked)."""
+        if self.cells:
+            self._drive()
+
+    def _drive(self) -> None:
+        """Drive the released cells from the next cell boundary (extending the plan under way);
+        a stopped robot keeps them for its resume."""
+        host = self.host
+        if host.state not in ("idle", "driving"):
+            return
+        start = self._position()
+        ahead = self.done + (1 if self.driving and host.next_cell != host.cell else 0)
+        rest = self.cells[ahead - self.done:]
+        if not rest:
+            return
+        self.revision += 1
+        plan = Plan(directions=tuple(cells_to_directions([start, *rest])), plan_id=self.epoch or "",
+                    revision=self.revision, robot_id=host.robot_id, start=start, created_at=utc_now_iso())
+        host._take(plan, ahead)
+
+    def moved(self, seq: int, cell: Cell) -> None:
+        """Fleet move ``seq`` ended on ``cell``."""
+        if seq == self.done and self.cells and self.cells[0] == cell:
+            self.cells.pop(0)
+            self.done += 1

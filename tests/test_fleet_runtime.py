@@ -1,0 +1,159 @@
+"""The coordinator with real runtimes: simulated robots (the simulator backend) on mosquitto.
+
+Four robots cross one corridor; one of them is held on the way (a stop, then resume later: a
+delay like a confirm stop's). An observer of its own on the broker rebuilds every robot's
+occupancy from the move events and the retained states alone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mosquitto import mosquitto
+from robots import make_linked, running
+from waiting import until
+
+from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
+from gridcourier.fleet.instance import parse_text_map
+from gridcourier.fleet.kinematic import Occupancy
+from gridcourier.grid import Course
+from gridcourier.mqtt import connection, publish, subscribe
+from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.protocol import (
+    Command,
+    FleetTask,
+    Release,
+    RobotEvent,
+    RobotState,
+    fleet_topic,
+    parse_robot_message,
+    topic,
+)
+
+MAP = ["...#...",
+       "...#...",
+       ".......",  # the one way across: (2, 3)
+       "...#...",
+       "...#..."]
+
+ROUTES = {"fr-1": ((0, 1), (4, 5)), "fr-2": ((4, 5), (0, 1)), "fr-3": ((1, 0), (3, 6)),
+          "fr-4": ((3, 6), (1, 0))}
+
+
+class Observer:
+    """Occupancy from what the robots say on the broker, nothing from the coordinator."""
+
+    def __init__(self, graph: Any) -> None:
+        self.graph = graph
+        self.occupancy = Occupancy()
+        self.done: set[str] = set()
+        self.moves = 0
+
+    def take(self, name: str, payload: bytes) -> None:
+        parts = name.split("/")
+        if parts[0] != "gridcourier":
+            event = json.loads(payload)
+            if event.get("event") == "task_done":
+                self.done.add(event["id"])
+            return
+        if parts[1] not in ROUTES or parts[2] not in ("state", "event") or not payload:
+            return
+        report = parse_robot_message(parts[2], payload)
+        index = self.graph.index
+        if isinstance(report, RobotState) and report.cell is not None and parts[1] not in self.occupancy.at:
+            self.occupancy.place(parts[1], index[report.cell])
+        elif isinstance(report, RobotEvent) and report.event == "move_start":
+            assert report.from_cell is not None and report.to is not None and report.ts is not None
+            assert len(report.ts) == len("2026-12-17T10:00:00.123456Z")  # microseconds
+            self.occupancy.start(parts[1], index[report.from_cell], index[report.to])
+        elif isinstance(report, RobotEvent) and report.event == "move_done" and report.cell is not None:
+            self.moves += 1
+            self.occupancy.done(parts[1], index[report.cell])
+
+
+@pytest.mark.timeout(180)
+async def test_four_runtimes_cross_one_corridor_one_held_on_the_way_none_ever_shares_a_cell(
+        tmp_path: Path) -> None:
+    graph = parse_text_map("\n".join(MAP))
+    walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
+    course = Course(rows=len(MAP), cols=len(MAP[0]), source=(0, 0), destination=(4, 6), obstacles=walls)
+    with mosquitto(tmp_path) as port:
+        url = f"mqtt://127.0.0.1:{port}"
+        address = BrokerAddress.parse(url)
+        robots = [make_linked(name, url, start_cell=start, course=course, seed=k)
+                  for k, (name, (start, _)) in enumerate(ROUTES.items())]
+        coordinator = Coordinator(graph, CoordinatorConfig(robots=frozenset(ROUTES),
+                                                           state_path=tmp_path / "fleet.json"))
+        observer = Observer(graph)
+
+        async def watch() -> None:
+            async with connection(address, keepalive=10) as client:
+                for which in ("state", "event"):
+                    await subscribe(client, f"gridcourier/+/{which}", qos=1)
+                await subscribe(client, fleet_topic("fleet", "events"), qos=1)
+                async for message in client.messages:
+                    payload = message.payload if isinstance(message.payload, bytes) else b""
+                    observer.take(str(message.topic), payload)
+
+        tasks = [asyncio.create_task(watch())]
+        try:
+            tasks.append(asyncio.create_task(coordinator.run(address)))
+            async with running(robots) as services:
+                await until(lambda: len(coordinator.core.names) == 4, 20, "every robot joined")
+                await until(lambda: len(observer.occupancy.at) == 4, 20, "the observer saw every robot")
+                async with connection(address, keepalive=10) as client:
+                    for name, (start, goal) in ROUTES.items():
+                        await publish(client, fleet_topic("fleet", "tasks"),
+                                      FleetTask(id=name, start=start, goal=goal).to_json(), qos=1)
+                    held = services[1]  # fr-2: held after its first move, as at a confirm stop
+                    await until(lambda: held.releases.done >= 1, 60, "fr-2 under way")
+                    await publish(client, topic("fr-2", "cmd"), Command(command="stop").to_json(), qos=1)
+                    await until(lambda: held.state == "stopped", 10, "fr-2 held")
+                    at = held.cell
+                    index = coordinator.core.index["fr-2"]
+                    await until(lambda: any(coordinator.core.schedule.waiting_for(r) == index
+                                            for r in coordinator.core.schedule.robots if r != index)
+                                or observer.done >= {"fr-1", "fr-3", "fr-4"}, 60,
+                                "another robot waiting for fr-2, or the others done")
+                    assert held.cell == at  # held means held
+                    await publish(client, topic("fr-2", "cmd"), Command(command="resume").to_json(), qos=1)
+                    await until(lambda: observer.done == set(ROUTES), 120, "every robot arrived")
+                for service, (name, (_, goal)) in zip(services, ROUTES.items(), strict=True):
+                    assert service.cell == goal, name
+        finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+    assert observer.occupancy.collisions == []
+    assert observer.moves >= sum(abs(a[0] - b[0]) + abs(a[1] - b[1]) for a, b in ROUTES.values())
+    assert coordinator.dropped == 0
+
+
+async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_nothing() -> None:
+    course = Course(rows=3, cols=3, source=(0, 0), destination=(2, 2), obstacles=frozenset({(1, 1)}))
+    robot = make_linked("lone-1", None, start_cell=(0, 0), course=course)
+    async with running([robot]) as (service,):
+        bad = [Release(robot_id="lone-1", epoch="e1", first=0, cells=((0, 1), (1, 1))),  # a wall
+               Release(robot_id="lone-2", epoch="e1", first=0, cells=((0, 1),)),  # another robot's
+               Release(robot_id="lone-1", epoch="e1", first=0, cells=((1, 0), (2, 0), (2, 1)))]
+        await service.on_mqtt("release", bad[0].to_json().encode())
+        await service.on_mqtt("release", bad[1].to_json().encode())
+        await service.on_mqtt("release", bad[2].to_json().encode(), retained=True)
+        await service.on_mqtt("release", b'{"kind": "release", "cells": [[0, 1]]}')
+        rejected = [e for e in service.events
+                    if e["event"] == "plan_rejected" and e.get("source") == "fleet"]
+        assert len(rejected) == 4 and service.state == "idle" and service.cell == (0, 0)
+        await service.on_mqtt("release", bad[2].to_json().encode())  # the same, live: it drives
+        await until(lambda: service.cell == (2, 1) and service.state == "idle", 30,
+                    "the released moves driven")
+        starts = [e for e in service.events if e["event"] == "move_start"]
+        assert [(e["from"], e["to"], e["move"]) for e in starts] == [
+            ([0, 0], [1, 0], 0), ([1, 0], [2, 0], 1), ([2, 0], [2, 1], 2)]
+        more = Release(robot_id="lone-1", epoch="e1", first=1, cells=((2, 0), (2, 1), (2, 2)))
+        await service.on_mqtt("release", more.to_json().encode())  # repeats what it knows, adds one
+        await until(lambda: service.cell == (2, 2), 30, "the one new move driven")
+        assert [e["move"] for e in service.events if e["event"] == "move_done"] == [0, 1, 2, 3]
