@@ -20,12 +20,13 @@ from waiting import until
 from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
 from gridcourier.fleet.instance import parse_text_map
 from gridcourier.fleet.kinematic import Occupancy
-from gridcourier.grid import Course
+from gridcourier.grid import Course, Direction
 from gridcourier.mqtt import connection, publish, subscribe
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import (
     Command,
     FleetTask,
+    Plan,
     Release,
     RobotEvent,
     RobotState,
@@ -157,3 +158,9 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
         await service.on_mqtt("release", more.to_json().encode())  # repeats what it knows, adds one
         await until(lambda: service.cell == (2, 2), 30, "the one new move driven")
         assert [e["move"] for e in service.events if e["event"] == "move_done"] == [0, 1, 2, 3]
+        # in a fleet, a plan of its own would move it behind the coordinator's back
+        assert not service.submit_plan(Plan(directions=(Direction.LEFT,)), "mqtt")
+        service.command("estop")  # out of the fleet: its own again after resume
+        service.command("resume")
+        assert service.releases.epoch is None
+        assert service.submit_plan(Plan(directions=(Direction.LEFT,)), "mqtt")

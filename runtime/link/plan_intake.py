@@ -23,6 +23,7 @@ from gridcourier.runtime.jobs.jobs import JobRunner
 from gridcourier.runtime.jobs.refusals import Refusals, plan_key
 from gridcourier.runtime.jobs.state_store import SavedState
 from gridcourier.runtime.link.intake import PlanChecker, check_route, parse_and_check
+from gridcourier.runtime.link.releases import Releases
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,7 @@ class PlanIntake:
     fault_from_state: str | None
     link_problem: str | None
     jobs: JobRunner
+    releases: Releases
     refusals: Refusals
     dropped: int
     _key: bytes | None
@@ -160,6 +162,11 @@ class PlanIntake:
         if before is not None:
             self._event("plan_rejected", plan_id=plan.plan_id, source=source,
                         reason=f"refused before: {before}")
+            return False
+        if not trusted and self.releases.epoch is not None:
+            self._refuse(None, plan.plan_id, source,
+                         reason="the robot drives for a fleet coordinator: it takes no plan of its own "
+                                "(an e-stop takes it out of the fleet)")
             return False
         if not trusted and self.jobs.current is not None:
             self._refuse(key, plan.plan_id, source,
