@@ -12,7 +12,6 @@ loaded machine, only slower.
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import random
 import time
@@ -28,6 +27,7 @@ from gridcourier.grid import Direction
 from gridcourier.mqtt import connection, last_will, publish, subscribe
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import (
+    MAX_MESSAGE_BYTES,
     FleetTask,
     Release,
     RobotEvent,
@@ -37,6 +37,7 @@ from gridcourier.protocol import (
     topic,
     utc_now_iso,
 )
+from gridcourier.untrusted import load_json
 
 log = logging.getLogger(__name__)
 
@@ -100,12 +101,13 @@ class _Robot:
         return event.to_json()
 
 
-class _Observer:
+class Observer:
+    """Occupancy from the robots' states and move events on the broker, and the tasks done from
+    the fleet's events: nothing from the coordinator's own memory."""
+
     @property
     def tasks_done(self) -> int:
         return len(self.done_ids)
-
-    """Occupancy from the move events on the broker, and the tasks done from the fleet's events."""
 
     def __init__(self, graph: Graph, names: set[str]) -> None:
         self.graph = graph
@@ -114,14 +116,23 @@ class _Observer:
         self.events = 0
         self.fleet_events = 0
         self.done_ids: set[str] = set()
+        self.malformed = 0
 
     def take(self, name: str, payload: bytes) -> None:
+        """One message; a malformed one is counted in :attr:`malformed`, never raised."""
+        try:
+            self._take(name, payload)
+        except (PlanError, KeyError) as exc:
+            self.malformed += 1
+            log.warning("observer: a malformed message on %r: %s", name[:100], exc)
+
+    def _take(self, name: str, payload: bytes) -> None:
         parts = name.split("/")
         if parts[0] != "gridcourier":
             self.fleet_events += 1
-            data = json.loads(payload)
-            if data.get("event") == "task_done":
-                self.done_ids.add(str(data.get("id")))
+            data = load_json(payload, "fleet event", max_bytes=MAX_MESSAGE_BYTES, max_depth=4)
+            if isinstance(data, dict) and data.get("event") == "task_done":
+                self.done_ids.add(str(data.get("id"))[:64])
             return
         if len(parts) != 3 or parts[1] not in self.names:
             return
@@ -160,7 +171,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
                                                        lookahead=config.lookahead,
                                                        quarter_turn_steps=config.quarter_turn_ticks,
                                                        seed=config.seed, state_interval_s=1.0))
-    observer = _Observer(graph, {r.name for r in robots})
+    observer = Observer(graph, {r.name for r in robots})
     progress = coordinator.progress
     feed = TaskFeed(cells, config.robots, config.tasks, random.Random(config.seed + 1))
     delay_rng = random.Random(config.seed + 2)

@@ -216,7 +216,7 @@ def test_fleet_sim_refuses_what_it_cannot_do_in_one_line(capsys: pytest.CaptureF
     from gridcourier.launch.main import main
 
     base = ["fleet", "sim", str(MAPS / "random-32-32-10.map"), "--robots", "4", "--tasks", "3"]
-    assert main([*base, "--runtime", "full"]) == 2
+    assert main([*base[:4], "40", *base[5:], "--runtime", "full"]) == 2  # a handful of real runtimes
     assert main([*base, "--delay-p", "2"]) == 2
     assert main(["fleet", "sim", str(MAPS / "random-32-32-10.map"), "--robots", "4000", "--tasks", "3"]) == 2
     errors = [line for line in capsys.readouterr().err.splitlines() if line]

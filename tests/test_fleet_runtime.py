@@ -164,3 +164,19 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
         service.command("resume")
         assert service.releases.epoch is None
         assert service.submit_plan(Plan(directions=(Direction.LEFT,)), "mqtt")
+
+
+def test_fleet_sim_with_the_full_runtime_holds_robots_and_never_shares_a_cell(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from gridcourier.launch.main import main
+
+    course = tmp_path / "corridor.txt"
+    course.write_text("\n".join(MAP) + "\n")
+    with mosquitto(tmp_path) as port:
+        assert main(["fleet", "sim", str(course), "--robots", "3", "--tasks", "2", "--runtime", "full",
+                     "--delay-p", "0.02", "--delay-max", "10", "--seed", "2", "--mqtt",
+                     f"mqtt://127.0.0.1:{port}", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["runtime"] == "full" and result["tasks_done"] == 2, result
+    assert result["collisions"] == 0 and result["deadlocks"] == 0 and result["malformed"] == 0
+    assert result["events"] > 0
