@@ -11,7 +11,11 @@
 
 The operator trains, presses ``p``, and watches the simulated robot drive. ``--headless`` does
 the same without a screen (train, publish, wait for ``arrived``) and prints one JSON object.
-Everything is stopped on exit: robots announce ``offline``, the servers close.
+With ``--robots N`` (N > 1) the robots start on distinct cells and a fleet coordinator drives
+them: deliveries go to the fleet (the console's screen shows them driving errands without end;
+``--headless`` sends two per robot and waits for them all), and an observer on the broker checks
+that no two ever hold one cell. Everything is stopped on exit: robots announce ``offline``, the
+servers close.
 """
 
 from __future__ import annotations
@@ -45,8 +49,12 @@ class DemoBackend:
     """Broker (unless one is given), blob server and simulated robots, run in the background."""
 
     def __init__(self, course: Course, robots: list[str], mqtt_url: str | None = None,
-                 speed: float = 1.0) -> None:
+                 speed: float = 1.0, *, errands: bool = False) -> None:
+        """``errands``: with a fleet, keep it busy with random deliveries (the console's demo)."""
         self.speed = speed
+        self.fleet = len(robots) > 1
+        """Several robots: on distinct cells, driven by a coordinator."""
+        self.errands = errands
         """The simulated robots' speed, as a factor of the calibrated cruise and turn speeds."""
         self.course = course
         self.robots = robots
@@ -98,9 +106,15 @@ class DemoBackend:
             if not self._given_mqtt:
                 self.mqtt_url = await stack.enter_async_context(embedded_broker())
             drive = DriveConfig().faster(self.speed)
+            starts = fleet_starts(self.course, len(self.robots)) if self.fleet else [self.course.source]
+            # a fleet's robots carry the course (their own knowledge checks every release); a lone
+            # robot believes its plan's, as it always has
             tasks = [asyncio.create_task(run_service(RuntimeConfig(
-                robot_id=robot, mqtt_url=self.mqtt_url, start_cell=self.course.source, drive=drive)),
-                name=f"robot-{robot}") for robot in self.robots]
+                robot_id=robot, mqtt_url=self.mqtt_url, start_cell=starts[k] if self.fleet else starts[0],
+                drive=drive, course=self.course if self.fleet else None)),
+                name=f"robot-{robot}") for k, robot in enumerate(self.robots)]
+            if self.fleet:
+                tasks += await self._start_fleet()
             await self._wait_online()
             self._ready.set()
             log.info("demo backend ready: broker %s, blobs %s", self.mqtt_url, self.blob_url)
@@ -110,6 +124,25 @@ class DemoBackend:
             for task in tasks:
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
+
+    async def _start_fleet(self) -> list[asyncio.Task[None]]:
+        """The coordinator (and, for the console, a stream of errands), once every robot has joined."""
+        from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
+        from gridcourier.mqtt_url import BrokerAddress
+
+        coordinator = Coordinator(course_graph(self.course), CoordinatorConfig(robots=frozenset(self.robots)))
+        address = BrokerAddress.parse(self.mqtt_url)
+        started = [asyncio.create_task(coordinator.run(address), name="coordinator")]
+        try:
+            async with asyncio.timeout(30), coordinator.progress:
+                await coordinator.progress.wait_for(lambda: len(coordinator.core.names) == len(self.robots))
+        except TimeoutError:
+            raise ConfigError(f"only {len(coordinator.core.names)} of the demo's {len(self.robots)} "
+                              "robots joined the fleet coordinator") from None
+        if self.errands:
+            errands = _errands(self.course, address, len(self.robots))
+            started.append(asyncio.create_task(errands, name="errands"))
+        return started
 
     async def _wait_online(self) -> None:
         """Until every robot has announced itself online on the broker."""
@@ -137,6 +170,108 @@ class DemoBackend:
                     waiting.discard(str(msg.topic).split("/")[1])
                 if not waiting:
                     return
+
+
+def fleet_starts(course: Course, robots: int) -> list[tuple[int, int]]:
+    """Distinct start cells for a fleet: the source, then the free cells nearest it."""
+    from gridcourier.fleet.simulate import largest_component
+
+    graph = course_graph(course)
+    order = [graph.cells[v] for v in largest_component(graph)]
+    order.sort(key=lambda c: (abs(c[0] - course.source[0]) + abs(c[1] - course.source[1]), c))
+    if len(order) < 2 * robots:
+        raise ConfigError(f"{robots} robots do not fit on {course.name or 'the course'}: it has "
+                          f"{len(order)} connected free cells (a fleet needs twice as many as robots)")
+    return order[:robots]
+
+
+def course_graph(course: Course) -> Any:
+    """The fleet planner's graph of the course's free cells."""
+    from gridcourier.fleet.instance import Graph
+
+    return Graph.from_free([[course.is_free((r, c)) for c in range(course.cols)] for r in range(course.rows)],
+                           course.name or "course")
+
+
+def _errand_cells(course: Course) -> list[tuple[int, int]]:
+    from gridcourier.fleet.simulate import largest_component
+
+    graph = course_graph(course)
+    return [graph.cells[v] for v in largest_component(graph)]
+
+
+async def _send_errands(client: Any, cells: list[tuple[int, int]], rng: Any, first: int,
+                        count: int) -> list[str]:
+    from gridcourier.mqtt import publish
+    from gridcourier.protocol import FleetTask, fleet_topic
+
+    ids = []
+    for k in range(first, first + count):
+        start, goal = rng.sample(cells, 2)
+        ids.append(f"demo-{k}")
+        task = FleetTask(id=ids[-1], start=start, goal=goal)
+        await publish(client, fleet_topic("fleet", "tasks"), task.to_json(), qos=1)
+    return ids
+
+
+async def _errands(course: Course, address: Any, robots: int) -> None:
+    """Keep the fleet busy: a new random delivery each time one is done, ``robots`` open at once."""
+    import random
+
+    from gridcourier.mqtt import connection, subscribe
+    from gridcourier.protocol import fleet_topic
+
+    cells, rng = _errand_cells(course), random.Random(0)
+    async with connection(address) as client:
+        await subscribe(client, fleet_topic("fleet", "events"), qos=1)
+        sent = len(await _send_errands(client, cells, rng, 1, robots))
+        async for msg in client.messages:
+            if isinstance(msg.payload, bytes) and b'"task_done"' in msg.payload:
+                sent += len(await _send_errands(client, cells, rng, sent + 1, 1))
+
+
+async def _deliver_and_watch(course: Course, backend: DemoBackend, count: int,
+                             timeout_s: float) -> dict[str, Any]:
+    """Send ``count`` random deliveries to the fleet; wait until they are done, watching occupancy."""
+    import random
+
+    from gridcourier.coordinator.sim import Observer
+    from gridcourier.mqtt import connection, subscribe
+    from gridcourier.mqtt_url import BrokerAddress
+    from gridcourier.protocol import fleet_topic
+
+    graph = course_graph(course)
+    observer = Observer(graph, set(backend.robots))
+    t0 = time.perf_counter()
+    async with connection(BrokerAddress.parse(backend.mqtt_url)) as client:
+        for which in ("state", "event"):
+            await subscribe(client, f"gridcourier/+/{which}", qos=1)
+        await subscribe(client, fleet_topic("fleet", "events"), qos=1)
+        ids: set[str] = set()
+        try:
+            async with asyncio.timeout(timeout_s):
+                async for msg in client.messages:
+                    observer.take(str(msg.topic), msg.payload if isinstance(msg.payload, bytes) else b"")
+                    if not ids and len(observer.occupancy.at) == len(backend.robots):  # every robot seen
+                        cells = _errand_cells(course)
+                        ids = set(await _send_errands(client, cells, random.Random(0), 1, count))
+                    if ids and ids <= observer.done_ids:
+                        break
+        except TimeoutError:
+            pass
+    done = len(ids & observer.done_ids)
+    return {"robots": len(backend.robots), "tasks": count, "tasks_done": done,
+            "collisions": len(observer.occupancy.collisions), "arrived": done == count and not
+            observer.occupancy.collisions, "drive_s": round(time.perf_counter() - t0, 2)}
+
+
+def run_headless_fleet(course: Course, backend: DemoBackend, timeout_s: float,
+                       say: Callable[[str], None] = lambda line: None) -> dict[str, Any]:
+    """Deliveries to the fleet, two per robot; the JSON summary once they are all done."""
+    count = 2 * len(backend.robots)
+    say(f"{count} deliveries sent to the fleet of {len(backend.robots)} (at most {timeout_s:g} s)")
+    summary: dict[str, Any] = {"course": course.name, "mqtt": backend.mqtt_url}
+    return summary | asyncio.run(_deliver_and_watch(course, backend, count, timeout_s))
 
 
 async def _publish_and_wait(plan: Any, backend: DemoBackend, robot: str, timeout_s: float) -> dict[str, Any]:
@@ -221,7 +356,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
             f"{len(robots)} simulated robot{'s' if len(robots) > 1 else ''}")
         with DemoBackend(course, robots, args.mqtt, args.speed) as backend:
             say(f"broker {backend.mqtt_url}, blob server {backend.blob_url}: {', '.join(robots)} online")
-            summary = run_headless(course, backend, args.algo, robots[0], args.timeout, say)
+            if backend.fleet:
+                summary = run_headless_fleet(course, backend, args.timeout, say)
+            else:
+                summary = run_headless(course, backend, args.algo, robots[0], args.timeout, say)
         print(json.dumps(summary))
         return 0 if summary.get("arrived") else 1
 
@@ -229,7 +367,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from gridcourier.console.settings import ConsoleSettings, log_to_file
 
     log_file = log_to_file()
-    with DemoBackend(course, robots, args.mqtt, args.speed) as backend:
+    with DemoBackend(course, robots, args.mqtt, args.speed, errands=True) as backend:
         settings = ConsoleSettings(mqtt=backend.mqtt_url, robot=robots[0], jsonblob=backend.blob_url)
         app = ConsoleApp(course, settings=settings, course_path=args.course)
         app.run()

@@ -71,6 +71,9 @@ def test_demo_against_a_given_broker_with_two_robots(tmp_path: Path,
                      "--speed", "1.8"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["mqtt"] == url and summary["arrived"]
+    # two robots are a fleet: distinct cells, deliveries through the coordinator, no shared cell
+    assert summary["robots"] == 2 and summary["tasks_done"] == summary["tasks"] == 4
+    assert summary["collisions"] == 0
 
 
 def test_demo_bad_arguments_are_one_line_errors(tmp_path: Path) -> None:
