@@ -327,3 +327,22 @@ def test_the_broker_password_comes_from_a_file_of_its_own(tmp_path: Path) -> Non
 
         with pytest.raises(ConfigError, match="chmod 600"):
             asyncio.run(refused())
+
+
+FLEET_UNIT = UNIT.parent / "gridcourier-fleet.service"
+
+
+@needs_systemd
+def test_the_fleet_coordinators_unit_verifies_and_is_hardened(tmp_path: Path) -> None:
+    exe = Path(sys.executable).parent / "gridcourier"
+    text = FLEET_UNIT.read_text().replace("/opt/gridcourier/.venv/bin/gridcourier", str(exe))
+    assert "fleet serve --mqtt ${FLEET_MQTT}" in text and "--state /var/lib/gridcourier/" in text
+    unit = tmp_path / FLEET_UNIT.name
+    unit.write_text(text.replace("EnvironmentFile=/etc/gridcourier/fleet.env", "Environment=FLEET_MQTT=mqtt://x"))
+    done = subprocess.run(["systemd-analyze", "verify", unit.name], cwd=tmp_path, capture_output=True,
+                          text=True, check=False)
+    assert done.returncode == 0 and unit.name not in done.stderr, done.stderr
+    done = subprocess.run(["systemd-analyze", "security", "--offline=true", unit.name], cwd=tmp_path,
+                          capture_output=True, text=True, check=False)
+    found = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", done.stdout)
+    assert found and float(found.group(1)) <= 4.0, done.stdout[-600:]
