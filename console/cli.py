@@ -132,6 +132,8 @@ JOB_ANSWER_S = 10.0
 def cmd_deliver(args: argparse.Namespace) -> int:
     """``gridcourier deliver``: learn each leg of a delivery (or take a prepared job, ``--job``) and
     send the job to the robot; exit 0 once the robot took it (with ``--follow``: once it is done)."""
+    if args.fleet is not None:
+        return _deliver_to_fleet(args)
     if not args.mqtt and not args.out:
         raise ConfigError("deliver needs a broker (--mqtt URL or GRIDCOURIER_MQTT) or a file (--out)")
     if args.follow and not args.mqtt:
@@ -156,6 +158,52 @@ def cmd_deliver(args: argparse.Namespace) -> int:
               f"job {job.job_id}: {summary['moves']} moves -> {args.out}")
         return 0
     return _send_job(args, job, summary)
+
+
+def _deliver_to_fleet(args: argparse.Namespace) -> int:
+    """``deliver --fleet NAME``: one errand (a pickup, then a drop-off) to a fleet coordinator, which
+    picks the robot and plans it with the rest; exit 0 once queued (``--follow``: done), 1 refused,
+    3 when the coordinator said nothing in time."""
+    from gridcourier.console.links import fleet_task
+    from gridcourier.places import resolve_where
+    from gridcourier.protocol import FleetTask, check_robot_id
+    from gridcourier.rl.course import load_course
+
+    check_robot_id(args.fleet)
+    if not args.mqtt:
+        raise ConfigError("deliver --fleet needs a broker: give --mqtt URL")
+    if args.job is not None or args.out or args.robot or args.key_file or args.start:
+        raise ConfigError("deliver --fleet takes a COURSE and --stops only (the fleet picks the robot)")
+    if args.course is None or args.stops is None:
+        raise ConfigError("deliver --fleet needs a COURSE and --stops PICKUP,DROPOFF")
+    from gridcourier.console.deliveries import split_stops
+
+    wheres = split_stops(args.stops)
+    if len(wheres) != 2:
+        raise ConfigError(f"a fleet delivery is two stops, a pickup and a drop-off; got {len(wheres)}")
+    course = load_course(args.course)
+    start, goal = (resolve_where(course, w, f"stop {k + 1}") for k, w in enumerate(wheres))
+    task = FleetTask(id=uuid.uuid4().hex[:16], start=start, goal=goal)
+    summary: dict[str, Any] = {"fleet": args.fleet, "task_id": task.id, "start": list(start),
+                               "goal": list(goal)}
+    ends = ("task_done", "task_rejected") if args.follow else ("task_queued", "task_rejected")
+    wait_s = args.timeout if args.follow else min(args.timeout, JOB_ANSWER_S)
+    answer = asyncio.run(fleet_task(args.mqtt, args.fleet, task, ends, timeout_s=wait_s))
+    if answer is None:
+        print(f"gridcourier: error: fleet {args.fleet!r} did not answer (is fleet serve running on this "
+              "broker?)", file=sys.stderr)
+        return 3
+    summary["answer"] = answer.get("event")
+    if answer.get("robot") is not None:
+        summary["robot_id"] = str(answer["robot"])[:64]
+    print(json.dumps(summary) if args.json else f"task {task.id}: {summary['answer']} by fleet {args.fleet}")
+    if answer.get("event") == "task_rejected":
+        from gridcourier.console.literal import literal
+
+        print(f"gridcourier: error: fleet {args.fleet} refused the delivery: "
+              f"{literal(str(answer.get('reason', '')), oneline=True, limit=300)}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _learned_job(args: argparse.Namespace) -> tuple[Job, dict[str, Any]]:

@@ -23,15 +23,19 @@ from gridcourier.jobs import Job
 from gridcourier.mqtt import Backoff, connection, keep_connected, subscribe
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import (
+    MAX_MESSAGE_BYTES,
     Command,
+    FleetTask,
     Plan,
     RobotEvent,
     RobotReport,
     RobotState,
     check_robot_id,
+    fleet_topic,
     parse_robot_message,
     topic,
 )
+from gridcourier.untrusted import load_json
 
 log = logging.getLogger(__name__)
 
@@ -175,6 +179,34 @@ async def follow_job(url: str, robot_id: str, job_id: str, on_event: Callable[[R
     except NoAnswer:
         raise NoAnswer(f"job {job_id} did not end within {timeout_s:g} s" if ends == JOB_ENDS else
                        f"{robot_id} did not answer job {job_id} within {timeout_s:g} s") from None
+
+
+async def fleet_task(url: str, fleet: str, task: FleetTask, ends: tuple[str, ...], *,
+                     timeout_s: float = 5.0, ca_file: str | None = None) -> dict[str, Any] | None:
+    """Give ``task`` to fleet coordinator ``fleet`` and return its first event about it that is
+    one of ``ends`` (``task_queued``, ``task_done``, ``task_rejected``); None after ``timeout_s``."""
+    address = BrokerAddress.parse(url)
+    events = fleet_topic(fleet, "events")
+    try:
+        async with connection(address, address.tls_context(ca_file), logger=log, timeout=timeout_s) as client:
+            await client.subscribe(events, qos=1)
+            await client.publish(fleet_topic(fleet, "tasks"), task.to_json(), qos=1)
+            async with asyncio.timeout(timeout_s):
+                async for msg in client.messages:
+                    if str(msg.topic) != events or not isinstance(msg.payload, bytes):
+                        continue
+                    try:
+                        event = load_json(msg.payload, "fleet event", max_bytes=MAX_MESSAGE_BYTES,
+                                          max_depth=4)
+                    except PlanError:
+                        continue  # not ours to show; a bad one is not an answer
+                    if isinstance(event, dict) and event.get("id") == task.id and event.get("event") in ends:
+                        return event
+    except TimeoutError:
+        return None
+    except aiomqtt.MqttError as exc:
+        raise PublishError(f"cannot reach the broker at {address}: {exc}") from exc
+    return None
 
 
 async def clear_retained(url: str, topics: list[str], *, timeout_s: float = 5.0,

@@ -177,9 +177,13 @@ class Coordinator:
             self._fail(robot, "went offline")
 
     def _task(self, task: FleetTask) -> None:
-        start, goal = (self.graph.vertex(c, what) for c, what in ((task.start, "task start"),
-                                                                 (task.goal, "task goal")))
-        self.core.add_task(task.id, start, goal)
+        try:
+            start, goal = (self.graph.vertex(c, what) for c, what in ((task.start, "task start"),
+                                                                     (task.goal, "task goal")))
+            self.core.add_task(task.id, start, goal)
+        except FleetError as exc:  # the sender hears why, on the fleet's events
+            self._events.append({"event": "task_rejected", "id": task.id, "reason": str(exc)[:300]})
+            raise
         self._events.append({"event": "task_queued", "id": task.id})
 
     def _state(self, robot: str, state: RobotState) -> None:

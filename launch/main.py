@@ -241,6 +241,9 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     deliver.add_argument("--mqtt", metavar="URL",
                          help="broker, mqtt[s]://[user:pass@]host[:port] (required unless --out)")
     deliver.add_argument("--robot", metavar="ID", help="robot id (default courier-1)")
+    deliver.add_argument("--fleet", metavar="NAME",
+                         help="give the delivery to this fleet coordinator (fleet serve --name; usually "
+                              "fleet), which picks the robot: two stops, a pickup then a drop-off")
     deliver.add_argument("--out", metavar="JOB.json", help="also write the job here (without --mqtt: only)")
     deliver.add_argument("--from", dest="start", metavar="WHERE",
                          help="where the robot is (default: its retained state, else the course's source)")

@@ -180,3 +180,46 @@ def test_fleet_sim_with_the_full_runtime_holds_robots_and_never_shares_a_cell(
     assert result["runtime"] == "full" and result["tasks_done"] == 2, result
     assert result["collisions"] == 0 and result["deadlocks"] == 0 and result["malformed"] == 0
     assert result["events"] > 0
+
+
+async def test_deliver_to_the_fleet_is_done_by_the_robot_it_picks_and_a_bad_one_is_refused(
+        tmp_path: Path) -> None:
+    import sys
+
+    graph = parse_text_map("\n".join(MAP))
+    walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
+    course = Course(rows=len(MAP), cols=len(MAP[0]), source=(0, 0), destination=(4, 6), obstacles=walls)
+    plan_file = tmp_path / "floor.json"
+    plan_file.write_text(json.dumps(course.to_dict()))
+    other = tmp_path / "other.json"  # a floor whose (0, 3) is free: the fleet's has a wall there
+    other.write_text(json.dumps(Course(rows=5, cols=7, source=(0, 0), destination=(4, 6)).to_dict()))
+
+    async def deliver(*args: str) -> tuple[int, str, str]:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "gridcourier.launch", "deliver", *args, "--mqtt", url, "--json",
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        out, err = await proc.communicate()
+        return proc.returncode or 0, out.decode(), err.decode()
+
+    with mosquitto(tmp_path) as port:
+        url = f"mqtt://127.0.0.1:{port}"
+        code, _, err = await deliver(str(plan_file), "--fleet", "fleet", "--stops", "0,0,4,6", "--timeout", "1")
+        assert code == 3 and "did not answer" in err  # nobody serves that fleet yet
+        robot = make_linked("dl-1", url, start_cell=(4, 0), course=course)
+        coordinator = Coordinator(graph, CoordinatorConfig(robots=frozenset({"dl-1"})))
+        serving = asyncio.create_task(coordinator.run(BrokerAddress.parse(url)))
+        try:
+            async with running([robot]) as (service,):
+                await until(lambda: coordinator.core.names == ["dl-1"], 20, "the robot joined")
+                code, out, err = await deliver(str(plan_file), "--fleet", "fleet", "--stops", "0,0,4,6",
+                                               "--follow", "--timeout", "120")
+                assert code == 0, err
+                summary = json.loads(out)
+                assert summary["answer"] == "task_done" and summary["robot_id"] == "dl-1"
+                assert service.cell == (4, 6)
+                code, out, err = await deliver(str(other), "--fleet", "fleet", "--stops", "0,3,4,6")
+                assert code == 1 and json.loads(out)["answer"] == "task_rejected"
+                assert "obstacle" in err and err.count("\n") == 1
+        finally:
+            serving.cancel()
+            await asyncio.gather(serving, return_exceptions=True)
