@@ -203,7 +203,8 @@ async def test_deliver_to_the_fleet_is_done_by_the_robot_it_picks_and_a_bad_one_
 
     with mosquitto(tmp_path) as port:
         url = f"mqtt://127.0.0.1:{port}"
-        code, _, err = await deliver(str(plan_file), "--fleet", "fleet", "--stops", "0,0,4,6", "--timeout", "1")
+        code, _, err = await deliver(str(plan_file), "--fleet", "fleet", "--stops", "0,0,4,6",
+                                     "--timeout", "1")
         assert code == 3 and "did not answer" in err  # nobody serves that fleet yet
         robot = make_linked("dl-1", url, start_cell=(4, 0), course=course)
         coordinator = Coordinator(graph, CoordinatorConfig(robots=frozenset({"dl-1"})))
