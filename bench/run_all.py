@@ -36,6 +36,7 @@ BENCHMARKS: list[tuple[str, list[str], str | None]] = [
     ("bench_fleet.py", ["--quick"], None),
     ("bench_fleet_optimal.py", ["--instances", "8"], None),
     ("bench_fleet_exec.py", ["--runs", "5"], None),
+    ("bench_fleet_scale.py", ["--robots", "50", "--steps", "50"], "mosquitto"),
 ]
 
 

@@ -69,7 +69,7 @@ class CoordinatorConfig:
     """Take part only these robots (with ``robot_prefix``, robots matching both)."""
     state_path: Path | None = None
     """The crash-safe state file; None keeps the state in memory only."""
-    lookahead: int = 2
+    lookahead: int = 4
     """Plan steps planned ahead of the robots."""
     quarter_turn_steps: int = 1
     """Plan steps a quarter turn takes (a U-turn twice that)."""

@@ -5,9 +5,10 @@ one :class:`Coordination`: they feed it the robots' reports (:meth:`join`, :meth
 :meth:`finished`, :meth:`fail`) and tasks, call :meth:`advance`, and send the releases it returns.
 It plans a few steps ahead of the median robot (``lookahead``): far enough that a robot on time
 has its next move released as soon as its cell clears, near enough that robots do not queue for
-cells behind visits planned for late robots (2 did 12% more tasks than 4 on random-32-32-20 with
-100 robots; replanning the unreleased moves every tick did worse). Its state is one JSON-ready
-value (:meth:`to_dict`).
+cells behind visits planned for late robots. On random-32-32-20 with 100 robots the tasks done in
+500 ticks hardly depend on it (medians of 8 seeds: 488, 453, 471, 489 and 486 for 1, 2, 3, 4 and 6
+steps); replanning every unreleased move each tick did worse. Its state is one JSON-ready value
+(:meth:`to_dict`).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ class Release:
 class Coordination:
     """Everything the coordinator knows and decides, as a value."""
 
-    def __init__(self, graph: Graph, *, quarter_turn_steps: int = 1, lookahead: int = 2,
+    def __init__(self, graph: Graph, *, quarter_turn_steps: int = 1, lookahead: int = 4,
                  seed: int = 0) -> None:
         if not 1 <= lookahead <= 1000:
             raise FleetError(f"lookahead must be 1 to 1000 steps, got {lookahead}")

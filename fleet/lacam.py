@@ -144,10 +144,11 @@ class Pibt:
 
     def _swap_needed(self, pusher: int, puller: int, v_pusher: int, v_puller: int) -> bool:
         """Whether ``pusher`` driving ``puller`` ahead of it meets a dead end or no branch before
-        they could pass, while both want to go the other's way. Unless goals hold, never when the
-        one ahead would reach its goal on the way: it frees up there and is pushed on (two
-        lifelong robots bound for one cell, or the one ahead bound for a cell before the other's,
-        were swapped back and forth for ever)."""
+        they could pass, while both want to go the other's way. Unless goals hold, only for a dead
+        end: a robot that reaches its goal on the way frees up there and is pushed on like any
+        other (lifelong robots bound for one cell, the one ahead bound for a cell before the
+        other's, or the one behind bound for a cell the other must pass back through, were
+        swapped back and forth for ever)."""
         d_push, d_pull = self.dist[pusher], self.dist[puller]
         while d_push[v_puller] < d_push[v_pusher]:
             if not self.goals_hold and d_pull[v_puller] == 0:
@@ -158,8 +159,8 @@ class Pibt:
             if ways == 0:
                 break
             v_pusher, v_puller = v_puller, other
-        return d_pull[v_pusher] < d_pull[v_puller] and (d_push[v_pusher] == 0
-                                                         or d_push[v_puller] < d_push[v_pusher])
+        at_goal = d_push[v_pusher] == 0 and self.goals_hold
+        return d_pull[v_pusher] < d_pull[v_puller] and (at_goal or d_push[v_puller] < d_push[v_pusher])
 
     def _swap_room(self, v_pusher: int, v_puller: int) -> bool:
         """Whether backing out from ``v_puller`` (away from ``v_pusher``) reaches a branch."""

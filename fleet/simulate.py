@@ -33,7 +33,7 @@ class SimConfig:
     delays: Delays = field(default_factory=Delays)
     seed: int = 0
     quarter_turn_ticks: int = 1
-    lookahead: int = 2
+    lookahead: int = 4
     failures: tuple[tuple[int, int, int | None], ...] = ()
     """(tick, robot number from 1, tick it comes back or None): robots that stop for good"""
     restart_at: tuple[int, ...] = ()

@@ -347,7 +347,7 @@ def _add_fleet_service_commands(fleet_sub: argparse._SubParsersAction[_Parser]) 
     serve.add_argument("--state", help="crash-safe state file (kept across restarts)")
     serve.add_argument("--name", default="fleet", help="the coordinator's name in its topics (default fleet)")
     serve.add_argument("--robot-prefix", help="take part only robots whose id starts with this")
-    serve.add_argument("--lookahead", type=int, default=2, help="plan steps ahead of the robots (default 2)")
+    serve.add_argument("--lookahead", type=int, default=4, help="plan steps ahead of the robots (default 4)")
     serve.add_argument("--quarter-turn-steps", type=int, default=1,
                        help="plan steps a quarter turn takes (default 1)")
     serve.add_argument("--key", help="sign releases with this key file (robots that take only signed plans)")

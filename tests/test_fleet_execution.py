@@ -241,12 +241,13 @@ def test_lifelong_robots_bound_for_one_cell_do_not_swap_back_and_forth() -> None
     assert acyclic(schedule)
 
 
-@pytest.mark.parametrize("seed", [9, 13])
-def test_the_warehouse_runs_that_stalled_on_corridor_swaps_do_every_task(seed: int) -> None:
-    # bench_fleet_exec.py's seeds 9 (two robots bound for one cell) and 13 (the one ahead bound for
-    # a cell before the other's): lifelong PIBT swapped them back and forth and no task got done
+@pytest.mark.parametrize("seed, lookahead", [(9, 4), (13, 4), (511, 2)])
+def test_the_warehouse_runs_that_stalled_on_corridor_swaps_do_every_task(seed: int, lookahead: int) -> None:
+    # bench_fleet_exec.py's seeds 9 (two robots bound for one cell), 13 (the one ahead bound for a
+    # cell before the other's) and 511 (the one behind bound for a cell in the way of the other's
+    # way back): lifelong PIBT swapped them back and forth and no task got done
     draw = random.Random(seed)
     delays = Delays(p=round(draw.uniform(0.0, 0.02), 4), max_ticks=draw.randint(1, 200))
     graph = read_map(MAPS / "warehouse-10-20-10-2-1.map")
-    result = simulate(graph, SimConfig(robots=50, tasks=100, delays=delays, seed=seed, lookahead=4))
+    result = simulate(graph, SimConfig(robots=50, tasks=100, delays=delays, seed=seed, lookahead=lookahead))
     assert result["tasks_done"] == 100 and result["collisions"] == 0 and result["deadlocks"] == 0
