@@ -91,6 +91,19 @@ def cmd_fleet_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fleet_watch(args: argparse.Namespace) -> int:
+    """``gridcourier fleet watch``: a fleet coordinator's robots, live, on the map."""
+    from gridcourier.console.fleet_watch import FleetWatchApp
+    from gridcourier.fleet.instance import read_map
+    from gridcourier.protocol import check_robot_id
+
+    if not args.mqtt:
+        raise ConfigError("fleet watch needs a broker: give --mqtt URL or set GRIDCOURIER_MQTT")
+    check_robot_id(args.fleet)
+    FleetWatchApp(read_map(args.map), args.mqtt, args.fleet, ca_file=args.ca_file).run()
+    return 0
+
+
 def cmd_robot_command(args: argparse.Namespace) -> int:
     """``gridcourier cmd``: send a command and wait for the robot's answer; prints one JSON object.
 

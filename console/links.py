@@ -25,6 +25,7 @@ from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import (
     MAX_MESSAGE_BYTES,
     Command,
+    FleetState,
     FleetTask,
     Plan,
     RobotEvent,
@@ -207,6 +208,33 @@ async def fleet_task(url: str, fleet: str, task: FleetTask, ends: tuple[str, ...
     except aiomqtt.MqttError as exc:
         raise PublishError(f"cannot reach the broker at {address}: {exc}") from exc
     return None
+
+
+async def watch_fleet(url: str, fleet: str, on_state: Callable[[FleetState], None],
+                      on_link: OnLinkChange, *, ca_file: str | None = None,
+                      backoff: Backoff | None = None) -> None:
+    """Hand every state fleet coordinator ``fleet`` publishes to ``on_state``, through broker
+    restarts, until cancelled; a malformed one is logged and skipped."""
+    address = BrokerAddress.parse(url)
+    tls = address.tls_context(ca_file)
+    name = fleet_topic(fleet, "state")
+
+    async def session() -> None:
+        async with connection(address, tls, logger=log, keepalive=10) as client:
+            await subscribe(client, name, qos=1)
+            on_link(True, str(address))
+            async for msg in client.messages:
+                if str(msg.topic) != name or not isinstance(msg.payload, bytes) or not msg.payload:
+                    continue
+                try:
+                    on_state(FleetState.from_json(msg.payload))
+                except PlanError as exc:
+                    log.warning("dropped a fleet state: %s", exc)
+
+    def lost(exc: Exception, wait_s: float) -> None:
+        on_link(False, f"{address}: {exc}")
+
+    await keep_connected(session, backoff=backoff or Backoff(initial_s=0.25, max_s=5.0), on_lost=lost)
 
 
 async def clear_retained(url: str, topics: list[str], *, timeout_s: float = 5.0,

@@ -311,9 +311,14 @@ class Coordinator:
         await keep_connected(lambda: self.session(address, tls, ready), backoff=Backoff(), on_lost=lost)
 
 
+#: The most horizon cells a robot shows in the fleet state (the console draws a few steps ahead).
+STATE_HORIZON = 32
+
+
 def _cells(view: dict[str, Any]) -> dict[str, Any]:
-    return {k: ([list(c) for c in v] if k in ("released", "horizon") else list(v) if k == "cell" else v)
-            for k, v in view.items()}
+    """A robot's view as the fleet state carries it (:class:`gridcourier.protocol.FleetState`)."""
+    return dict(view, cell=list(view["cell"]), released=[list(c) for c in view["released"]],
+                horizon=[list(c) for c in view["horizon"][:STATE_HORIZON]])
 
 
 

@@ -224,3 +224,37 @@ async def test_deliver_to_the_fleet_is_done_by_the_robot_it_picks_and_a_bad_one_
         finally:
             serving.cancel()
             await asyncio.gather(serving, return_exceptions=True)
+
+
+async def test_the_fleet_watch_shows_every_robot_its_release_and_whom_it_waits_for(tmp_path: Path) -> None:
+    from gridcourier.console.fleet_watch import FleetWatchApp
+
+    graph = parse_text_map("\n".join(MAP))
+    coordinator = Coordinator(graph, CoordinatorConfig())
+    core = coordinator.core
+    core.join("left", graph.index[(2, 1)], 2)
+    core.join("right", graph.index[(2, 5)], 0)
+    core.join("out", graph.index[(0, 6)], 0)
+    core.add_task("across", graph.index[(2, 1)], graph.index[(2, 6)])
+    core.fail("out")
+    core.advance()
+    with mosquitto(tmp_path) as port:
+        url = f"mqtt://127.0.0.1:{port}"
+        async with connection(BrokerAddress.parse(url), keepalive=10) as client:
+            await publish(client, fleet_topic("fleet", "state"), b'{"robots": {"x": {"cell": "nowhere"}}}',
+                          qos=1)  # malformed: skipped
+            await publish(client, fleet_topic("fleet", "state"), json.dumps(coordinator.summary()), qos=1,
+                          retain=True)
+        app = FleetWatchApp(graph, url)
+        async with app.run_test(size=(70, 14)) as pilot:
+            await until(lambda: app.state is not None, 10, "the coordinator's state")
+            grid = app.grid
+            assert app.picked == "left" and grid.overlay.robot is not None and grid.overlay.robot[0] == (2, 1)
+            assert set(grid.overlay.others) == {(2, 5), (0, 6)}
+            view = core.robot_view("left")
+            assert view["released"] or view["horizon"]  # it has somewhere to go
+            status = str(app.query_one("#status").render())
+            assert "3 robots" in status and "task across" in status and "tasks 1 open" in status
+            await pilot.press("t")  # "out" comes next, by name
+            assert app.picked == "out"
+            assert "out (an obstacle)" in str(app.query_one("#status").render())

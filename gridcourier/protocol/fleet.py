@@ -155,3 +155,71 @@ class FleetTask:
             raise PlanError(f"task id must be 1-64 printable characters, got {data.get('id')!r:.60}")
         return cls(id=task_id, start=_cell(data.get("start"), "task start"),
                    goal=_cell(data.get("goal"), "task goal"))
+
+
+#: The largest fleet state accepted (a coordinator of a few hundred robots sends tens of kB).
+MAX_FLEET_STATE_BYTES = 2_000_000
+
+#: The most robots a fleet state may list.
+MAX_FLEET_ROBOTS = 10_000
+
+
+@dataclass(frozen=True, kw_only=True)
+class FleetRobot:
+    """One robot as the coordinator's retained state shows it."""
+
+    cell: Cell
+    released: tuple[Cell, ...] = ()
+    """the cells of the moves it may drive now, in order"""
+    horizon: tuple[Cell, ...] = ()
+    """the cells planned after those, not yet released"""
+    waits_for: str | None = None
+    """the robot its next planned move waits for"""
+    task: str | None = None
+    failed: bool = False
+    """stopped for good: an obstacle the others are planned around"""
+
+
+@dataclass(frozen=True, kw_only=True)
+class FleetState:
+    """The coordinator's retained state (``gridcourier-fleet/<name>/state``), read bounded."""
+
+    name: str
+    robots: dict[str, FleetRobot]
+    tasks_open: int = 0
+    tasks_waiting: int = 0
+    tasks_done: int = 0
+    ts: str | None = None
+
+    @classmethod
+    def from_json(cls, payload: bytes | str) -> FleetState:
+        """Parse the state from untrusted bytes; PlanError names the field at fault."""
+        data = load_json(payload, "fleet state", max_bytes=MAX_FLEET_STATE_BYTES, max_depth=5)
+        if not isinstance(data, Mapping):
+            raise PlanError(f"a fleet state must be a JSON object, got {type(data).__name__}")
+        robots = data.get("robots")
+        if not isinstance(robots, Mapping) or len(robots) > MAX_FLEET_ROBOTS:
+            raise PlanError(f"fleet state robots must be an object of at most {MAX_FLEET_ROBOTS} robots")
+        parsed = {}
+        for robot_id, view in robots.items():
+            check_robot_id(robot_id)
+            if not isinstance(view, Mapping):
+                raise PlanError(f"fleet state robot {robot_id!r:.40} is not an object")
+            parsed[robot_id] = FleetRobot(
+                cell=_cell(view.get("cell"), f"{robot_id:.40} cell"),
+                released=_cells(view.get("released", []), f"{robot_id:.40} released"),
+                horizon=_cells(view.get("horizon", []), f"{robot_id:.40} horizon"),
+                waits_for=text_field(view.get("waits_for"), "waits_for"),
+                task=text_field(view.get("task"), "task"),
+                failed=view.get("failed") is True)
+        name = text_field(data.get("name"), "name") or ""
+        return cls(name=name, robots=parsed, tasks_open=_count(data.get("tasks_open", 0), "tasks_open"),
+                   tasks_waiting=_count(data.get("tasks_waiting", 0), "tasks_waiting"),
+                   tasks_done=_count(data.get("tasks_done", 0), "tasks_done"),
+                   ts=text_field(data.get("ts"), "ts"))
+
+
+def _cells(value: object, what: str) -> tuple[Cell, ...]:
+    if not isinstance(value, list) or len(value) > MAX_RELEASE_MOVES:
+        raise PlanError(f"{what} must be a list of at most {MAX_RELEASE_MOVES} cells")
+    return tuple(_cell(c, what) for c in value)
