@@ -204,7 +204,15 @@ class Coordinator:
         log.info("coordinator: %s %s at %s", robot, "rejoined" if failed else "joined", state.cell)
 
     def _event(self, robot: str, event: RobotEvent) -> None:
-        if event.event not in ("move_start", "move_done") or robot not in self.core.index:
+        if robot not in self.core.index:
+            return
+        if event.event == "plan_rejected" and event.source == "fleet":
+            # the robot will not drive what it was released (it restarted and lost its epoch, or
+            # its own map disagrees): an obstacle until it reports itself idle, in a new epoch
+            if self.core.index[robot] not in self.core.failed:
+                self._fail(robot, f"refused its release: {event.reason or 'no reason given'}")
+            return
+        if event.event not in ("move_start", "move_done"):
             return
         if event.plan_id != self.epochs.get(robot) or event.move is None:
             return  # from another time in the fleet

@@ -258,3 +258,31 @@ async def test_the_fleet_watch_shows_every_robot_its_release_and_whom_it_waits_f
             await pilot.press("t")  # "out" comes next, by name
             assert app.picked == "out"
             assert "out (an obstacle)" in str(app.query_one("#status").render())
+
+
+async def test_a_robot_that_lost_its_epoch_is_taken_out_and_joins_again(tmp_path: Path) -> None:
+    # as after a restart faster than the broker noticed: the coordinator's next release names an
+    # epoch the robot does not know; it refuses it, and the coordinator plans around it until it
+    # is back in a new epoch
+    graph = parse_text_map("\n".join(MAP))
+    walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
+    course = Course(rows=len(MAP), cols=len(MAP[0]), source=(0, 0), destination=(4, 6), obstacles=walls)
+    with mosquitto(tmp_path) as port:
+        url = f"mqtt://127.0.0.1:{port}"
+        robot = make_linked("ep-1", url, start_cell=(0, 0), course=course, state_interval_s=0.5)
+        coordinator = Coordinator(graph, CoordinatorConfig(robots=frozenset({"ep-1"})))
+        serving = asyncio.create_task(coordinator.run(BrokerAddress.parse(url)))
+        try:
+            async with running([robot]) as (service,), connection(BrokerAddress.parse(url)) as client:
+                await until(lambda: coordinator.core.names == ["ep-1"], 20, "the robot joined")
+                first = coordinator.epochs["ep-1"]
+                await publish(client, fleet_topic("fleet", "tasks"),
+                              FleetTask(id="far", start=(0, 0), goal=(4, 6)).to_json(), qos=1)
+                await until(lambda: service.releases.done >= 1, 60, "the robot under way")
+                service.releases.forget()  # what a restart does to it
+                await until(lambda: coordinator.epochs["ep-1"] != first, 60, "a new epoch")
+                await until(lambda: service.cell == (4, 6), 90, "the task done all the same")
+                assert coordinator.core.done_count == 1
+        finally:
+            serving.cancel()
+            await asyncio.gather(serving, return_exceptions=True)
