@@ -15,7 +15,7 @@ import asyncio
 import logging
 import random
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
@@ -151,6 +151,23 @@ class Observer:
             self.occupancy.done(parts[1], index[report.cell])
 
 
+async def observe(address: BrokerAddress, observer: Observer, *, fleet: str = "fleet",
+                  ready: Callable[[], None] | None = None,
+                  after: Callable[[], Awaitable[None]] | None = None) -> None:
+    """Feed ``observer`` every robot's state and events and the fleet's events, until cancelled
+    (``ready`` once subscribed; ``after`` awaited after each message)."""
+    async with connection(address, logger=log, keepalive=30) as client:
+        for which in ("state", "event"):
+            await subscribe(client, f"gridcourier/+/{which}", qos=1)
+        await subscribe(client, fleet_topic(fleet, "events"), qos=1)
+        if ready is not None:
+            ready()
+        async for message in client.messages:
+            observer.take(str(message.topic), message.payload if isinstance(message.payload, bytes) else b"")
+            if after is not None:
+                await after()
+
+
 async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: str = "robot",
                         clock: Callable[[], float] = time.perf_counter) -> dict[str, Any]:
     """Run ``config`` (its tasks or steps, delays, seed) through the broker at ``url``, robots
@@ -196,17 +213,6 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
                     robot.take(message.payload if isinstance(message.payload, bytes) else b"")
                     await poke()
 
-    async def observer_session(ready: asyncio.Event) -> None:
-        async with connection(address, logger=log, keepalive=30) as client:
-            await subscribe(client, "gridcourier/+/event", qos=1)
-            await subscribe(client, "gridcourier/+/state", qos=1)
-            await subscribe(client, fleet_topic("fleet", "events"), qos=1)
-            ready.set()
-            async for message in client.messages:
-                payload = message.payload if isinstance(message.payload, bytes) else b""
-                observer.take(str(message.topic), payload)
-                await poke()
-
     def quiet() -> bool:
         return (coordinator.flushed >= handled_target and observer.events >= published
                 and observer.fleet_events >= coordinator.events_sent
@@ -217,7 +223,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
         tasks = [group.create_task(coordinator.run(address, ready=coordinator_ready.set))]
         await coordinator_ready.wait()
         seen = asyncio.Event()
-        tasks.append(group.create_task(observer_session(seen)))
+        tasks.append(group.create_task(observe(address, observer, ready=seen.set, after=poke)))
         await seen.wait()
         for robot in robots:
             up = asyncio.Event()

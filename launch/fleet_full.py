@@ -15,13 +15,13 @@ import time
 from typing import Any
 
 from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
-from gridcourier.coordinator.sim import Observer
+from gridcourier.coordinator.sim import Observer, observe
 from gridcourier.errors import FleetError
 from gridcourier.fleet.instance import Graph
 from gridcourier.fleet.simulate import SimConfig, TaskFeed, percentile, placements
 from gridcourier.grid import Course, Direction
 from gridcourier.launch.robot import assemble
-from gridcourier.mqtt import connection, publish, subscribe
+from gridcourier.mqtt import connection, publish
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import Command, FleetTask, fleet_topic, topic
 from gridcourier.runtime.config import RuntimeConfig
@@ -91,17 +91,9 @@ async def run_full(graph: Graph, config: SimConfig, url: str, *, prefix: str = "
     held: dict[str, int] = {}
     stall = config.stall_ticks or 600 + 10 * config.delays.max_ticks
 
-    async def watch() -> None:
-        async with connection(address, keepalive=30) as client:
-            for which in ("state", "event"):
-                await subscribe(client, f"gridcourier/+/{which}", qos=1)
-            await subscribe(client, fleet_topic("fleet", "events"), qos=1)
-            async for message in client.messages:
-                payload = message.payload if isinstance(message.payload, bytes) else b""
-                observer.take(str(message.topic), payload)
-
     async with asyncio.TaskGroup() as group:
-        background = [group.create_task(watch()), group.create_task(coordinator.run(address))]
+        background = [group.create_task(observe(address, observer)),
+                      group.create_task(coordinator.run(address))]
         background += [group.create_task(r.service.run(r.tasks)) for r in robots]
         async with connection(address, keepalive=30) as client:
             async with asyncio.timeout(60):
