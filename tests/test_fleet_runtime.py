@@ -158,6 +158,10 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
         await service.on_mqtt("release", more.to_json().encode())  # repeats what it knows, adds one
         await until(lambda: service.cell == (2, 2), 30, "the one new move driven")
         assert [e["move"] for e in service.events if e["event"] == "move_done"] == [0, 1, 2, 3]
+        for stale in ("2020-01-01T00:00:00Z", "2999-01-01T00:00:00Z"):  # a replay; a clock far ahead
+            late = Release(robot_id="lone-1", epoch="e1", first=4, cells=((2, 1),), created_at=stale)
+            await service.on_mqtt("release", late.to_json().encode())
+            assert service.events[-1]["event"] == "plan_rejected" and service.releases.cells == []
         # in a fleet, a plan of its own would move it behind the coordinator's back
         assert not service.submit_plan(Plan(directions=(Direction.LEFT,)), "mqtt")
         service.command("estop")  # out of the fleet: its own again after resume

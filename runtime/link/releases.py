@@ -17,12 +17,13 @@ The robot's own knowledge wins: a release that leaves its course, jumps a cell, 
 from __future__ import annotations
 
 import logging
+from datetime import UTC, datetime
 from typing import TYPE_CHECKING
 
 from gridcourier.errors import PlanError
 from gridcourier.fields import check_fits
 from gridcourier.grid import Cell, cells_to_directions
-from gridcourier.protocol import Plan, Release, utc_now_iso
+from gridcourier.protocol import Plan, Release, future_problem, parse_time, utc_now_iso
 from gridcourier.signing import verify
 
 if TYPE_CHECKING:
@@ -43,6 +44,8 @@ class Releases:
         """cells of the released moves ``done``, ``done + 1``, ... not yet driven"""
         self.refused = 0
         self.revision = 0
+        self.created_at: str | None = None
+        """the newest release's time: the plan it is driven as carries it (a replay is older)"""
 
     @property
     def driving(self) -> bool:
@@ -67,6 +70,15 @@ class Releases:
             raise PlanError(f"release is for robot {release.robot_id!r:.40}, this is {host.robot_id!r}")
         if host._key is not None:
             verify(release, host._key)
+        problem = future_problem(release.created_at, datetime.now(UTC), "release")
+        if problem is not None:
+            raise PlanError(problem)
+        created, newest = parse_time(release.created_at), host.latest_created
+        if created is not None and newest is not None and created < newest:
+            # a release older than what this robot drove last: replayed, or from a coordinator
+            # that is not the fleet's now (the state file keeps the newest across restarts)
+            raise PlanError(f"release was made at {release.created_at:.40}, before the newest plan or "
+                            "release taken (replayed or stale)")
         if host.state in ("estop", "fault", "lost"):
             raise PlanError(f"the robot is in {host.state}: a release waits for resume and a new epoch")
         if release.epoch != self.epoch:
@@ -86,6 +98,7 @@ class Releases:
         if host.course is not None:
             check_fits(host.course, end, directions)
         self.cells.extend(fresh)
+        self.created_at = release.created_at
         self._drive()
 
     def _position(self) -> Cell:
@@ -118,7 +131,8 @@ class Releases:
             return
         self.revision += 1
         plan = Plan(directions=tuple(cells_to_directions([start, *rest])), plan_id=self.epoch or "",
-                    revision=self.revision, robot_id=host.robot_id, start=start, created_at=utc_now_iso())
+                    revision=self.revision, robot_id=host.robot_id, start=start,
+                    created_at=self.created_at or utc_now_iso())
         host._take(plan, ahead)
 
     def moved(self, seq: int, cell: Cell) -> None:
