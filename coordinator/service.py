@@ -264,8 +264,10 @@ class Coordinator:
         self._save()
         dirty, self._dirty = sorted(self._dirty), set()
         events, self._events = self._events, []
+        # side by side: each waits for its acknowledgement, and one robot's need not wait for another's
+        releases = [(topic(robot, "release"), self.release_of(robot).to_json()) for robot in dirty]
+        await asyncio.gather(*(publish(client, name, payload, qos=1) for name, payload in releases))
         for robot in dirty:
-            await publish(client, topic(robot, "release"), self.release_of(robot).to_json(), qos=1)
             self.sent[robot] = self.sent.get(robot, 0) + 1
         for event in events:
             await publish(client, fleet_topic(self.config.name, "events"),
