@@ -31,7 +31,7 @@ from typing import Any
 from gridcourier.errors import FleetError, PlanError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.fleet.coordination import Coordination
-from gridcourier.fleet.instance import Graph
+from gridcourier.fleet.instance import MAX_ROBOTS, Graph
 from gridcourier.mqtt import Backoff, connection, keep_connected, publish, subscribe
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import (
@@ -298,6 +298,8 @@ class Coordinator:
                       ready: Callable[[], None] | None = None) -> None:
         """One broker session: subscribe, send every outstanding release again, serve."""
         async with connection(address, tls, logger=log, keepalive=10) as client:
+            # a batch's releases go out side by side: one per robot in flight is expected, not news
+            client.pending_calls_threshold = MAX_ROBOTS
             for name in ("state", "event", "availability"):
                 await subscribe(client, f"gridcourier/+/{name}", qos=1)
             await subscribe(client, fleet_topic(self.config.name, "tasks"), qos=1)
