@@ -131,18 +131,23 @@ class RobotService(PlanIntake, CommandDesk):
         self.refusals = Refusals(Path(config.state_file + ".refused") if config.state_file else None,
                                  self._in_writer)
         """Plans and jobs refused, by what they are: never taken when they come again."""
+        self.releases = Releases(self)
+        """Moves a fleet coordinator released (a robot without a fleet never hears of one)."""
         job_store = JobStore(config.state_file) if config.state_file else None
         self.jobs = JobRunner(self, clock, job_store, self._writer, self._checker.check_job)
         """The delivery queue: jobs of stops, each leg driven as a plan."""
         self.jobs.resume_leg(saved)
-        self.releases = Releases(self)
-        """Moves a fleet coordinator released (a robot without a fleet never hears of one)."""
 
     # -- what the job runner needs (runtime.jobs.jobs.JobHost) ---------------------------------------
     @property
     def robot_id(self) -> str:
         """This robot's id."""
         return self.config.robot_id
+
+    @property
+    def in_fleet(self) -> bool:
+        """Whether a fleet coordinator drives this robot now (it takes no plan or job of its own)."""
+        return self.releases.epoch is not None
 
     @property
     def latest_created(self) -> datetime | None:

@@ -21,6 +21,7 @@ from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
 from gridcourier.fleet.instance import parse_text_map
 from gridcourier.fleet.kinematic import Occupancy
 from gridcourier.grid import Course, Direction
+from gridcourier.jobs import Job, Stop
 from gridcourier.mqtt import connection, publish, subscribe
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import (
@@ -33,7 +34,9 @@ from gridcourier.protocol import (
     fleet_topic,
     parse_robot_message,
     topic,
+    utc_now_iso,
 )
+from gridcourier.runtime.jobs.refusals import job_key
 
 MAP = ["...#...",
        "...#...",
@@ -162,8 +165,14 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
             late = Release(robot_id="lone-1", epoch="e1", first=4, cells=((2, 1),), created_at=stale)
             await service.on_mqtt("release", late.to_json().encode())
             assert service.events[-1]["event"] == "plan_rejected" and service.releases.cells == []
-        # in a fleet, a plan of its own would move it behind the coordinator's back
+        # in a fleet, a plan or a job of its own would move it behind the coordinator's back
         assert not service.submit_plan(Plan(directions=(Direction.LEFT,)), "mqtt")
+        job = Job(stops=(Stop(cell=(2, 1), directions=(Direction.LEFT,), wait="time", wait_s=0.0),),
+                  start=(2, 2), robot_id="lone-1", created_at=utc_now_iso())
+        await service.on_mqtt("job", job.to_json().encode())
+        await until(lambda: service.events[-1]["event"] == "job_rejected", 10, "the job refused")
+        assert "fleet" in service.events[-1]["reason"] and service.cell == (2, 2)
+        assert service.refusals.reason(job_key(job)) is None  # out of the fleet it may be taken
         service.command("estop")  # out of the fleet: its own again after resume
         service.command("resume")
         assert service.releases.epoch is None

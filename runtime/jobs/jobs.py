@@ -61,6 +61,9 @@ class JobHost(Protocol):
     @property
     def robot_id(self) -> str: ...
 
+    @property
+    def in_fleet(self) -> bool: ...
+
     def submit_plan(self, plan: Plan, source: str, *, trusted: bool = ...) -> bool: ...
 
     def halt(self) -> None: ...
@@ -173,6 +176,11 @@ class JobRunner:
         before = self.host.refusals.reason(job_key(job))
         if before is not None:
             self.host.report("job_rejected", job_id=job.job_id, reason=f"refused before: {before}")
+            return False
+        if self.host.in_fleet:  # not remembered: out of the fleet, the same job may be taken
+            self.host.report("job_rejected", job_id=job.job_id,
+                             reason="the robot drives for a fleet coordinator: give the delivery to the "
+                                    "fleet")
             return False
         reason = None
         if job.robot_id not in (None, self.host.robot_id):

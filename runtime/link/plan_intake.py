@@ -163,7 +163,7 @@ class PlanIntake:
             self._event("plan_rejected", plan_id=plan.plan_id, source=source,
                         reason=f"refused before: {before}")
             return False
-        if not trusted and self.releases.epoch is not None:
+        if not trusted and self.releases.epoch is not None:  # in a fleet
             self._refuse(None, plan.plan_id, source,
                          reason="the robot drives for a fleet coordinator: it takes no plan of its own "
                                 "(an e-stop takes it out of the fleet)")
