@@ -7,7 +7,7 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -42,6 +42,17 @@ class Terminal:
                 return screen
             if time.monotonic() > deadline:
                 raise AssertionError(f"{text!r} never appeared; the screen was:\n{screen}")
+            time.sleep(0.1)
+
+    def wait_until(self, check: Callable[[str], bool], what: str, timeout_s: float = 30.0) -> str:
+        """The first screen ``check`` accepts; AssertionError naming ``what`` after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            screen = self.screen()
+            if check(screen):
+                return screen
+            if time.monotonic() > deadline:
+                raise AssertionError(f"{what} never appeared; the screen was:\n{screen}")
             time.sleep(0.1)
 
     def alive(self) -> bool:
@@ -85,9 +96,15 @@ def test_console_in_tmux_edit_train_help_quit(terminal: Terminal) -> None:
     terminal.keys("1")
     screen = terminal.wait_for("optimal")
     assert "path 13 (shortest 13) optimal" in screen
-    drawn = "\n".join(grid_rows(screen))
-    arrows = sum(drawn.count(a) for a in "→↓↑←")
-    assert arrows == 12  # 13 moves; the source hides the first arrow
+
+    def arrows(screen: str) -> int:
+        drawn = "\n".join(grid_rows(screen))
+        return sum(drawn.count(a) for a in "→↓↑←")
+
+    # the status line and the grid's path can reach the terminal in different frames: wait for
+    # the path (a loaded machine showed the result a frame before the arrows)
+    terminal.wait_until(lambda s: arrows(s) == 12,  # 13 moves; the source hides the first arrow
+                        "the path's 12 arrows")
     terminal.keys("?")
     terminal.wait_for("gridcourier console keys")
     terminal.keys("Escape")
