@@ -23,8 +23,10 @@ test-tools:
 	$(if $(shell sh scripts/test-tools.sh --check),$(error $(shell sh scripts/test-tools.sh --check)))
 	@sh scripts/test-tools.sh
 
+# One pytest worker a core (TEST_JOBS=0: one process); a file's tests stay on one worker.
+TEST_JOBS ?= auto
 test: test-tools setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile
 
 # mypy checks the installed layout: each floor under its package name, as the wheel has it.
 typecheck-tree:

@@ -200,6 +200,8 @@ def test_duty_reaches_the_motors_with_the_right_direction_and_stop_zeroes_them(r
         hw.set_duty(2.0, -3.0)  # clamped
         await until(lambda: rig.duty() == pytest.approx((1.0, -1.0)), 2, "clamped duty")
         hw.stop()
+        if rig.daemon is not None:  # a stop is confirmed: the pins are low once it returns
+            assert rig.motor_pins_low()
         await until(rig.motor_pins_low, 2, "motors stopped")
         hw.close()
         hw.close()  # twice is fine

@@ -294,8 +294,9 @@ async def test_a_robot_that_lost_its_epoch_is_taken_out_and_joins_again(tmp_path
                 await until(lambda: service.releases.done >= 1, 60, "the robot under way")
                 service.releases.forget()  # what a restart does to it
                 await until(lambda: coordinator.epochs["ep-1"] != first, 60, "a new epoch")
-                await until(lambda: service.cell == (4, 6), 90, "the task done all the same")
-                assert coordinator.core.done_count == 1
+                await until(lambda: service.cell == (4, 6), 90, "the robot at the task's goal all the same")
+                # the coordinator counts the task done when the robot's last move_done reaches it
+                await until(lambda: coordinator.core.done_count == 1, 30, "the task counted done")
         finally:
             serving.cancel()
             await asyncio.gather(serving, return_exceptions=True)
