@@ -186,19 +186,26 @@ def _deliver_to_fleet(args: argparse.Namespace) -> int:
     if not args.mqtt:
         raise ConfigError("deliver --fleet needs a broker: give --mqtt URL")
     if args.job is not None or args.out or args.robot or args.key_file or args.start:
-        raise ConfigError("deliver --fleet takes a COURSE and --stops only (the fleet picks the robot)")
+        raise ConfigError("deliver --fleet takes a COURSE, --stops and --wait only (the fleet picks the "
+                          "robot)")
     if args.course is None or args.stops is None:
         raise ConfigError("deliver --fleet needs a COURSE and --stops PICKUP,DROPOFF")
-    from gridcourier.console.deliveries import split_stops
+    from gridcourier.console.deliveries import parse_waits, split_stops
 
     wheres = split_stops(args.stops)
     if len(wheres) != 2:
         raise ConfigError(f"a fleet delivery is two stops, a pickup and a drop-off; got {len(wheres)}")
+    waits = parse_waits(args.wait if args.wait is not None else "0", 2)
+    if any(kind == "time" and seconds > 0 for kind, seconds in waits):
+        raise ConfigError("a fleet robot waits at a stop for a confirm or not at all: give --wait confirm "
+                          "or 0 for each stop (confirm,0)")
     course = load_course(args.course)
     start, goal = (resolve_where(course, w, f"stop {k + 1}") for k, w in enumerate(wheres))
-    task = FleetTask(id=uuid.uuid4().hex[:16], start=start, goal=goal)
+    task = FleetTask(id=uuid.uuid4().hex[:16], start=start, goal=goal,
+                     waits=(waits[0][0] if waits[0][0] == "confirm" else None,
+                            waits[1][0] if waits[1][0] == "confirm" else None))
     summary: dict[str, Any] = {"fleet": args.fleet, "task_id": task.id, "start": list(start),
-                               "goal": list(goal)}
+                               "goal": list(goal), "waits": list(task.waits)}
     ends = ("task_done", "task_rejected") if args.follow else ("task_queued", "task_rejected")
     wait_s = args.timeout if args.follow else min(args.timeout, JOB_ANSWER_S)
     answer = asyncio.run(fleet_task(args.mqtt, args.fleet, task, ends, timeout_s=wait_s))
@@ -229,7 +236,7 @@ def _learned_job(args: argparse.Namespace) -> tuple[Job, dict[str, Any]]:
 
     robot = args.robot or "courier-1"
     course = load_course(args.course)
-    requests = stop_requests(course, args.stops, args.wait)
+    requests = stop_requests(course, args.stops, args.wait if args.wait is not None else "confirm")
     if args.start is not None:
         start, origin = resolve_where(course, args.start, "--from"), "--from"
     elif not args.mqtt:

@@ -98,9 +98,14 @@ class FleetWatchApp(App[None]):
         self.grid.set_path([robot.cell, *robot.released] if robot.released else None)
         beyond = robot.released[-1] if robot.released else robot.cell
         self.grid.set_legs([beyond, *robot.horizon] if robot.horizon else None)
-        what = "out (an obstacle)" if robot.failed else (
-            f"waits for {literal(robot.waits_for, oneline=True, limit=40)}" if robot.waits_for else
-            f"{len(robot.released)} released, {len(robot.horizon)} planned")
+        if robot.failed:
+            what = "out (an obstacle)"
+        elif robot.confirm:
+            what = "at a stop, waits for a confirm"
+        elif robot.waits_for:
+            what = f"waits for {literal(robot.waits_for, oneline=True, limit=40)}"
+        else:
+            what = f"{len(robot.released)} released, {len(robot.horizon)} planned"
         task = f", task {literal(robot.task, oneline=True, limit=40)}" if robot.task else ", idle"
         line = (f"{head} · {len(state.robots)} robots · tasks {state.tasks_open} open "
                 f"({state.tasks_waiting} waiting), {state.tasks_done} done · "

@@ -180,7 +180,7 @@ class Coordinator:
         try:
             start, goal = (self.graph.vertex(c, what) for c, what in ((task.start, "task start"),
                                                                      (task.goal, "task goal")))
-            self.core.add_task(task.id, start, goal)
+            self.core.add_task(task.id, start, goal, (task.waits[0] == "confirm", task.waits[1] == "confirm"))
         except FleetError as exc:  # the sender hears why, on the fleet's events
             self._events.append({"event": "task_rejected", "id": task.id, "reason": str(exc)[:300]})
             raise
@@ -211,6 +211,13 @@ class Coordinator:
             # its own map disagrees): an obstacle until it reports itself idle, in a new epoch
             if self.core.index[robot] not in self.core.failed:
                 self._fail(robot, f"refused its release: {event.reason or 'no reason given'}")
+            return
+        if event.event == "command_accepted" and event.command == "confirm":
+            # a person confirmed the robot at its task's stop: plan it on (a stale confirm, of
+            # another epoch or another stop, changes nothing)
+            if event.plan_id == self.epochs.get(robot) and event.move is not None:
+                for task_id in self.core.confirmed(robot, event.move) or []:
+                    self._events.append({"event": "task_done", "id": task_id, "robot": robot})
             return
         if event.event not in ("move_start", "move_done"):
             return
@@ -247,7 +254,7 @@ class Coordinator:
         k = sched.released[r] - sched.done[r]
         cells = tuple(self.graph.cells[m.dst] for m in list(sched.pending[r])[:k])
         release = Release(robot_id=robot, epoch=self.epochs[robot], first=sched.done[r], cells=cells,
-                          created_at=utc_now_iso())
+                          wait=self.core.wait_of(robot), created_at=utc_now_iso())
         return sign(release, self.config.key) if self.config.key else release
 
     async def flush(self, client: Any) -> None:

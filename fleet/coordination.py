@@ -19,7 +19,7 @@ from typing import Any
 
 from gridcourier.errors import FleetError
 from gridcourier.fleet.instance import Graph
-from gridcourier.fleet.lifelong import Lifelong, RobotPlan, Task
+from gridcourier.fleet.lifelong import Dwell, Lifelong, RobotPlan, Task
 from gridcourier.fleet.schedule import Schedule, Violation
 
 #: The most tasks waiting or under way at once.
@@ -33,6 +33,8 @@ class Release:
     robot: str
     first: int
     cells: list[int]
+    wait: bool = False
+    """the robot waits at the last cell for a person's confirm"""
 
 
 class Coordination:
@@ -54,6 +56,8 @@ class Coordination:
         self.tasks: dict[str, Task] = {}
         self.done_count = 0
         """tasks done since the coordinator first started"""
+        self._announced: set[tuple[int, int]] = set()
+        """(robot, point) of the dwells a release has told the robot of"""
 
     # -- robots
 
@@ -86,7 +90,7 @@ class Coordination:
     def _drop_robot(self, robot: int) -> None:
         self.planner.remove_robot(robot)
         for t in reversed(self.planned[robot]):  # planned to its end, but it will not drive there
-            t.robot, t.stage, t.reached, t.finish = None, 0, None, None
+            t.robot, t.stage, t.reached, t.finish, t.held = None, 0, None, None, False
             self.planner.waiting.appendleft(t)
         self.planned[robot] = []
         self.planner.block(self.schedule.holds(robot))
@@ -136,17 +140,24 @@ class Coordination:
                 else:
                     t.robot, t.stage, t.reached = None, 0, None
                     planner.waiting.appendleft(t)
-            if state.task is None:
+            for t in back:  # their stops are planned again: a goal's wait with them
+                t.held = False
+            dwell = planner.dwell.get(robot)
+            if dwell is not None and dwell.point > last + 1:  # the stop was planned past the cut
+                planner.undwell(robot)
+            if state.task is None and robot not in planner.dwell:
                 planner.take_task(robot)
 
     # -- tasks
 
-    def add_task(self, task_id: str, start: int, goal: int) -> None:
+    def add_task(self, task_id: str, start: int, goal: int,
+                 waits: tuple[bool, bool] = (False, False)) -> None:
+        """Queue an errand; ``waits``: whether the robot waits for a confirm at its start, at its goal."""
         if task_id in self.tasks:
             raise FleetError(f"task {task_id!r:.40} exists already")
         if len(self.tasks) >= MAX_TASKS:
             raise FleetError(f"{MAX_TASKS} tasks are open already")
-        task = Task(task_id, start, goal)
+        task = Task(task_id, start, goal, waits=waits)
         self.tasks[task_id] = task
         self.planner.add_task(task)
 
@@ -167,11 +178,31 @@ class Coordination:
         planned = self.planned.get(robot, [])
         done = self.schedule.done[robot]
         while planned and planned[0].finish is not None and planned[0].finish[1] < done:
+            if planned[0].held:  # its goal waits for a confirm
+                break
             task = planned.pop(0)
             del self.tasks[task.id]
             self.done_count += 1
             out.append(task.id)
         return out
+
+    def confirmed(self, name: str, point: int) -> list[str] | None:
+        """A person confirmed ``name`` at its stop, after ``point`` moves: it is planned on. The
+        tasks this finished; None when the robot does not wait there (a stale or repeated confirm)."""
+        robot = self._robot(name)
+        dwell = self.planner.dwell.get(robot)
+        if dwell is None or dwell.point != point or self.schedule.done[robot] != point:
+            return None
+        self.planner.lift(robot)
+        if dwell.stage == 1 and dwell.task in self.tasks:
+            self.tasks[dwell.task].held = False
+        return self._settle(robot)
+
+    def wait_of(self, name: str) -> str | None:
+        """``confirm`` when ``name``'s released moves end at a stop that waits for a person."""
+        robot = self._robot(name)
+        dwell = self.planner.dwell.get(robot)
+        return "confirm" if dwell is not None and dwell.point == self.schedule.released[robot] else None
 
     def _robot(self, name: str) -> int:
         robot = self.index.get(name)
@@ -194,8 +225,17 @@ class Coordination:
                 for robot in active:
                     self._collect(robot)
         out = []
+        dwell = planner.dwell
+        self._announced &= {(r, d.point) for r, d in dwell.items()}
         for robot, moves in sched.release().items():
-            out.append(Release(self.names[robot], moves[0].seq, [m.dst for m in moves]))
+            wait = robot in dwell and dwell[robot].point == sched.released[robot]
+            if wait:
+                self._announced.add((robot, dwell[robot].point))
+            out.append(Release(self.names[robot], moves[0].seq, [m.dst for m in moves], wait))
+        for robot, d in dwell.items():  # a stop reached with no move to release: tell it all the same
+            if d.point == sched.released[robot] and (robot, d.point) not in self._announced:
+                self._announced.add((robot, d.point))
+                out.append(Release(self.names[robot], d.point, [], True))
         return out
 
     def _collect(self, robot: int) -> None:
@@ -231,7 +271,8 @@ class Coordination:
                 "released": [self.graph.cells[m.dst] for m in pending[:k]],
                 "horizon": [self.graph.cells[m.dst] for m in pending[k:]],
                 "waits_for": self.names[waits] if waits is not None else None,
-                "task": task.id if task is not None else None}
+                "task": task.id if task is not None else None,
+                "confirm": self.wait_of(name) is not None}
 
     def to_dict(self) -> dict[str, Any]:
         """Everything, JSON-ready, for the coordinator's crash-safe state file."""
@@ -239,13 +280,15 @@ class Coordination:
         open_tasks = {t.id: t for t in self.tasks.values()}
         return {
             "version": 1, "names": self.names, "failed": sorted(self.failed), "step": planner.step,
-            "lookahead": self.lookahead, "blocked": sorted(planner.blocked),
+            "lookahead": self.lookahead, "blocked": sorted(planner.failed_cells),
+            "dwell": {str(r): [d.cell, d.point, d.task, d.stage] for r, d in planner.dwell.items()},
             "schedule": self.schedule.to_dict(),
             "robots": {str(r): {"heading": s.heading, "priority": s.priority,
                                 "task": s.task.id if s.task else None} for r, s in planner.robots.items()},
             "planned": {str(r): [t.id for t in ts] for r, ts in self.planned.items()},
             "tasks": {i: {"start": t.start, "goal": t.goal, "robot": t.robot, "stage": t.stage,
-                          "reached": t.reached, "finish": list(t.finish) if t.finish else None}
+                          "reached": t.reached, "finish": list(t.finish) if t.finish else None,
+                          "waits": list(t.waits), "held": t.held}
                       for i, t in open_tasks.items()},
             "waiting": [t.id for t in planner.waiting], "done": self.done_count}
 
@@ -269,7 +312,10 @@ class Coordination:
             for task_id, t in data["tasks"].items():
                 task = Task(str(task_id), _vertex(t["start"], graph), _vertex(t["goal"], graph),
                             robot=t["robot"], stage=int(t["stage"]), reached=t["reached"],
-                            finish=(int(t["finish"][0]), int(t["finish"][1])) if t["finish"] else None)
+                            finish=(int(t["finish"][0]), int(t["finish"][1])) if t["finish"] else None,
+                            waits=(t.get("waits", [False, False])[0] is True,
+                                   t.get("waits", [False, False])[1] is True),
+                            held=t.get("held") is True)
                 core.tasks[task.id] = task
             for key, r in data["robots"].items():
                 robot = int(key)
@@ -279,6 +325,11 @@ class Coordination:
             core.planned = {int(k): [core.tasks[i] for i in ids] for k, ids in data["planned"].items()}
             planner.waiting.extend(core.tasks[i] for i in data["waiting"])
             core.done_count = int(data["done"])
+            for key, (cell, point, task_id, stage) in data.get("dwell", {}).items():
+                if int(key) not in planner.robots or str(task_id) not in core.tasks:
+                    raise ValueError(f"a dwell of robot {key} for task {task_id!r:.40} not known")
+                planner.dwell[int(key)] = Dwell(_vertex(cell, graph), int(point), str(task_id), int(stage))
+            planner.block(())  # the dwells' cells are planned around
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise FleetError(f"coordinator state is malformed: {exc!r:.80}") from exc
         if set(core.schedule.robots) != set(range(len(core.names))):

@@ -16,6 +16,11 @@ Tasks are errands, a start then a goal. A robot that has planned its way to the 
 the nearest waiting task; a task that arrives takes the nearest free robot. A free robot stays
 where it finished, at the lowest priority, and PIBT pushes it aside when another needs the cell.
 Time here is plan time: a robot that is late only makes the others wait for it.
+
+A stop may wait for a person (a task's ``waits``): when the plan brings the robot there it
+*dwells*: it leaves the step-by-step planning, its cell is planned around like a failed robot's,
+and the moves after the stop are planned only once :meth:`Lifelong.lift` is called (the robot has
+been confirmed there). A task whose goal waits is done when its dwell is lifted.
 """
 
 from __future__ import annotations
@@ -50,6 +55,21 @@ class Task:
     """the robot's move number that reaches the start (stage 1 from then on)"""
     finish: tuple[int, int] | None = None
     """(robot, move number): the task is done when that move is"""
+    waits: tuple[bool, bool] = (False, False)
+    """whether the robot waits for a confirm at the start, at the goal"""
+    held: bool = False
+    """its goal reached in the plan, the confirm there not yet come"""
+
+
+@dataclass(frozen=True)
+class Dwell:
+    """A robot held at a task's stop until a person confirms: after ``point`` moves, on ``cell``."""
+
+    cell: int
+    point: int
+    task: str
+    stage: int
+    """0: the task's start, 1: its goal"""
 
 
 @dataclass
@@ -92,6 +112,10 @@ class Lifelong:
         self.waiting: deque[Task] = deque()
         """tasks no robot has taken yet, oldest first"""
         self.blocked: set[int] = set()
+        self.dwell: dict[int, Dwell] = {}
+        """robots held at a stop until confirmed: not planned, their cells planned around"""
+        self.failed_cells: set[int] = set()
+        """what robots that stopped for good hold (``blocked`` is these and the dwells' cells)"""
         self._nbrs: list[list[int]] = graph.nbrs
         self._tables: OrderedDict[int, list[int]] = OrderedDict()
         self._max_tables = max_tables or max(64, 30_000_000 // max(graph.size, 1))
@@ -108,6 +132,7 @@ class Lifelong:
     def remove_robot(self, robot: int) -> None:
         """Stop planning for ``robot``; its task, if it had one, goes back to the queue."""
         task = self.robots.pop(robot).task
+        self.undwell(robot)
         if task is not None:
             task.robot, task.stage, task.reached = None, 0, None
             self.waiting.appendleft(task)
@@ -117,7 +142,7 @@ class Lifelong:
         for cell, what in ((task.start, "start"), (task.goal, "goal")):
             if not 0 <= cell < self.graph.size:
                 raise FleetError(f"task {task.id!r:.40} {what} is not a free cell of the map")
-        free = [r for r, s in self.robots.items() if s.task is None]
+        free = [r for r, s in self.robots.items() if s.task is None and r not in self.dwell]
         if free:
             table = self.table(task.start)
             robot = min(free, key=lambda r: (table[self.schedule.end(r)], r))
@@ -128,12 +153,15 @@ class Lifelong:
 
     def block(self, cells: Iterable[int]) -> None:
         """Plan around ``cells`` from now on (what a robot that stopped for good holds)."""
-        self._set_blocked(self.blocked | set(cells))
+        self.failed_cells |= set(cells)
+        self._set_blocked()
 
     def unblock(self, cells: Iterable[int]) -> None:
-        self._set_blocked(self.blocked - set(cells))
+        self.failed_cells -= set(cells)
+        self._set_blocked()
 
-    def _set_blocked(self, blocked: set[int]) -> None:
+    def _set_blocked(self) -> None:
+        blocked = self.failed_cells | {d.cell for d in self.dwell.values()}
         if blocked == self.blocked:
             return
         self.blocked = blocked
@@ -169,27 +197,58 @@ class Lifelong:
         while task is not None and here == (task.start if task.stage == 0 else task.goal):
             if task.stage == 0:
                 task.stage, task.reached = 1, seq
+                if task.waits[0]:
+                    self._hold(robot, Dwell(here, seq + 1, task.id, 0))
+                    return
                 continue
             task.finish = (robot, seq)
             state.task = None
             state.finished.append(task)
+            if task.waits[1]:
+                task.held = True
+                self._hold(robot, Dwell(here, seq + 1, task.id, 1))
+                return
             self.take_task(robot)
             task = state.task
 
+    def _hold(self, robot: int, dwell: Dwell) -> None:
+        self.dwell[robot] = dwell
+        self._set_blocked()
+
+    def lift(self, robot: int) -> Dwell:
+        """The person at ``robot``'s stop confirmed: plan it on (the task's next stage, or the next
+        task; the caller marks a task whose goal this was no longer ``held``)."""
+        dwell = self.dwell.pop(robot)
+        self._set_blocked()
+        if dwell.stage == 0:
+            self._advance(robot)  # a task whose goal is its start is at its goal too
+        elif self.robots[robot].task is None:
+            self.take_task(robot)
+        return dwell
+
+    def undwell(self, robot: int) -> None:
+        """Drop ``robot``'s dwell, confirmed or not (it failed, or its plan to the stop was cut)."""
+        if self.dwell.pop(robot, None) is not None:
+            self._set_blocked()
+
     def goal(self, robot: int) -> int:
-        """Where ``robot`` heads now: its task's next stop, else nowhere (where it stands)."""
+        """Where ``robot`` heads now: its task's next stop, else (no task, or the stop cut off for
+        now by a robot that stopped or waits at a stop) nowhere: where it stands."""
         state = self.robots[robot]
         task = state.task
+        here = self.schedule.end(robot)
         if task is not None:
-            return task.start if task.stage == 0 else task.goal
-        return self.schedule.end(robot)
+            target = task.start if task.stage == 0 else task.goal
+            if self.table(target)[here] < UNREACHABLE:
+                return target
+        return here
 
     # -- the step
 
     def plan_step(self) -> dict[int, Move]:
         """Plan one more time step for every robot; robot -> the move queued (robots that wait
         have none)."""
-        order_ids = sorted(self.robots)
+        order_ids = sorted(r for r in self.robots if r not in self.dwell)
         if not order_ids:
             self.step += 1
             return {}

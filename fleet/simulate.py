@@ -41,6 +41,10 @@ class SimConfig:
     stall_ticks: int | None = None
     """end a run in which no task was done for this many ticks (default: 2,000 plus ten of the
     longest delay)"""
+    confirm_p: float = 0.0
+    """the share of task stops (starts and goals) at which the robot waits for a person's confirm"""
+    confirm_ticks: int = 30
+    """ticks the person takes to confirm, from when the robot stands there waiting"""
 
     def __post_init__(self) -> None:
         if (self.tasks is None) == (self.steps is None):
@@ -51,6 +55,8 @@ class SimConfig:
             raise FleetError(f"tasks must be 0 to 1,000,000, got {self.tasks}")
         if self.steps is not None and not 0 <= self.steps <= 10_000_000:
             raise FleetError(f"steps must be 0 to 10,000,000, got {self.steps}")
+        if not 0.0 <= self.confirm_p <= 1.0 or not 0 <= self.confirm_ticks <= 1_000_000:
+            raise FleetError("confirm_p must be 0 to 1 and confirm_ticks 0 to 1,000,000")
 
 
 def heading_table(graph: Graph) -> dict[tuple[int, int], int]:
@@ -124,6 +130,10 @@ def simulate(graph: Graph, config: SimConfig, *, clock: Any = time.perf_counter)
         occupancy.place(name, cell)
     feed = TaskFeed(cells, config.robots, config.tasks, random.Random(config.seed + 1))
     delay_rng = random.Random(config.seed + 2)
+    confirm_rng = random.Random(config.seed + 3)
+    confirms = 0
+    confirming: dict[str, int] = {}
+    """robot -> ticks it has stood waiting for a confirm"""
     stall = config.stall_ticks or 2000 + 10 * config.delays.max_ticks
     began = clock()
     release_s: list[float] = []
@@ -146,7 +156,11 @@ def simulate(graph: Graph, config: SimConfig, *, clock: Any = time.perf_counter)
             core = Coordination.from_dict(json.loads(json.dumps(core.to_dict())), graph,
                                           quarter_turn_steps=config.quarter_turn_ticks, seed=config.seed)
         for task_id, start, goal in feed.more(core.open_tasks(), core.planner.blocked):
-            core.add_task(task_id, start, goal)
+            waits = (confirm_rng.random() < config.confirm_p, confirm_rng.random() < config.confirm_p)
+            core.add_task(task_id, start, goal, waits)
+        confirmed, finished = _confirm(core, robots, confirming, config.confirm_ticks)
+        confirms += confirmed
+        done += finished
         done += len(core.settled())
         t0 = clock()
         for release in core.advance():
@@ -181,9 +195,26 @@ def simulate(graph: Graph, config: SimConfig, *, clock: Any = time.perf_counter)
     return {"robots": config.robots, "tasks_done": done, "tasks": config.tasks, "ticks": ticks,
             "seconds": round(seconds, 3), "collisions": len(occupancy.collisions),
             "deadlocks": deadlocks, "stalled": idle >= stall,
-            "max_wait_ticks": watch.longest,
+            "max_wait_ticks": watch.longest, "confirms": confirms,
             "p99_release_ms": round(1000 * percentile(release_s, 0.99), 3),
             "first_collision": occupancy.collisions[0] if occupancy.collisions else None}
+
+
+def _confirm(core: Coordination, robots: Mapping[str, KinematicRobot], confirming: dict[str, int],
+             ticks: int) -> tuple[int, int]:
+    """The people at the stops: each robot waiting there for ``ticks`` is confirmed; (confirms,
+    tasks done)."""
+    done = confirms = 0
+    for robot, dwell in list(core.planner.dwell.items()):
+        name = core.names[robot]
+        if core.schedule.done[robot] != dwell.point or _busy(robots[name]):
+            continue  # not there yet
+        confirming[name] = confirming.get(name, 0) + 1
+        if confirming[name] > ticks:
+            del confirming[name]
+            confirms += 1
+            done += len(core.confirmed(name, dwell.point) or [])
+    return confirms, done
 
 
 def percentile(values: Sequence[float], q: float) -> float:

@@ -65,9 +65,9 @@ class CommandDesk:
             return
         self.obey(cmd)
 
-    def _answer(self, cmd: Command, refusal: str | None) -> None:
+    def _answer(self, cmd: Command, refusal: str | None, **more: Any) -> None:
         """Tell the sender of ``cmd`` whether it was taken (``refusal`` None) or why not."""
-        fields: dict[str, Any] = {"command": cmd.command, "command_id": cmd.id}
+        fields: dict[str, Any] = {"command": cmd.command, "command_id": cmd.id, **more}
         if cmd.job_id is not None:
             fields["job_id"] = cmd.job_id
         if refusal is None:
@@ -130,7 +130,11 @@ class CommandDesk:
 
     def obey(self, cmd: Command) -> None:
         """Carry out ``cmd``: the job's (``confirm``, ``cancel``) or the robot's; then answer it."""
-        if cmd.command in ("confirm", "cancel"):
+        if cmd.command == "confirm" and self.releases.epoch is not None:  # a stop of a fleet task
+            refusal = self.releases.confirm()
+            where = {} if refusal else {"plan_id": self.releases.epoch, "move": self.releases.confirmed_at}
+            self._answer(cmd, refusal, **where)
+        elif cmd.command in ("confirm", "cancel"):
             self._answer(cmd, self.jobs.command(cmd))
         else:
             self._answer(cmd, self._robot_command(cmd.command))

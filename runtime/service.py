@@ -407,7 +407,7 @@ class RobotService(PlanIntake, CommandDesk):
                           moves=self.moves_total, fault=self.fault, signed_plans=self._key is not None,
                           backend=self.config.backend, state_problem=self._state_problem(),
                           sensors=",".join(self.config.sensors.names) or "none",
-                          **self.jobs.status_fields())
+                          **{**self.jobs.status_fields(), **self.releases.status_fields()})
 
     def _state_problem(self) -> str | None:
         problems = [p for p in (self.store.problem if self.store else None,

@@ -251,3 +251,51 @@ def test_the_warehouse_runs_that_stalled_on_corridor_swaps_do_every_task(seed: i
     graph = read_map(MAPS / "warehouse-10-20-10-2-1.map")
     result = simulate(graph, SimConfig(robots=50, tasks=100, delays=delays, seed=seed, lookahead=lookahead))
     assert result["tasks_done"] == 100 and result["collisions"] == 0 and result["deadlocks"] == 0
+
+
+def test_stops_that_wait_for_a_confirm_are_delays_like_any_other() -> None:
+    # a third of the stops wait for a person (40 ticks once the robot stands there), with delays
+    # and a coordinator restart: nothing collides or deadlocks, every task is done
+    graph = read_map(MAPS / "warehouse-10-20-10-2-1.map")
+    for seed in (0, 1):
+        result = simulate(graph, SimConfig(robots=30, tasks=80, seed=seed, confirm_p=0.3, confirm_ticks=40,
+                                           delays=Delays(p=0.02, max_ticks=50), restart_at=(60, 200)))
+        assert result["collisions"] == 0 and result["deadlocks"] == 0, result
+        assert result["tasks_done"] == 80 and result["confirms"] >= 20, result
+
+
+def _drive_released(core: Coordination, name: str) -> None:
+    """Robot ``name`` drives every move released to it, at once."""
+    sched, robot = core.schedule, core.index[name]
+    while sched.released[robot] > sched.done[robot]:
+        move = sched.pending[robot][0]
+        core.started(name, move.seq, move.src, move.dst)
+        core.finished(name, move.seq, move.dst)
+
+
+def test_a_robot_waits_at_a_confirm_stop_released_no_further_and_goes_on_once_confirmed() -> None:
+    graph = parse_text_map("\n".join(["......", ".#..#.", "......"]))
+    v = graph.index
+    core = Coordination(graph)
+    core.join("a", v[(0, 0)], 2)
+    core.join("b", v[(2, 5)], 0)
+    core.add_task("deliver", v[(0, 0)], v[(0, 3)], (False, True))
+    core.add_task("cross", v[(2, 5)], v[(0, 2)])
+    waits = []
+    for _ in range(40):
+        for release in core.advance():
+            waits.append((release.robot, release.wait))
+        for name in ("a", "b"):
+            _drive_released(core, name)
+    a = core.index["a"]
+    point = core.planner.dwell[a].point
+    assert core.schedule.at[a] == v[(0, 3)] and core.schedule.done[a] == point
+    assert ("a", True) in waits and core.wait_of("a") == "confirm"
+    assert "deliver" in core.tasks and core.tasks["deliver"].held  # not done before the confirm
+    assert not core.schedule.pending[a]  # nothing planned past the stop
+    assert "cross" not in core.tasks  # the other robot went round it
+    assert core.confirmed("a", point - 1) is None  # a stale confirm changes nothing
+    again = Coordination.from_dict(json.loads(json.dumps(core.to_dict())), graph)  # and a restart keeps it
+    assert again.planner.dwell == core.planner.dwell and again.tasks["deliver"].held
+    assert again.confirmed("a", point) == ["deliver"]
+    assert again.wait_of("a") is None and again.done_count == 2 and not again.planner.blocked

@@ -1,8 +1,9 @@
 """The coordinator with real runtimes: simulated robots (the simulator backend) on mosquitto.
 
-Four robots cross one corridor; one of them is held on the way (a stop, then resume later: a
-delay like a confirm stop's). An observer of its own on the broker rebuilds every robot's
-occupancy from the move events and the retained states alone.
+Four robots cross one corridor; one of them is held at a stop of its task until a person
+confirms it (the others go on meanwhile), another is stopped and resumed on the way. An
+observer of its own on the broker rebuilds every robot's occupancy from the move events and the
+retained states alone.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ class Observer:
 
 
 @pytest.mark.timeout(180)
-async def test_four_runtimes_cross_one_corridor_one_held_on_the_way_none_ever_shares_a_cell(
+async def test_four_runtimes_cross_one_corridor_one_held_at_a_confirm_stop_none_ever_shares_a_cell(
         tmp_path: Path) -> None:
     graph = parse_text_map("\n".join(MAP))
     walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
@@ -110,22 +111,33 @@ async def test_four_runtimes_cross_one_corridor_one_held_on_the_way_none_ever_sh
                 await until(lambda: len(coordinator.core.names) == 4, 20, "every robot joined")
                 await until(lambda: len(observer.occupancy.at) == 4, 20, "the observer saw every robot")
                 async with connection(address, keepalive=10) as client:
-                    for name, (start, goal) in ROUTES.items():
+                    for name, (start, goal) in ROUTES.items():  # fr-2 waits at its pickup for a person
+                        waits = ("confirm", None) if name == "fr-2" else (None, None)
                         await publish(client, fleet_topic("fleet", "tasks"),
-                                      FleetTask(id=name, start=start, goal=goal).to_json(), qos=1)
-                    held = services[1]  # fr-2: held after its first move, as at a confirm stop
-                    await until(lambda: held.releases.done >= 1, 60, "fr-2 under way")
-                    await publish(client, topic("fr-2", "cmd"), Command(command="stop").to_json(), qos=1)
-                    await until(lambda: held.state == "stopped", 10, "fr-2 held")
+                                      FleetTask(id=name, start=start, goal=goal, waits=waits).to_json(),
+                                      qos=1)
+                    held, stopped = services[1], services[2]
+                    await until(lambda: held.releases.waiting, 60, "fr-2 waiting at its pickup")
                     at = held.cell
-                    index = coordinator.core.index["fr-2"]
-                    await until(lambda: any(coordinator.core.schedule.waiting_for(r) == index
-                                            for r in coordinator.core.schedule.robots if r != index)
-                                or observer.done >= {"fr-1", "fr-3", "fr-4"}, 60,
-                                "another robot waiting for fr-2, or the others done")
-                    assert held.cell == at  # held means held
-                    await publish(client, topic("fr-2", "cmd"), Command(command="resume").to_json(), qos=1)
+                    assert held.status().waiting == "confirm"
+                    await publish(client, topic("fr-3", "cmd"), Command(command="confirm").to_json(), qos=1)
+                    await until(lambda: any(e["event"] == "command_rejected" and e.get("command") == "confirm"
+                                            for e in stopped.events), 10,
+                                "fr-3 refusing a confirm it does not wait for")
+                    await until(lambda: stopped.releases.done >= 1, 60, "fr-3 under way")
+                    await publish(client, topic("fr-3", "cmd"), Command(command="stop").to_json(), qos=1)
+                    await until(lambda: stopped.state == "stopped", 10, "fr-3 stopped on the way")
+                    await publish(client, topic("fr-3", "cmd"), Command(command="resume").to_json(), qos=1)
+                    await until(lambda: observer.done >= {"fr-3", "fr-4"}, 90,
+                                "the others going on meanwhile")
+                    assert held.cell == at and held.releases.waiting  # held means held
+                    # fr-1's goal is the cell fr-2 waits on
+                    assert "fr-2" not in observer.done and "fr-1" not in observer.done
+                    await publish(client, topic("fr-2", "cmd"), Command(command="confirm").to_json(), qos=1)
                     await until(lambda: observer.done == set(ROUTES), 120, "every robot arrived")
+                    accepted = [e for e in held.events if e["event"] == "command_accepted"]
+                    assert accepted and accepted[-1]["command"] == "confirm"
+                    assert accepted[-1]["plan_id"] == coordinator.epochs["fr-2"]
                 for service, (name, (_, goal)) in zip(services, ROUTES.items(), strict=True):
                     assert service.cell == goal, name
         finally:
@@ -148,9 +160,11 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
         await service.on_mqtt("release", bad[1].to_json().encode())
         await service.on_mqtt("release", bad[2].to_json().encode(), retained=True)
         await service.on_mqtt("release", b'{"kind": "release", "cells": [[0, 1]]}')
+        await service.on_mqtt("release", json.dumps({**bad[2].to_dict(), "wait": "later"}).encode())
         rejected = [e for e in service.events
                     if e["event"] == "plan_rejected" and e.get("source") == "fleet"]
-        assert len(rejected) == 4 and service.state == "idle" and service.cell == (0, 0)
+        assert len(rejected) == 5 and service.state == "idle" and service.cell == (0, 0)
+        assert "wait" in rejected[-1]["reason"]
         await service.on_mqtt("release", bad[2].to_json().encode())  # the same, live: it drives
         await until(lambda: service.cell == (2, 1) and service.state == "idle", 30,
                     "the released moves driven")
@@ -219,6 +233,9 @@ async def test_deliver_to_the_fleet_is_done_by_the_robot_it_picks_and_a_bad_one_
         code, _, err = await deliver(str(plan_file), "--fleet", "fleet", "--stops", "0,0,4,6",
                                      "--timeout", "1")
         assert code == 3 and "did not answer" in err  # nobody serves that fleet yet
+        code, _, err = await deliver(str(plan_file), "--fleet", "fleet", "--stops", "0,0,4,6",
+                                     "--wait", "confirm,30")
+        assert code == 2 and "confirm or not at all" in err and err.count("\n") == 1
         robot = make_linked("dl-1", url, start_cell=(4, 0), course=course)
         coordinator = Coordinator(graph, CoordinatorConfig(robots=frozenset({"dl-1"})))
         serving = asyncio.create_task(coordinator.run(BrokerAddress.parse(url)))

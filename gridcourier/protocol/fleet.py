@@ -11,7 +11,11 @@ Moves are numbered from when the robot joined the fleet (``epoch``): ``cells[k]`
 move ``first + k`` enters. Each release repeats every released move the robot has not reported
 done, so a lost or repeated one does no harm and a robot that restarts picks up where it was;
 the robot drives the moves in order, then holds at the last one and waits for more. Releases are
-never revoked. It reports each move on its ``event`` topic as ``move_start``
+never revoked. A release may end at a stop that waits for a person (``"wait": "confirm"``): the
+robot holds there, reports ``arrived_at`` with ``"waiting": "confirm"``, and goes on only after a
+``confirm`` command, whose ``command_accepted`` names the epoch (``plan_id``) and the move count
+(``move``) it was given at; the coordinator releases nothing past the stop until it hears it. It
+reports each move on its ``event`` topic as ``move_start``
 (``{"from": [r, c], "to": [r, c], "move": n, "plan_id": epoch}``) and ``move_done``
 (``{"cell": [r, c], ...}``), ISO time stamps to the microsecond.
 
@@ -37,6 +41,9 @@ from gridcourier.untrusted import load_json
 #: The most moves one release carries (a coordinator releases a few steps ahead, never thousands).
 MAX_RELEASE_MOVES = 1000
 
+#: What a release's end or a task's stop may wait for (a person's ``confirm``).
+WAITS = ("confirm",)
+
 #: The coordinator's topics, under ``gridcourier-fleet/<name>/``.
 FLEET_TOPICS = ("tasks", "events", "state")
 
@@ -55,6 +62,12 @@ def _cell(value: object, what: str) -> Cell:
             and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 65536 for v in value)):
         return (value[0], value[1])
     raise PlanError(f"{what} must be a [row, col] pair of small integers, got {value!r:.60}")
+
+
+def _check_wait(value: object, what: str) -> str | None:
+    if value is None or (isinstance(value, str) and value in WAITS):
+        return value
+    raise PlanError(f"{what} must be null or one of {', '.join(WAITS)}, got {value!r:.40}")
 
 
 def _count(value: object, what: str) -> int:
@@ -84,6 +97,8 @@ class Release:
     """Names the robot's time in the fleet: a release of another epoch is not for this robot now."""
     first: int
     cells: tuple[Cell, ...]
+    wait: str | None = None
+    """``confirm``: the robot waits at the last released cell until a person confirms."""
     created_at: str | None = None
     signature: str | None = None
 
@@ -96,6 +111,7 @@ class Release:
         for a, b in zip(self.cells, self.cells[1:], strict=False):
             if abs(a[0] - b[0]) + abs(a[1] - b[1]) != 1:
                 raise PlanError(f"released cells {list(a)} and {list(b)} are not neighbours")
+        _check_wait(self.wait, "release wait")
 
     @property
     def end(self) -> int:
@@ -106,6 +122,8 @@ class Release:
         data: dict[str, Any] = {"version": PROTOCOL_VERSION, "kind": self.KIND, "robot_id": self.robot_id,
                                 "epoch": self.epoch, "first": self.first,
                                 "cells": [list(c) for c in self.cells]}
+        if self.wait is not None:
+            data["wait"] = self.wait
         if self.created_at is not None:
             data["created_at"] = self.created_at
         if self.signature is not None:
@@ -119,7 +137,7 @@ class Release:
     def from_json(cls, payload: bytes | str) -> Release:
         """Parse a release from untrusted bytes, bounded; PlanError names the field at fault."""
         data = _object(payload, "release", {"version", "kind", "robot_id", "epoch", "first", "cells",
-                                            "created_at", "signature"})
+                                            "wait", "created_at", "signature"})
         if data.get("kind", cls.KIND) != cls.KIND:
             raise PlanError(f"a {data.get('kind')!r:.40} message on the release topic")
         cells = data.get("cells")
@@ -131,6 +149,7 @@ class Release:
         return cls(robot_id=check_robot_id(data.get("robot_id")), epoch=epoch,
                    first=_count(data.get("first"), "release first"),
                    cells=tuple(_cell(c, "released cell") for c in cells),
+                   wait=_check_wait(data.get("wait"), "release wait"),
                    created_at=text_field(data.get("created_at"), "created_at"),
                    signature=text_field(data.get("signature"), "signature"))
 
@@ -142,19 +161,32 @@ class FleetTask:
     id: str
     start: Cell
     goal: Cell
+    waits: tuple[str | None, str | None] = (None, None)
+    """What the robot waits for at the start and at the goal (``confirm``, or None: it goes on)."""
+
+    def __post_init__(self) -> None:
+        for wait in self.waits:
+            _check_wait(wait, "task wait")
 
     def to_json(self) -> str:
-        return json.dumps({"version": PROTOCOL_VERSION, "id": self.id, "start": list(self.start),
-                           "goal": list(self.goal)}, separators=(",", ":"))
+        data: dict[str, Any] = {"version": PROTOCOL_VERSION, "id": self.id, "start": list(self.start),
+                                "goal": list(self.goal)}
+        if self.waits != (None, None):
+            data["waits"] = list(self.waits)
+        return json.dumps(data, separators=(",", ":"))
 
     @classmethod
     def from_json(cls, payload: bytes | str) -> FleetTask:
-        data = _object(payload, "task", {"version", "id", "start", "goal"})
+        data = _object(payload, "task", {"version", "id", "start", "goal", "waits"})
         task_id = text_field(data.get("id"), "id")
         if not task_id or len(task_id) > 64 or not task_id.isprintable():
             raise PlanError(f"task id must be 1-64 printable characters, got {data.get('id')!r:.60}")
+        waits = data.get("waits", [None, None])
+        if not isinstance(waits, list) or len(waits) != 2:
+            raise PlanError("task waits must be a list of two: the start's and the goal's (null or confirm)")
         return cls(id=task_id, start=_cell(data.get("start"), "task start"),
-                   goal=_cell(data.get("goal"), "task goal"))
+                   goal=_cell(data.get("goal"), "task goal"),
+                   waits=(_check_wait(waits[0], "task start wait"), _check_wait(waits[1], "task goal wait")))
 
 
 #: The largest fleet state accepted (a coordinator of a few hundred robots sends tens of kB).
@@ -178,6 +210,8 @@ class FleetRobot:
     task: str | None = None
     failed: bool = False
     """stopped for good: an obstacle the others are planned around"""
+    confirm: bool = False
+    """its released moves end at a stop of its task that waits for a person's confirm"""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -211,7 +245,7 @@ class FleetState:
                 horizon=_cells(view.get("horizon", []), f"{robot_id:.40} horizon"),
                 waits_for=text_field(view.get("waits_for"), "waits_for"),
                 task=text_field(view.get("task"), "task"),
-                failed=view.get("failed") is True)
+                failed=view.get("failed") is True, confirm=view.get("confirm") is True)
         name = text_field(data.get("name"), "name") or ""
         return cls(name=name, robots=parsed, tasks_open=_count(data.get("tasks_open", 0), "tasks_open"),
                    tasks_waiting=_count(data.get("tasks_waiting", 0), "tasks_waiting"),

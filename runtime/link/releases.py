@@ -10,6 +10,11 @@ that never hears of a fleet works exactly as before::
                     --> the moves not yet known are added; the robot drives them as one plan from
                         its next cell boundary (a plan under way is extended there)
 
+A release may end at a stop that waits for a person (``"wait": "confirm"``): the robot holds
+there whatever else is released, reports ``arrived_at`` with ``"waiting": "confirm"``, and goes
+on after a ``confirm`` command, whose answer names the epoch and the move count (the coordinator
+plans it on when it hears that).
+
 The robot's own knowledge wins: a release that leaves its course, jumps a cell, or comes retained
 (it would come again at every reconnect) is refused, and nothing moves.
 """
@@ -46,6 +51,10 @@ class Releases:
         self.revision = 0
         self.created_at: str | None = None
         """the newest release's time: the plan it is driven as carries it (a replay is older)"""
+        self.hold: int | None = None
+        """the move count at which the robot waits for a confirm (a stop of a fleet task)"""
+        self.confirmed_at: int | None = None
+        """the move count last confirmed at (a release repeating that wait is not waited for again)"""
 
     @property
     def driving(self) -> bool:
@@ -91,6 +100,10 @@ class Releases:
         fresh = list(release.cells[known - release.first:]) if release.end > known else []
         if release.first > known:
             raise PlanError(f"release starts at move {release.first}, but this robot knows {known} moves")
+        if release.wait == "confirm" and release.end != self.confirmed_at and release.end >= self.done:
+            self.hold = release.end
+            if not fresh and self.waiting:
+                self._announce()
         if not fresh:
             return
         end = self.cells[-1] if self.cells else self._position()
@@ -112,6 +125,33 @@ class Releases:
         if self.epoch is not None:
             log.info("fleet epoch %s given up at %s", self.epoch, list(self.host.cell))
         self.epoch, self.done, self.cells = None, 0, []
+        self.hold = self.confirmed_at = None
+
+    @property
+    def waiting(self) -> bool:
+        """Whether the robot stands at a stop of its fleet task, waiting for a confirm."""
+        return self.hold is not None and self.done == self.hold and not self.driving
+
+    def _announce(self) -> None:
+        cell = self.host.cell
+        self.host.report("arrived_at", cell=cell, place=f"{cell[0]},{cell[1]}", waiting="confirm",
+                         plan_id=self.epoch, move=self.done)
+
+    def confirm(self) -> str | None:
+        """A person confirmed the stop the robot waits at: drive on. None when taken, else why not."""
+        if not self.waiting:
+            return ("confirm: the robot is not waiting for a confirmation (a fleet robot waits only at "
+                    "its task's stops)")
+        self.confirmed_at, self.hold = self.hold, None
+        self._drive()
+        return None
+
+    def status_fields(self) -> dict[str, str]:
+        """The fleet's part of the robot's retained state: what it waits for."""
+        if not self.waiting:
+            return {}
+        cell = self.host.cell
+        return {"waiting": "confirm", "place": f"{cell[0]},{cell[1]}"}
 
     def resume(self) -> None:
         """After a stop is lifted: drive on through what was released (nothing was revoked)."""
@@ -126,7 +166,7 @@ class Releases:
             return
         start = self._position()
         ahead = self.done + (1 if self.driving and host.next_cell != host.cell else 0)
-        rest = self.cells[ahead - self.done:]
+        rest = self.cells[ahead - self.done:None if self.hold is None else max(0, self.hold - self.done)]
         if not rest:
             return
         self.revision += 1
@@ -140,3 +180,5 @@ class Releases:
         if seq == self.done and self.cells and self.cells[0] == cell:
             self.cells.pop(0)
             self.done += 1
+            if self.done == self.hold:
+                self._announce()
