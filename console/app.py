@@ -404,7 +404,7 @@ class ConsoleApp(JobsApp):
         view = self.watched()
         self.query_one("#telemetry", TelemetryPanel).show(view, self.clock(), len(self.book.robots) - 1
                                                            if view else len(self.book.robots))
-        self.query_one("#jobs", JobsPanel).show(view, self.sent_jobs, self.clock())
+        self.query_one("#jobs", JobsPanel).show(view, self.sent_jobs, self.clock(), self.sent_tasks)
         if self._robot_dirty:
             self._robot_dirty = False
             robot = (view.cell, view.heading) if view and view.cell is not None and view.heading is not None \

@@ -68,7 +68,8 @@ def cmd_console(args: argparse.Namespace) -> int:
     from gridcourier.console.settings import load_settings, log_to_file
     from gridcourier.rl.course import load_course
 
-    settings = load_settings(mqtt=args.mqtt, robot=args.robot, jsonblob=args.jsonblob)
+    settings = load_settings(mqtt=args.mqtt, robot=args.robot, jsonblob=args.jsonblob,
+                             fleet=getattr(args, "fleet", None))
     course = load_course(args.course) if args.course else default_course()
     if getattr(args, "web", False):
         from gridcourier.console.web import serve
@@ -177,9 +178,9 @@ def _deliver_to_fleet(args: argparse.Namespace) -> int:
     """``deliver --fleet NAME``: one errand (a pickup, then a drop-off) to a fleet coordinator, which
     picks the robot and plans it with the rest; exit 0 once queued (``--follow``: done), 1 refused,
     3 when the coordinator said nothing in time."""
+    from gridcourier.console.deliveries import fleet_task_of
     from gridcourier.console.links import fleet_task
-    from gridcourier.places import resolve_where
-    from gridcourier.protocol import FleetTask, check_robot_id
+    from gridcourier.protocol import check_robot_id
     from gridcourier.rl.course import load_course
 
     check_robot_id(args.fleet)
@@ -190,22 +191,10 @@ def _deliver_to_fleet(args: argparse.Namespace) -> int:
                           "robot)")
     if args.course is None or args.stops is None:
         raise ConfigError("deliver --fleet needs a COURSE and --stops PICKUP,DROPOFF")
-    from gridcourier.console.deliveries import parse_waits, split_stops
-
-    wheres = split_stops(args.stops)
-    if len(wheres) != 2:
-        raise ConfigError(f"a fleet delivery is two stops, a pickup and a drop-off; got {len(wheres)}")
-    waits = parse_waits(args.wait if args.wait is not None else "0", 2)
-    if any(kind == "time" and seconds > 0 for kind, seconds in waits):
-        raise ConfigError("a fleet robot waits at a stop for a confirm or not at all: give --wait confirm "
-                          "or 0 for each stop (confirm,0)")
-    course = load_course(args.course)
-    start, goal = (resolve_where(course, w, f"stop {k + 1}") for k, w in enumerate(wheres))
-    task = FleetTask(id=uuid.uuid4().hex[:16], start=start, goal=goal,
-                     waits=(waits[0][0] if waits[0][0] == "confirm" else None,
-                            waits[1][0] if waits[1][0] == "confirm" else None))
-    summary: dict[str, Any] = {"fleet": args.fleet, "task_id": task.id, "start": list(start),
-                               "goal": list(goal), "waits": list(task.waits)}
+    task = fleet_task_of(load_course(args.course), args.stops, args.wait if args.wait is not None else "0",
+                         uuid.uuid4().hex[:16])
+    summary: dict[str, Any] = {"fleet": args.fleet, "task_id": task.id, "start": list(task.start),
+                               "goal": list(task.goal), "waits": list(task.waits)}
     ends = ("task_done", "task_rejected") if args.follow else ("task_queued", "task_rejected")
     wait_s = args.timeout if args.follow else min(args.timeout, JOB_ANSWER_S)
     answer = asyncio.run(fleet_task(args.mqtt, args.fleet, task, ends, timeout_s=wait_s))

@@ -14,7 +14,7 @@ from gridcourier.errors import CourseError
 from gridcourier.grid import Cell, Course, cells_to_directions
 from gridcourier.jobs import Job, Stop
 from gridcourier.places import resolve_where, split_stops
-from gridcourier.protocol import course_reference, utc_now_iso
+from gridcourier.protocol import FleetTask, course_reference, utc_now_iso
 from gridcourier.rl.course import require_solvable
 
 #: A learner: the cells of a path from the course's source to its destination, or None.
@@ -55,6 +55,22 @@ def parse_waits(text: str, stops: int) -> list[tuple[str, float]]:
         raise CourseError(f"--wait gives {len(parts)} waits for {stops} stops: give one for all, or one "
                           "per stop (confirm,10,0)")
     return [parse_wait(part) for part in parts]
+
+
+def fleet_task_of(course: Course, stops: str, wait: str, task_id: str) -> FleetTask:
+    """A fleet delivery: ``stops`` a pickup and a drop-off on ``course`` (places or ROW,COL), each
+    waiting for a confirm or not at all (``wait``: ``confirm``, ``0``, or one each: ``confirm,0``)."""
+    wheres = split_stops(stops)
+    if len(wheres) != 2:
+        raise CourseError(f"a fleet delivery is two stops, a pickup and a drop-off; got {len(wheres)}")
+    waits = parse_waits(wait, 2)
+    if any(kind == "time" and seconds > 0 for kind, seconds in waits):
+        raise CourseError("a fleet robot waits at a stop for a confirm or not at all: give --wait confirm "
+                          "or 0 for each stop (confirm,0)")
+    start, goal = (resolve_where(course, w, f"stop {k + 1}") for k, w in enumerate(wheres))
+    return FleetTask(id=task_id, start=start, goal=goal,
+                     waits=("confirm" if waits[0][0] == "confirm" else None,
+                            "confirm" if waits[1][0] == "confirm" else None))
 
 
 def stop_requests(course: Course, stops: str | Sequence[str], wait: str = "confirm") -> list[StopRequest]:

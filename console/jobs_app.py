@@ -7,18 +7,22 @@ Q-learning panel's configuration; the job goes out on an async worker; both only
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
+import uuid
 from collections.abc import Callable
 from functools import partial
+from typing import Any
 
 from textual import work
 from textual.message import Message
 
 from gridcourier.console.course_files import CourseFilesApp
-from gridcourier.console.deliveries import StopRequest, plan_job, stop_requests
+from gridcourier.console.deliveries import StopRequest, fleet_task_of, plan_job, stop_requests
 from gridcourier.console.job_dialog import JobDialog
-from gridcourier.console.jobs_panel import SentJob
-from gridcourier.console.links import PublishError, RobotWatcher, publish_job, send_command
+from gridcourier.console.jobs_panel import SentJob, SentTask
+from gridcourier.console.links import PublishError, RobotWatcher, fleet_task, publish_job, send_command
 from gridcourier.console.path_dialog import PathDialog
 from gridcourier.console.robots import RobotBook, RobotView
 from gridcourier.console.settings import ConsoleSettings
@@ -26,9 +30,13 @@ from gridcourier.errors import GridcourierError
 from gridcourier.grid import Cell, Course, directions_to_cells
 from gridcourier.jobs import Job
 from gridcourier.places import resolve_where
+from gridcourier.protocol import FleetTask
 from gridcourier.rl.qlearning import QConfig
 
 log = logging.getLogger(__name__)
+
+#: How long the console follows a task it gave a fleet (a delivery may wait hours for its confirms).
+FOLLOW_TASK_S = 8 * 3600.0
 
 
 class JobPlanned(Message):
@@ -68,6 +76,8 @@ class JobsApp(CourseFilesApp):
         super().__init__(course, course_path)
         self.sent_jobs: list[SentJob] = []
         """Jobs sent from this console, oldest first."""
+        self.sent_tasks: list[SentTask] = []
+        """Deliveries given to the fleet from this console, oldest first."""
         self._last_job = ("", "confirm")
 
     def watched(self) -> RobotView | None:
@@ -107,7 +117,8 @@ class JobsApp(CourseFilesApp):
         return course.source
 
     def action_new_job(self) -> None:
-        """Ask for stops and a wait; learn the legs; send the job to the watched robot."""
+        """Ask for stops and a wait; learn the legs; send the job to the watched robot (with a
+        fleet: give the pickup and the drop-off to the fleet, which picks the robot)."""
         if not self.settings.mqtt:
             self.notify("cannot send a job: no broker configured (o)", severity="error")
             return
@@ -116,6 +127,14 @@ class JobsApp(CourseFilesApp):
             if answer is None:
                 return
             self._last_job = answer
+            if self.settings.fleet:
+                try:
+                    task = fleet_task_of(self.draft.course(), answer[0], answer[1], uuid.uuid4().hex[:16])
+                except GridcourierError as exc:
+                    self.notify(str(exc), severity="error")
+                    return
+                self._give_fleet(task, answer[0])
+                return
             try:
                 course = self.draft.course()
                 requests = stop_requests(course, answer[0], answer[1])
@@ -172,10 +191,52 @@ class JobsApp(CourseFilesApp):
         self.notify(f"job of {len(job.stops)} stops sent to {robot}")
         self.jobs_changed()
 
+    @work(group="fleet-task", exit_on_error=False)
+    async def _give_fleet(self, task: FleetTask, stops: str) -> None:
+        """Give ``task`` to the fleet and follow what the coordinator says of it until it is done."""
+        entry = SentTask(task.id, self.settings.fleet, stops)
+        self.sent_tasks.append(entry)
+        del self.sent_tasks[:-50]
+        heard = asyncio.Event()
+
+        def said(event: dict[str, Any]) -> None:
+            name = str(event.get("event"))
+            heard.set()
+            if name == "task_rejected":
+                entry.status = f"refused: {str(event.get('reason', ''))[:200]}"
+                self.notify(f"fleet {entry.fleet} refused the delivery: {event.get('reason', '')!s:.200}",
+                            severity="error")
+            else:
+                entry.status = name.removeprefix("task_")
+            if event.get("robot") is not None:
+                entry.robot = str(event["robot"])[:64]
+            self.jobs_changed()
+
+        follow = asyncio.ensure_future(fleet_task(self.settings.mqtt, entry.fleet, task,
+                                                  ("task_done", "task_rejected"), timeout_s=FOLLOW_TASK_S,
+                                                  ca_file=self.settings.ca_file or None, on_event=said))
+        self.jobs_changed()
+        try:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(heard.wait()), 5.0)
+            if not heard.is_set() and not follow.done():
+                self.notify(f"fleet {entry.fleet} has not answered (is fleet serve running on this broker?)",
+                            severity="warning")
+            await follow
+        except (PublishError, GridcourierError) as exc:
+            entry.status = f"NOT sent: {exc}"
+            self.notify(f"delivery NOT given to fleet {entry.fleet}: {exc}", severity="error")
+            self.jobs_changed()
+        finally:
+            follow.cancel()
+
     def action_confirm(self) -> None:
-        """Confirm the stop the watched robot's job waits at."""
+        """Confirm the stop the watched robot's job (or fleet task) waits at."""
         view = self.watched()
         job = view.job if view is not None else None
+        if job is None and view is not None and view.waiting == "confirm":  # a fleet robot
+            self._job_command("confirm", None, None)
+            return
         if job is None or job.waiting != "confirm":
             self.notify("the robot is not waiting for a confirmation", severity="warning")
             return
@@ -190,7 +251,7 @@ class JobsApp(CourseFilesApp):
         self._job_command("cancel", view.job.job_id, None)
 
     @work(group="command", exit_on_error=False)
-    async def _job_command(self, name: str, job_id: str, stop: int | None) -> None:
+    async def _job_command(self, name: str, job_id: str | None, stop: int | None) -> None:
         await self.send_to_robot(name, job_id=job_id, stop=stop)
 
     async def send_to_robot(self, name: str, *, job_id: str | None = None, stop: int | None = None) -> None:

@@ -28,16 +28,34 @@ class SentJob:
     """Every cell of its legs, one after another (drawn on the grid while it runs)."""
 
 
+@dataclass
+class SentTask:
+    """A delivery this console gave a fleet coordinator, and what the coordinator said of it since."""
+
+    task_id: str
+    fleet: str
+    stops: str
+    """The pickup and the drop-off as the operator named them."""
+    status: str = "sent"
+    """``sent``, ``queued``, ``done``, ``refused: ...``, ``NOT sent: ...``"""
+    robot: str | None = None
+    """The robot that did it (the coordinator names it when it is done)."""
+
+
 def _short(job_id: str) -> str:
     return literal(job_id[:12], oneline=True)
 
 
-def describe_jobs(view: RobotView | None, sent: list[SentJob], now: float) -> str:
+def describe_jobs(view: RobotView | None, sent: list[SentJob], now: float,
+                  tasks: list[SentTask] | None = None) -> str:
     """The panel's text."""
     lines = []
     job = view.job if view is not None else None
     if view is None:
         lines.append("no robot seen yet")
+    elif job is None and view.waiting == "confirm":  # a fleet robot at a stop of its task
+        lines.append(f"{literal(view.robot_id, oneline=True, limit=64)}: at a fleet task's stop")
+        lines.append("WAITING for confirmation (f confirms)")
     elif job is None:
         lines.append(f"{literal(view.robot_id, oneline=True, limit=64)}: no job")
     else:
@@ -66,6 +84,13 @@ def describe_jobs(view: RobotView | None, sent: list[SentJob], now: float) -> st
                 status = "queued"
             stops = literal(" > ".join(j.stops), oneline=True, limit=40)
             lines.append(f" {_short(j.job_id)} {status:9} {stops} ({j.moves} moves, {now - j.at:.0f}s ago)")
+    if tasks:
+        lines.append("")
+        lines.append(f"given to fleet {literal(tasks[-1].fleet, oneline=True, limit=40)}:")
+        for t in tasks[-8:]:
+            by = f" by {literal(t.robot, oneline=True, limit=40)}" if t.robot else ""
+            lines.append(f" {_short(t.task_id)} {literal(t.stops, oneline=True, limit=40)}: "
+                         f"{literal(t.status, oneline=True, limit=80)}{by}")
     lines.append("")
     lines.append("a new job  f confirm  ctrl+x cancel job")
     return "\n".join(lines)
@@ -83,6 +108,7 @@ class JobsPanel(Vertical):
         """One text block."""
         yield Static(describe_jobs(None, [], 0.0), id="jobs-status", markup=False)
 
-    def show(self, view: RobotView | None, sent: list[SentJob], now: float) -> None:
+    def show(self, view: RobotView | None, sent: list[SentJob], now: float,
+             tasks: list[SentTask] | None = None) -> None:
         """Redraw."""
-        self.query_one("#jobs-status", Static).update(describe_jobs(view, sent, now))
+        self.query_one("#jobs-status", Static).update(describe_jobs(view, sent, now, tasks))

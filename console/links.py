@@ -183,9 +183,11 @@ async def follow_job(url: str, robot_id: str, job_id: str, on_event: Callable[[R
 
 
 async def fleet_task(url: str, fleet: str, task: FleetTask, ends: tuple[str, ...], *,
-                     timeout_s: float = 5.0, ca_file: str | None = None) -> dict[str, Any] | None:
+                     timeout_s: float = 5.0, ca_file: str | None = None,
+                     on_event: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any] | None:
     """Give ``task`` to fleet coordinator ``fleet`` and return its first event about it that is
-    one of ``ends`` (``task_queued``, ``task_done``, ``task_rejected``); None after ``timeout_s``."""
+    one of ``ends`` (``task_queued``, ``task_done``, ``task_rejected``); None after ``timeout_s``.
+    ``on_event`` hears every event about it until then."""
     address = BrokerAddress.parse(url)
     events = fleet_topic(fleet, "events")
     try:
@@ -201,7 +203,11 @@ async def fleet_task(url: str, fleet: str, task: FleetTask, ends: tuple[str, ...
                                           max_depth=4)
                     except PlanError:
                         continue  # not ours to show; a bad one is not an answer
-                    if isinstance(event, dict) and event.get("id") == task.id and event.get("event") in ends:
+                    if not isinstance(event, dict) or event.get("id") != task.id:
+                        continue
+                    if on_event is not None:
+                        on_event(event)
+                    if event.get("event") in ends:
                         return event
     except TimeoutError:
         return None

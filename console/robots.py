@@ -63,6 +63,8 @@ class RobotView:
     events: deque[RobotEvent] = field(default_factory=lambda: deque(maxlen=50))
     job: JobStatus | None = None
     """The robot's current job, from its retained state."""
+    waiting: str | None = None
+    """What the robot waits for at a stop (``confirm``, ``time``): its job's, or its fleet task's."""
     jobs_ended: deque[tuple[str, str, float]] = field(default_factory=lambda: deque(maxlen=20))
     """``(job_id, job_done | job_cancelled | job_rejected, console time)``, newest last."""
 
@@ -118,6 +120,7 @@ class RobotView:
                 self.signed_plans = msg.signed_plans
             if msg.sensors is not None:
                 self.sensors = msg.sensors
+            self.waiting = msg.waiting
             self.job = None if msg.job_id is None else JobStatus(
                 msg.job_id, msg.stop or 0, msg.stops or 0, msg.place or "?", msg.waiting, msg.wait_left_s,
                 msg.jobs_queued or 0)

@@ -39,11 +39,16 @@ class ConsoleSettings:
     """File holding the plan-signing key; empty to publish unsigned plans."""
     ca_file: str = ""
     """CA certificate of an ``mqtts://`` broker with a private CA; empty for the system's CAs."""
+    fleet: str = ""
+    """A fleet coordinator's name (``fleet serve --name``): new jobs go to it, a pickup and a
+    drop-off, and it picks the robot; empty: jobs go to the watched robot."""
 
     def __post_init__(self) -> None:
         if self.mqtt:
             BrokerAddress.parse(self.mqtt)
         topic(self.robot, "plan")  # validates the id
+        if self.fleet:
+            topic(self.fleet, "plan")  # a fleet's name is a robot-id-like word
         if self.jsonblob and not self.jsonblob.startswith(("http://", "https://")):
             raise ConfigError(f"jsonblob URL must start with http:// or https://, got {self.jsonblob!r}")
 

@@ -62,6 +62,8 @@ def command(args: argparse.Namespace, settings: ConsoleSettings) -> str:
         argv.append(args.course)
     if settings.robot:
         argv += ["--robot", settings.robot]
+    if settings.fleet:
+        argv += ["--fleet", settings.fleet]
     # exec: the shell textual-serve starts becomes the console, so a signal reaches the console
     return "exec " + shlex.join(argv)
 

@@ -266,6 +266,9 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     console.add_argument("--mqtt", metavar="URL", help="broker, mqtt[s]://[user:pass@]host[:port] "
                          "(else $GRIDCOURIER_MQTT or the config file)")
     console.add_argument("--robot", metavar="ID", help="robot to publish to and watch")
+    console.add_argument("--fleet", metavar="NAME",
+                         help="give new jobs (a pickup and a drop-off) to this fleet coordinator, which "
+                              "picks the robot (fleet serve --name; usually fleet)")
     console.add_argument("--jsonblob", metavar="URL", help="jsonblob collection or blob URL")
     console.add_argument("--web", action="store_true",
                          help="serve the console to browsers (textual-serve) instead of this terminal")

@@ -88,3 +88,45 @@ async def test_a_job_from_the_console_is_driven_and_confirmed_stop_by_stop(broke
                            and " done " in text_of(app, "#jobs-status"), 5, "the job listed as done",
                            lambda: text_of(app, "#jobs-status"))
             assert service.cell == (2, 3)
+
+
+async def test_a_delivery_given_to_the_fleet_from_the_jobs_tab_waits_for_each_confirm(broker: int) -> None:
+    import asyncio
+
+    from waiting import until
+
+    from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
+    from gridcourier.fleet.instance import parse_text_map
+    from gridcourier.mqtt_url import BrokerAddress
+
+    url = f"mqtt://127.0.0.1:{broker}"
+    rows = ["".join("#" if (r, c) in COURSE.obstacles else "." for c in range(COURSE.cols))
+            for r in range(COURSE.rows)]
+    coordinator = Coordinator(parse_text_map("\n".join(rows)), CoordinatorConfig(robots=frozenset({"fj-1"})))
+    serving = asyncio.create_task(coordinator.run(BrokerAddress.parse(url)))
+    robot = make_linked("fj-1", url, course=COURSE,
+                        drive=DriveConfig(cruise_ticks_s=100.0, turn_ticks_s=70.0))  # a brisk robot
+    try:
+        async with running([robot]) as (service,):
+            await until(lambda: coordinator.core.names == ["fj-1"], 20, "the robot joined the fleet")
+            app = ConsoleApp(COURSE, settings=ConsoleSettings(mqtt=url, robot="fj-1", fleet="fleet"),
+                             torch_present=True)
+            async with app.run_test(size=(110, 32)) as pilot:
+                await wait_for(pilot, lambda: app.watched() is not None, 10, "the robot's state")
+                await pilot.press("a")
+                for key in "mail room,lab":
+                    await pilot.press("space" if key == " " else "comma" if key == "," else key)
+                await pilot.press("enter", "enter")  # waits: confirm at both stops
+                jobs = lambda: text_of(app, "#jobs-status")  # noqa: E731
+                await wait_for(pilot, lambda: "WAITING for confirmation" in jobs(), 60,
+                               "the robot waiting at the pickup", jobs)
+                assert service.cell == (0, 3) and "given to fleet fleet" in jobs() and "queued" in jobs()
+                await pilot.press("f")
+                await wait_for(pilot, lambda: service.cell == (2, 3) and "WAITING" in jobs(), 60,
+                               "the robot waiting at the drop-off", jobs)
+                assert "done" not in jobs()  # not before its confirm
+                await pilot.press("f")
+                await wait_for(pilot, lambda: "done by fj-1" in jobs(), 30, "the delivery done", jobs)
+    finally:
+        serving.cancel()
+        await asyncio.gather(serving, return_exceptions=True)
