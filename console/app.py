@@ -33,10 +33,11 @@ from textual.screen import Screen
 from textual.widgets import Footer, Header, TabbedContent, TabPane
 
 from gridcourier.console.course_grid import CourseGrid
+from gridcourier.console.fleet_panel import FleetPanel
 from gridcourier.console.help_screen import HelpScreen
 from gridcourier.console.jobs_app import JobsApp
 from gridcourier.console.jobs_panel import JobsPanel
-from gridcourier.console.links import RobotWatcher
+from gridcourier.console.links import RobotWatcher, watch_fleet
 from gridcourier.console.messages import (
     LinkChanged,
     Published,
@@ -56,7 +57,7 @@ from gridcourier.console.telemetry_panel import TelemetryPanel
 from gridcourier.console.train_panel import TrainPanel
 from gridcourier.errors import GridcourierError
 from gridcourier.grid import Cell, Course
-from gridcourier.protocol import Plan, RobotEvent, RobotReport
+from gridcourier.protocol import FleetState, Plan, RobotEvent, RobotReport
 from gridcourier.rl.generate import random_course
 from gridcourier.rl.qlearning import QConfig
 from gridcourier.rl.training import Cancel, Progress, TrainResult
@@ -123,6 +124,9 @@ class ConsoleApp(JobsApp):
         self.watcher: RobotWatcher | None = None
         self.link_text = "mqtt: not configured" if not self.settings.mqtt else "mqtt: connecting"
         self._robot_dirty = False
+        self.fleet_state: FleetState | None = None
+        """The fleet coordinator's newest retained state (with a fleet given)."""
+        self.fleet_link = "connecting"
         self.following = False
         """Whether the grid keeps the watched robot in its middle (``F``)."""
 
@@ -163,6 +167,9 @@ class ConsoleApp(JobsApp):
                     yield TelemetryPanel(id="telemetry")
                 with TabPane("Jobs", id="tab-jobs"), VerticalScroll():
                     yield JobsPanel(id="jobs")
+                if self.settings.fleet:
+                    with TabPane("Fleet", id="tab-fleet"), VerticalScroll():
+                        yield FleetPanel(self.settings.fleet, id="fleet")
         yield StatusLine(id="status")
         yield Footer()
 
@@ -173,6 +180,8 @@ class ConsoleApp(JobsApp):
         self.set_interval(0.25, self._redraw_robot)
         if self.settings.mqtt:
             self._start_watcher()
+            if self.settings.fleet:
+                self.run_worker(self._watch_fleet(), group="fleet", name="fleet", exit_on_error=False)
         if not self.dqn_unavailable:
             # Loading torch's libraries holds the GIL for a while: do it now, not when 2 is pressed.
             self.run_worker(_import_torch, thread=True, group="warm-up", exit_on_error=False)
@@ -362,6 +371,24 @@ class ConsoleApp(JobsApp):
             self.link_text = f"mqtt: {exc}"
             return
         self.run_worker(self.watcher.run(), group="watch", name="watch", exclusive=True, exit_on_error=False)
+
+    async def _watch_fleet(self) -> None:
+        """Follow the fleet coordinator's retained state for the Fleet tab."""
+
+        def state(got: FleetState) -> None:
+            self.fleet_state = got
+            self._show_fleet()
+
+        def link(connected: bool, detail: str) -> None:
+            self.fleet_link = "connected" if connected else "OFFLINE (retrying)"
+            self._show_fleet()
+
+        await watch_fleet(self.settings.mqtt, self.settings.fleet, state, link,
+                          ca_file=self.settings.ca_file or None)
+
+    def _show_fleet(self) -> None:
+        with contextlib.suppress(NoMatches):
+            self.query_one("#fleet", FleetPanel).show(self.fleet_state, self.fleet_link, self.settings.robot)
 
     @on(LinkChanged)
     def _on_link(self, event: LinkChanged) -> None:

@@ -114,6 +114,8 @@ class Coordinator:
         self._dirty: set[str] = set()
         self._events: list[dict[str, Any]] = []
         self._state_at = -1e9
+        self._state_due = False
+        """a batch changed what the state shows, and the state has not been sent since"""
 
     # -- state file
 
@@ -283,14 +285,25 @@ class Coordinator:
         if dirty and self._batch_began is not None:
             self.release_ms.append(1000 * (self.clock() - self._batch_began))
         self._batch_began = None
-        now = self.clock()
-        if now - self._state_at >= self.config.state_interval_s:
-            self._state_at = now
-            await publish(client, fleet_topic(self.config.name, "state"), json.dumps(self.summary()),
-                          qos=1, retain=True)
+        if self.clock() - self._state_at >= self.config.state_interval_s:
+            await self._publish_state(client)
+        else:  # sent a moment ago: the state beat sends this batch's news once the interval is up
+            self._state_due = True
         self.flushed = handled
         async with self.progress:
             self.progress.notify_all()
+
+    async def _publish_state(self, client: Any) -> None:
+        self._state_at, self._state_due = self.clock(), False
+        await publish(client, fleet_topic(self.config.name, "state"), json.dumps(self.summary()),
+                      qos=1, retain=True)
+
+    async def _state_beat(self, client: Any) -> None:
+        """Send the state held back by the interval, once it is up (no batch may come for long)."""
+        while True:
+            await asyncio.sleep(max(self.config.state_interval_s, 0.05))
+            if self._state_due:
+                await self._publish_state(client)
 
     def summary(self) -> dict[str, Any]:
         """What the fleet state topic carries: every robot, the task queue."""
@@ -314,11 +327,16 @@ class Coordinator:
             await self.flush(client)
             if ready is not None:
                 ready()
-            async for message in client.messages:
-                payload = message.payload if isinstance(message.payload, bytes) else b""
-                self.handle(str(message.topic), payload)
-                if len(client.messages) == 0:
-                    await self.flush(client)
+            beat = asyncio.create_task(self._state_beat(client))
+            try:
+                async for message in client.messages:
+                    payload = message.payload if isinstance(message.payload, bytes) else b""
+                    self.handle(str(message.topic), payload)
+                    if len(client.messages) == 0:
+                        await self.flush(client)
+            finally:
+                beat.cancel()
+                await asyncio.gather(beat, return_exceptions=True)
 
     async def run(self, address: BrokerAddress, tls: ssl.SSLContext | None = None,
                   ready: Callable[[], None] | None = None) -> None:

@@ -127,6 +127,9 @@ async def test_a_delivery_given_to_the_fleet_from_the_jobs_tab_waits_for_each_co
                 assert "done" not in jobs()  # not before its confirm
                 await pilot.press("f")
                 await wait_for(pilot, lambda: "done by fj-1" in jobs(), 30, "the delivery done", jobs)
+                fleet = lambda: text_of(app, "#fleet-status")  # noqa: E731
+                await wait_for(pilot, lambda: "1 done" in fleet() and ">fj-1 at [2, 3]" in fleet(), 30,
+                               "the Fleet tab", fleet)
     finally:
         serving.cancel()
         await asyncio.gather(serving, return_exceptions=True)
