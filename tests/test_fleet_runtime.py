@@ -193,6 +193,40 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
         assert service.submit_plan(Plan(directions=(Direction.LEFT,)), "mqtt")
 
 
+async def test_a_confirm_stop_holds_the_robot_until_confirmed_and_a_missed_answer_is_said_again() -> None:
+    course = Course(rows=3, cols=3, source=(0, 0), destination=(2, 2), obstacles=frozenset({(1, 1)}))
+    robot = make_linked("stop-1", None, start_cell=(0, 0), course=course)
+
+    def release(cells: tuple[tuple[int, int], ...], wait: str | None) -> bytes:
+        return Release(robot_id="stop-1", epoch="e1", first=0, cells=cells, wait=wait,
+                       created_at=utc_now_iso(micro=True)).to_json().encode()
+
+    def answers(move: int) -> int:
+        return sum(1 for e in service.events if e["event"] == "command_accepted"
+                   and e.get("command") == "confirm" and e.get("plan_id") == "e1" and e.get("move") == move)
+
+    async with running([robot]) as (service,):
+        service.command("confirm")  # nothing waits yet: refused
+        assert service.events[-1]["event"] == "command_rejected"
+        await service.on_mqtt("release", release(((0, 1), (0, 2)), "confirm"))
+        await until(lambda: service.releases.waiting, 30, "the robot waiting at the stop")
+        assert service.cell == (0, 2) and service.status().waiting == "confirm"
+        arrived = [e for e in service.events if e["event"] == "arrived_at"]
+        assert arrived[-1]["waiting"] == "confirm" and arrived[-1]["move"] == 2
+        await service.on_mqtt("release", release(((0, 1), (0, 2), (1, 2)), None))  # more, past the stop
+        assert service.state == "idle" and service.releases.waiting  # the stop holds it all the same
+        service.command("confirm")
+        assert answers(2) == 1
+        await until(lambda: service.cell == (1, 2) and service.state == "idle", 30, "driven on")
+        await service.on_mqtt("release", release(((0, 1), (0, 2), (1, 2)), "confirm"))  # a stop here
+        assert service.releases.waiting
+        service.command("confirm")
+        assert answers(3) == 1 and not service.releases.waiting
+        # the coordinator missed that answer and releases the same stop again: said again, no wait
+        await service.on_mqtt("release", release(((0, 1), (0, 2), (1, 2)), "confirm"))
+        assert answers(3) == 2 and not service.releases.waiting and service.cell == (1, 2)
+
+
 def test_fleet_sim_with_the_full_runtime_holds_robots_and_never_shares_a_cell(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from gridcourier.launch.main import main

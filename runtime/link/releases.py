@@ -100,7 +100,11 @@ class Releases:
         fresh = list(release.cells[known - release.first:]) if release.end > known else []
         if release.first > known:
             raise PlanError(f"release starts at move {release.first}, but this robot knows {known} moves")
-        if release.wait == "confirm" and release.end != self.confirmed_at and release.end >= self.done:
+        if release.wait == "confirm" and release.end == self.confirmed_at and self.done == release.end:
+            # confirmed here already, yet the coordinator still holds the robot: it missed the
+            # answer (down at the time); say it again (it takes a confirm of a stop once)
+            self._confirmed()
+        elif release.wait == "confirm" and release.end != self.confirmed_at and release.end >= self.done:
             self.hold = release.end
             if not fresh and self.waiting:
                 self._announce()
@@ -145,6 +149,9 @@ class Releases:
         self.confirmed_at, self.hold = self.hold, None
         self._drive()
         return None
+
+    def _confirmed(self) -> None:
+        self.host.report("command_accepted", command="confirm", plan_id=self.epoch, move=self.confirmed_at)
 
     def status_fields(self) -> dict[str, str]:
         """The fleet's part of the robot's retained state: what it waits for."""
