@@ -19,7 +19,8 @@ from gridcourier.protocol import FleetRobot, FleetState
 SHOWN = 30
 
 
-def _doing(robot: FleetRobot) -> str:
+def robot_doing(robot: FleetRobot) -> str:
+    """What a fleet robot does now, as the coordinator says: out, at a stop, waiting, or driving."""
     if robot.failed:
         return "out (an obstacle)"
     if robot.confirm:
@@ -43,7 +44,7 @@ def describe_fleet(fleet: str, state: FleetState | None, link: str, watched: str
         task = f", task {literal(robot.task, oneline=True, limit=24)}" if robot.task else ""
         mark = ">" if robot_id == watched else " "
         lines.append(f"{mark}{literal(robot_id, oneline=True, limit=32)} at {list(robot.cell)}: "
-                     f"{_doing(robot)}{task}")
+                     f"{robot_doing(robot)}{task}")
     if len(ids) > SHOWN:
         lines.append(f" ... and {len(ids) - SHOWN} more")
     return "\n".join(lines)

@@ -17,6 +17,7 @@ from textual.widgets import Footer, Static
 
 from gridcourier.console.course_grid import CourseGrid
 from gridcourier.console.editing import CourseDraft
+from gridcourier.console.fleet_panel import robot_doing
 from gridcourier.console.fleet_view import course_of
 from gridcourier.console.links import watch_fleet
 from gridcourier.console.literal import literal
@@ -98,14 +99,7 @@ class FleetWatchApp(App[None]):
         self.grid.set_path([robot.cell, *robot.released] if robot.released else None)
         beyond = robot.released[-1] if robot.released else robot.cell
         self.grid.set_legs([beyond, *robot.horizon] if robot.horizon else None)
-        if robot.failed:
-            what = "out (an obstacle)"
-        elif robot.confirm:
-            what = "at a stop, waits for a confirm"
-        elif robot.waits_for:
-            what = f"waits for {literal(robot.waits_for, oneline=True, limit=40)}"
-        else:
-            what = f"{len(robot.released)} released, {len(robot.horizon)} planned"
+        what = robot_doing(robot)
         task = f", task {literal(robot.task, oneline=True, limit=40)}" if robot.task else ", idle"
         line = (f"{head} · {len(state.robots)} robots · tasks {state.tasks_open} open "
                 f"({state.tasks_waiting} waiting), {state.tasks_done} done · "
