@@ -59,18 +59,14 @@ def parse_waits(text: str, stops: int) -> list[tuple[str, float]]:
 
 def fleet_task_of(course: Course, stops: str, wait: str, task_id: str) -> FleetTask:
     """A fleet delivery: ``stops`` a pickup and a drop-off on ``course`` (places or ROW,COL), each
-    waiting for a confirm or not at all (``wait``: ``confirm``, ``0``, or one each: ``confirm,0``)."""
+    waiting for a confirm, some seconds, or not at all (``wait``: ``confirm``, ``30``, ``0``, or one
+    each: ``confirm,0``)."""
     wheres = split_stops(stops)
     if len(wheres) != 2:
         raise CourseError(f"a fleet delivery is two stops, a pickup and a drop-off; got {len(wheres)}")
-    waits = parse_waits(wait, 2)
-    if any(kind == "time" and seconds > 0 for kind, seconds in waits):
-        raise CourseError("a fleet robot waits at a stop for a confirm or not at all: give --wait confirm "
-                          "or 0 for each stop (confirm,0)")
+    waits = [kind if kind == "confirm" else seconds or None for kind, seconds in parse_waits(wait, 2)]
     start, goal = (resolve_where(course, w, f"stop {k + 1}") for k, w in enumerate(wheres))
-    return FleetTask(id=task_id, start=start, goal=goal,
-                     waits=("confirm" if waits[0][0] == "confirm" else None,
-                            "confirm" if waits[1][0] == "confirm" else None))
+    return FleetTask(id=task_id, start=start, goal=goal, waits=(waits[0], waits[1]))
 
 
 def stop_requests(course: Course, stops: str | Sequence[str], wait: str = "confirm") -> list[StopRequest]:

@@ -18,6 +18,7 @@ counted; a robot caught moving unreleased becomes an obstacle like a failed one.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import ssl
@@ -115,6 +116,12 @@ class Coordinator:
         self._events: list[dict[str, Any]] = []
         self._state_at = -1e9
         self._state_due = False
+        self._flushing = asyncio.Lock()
+        """one flush at a time: the message loop's, the stop timers' (their awaits would interleave)"""
+        self._dwell_since: dict[tuple[int, int], float] = {}
+        """(robot, move count) of a timed stop -> when the robot stood there"""
+        self._timers = asyncio.Event()
+        """set after each flush: the stop timers look again"""
         """a batch changed what the state shows, and the state has not been sent since"""
 
     # -- state file
@@ -182,7 +189,7 @@ class Coordinator:
         try:
             start, goal = (self.graph.vertex(c, what) for c, what in ((task.start, "task start"),
                                                                      (task.goal, "task goal")))
-            self.core.add_task(task.id, start, goal, (task.waits[0] == "confirm", task.waits[1] == "confirm"))
+            self.core.add_task(task.id, start, goal, task.waits)
         except FleetError as exc:  # the sender hears why, on the fleet's events
             self._events.append({"event": "task_rejected", "id": task.id, "reason": str(exc)[:300]})
             raise
@@ -261,6 +268,11 @@ class Coordinator:
 
     async def flush(self, client: Any) -> None:
         """Plan, release, save, then publish what changed."""
+        async with self._flushing:
+            await self._flush(client)
+        self._timers.set()
+
+    async def _flush(self, client: Any) -> None:
         core = self.core
         handled = self.handled
         for task_id in core.settled():
@@ -298,6 +310,38 @@ class Coordinator:
         await publish(client, fleet_topic(self.config.name, "state"), json.dumps(self.summary()),
                       qos=1, retain=True)
 
+    def _lift_timed(self) -> tuple[bool, float | None]:
+        """Lift the timed stops whose time is up (counted from when the robot stood there); whether
+        one was, and the seconds to the next one's end (None: none is running)."""
+        core, now = self.core, self.clock()
+        lifted, due, live = False, None, set()
+        for robot, dwell in list(core.planner.dwell.items()):
+            if dwell.seconds is None or core.schedule.done[robot] != dwell.point or robot in core.failed:
+                continue  # a person's confirm, or not there yet
+            key = (robot, dwell.point)
+            live.add(key)
+            left = self._dwell_since.setdefault(key, now) + dwell.seconds - now
+            if left > 0:
+                due = left if due is None else min(due, left)
+                continue
+            name = core.names[robot]
+            for task_id in core.confirmed(name, dwell.point) or []:
+                self._events.append({"event": "task_done", "id": task_id, "robot": name})
+            lifted = True
+        self._dwell_since = {k: v for k, v in self._dwell_since.items() if k in live}
+        return lifted, due
+
+    async def _stop_timers(self, client: Any) -> None:
+        """Robots at timed stops go on when their time is up."""
+        while True:
+            self._timers.clear()
+            lifted, due = self._lift_timed()
+            if lifted:
+                await self.flush(client)
+                continue
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._timers.wait(), due)
+
     async def _state_beat(self, client: Any) -> None:
         """Send the state held back by the interval, once it is up (no batch may come for long)."""
         while True:
@@ -328,6 +372,7 @@ class Coordinator:
             if ready is not None:
                 ready()
             beat = asyncio.create_task(self._state_beat(client))
+            timers = asyncio.create_task(self._stop_timers(client))
             try:
                 async for message in client.messages:
                     payload = message.payload if isinstance(message.payload, bytes) else b""
@@ -336,7 +381,8 @@ class Coordinator:
                         await self.flush(client)
             finally:
                 beat.cancel()
-                await asyncio.gather(beat, return_exceptions=True)
+                timers.cancel()
+                await asyncio.gather(beat, timers, return_exceptions=True)
 
     async def run(self, address: BrokerAddress, tls: ssl.SSLContext | None = None,
                   ready: Callable[[], None] | None = None) -> None:

@@ -151,8 +151,9 @@ class Coordination:
     # -- tasks
 
     def add_task(self, task_id: str, start: int, goal: int,
-                 waits: tuple[bool, bool] = (False, False)) -> None:
-        """Queue an errand; ``waits``: whether the robot waits for a confirm at its start, at its goal."""
+                 waits: tuple[str | float | None, str | float | None] = (None, None)) -> None:
+        """Queue an errand; ``waits``: what the robot waits for at its start, at its goal
+        (``confirm``, seconds, None)."""
         if task_id in self.tasks:
             raise FleetError(f"task {task_id!r:.40} exists already")
         if len(self.tasks) >= MAX_TASKS:
@@ -202,7 +203,9 @@ class Coordination:
         """``confirm`` when ``name``'s released moves end at a stop that waits for a person."""
         robot = self._robot(name)
         dwell = self.planner.dwell.get(robot)
-        return "confirm" if dwell is not None and dwell.point == self.schedule.released[robot] else None
+        if dwell is None or dwell.seconds is not None or dwell.point != self.schedule.released[robot]:
+            return None
+        return "confirm"
 
     def _robot(self, name: str) -> int:
         robot = self.index.get(name)
@@ -281,7 +284,8 @@ class Coordination:
         return {
             "version": 1, "names": self.names, "failed": sorted(self.failed), "step": planner.step,
             "lookahead": self.lookahead, "blocked": sorted(planner.failed_cells),
-            "dwell": {str(r): [d.cell, d.point, d.task, d.stage] for r, d in planner.dwell.items()},
+            "dwell": {str(r): [d.cell, d.point, d.task, d.stage, d.seconds]
+                      for r, d in planner.dwell.items()},
             "schedule": self.schedule.to_dict(),
             "robots": {str(r): {"heading": s.heading, "priority": s.priority,
                                 "task": s.task.id if s.task else None} for r, s in planner.robots.items()},
@@ -313,8 +317,8 @@ class Coordination:
                 task = Task(str(task_id), _vertex(t["start"], graph), _vertex(t["goal"], graph),
                             robot=t["robot"], stage=int(t["stage"]), reached=t["reached"],
                             finish=(int(t["finish"][0]), int(t["finish"][1])) if t["finish"] else None,
-                            waits=(t.get("waits", [False, False])[0] is True,
-                                   t.get("waits", [False, False])[1] is True),
+                            waits=(_wait(t["waits"][0]), _wait(t["waits"][1])) if "waits" in t
+                            else (None, None),
                             held=t.get("held") is True)
                 core.tasks[task.id] = task
             for key, r in data["robots"].items():
@@ -325,16 +329,29 @@ class Coordination:
             core.planned = {int(k): [core.tasks[i] for i in ids] for k, ids in data["planned"].items()}
             planner.waiting.extend(core.tasks[i] for i in data["waiting"])
             core.done_count = int(data["done"])
-            for key, (cell, point, task_id, stage) in data.get("dwell", {}).items():
+            for key, (cell, point, task_id, stage, seconds) in data.get("dwell", {}).items():
                 if int(key) not in planner.robots or str(task_id) not in core.tasks:
                     raise ValueError(f"a dwell of robot {key} for task {task_id!r:.40} not known")
-                planner.dwell[int(key)] = Dwell(_vertex(cell, graph), int(point), str(task_id), int(stage))
+                planner.dwell[int(key)] = Dwell(_vertex(cell, graph), int(point), str(task_id), int(stage),
+                                                _seconds(seconds) if seconds is not None else None)
             planner.block(())  # the dwells' cells are planned around
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise FleetError(f"coordinator state is malformed: {exc!r:.80}") from exc
         if set(core.schedule.robots) != set(range(len(core.names))):
             raise FleetError("coordinator state: the schedule's robots are not the named ones")
         return core
+
+
+def _wait(value: Any) -> str | float | None:
+    if value is None or value == "confirm":
+        return None if value is None else "confirm"
+    return _seconds(value)
+
+
+def _seconds(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 86_400:
+        raise FleetError(f"coordinator state: {value!r:.20} is not a stop's wait")
+    return float(value)
 
 
 def _vertex(value: Any, graph: Graph) -> int:

@@ -55,8 +55,8 @@ class Task:
     """the robot's move number that reaches the start (stage 1 from then on)"""
     finish: tuple[int, int] | None = None
     """(robot, move number): the task is done when that move is"""
-    waits: tuple[bool, bool] = (False, False)
-    """whether the robot waits for a confirm at the start, at the goal"""
+    waits: tuple[str | float | None, str | float | None] = (None, None)
+    """what the robot waits for at the start, at the goal: ``confirm``, seconds, or None"""
     held: bool = False
     """its goal reached in the plan, the confirm there not yet come"""
 
@@ -70,6 +70,8 @@ class Dwell:
     task: str
     stage: int
     """0: the task's start, 1: its goal"""
+    seconds: float | None = None
+    """a timed stop's wait (the coordinator lifts it), None: until a person confirms"""
 
 
 @dataclass
@@ -79,6 +81,10 @@ class RobotPlan:
     priority: float = 0.0
     finished: list[Task] = field(default_factory=list)
     """tasks planned to their end, for the caller to collect"""
+
+
+def _seconds(wait: str | float | None) -> float | None:
+    return None if wait == "confirm" or wait is None else float(wait)
 
 
 class _Ranked(Pibt):
@@ -198,7 +204,7 @@ class Lifelong:
             if task.stage == 0:
                 task.stage, task.reached = 1, seq
                 if task.waits[0]:
-                    self._hold(robot, Dwell(here, seq + 1, task.id, 0))
+                    self._hold(robot, Dwell(here, seq + 1, task.id, 0, _seconds(task.waits[0])))
                     return
                 continue
             task.finish = (robot, seq)
@@ -206,7 +212,7 @@ class Lifelong:
             state.finished.append(task)
             if task.waits[1]:
                 task.held = True
-                self._hold(robot, Dwell(here, seq + 1, task.id, 1))
+                self._hold(robot, Dwell(here, seq + 1, task.id, 1, _seconds(task.waits[1])))
                 return
             self.take_task(robot)
             task = state.task

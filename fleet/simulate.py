@@ -156,8 +156,8 @@ def simulate(graph: Graph, config: SimConfig, *, clock: Any = time.perf_counter)
             core = Coordination.from_dict(json.loads(json.dumps(core.to_dict())), graph,
                                           quarter_turn_steps=config.quarter_turn_ticks, seed=config.seed)
         for task_id, start, goal in feed.more(core.open_tasks(), core.planner.blocked):
-            waits = (confirm_rng.random() < config.confirm_p, confirm_rng.random() < config.confirm_p)
-            core.add_task(task_id, start, goal, waits)
+            waits = tuple("confirm" if confirm_rng.random() < config.confirm_p else None for _ in range(2))
+            core.add_task(task_id, start, goal, (waits[0], waits[1]))
         confirmed, finished = _confirm(core, robots, confirming, config.confirm_ticks)
         confirms += confirmed
         done += finished

@@ -235,8 +235,8 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                          help="stops in order: place names or ROW,COL cells (required unless --job)")
     deliver.add_argument("--wait", metavar="confirm|SECONDS[,...]",
                          help="at each stop: wait for a confirm command (default) or this many seconds; "
-                              "one for every stop, or one per stop (confirm,10,0); with --fleet confirm "
-                              "or 0 (default 0: the robot goes on)")
+                              "one for every stop, or one per stop (confirm,10,0); with --fleet the "
+                              "default is 0 (the robot goes on)")
     deliver.add_argument("--job", metavar="JOB.json",
                          help="send this prepared job (from deliver --out) instead of learning one")
     deliver.add_argument("--mqtt", metavar="URL",

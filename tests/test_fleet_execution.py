@@ -279,7 +279,7 @@ def test_a_robot_waits_at_a_confirm_stop_released_no_further_and_goes_on_once_co
     core = Coordination(graph)
     core.join("a", v[(0, 0)], 2)
     core.join("b", v[(2, 5)], 0)
-    core.add_task("deliver", v[(0, 0)], v[(0, 3)], (False, True))
+    core.add_task("deliver", v[(0, 0)], v[(0, 3)], (None, "confirm"))
     core.add_task("cross", v[(2, 5)], v[(0, 2)])
     waits = []
     for _ in range(40):
@@ -299,3 +299,17 @@ def test_a_robot_waits_at_a_confirm_stop_released_no_further_and_goes_on_once_co
     assert again.planner.dwell == core.planner.dwell and again.tasks["deliver"].held
     assert again.confirmed("a", point) == ["deliver"]
     assert again.wait_of("a") is None and again.done_count == 2 and not again.planner.blocked
+
+
+def test_a_task_s_stops_wait_for_a_confirm_some_seconds_or_nothing_and_nothing_else() -> None:
+    from gridcourier.errors import PlanError
+    from gridcourier.protocol import FleetTask
+
+    task = FleetTask.from_json('{"id": "t", "start": [0, 0], "goal": [1, 1], "waits": [30, "confirm"]}')
+    assert task.waits == (30.0, "confirm") and FleetTask.from_json(task.to_json()) == task
+    assert FleetTask.from_json('{"id": "t", "start": [0, 0], "goal": [1, 1], "waits": [0, null]}').waits == (
+        None, None)
+    for waits in ('[-1, null]', '[1e9, null]', '[true, null]', '["later", null]', '[null]', '"confirm"',
+                  '[[30], null]'):
+        with pytest.raises(PlanError, match="wait"):
+            FleetTask.from_json(f'{{"id": "t", "start": [0, 0], "goal": [1, 1], "waits": {waits}}}')

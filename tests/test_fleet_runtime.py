@@ -193,6 +193,35 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
         assert service.submit_plan(Plan(directions=(Direction.LEFT,)), "mqtt")
 
 
+async def test_a_timed_stop_holds_the_robot_for_its_seconds_then_it_goes_on(tmp_path: Path) -> None:
+    from gridcourier.protocol import parse_time
+
+    graph = parse_text_map("\n".join(MAP))
+    walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
+    course = Course(rows=len(MAP), cols=len(MAP[0]), source=(0, 0), destination=(4, 6), obstacles=walls)
+    with mosquitto(tmp_path) as port:
+        url = f"mqtt://127.0.0.1:{port}"
+        robot = make_linked("tw-1", url, start_cell=(4, 0), course=course)
+        coordinator = Coordinator(graph, CoordinatorConfig(robots=frozenset({"tw-1"})))
+        serving = asyncio.create_task(coordinator.run(BrokerAddress.parse(url)))
+        try:
+            async with running([robot]) as (service,), connection(BrokerAddress.parse(url)) as client:
+                await until(lambda: coordinator.core.names == ["tw-1"], 20, "the robot joined")
+                await publish(client, fleet_topic("fleet", "tasks"),
+                              FleetTask(id="timed", start=(2, 0), goal=(2, 2), waits=(1.5, None)).to_json(),
+                              qos=1)
+                await until(lambda: coordinator.core.done_count == 1, 90, "the task done")
+                assert service.cell == (2, 2)
+        finally:
+            serving.cancel()
+            await asyncio.gather(serving, return_exceptions=True)
+    events = list(service.events)
+    arrived = next(e for e in events if e["event"] == "move_done" and e["cell"] == [2, 0])
+    left = next(e for e in events if e["event"] == "move_start" and e["from"] == [2, 0])
+    held = parse_time(left["ts"]) - parse_time(arrived["ts"])  # type: ignore[operator]
+    assert held.total_seconds() >= 1.5, held
+
+
 async def test_a_confirm_stop_holds_the_robot_until_confirmed_and_a_missed_answer_is_said_again() -> None:
     course = Course(rows=3, cols=3, source=(0, 0), destination=(2, 2), obstacles=frozenset({(1, 1)}))
     robot = make_linked("stop-1", None, start_cell=(0, 0), course=course)
@@ -268,8 +297,8 @@ async def test_deliver_to_the_fleet_is_done_by_the_robot_it_picks_and_a_bad_one_
                                      "--timeout", "1")
         assert code == 3 and "did not answer" in err  # nobody serves that fleet yet
         code, _, err = await deliver(str(plan_file), "--fleet", "fleet", "--stops", "0,0,4,6",
-                                     "--wait", "confirm,30")
-        assert code == 2 and "confirm or not at all" in err and err.count("\n") == 1
+                                     "--wait", "confirm,100000")
+        assert code == 2 and "86400" in err and err.count("\n") == 1
         robot = make_linked("dl-1", url, start_cell=(4, 0), course=course)
         coordinator = Coordinator(graph, CoordinatorConfig(robots=frozenset({"dl-1"})))
         serving = asyncio.create_task(coordinator.run(BrokerAddress.parse(url)))

@@ -41,8 +41,11 @@ from gridcourier.untrusted import load_json
 #: The most moves one release carries (a coordinator releases a few steps ahead, never thousands).
 MAX_RELEASE_MOVES = 1000
 
-#: What a release's end or a task's stop may wait for (a person's ``confirm``).
+#: What a release's end or a task's stop may wait for (a person's ``confirm``; a task's stop may
+#: also wait a number of seconds, up to :data:`MAX_WAIT_S`).
 WAITS = ("confirm",)
+
+MAX_WAIT_S = 86_400
 
 #: The coordinator's topics, under ``gridcourier-fleet/<name>/``.
 FLEET_TOPICS = ("tasks", "events", "state")
@@ -68,6 +71,15 @@ def _check_wait(value: object, what: str) -> str | None:
     if value is None or (isinstance(value, str) and value in WAITS):
         return value
     raise PlanError(f"{what} must be null or one of {', '.join(WAITS)}, got {value!r:.40}")
+
+
+def _check_stop_wait(value: object, what: str) -> str | float | None:
+    """A task stop's wait: null, ``confirm``, or seconds (0 is no wait)."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not 0 <= value <= MAX_WAIT_S:  # NaN fails both
+            raise PlanError(f"{what} must be 0 to {MAX_WAIT_S} seconds, got {value!r:.40}")
+        return float(value) or None
+    return _check_wait(value, what)
 
 
 def _count(value: object, what: str) -> int:
@@ -161,12 +173,13 @@ class FleetTask:
     id: str
     start: Cell
     goal: Cell
-    waits: tuple[str | None, str | None] = (None, None)
-    """What the robot waits for at the start and at the goal (``confirm``, or None: it goes on)."""
+    waits: tuple[str | float | None, str | float | None] = (None, None)
+    """What the robot waits for at the start and at the goal: ``confirm``, seconds, or None (it
+    goes on)."""
 
     def __post_init__(self) -> None:
         for wait in self.waits:
-            _check_wait(wait, "task wait")
+            _check_stop_wait(wait, "task wait")
 
     def to_json(self) -> str:
         data: dict[str, Any] = {"version": PROTOCOL_VERSION, "id": self.id, "start": list(self.start),
@@ -183,10 +196,12 @@ class FleetTask:
             raise PlanError(f"task id must be 1-64 printable characters, got {data.get('id')!r:.60}")
         waits = data.get("waits", [None, None])
         if not isinstance(waits, list) or len(waits) != 2:
-            raise PlanError("task waits must be a list of two: the start's and the goal's (null or confirm)")
+            raise PlanError("task waits must be a list of two: the start's and the goal's (null, confirm or "
+                            "seconds)")
         return cls(id=task_id, start=_cell(data.get("start"), "task start"),
                    goal=_cell(data.get("goal"), "task goal"),
-                   waits=(_check_wait(waits[0], "task start wait"), _check_wait(waits[1], "task goal wait")))
+                   waits=(_check_stop_wait(waits[0], "task start wait"),
+                          _check_stop_wait(waits[1], "task goal wait")))
 
 
 #: The largest fleet state accepted (a coordinator of a few hundred robots sends tens of kB).
