@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import replace
 from functools import partial
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -386,7 +387,20 @@ class ConsoleApp(JobsApp):
         await watch_fleet(self.settings.mqtt, self.settings.fleet, state, link,
                           ca_file=self.settings.ca_file or None)
 
+    def fleet_route(self) -> list[Cell]:
+        """The watched robot's released moves, then its horizon, as its fleet's coordinator has them
+        (drawn as its route); nothing when they leave this course or do not join up."""
+        state = self.fleet_state
+        robot = state.robots.get(self.settings.robot) if state is not None else None
+        if robot is None or not (robot.released or robot.horizon):
+            return []
+        cells = [robot.cell, *robot.released, *robot.horizon]
+        inside = all(0 <= r < self.draft.rows and 0 <= c < self.draft.cols for r, c in cells)
+        steps = all(abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1 for a, b in pairwise(cells))
+        return cells if inside and steps else []
+
     def _show_fleet(self) -> None:
+        self._robot_dirty = True  # its route on the grid
         with contextlib.suppress(NoMatches):
             self.query_one("#fleet", FleetPanel).show(self.fleet_state, self.fleet_link, self.settings.robot)
 
@@ -443,7 +457,7 @@ class ConsoleApp(JobsApp):
                                   and 0 <= v.cell[0] < self.draft.rows and 0 <= v.cell[1] < self.draft.cols])
             running = view.job.job_id if view is not None and view.job is not None else None
             sent = next((s for s in reversed(self.sent_jobs) if s.job_id == running), None)
-            self.grid.set_legs(list(sent.route) if sent else None)
+            self.grid.set_legs(list(sent.route) if sent else self.fleet_route() or None)
             if self.following and robot is not None:
                 self.grid.centre_on(robot[0])
 

@@ -133,3 +133,24 @@ async def test_a_delivery_given_to_the_fleet_from_the_jobs_tab_waits_for_each_co
     finally:
         serving.cancel()
         await asyncio.gather(serving, return_exceptions=True)
+
+
+async def test_the_watched_fleet_robot_s_released_moves_and_horizon_are_drawn_as_its_route() -> None:
+    from gridcourier.protocol import FleetRobot, FleetState
+
+    app = ConsoleApp(COURSE, settings=ConsoleSettings(robot="fj-1", fleet="fleet"), torch_present=True)
+    async with app.run_test(size=(110, 32)) as pilot:
+        def state(*horizon: tuple[int, int]) -> FleetState:
+            return FleetState(name="fleet", robots={"fj-1": FleetRobot(cell=(0, 0), released=((0, 1),),
+                                                                       horizon=horizon)})
+
+        app.fleet_state = state((0, 2), (0, 3))
+        app._show_fleet()
+        await wait_for(pilot, lambda: set(app.grid.overlay.legs) == {(0, 0), (0, 1), (0, 2)}, 5,
+                       "the route drawn", lambda: app.grid.overlay.legs)
+        assert ">fj-1 at [0, 0]: 1 released, 2 planned" in text_of(app, "#fleet-status")
+        for hostile in (state((2, 4)), state((0, 2), (0, 9))):  # a jump; a cell off this course
+            app.fleet_state = hostile
+            assert app.fleet_route() == []
+        app._show_fleet()
+        await wait_for(pilot, lambda: not app.grid.overlay.legs, 5, "nothing drawn for them")
