@@ -17,10 +17,11 @@ the nearest waiting task; a task that arrives takes the nearest free robot. A fr
 where it finished, at the lowest priority, and PIBT pushes it aside when another needs the cell.
 Time here is plan time: a robot that is late only makes the others wait for it.
 
-A stop may wait for a person (a task's ``waits``): when the plan brings the robot there it
-*dwells*: it leaves the step-by-step planning, its cell is planned around like a failed robot's,
-and the moves after the stop are planned only once :meth:`Lifelong.lift` is called (the robot has
-been confirmed there). A task whose goal waits is done when its dwell is lifted.
+A stop may wait (for a person's confirm, or some seconds; a task's ``waits``): when the plan
+brings the robot there it *dwells*: it leaves the step-by-step planning, nobody is moved into its
+cell (others wait for it there, as for a robot that is late), and the moves after the stop are
+planned only once :meth:`Lifelong.lift` is called. A task whose goal waits is done when its dwell
+is lifted.
 """
 
 from __future__ import annotations
@@ -123,6 +124,12 @@ class Lifelong:
         self.failed_cells: set[int] = set()
         """what robots that stopped for good hold (``blocked`` is these and the dwells' cells)"""
         self._nbrs: list[list[int]] = graph.nbrs
+        """the moves PIBT may make: none into a blocked cell"""
+        self._far: set[int] = set()
+        self._far_nbrs: list[list[int]] = graph.nbrs
+        """what distances are measured around: the failed robots' cells only (a robot waiting at a
+        stop is waited for, not planned around: recomputing every distance table each time one
+        starts or ends a wait made a 200-robot plan step take half a second)"""
         self._tables: OrderedDict[int, list[int]] = OrderedDict()
         self._max_tables = max_tables or max(64, 30_000_000 // max(graph.size, 1))
 
@@ -172,7 +179,10 @@ class Lifelong:
             return
         self.blocked = blocked
         self._nbrs = [[w for w in ws if w not in blocked] for ws in self.graph.nbrs]
-        self._tables.clear()
+        if self.failed_cells != self._far:
+            self._far = set(self.failed_cells)
+            self._far_nbrs = [[w for w in ws if w not in self._far] for ws in self.graph.nbrs]
+            self._tables.clear()
 
     def _assign(self, robot: int, task: Task) -> None:
         task.robot, task.stage = robot, 0
@@ -238,8 +248,8 @@ class Lifelong:
             self._set_blocked()
 
     def goal(self, robot: int) -> int:
-        """Where ``robot`` heads now: its task's next stop, else (no task, or the stop cut off for
-        now by a robot that stopped or waits at a stop) nowhere: where it stands."""
+        """Where ``robot`` heads now: its task's next stop, else (no task, or the stop cut off by
+        robots that stopped for good) nowhere: where it stands."""
         state = self.robots[robot]
         task = state.task
         here = self.schedule.end(robot)
@@ -299,10 +309,10 @@ class Lifelong:
             tables.move_to_end(goal)
             return found
         dist = [UNREACHABLE] * self.graph.size
-        if goal not in self.blocked:
+        if goal not in self._far:
             dist[goal] = 0
             queue = [goal]
-            nbrs = self._nbrs
+            nbrs = self._far_nbrs
             for u in queue:
                 du = dist[u] + 1
                 for w in nbrs[u]:
