@@ -237,6 +237,8 @@ async def test_a_confirm_stop_holds_the_robot_until_confirmed_and_a_missed_answe
     async with running([robot]) as (service,):
         service.command("confirm")  # nothing waits yet: refused
         assert service.events[-1]["event"] == "command_rejected"
+        await service.on_mqtt("release", release(((0, 1), (1, 1)), "confirm"))  # into a wall: refused whole
+        assert service.events[-1]["event"] == "plan_rejected" and service.releases.hold is None
         await service.on_mqtt("release", release(((0, 1), (0, 2)), "confirm"))
         await until(lambda: service.releases.waiting, 30, "the robot waiting at the stop")
         assert service.cell == (0, 2) and service.status().waiting == "confirm"

@@ -100,6 +100,11 @@ class Releases:
         fresh = list(release.cells[known - release.first:]) if release.end > known else []
         if release.first > known:
             raise PlanError(f"release starts at move {release.first}, but this robot knows {known} moves")
+        if fresh:  # every check before anything changes
+            end = self.cells[-1] if self.cells else self._position()
+            directions = cells_to_directions([end, *fresh])  # PlanError for a cell that is not a step on
+            if host.course is not None:
+                check_fits(host.course, end, directions)
         if release.wait == "confirm" and release.end == self.confirmed_at and self.done == release.end:
             # confirmed here already, yet the coordinator still holds the robot: it missed the
             # answer (down at the time); say it again (it takes a confirm of a stop once)
@@ -107,13 +112,9 @@ class Releases:
         elif release.wait == "confirm" and release.end != self.confirmed_at and release.end >= self.done:
             self.hold = release.end
             if not fresh and self.waiting:
-                self._announce()
+                self._announce(host.cell)
         if not fresh:
             return
-        end = self.cells[-1] if self.cells else self._position()
-        directions = cells_to_directions([end, *fresh])  # PlanError for a cell that is not a step on
-        if host.course is not None:
-            check_fits(host.course, end, directions)
         self.cells.extend(fresh)
         self.created_at = release.created_at
         self._drive()
@@ -136,8 +137,7 @@ class Releases:
         """Whether the robot stands at a stop of its fleet task, waiting for a confirm."""
         return self.hold is not None and self.done == self.hold and not self.driving
 
-    def _announce(self) -> None:
-        cell = self.host.cell
+    def _announce(self, cell: Cell) -> None:
         self.host.report("arrived_at", cell=cell, place=f"{cell[0]},{cell[1]}", waiting="confirm",
                          plan_id=self.epoch, move=self.done)
 
@@ -188,4 +188,4 @@ class Releases:
             self.cells.pop(0)
             self.done += 1
             if self.done == self.hold:
-                self._announce()
+                self._announce(cell)
