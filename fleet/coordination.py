@@ -228,7 +228,7 @@ class Coordination:
                 for robot in active:
                     self._collect(robot)
         out = []
-        dwell = planner.dwell
+        dwell = {r: d for r, d in planner.dwell.items() if d.seconds is None}  # the robot's to wait out
         self._announced &= {(r, d.point) for r, d in dwell.items()}
         for robot, moves in sched.release().items():
             wait = robot in dwell and dwell[robot].point == sched.released[robot]
