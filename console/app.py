@@ -21,7 +21,6 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import replace
 from functools import partial
-from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +37,7 @@ from gridcourier.console.fleet_panel import FleetPanel
 from gridcourier.console.help_screen import HelpScreen
 from gridcourier.console.jobs_app import JobsApp
 from gridcourier.console.jobs_panel import JobsPanel
-from gridcourier.console.links import RobotWatcher, watch_fleet
+from gridcourier.console.links import RobotWatcher
 from gridcourier.console.messages import (
     LinkChanged,
     Published,
@@ -58,7 +57,7 @@ from gridcourier.console.telemetry_panel import TelemetryPanel
 from gridcourier.console.train_panel import TrainPanel
 from gridcourier.errors import GridcourierError
 from gridcourier.grid import Cell, Course
-from gridcourier.protocol import FleetState, Plan, RobotEvent, RobotReport
+from gridcourier.protocol import Plan, RobotEvent, RobotReport
 from gridcourier.rl.generate import random_course
 from gridcourier.rl.qlearning import QConfig
 from gridcourier.rl.training import Cancel, Progress, TrainResult
@@ -125,9 +124,6 @@ class ConsoleApp(JobsApp):
         self.watcher: RobotWatcher | None = None
         self.link_text = "mqtt: not configured" if not self.settings.mqtt else "mqtt: connecting"
         self._robot_dirty = False
-        self.fleet_state: FleetState | None = None
-        """The fleet coordinator's newest retained state (with a fleet given)."""
-        self.fleet_link = "connecting"
         self.following = False
         """Whether the grid keeps the watched robot in its middle (``F``)."""
 
@@ -372,37 +368,6 @@ class ConsoleApp(JobsApp):
             self.link_text = f"mqtt: {exc}"
             return
         self.run_worker(self.watcher.run(), group="watch", name="watch", exclusive=True, exit_on_error=False)
-
-    async def _watch_fleet(self) -> None:
-        """Follow the fleet coordinator's retained state for the Fleet tab."""
-
-        def state(got: FleetState) -> None:
-            self.fleet_state = got
-            self._show_fleet()
-
-        def link(connected: bool, detail: str) -> None:
-            self.fleet_link = "connected" if connected else "OFFLINE (retrying)"
-            self._show_fleet()
-
-        await watch_fleet(self.settings.mqtt, self.settings.fleet, state, link,
-                          ca_file=self.settings.ca_file or None)
-
-    def fleet_route(self) -> list[Cell]:
-        """The watched robot's released moves, then its horizon, as its fleet's coordinator has them
-        (drawn as its route); nothing when they leave this course or do not join up."""
-        state = self.fleet_state
-        robot = state.robots.get(self.settings.robot) if state is not None else None
-        if robot is None or not (robot.released or robot.horizon):
-            return []
-        cells = [robot.cell, *robot.released, *robot.horizon]
-        inside = all(0 <= r < self.draft.rows and 0 <= c < self.draft.cols for r, c in cells)
-        steps = all(abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1 for a, b in pairwise(cells))
-        return cells if inside and steps else []
-
-    def _show_fleet(self) -> None:
-        self._robot_dirty = True  # its route on the grid
-        with contextlib.suppress(NoMatches):
-            self.query_one("#fleet", FleetPanel).show(self.fleet_state, self.fleet_link, self.settings.robot)
 
     @on(LinkChanged)
     def _on_link(self, event: LinkChanged) -> None:

@@ -1,4 +1,5 @@
-"""The deliveries side of the console: go to a place, plan and send a job, confirm, cancel.
+"""The deliveries side of the console: go to a place, plan and send a job, confirm, cancel; with
+a fleet, deliveries given to it and the fleet's view (the Fleet tab, the watched robot's route).
 
 A base class of :class:`console.app.ConsoleApp` (as :mod:`console.course_files` is), so the app
 module keeps to training, publishing and robots. Legs are learned in a worker thread with the
@@ -13,16 +14,26 @@ import logging
 import uuid
 from collections.abc import Callable
 from functools import partial
+from itertools import pairwise
 from typing import Any
 
 from textual import work
+from textual.css.query import NoMatches
 from textual.message import Message
 
 from gridcourier.console.course_files import CourseFilesApp
 from gridcourier.console.deliveries import StopRequest, fleet_task_of, plan_job, stop_requests
+from gridcourier.console.fleet_panel import FleetPanel
 from gridcourier.console.job_dialog import JobDialog
 from gridcourier.console.jobs_panel import SentJob, SentTask
-from gridcourier.console.links import PublishError, RobotWatcher, fleet_task, publish_job, send_command
+from gridcourier.console.links import (
+    PublishError,
+    RobotWatcher,
+    fleet_task,
+    publish_job,
+    send_command,
+    watch_fleet,
+)
 from gridcourier.console.path_dialog import PathDialog
 from gridcourier.console.robots import RobotBook, RobotView
 from gridcourier.console.settings import ConsoleSettings
@@ -30,7 +41,7 @@ from gridcourier.errors import GridcourierError
 from gridcourier.grid import Cell, Course, directions_to_cells
 from gridcourier.jobs import Job
 from gridcourier.places import resolve_where
-from gridcourier.protocol import FleetTask
+from gridcourier.protocol import FleetState, FleetTask
 from gridcourier.rl.qlearning import QConfig
 
 log = logging.getLogger(__name__)
@@ -71,6 +82,7 @@ class JobsApp(CourseFilesApp):
     book: RobotBook
     watcher: RobotWatcher | None
     clock: Callable[[], float]
+    _robot_dirty: bool
 
     def __init__(self, course: Course, course_path: str | None) -> None:
         super().__init__(course, course_path)
@@ -78,6 +90,9 @@ class JobsApp(CourseFilesApp):
         """Jobs sent from this console, oldest first."""
         self.sent_tasks: list[SentTask] = []
         """Deliveries given to the fleet from this console, oldest first."""
+        self.fleet_state: FleetState | None = None
+        """The fleet coordinator's newest retained state (with a fleet given)."""
+        self.fleet_link = "connecting"
         self._last_job = ("", "confirm")
 
     def watched(self) -> RobotView | None:
@@ -229,6 +244,38 @@ class JobsApp(CourseFilesApp):
             self.jobs_changed()
         finally:
             follow.cancel()
+
+    # -- the fleet's view (with a fleet given) -------------------------------------------------
+    async def _watch_fleet(self) -> None:
+        """Follow the fleet coordinator's retained state for the Fleet tab."""
+
+        def state(got: FleetState) -> None:
+            self.fleet_state = got
+            self._show_fleet()
+
+        def link(connected: bool, detail: str) -> None:
+            self.fleet_link = "connected" if connected else "OFFLINE (retrying)"
+            self._show_fleet()
+
+        await watch_fleet(self.settings.mqtt, self.settings.fleet, state, link,
+                          ca_file=self.settings.ca_file or None)
+
+    def fleet_route(self) -> list[Cell]:
+        """The watched robot's released moves, then its horizon, as its fleet's coordinator has them
+        (drawn as its route); nothing when they leave this course or do not join up."""
+        state = self.fleet_state
+        robot = state.robots.get(self.settings.robot) if state is not None else None
+        if robot is None or not (robot.released or robot.horizon):
+            return []
+        cells = [robot.cell, *robot.released, *robot.horizon]
+        inside = all(0 <= r < self.draft.rows and 0 <= c < self.draft.cols for r, c in cells)
+        steps = all(abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1 for a, b in pairwise(cells))
+        return cells if inside and steps else []
+
+    def _show_fleet(self) -> None:
+        self._robot_dirty = True  # its route on the grid
+        with contextlib.suppress(NoMatches):
+            self.query_one("#fleet", FleetPanel).show(self.fleet_state, self.fleet_link, self.settings.robot)
 
     def action_confirm(self) -> None:
         """Confirm the stop the watched robot's job (or fleet task) waits at."""
