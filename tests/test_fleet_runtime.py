@@ -49,6 +49,13 @@ ROUTES = {"fr-1": ((0, 1), (4, 5)), "fr-2": ((4, 5), (0, 1)), "fr-3": ((1, 0), (
           "fr-4": ((3, 6), (1, 0))}
 
 
+def floor() -> tuple[Any, Course]:
+    """MAP as the coordinator's graph and as the robots' course."""
+    walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
+    return parse_text_map("\n".join(MAP)), Course(rows=len(MAP), cols=len(MAP[0]), source=(0, 0),
+                                                   destination=(4, 6), obstacles=walls)
+
+
 class Observer:
     """Occupancy from what the robots say on the broker, nothing from the coordinator."""
 
@@ -83,9 +90,7 @@ class Observer:
 @pytest.mark.timeout(180)
 async def test_four_runtimes_cross_one_corridor_one_held_at_a_confirm_stop_none_ever_shares_a_cell(
         tmp_path: Path) -> None:
-    graph = parse_text_map("\n".join(MAP))
-    walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
-    course = Course(rows=len(MAP), cols=len(MAP[0]), source=(0, 0), destination=(4, 6), obstacles=walls)
+    graph, course = floor()
     with mosquitto(tmp_path) as port:
         url = f"mqtt://127.0.0.1:{port}"
         address = BrokerAddress.parse(url)
@@ -196,9 +201,7 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
 async def test_a_timed_stop_holds_the_robot_for_its_seconds_then_it_goes_on(tmp_path: Path) -> None:
     from gridcourier.protocol import parse_time
 
-    graph = parse_text_map("\n".join(MAP))
-    walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
-    course = Course(rows=len(MAP), cols=len(MAP[0]), source=(0, 0), destination=(4, 6), obstacles=walls)
+    graph, course = floor()
     with mosquitto(tmp_path) as port:
         url = f"mqtt://127.0.0.1:{port}"
         robot = make_linked("tw-1", url, start_cell=(4, 0), course=course)
@@ -278,9 +281,7 @@ async def test_deliver_to_the_fleet_is_done_by_the_robot_it_picks_and_a_bad_one_
         tmp_path: Path) -> None:
     import sys
 
-    graph = parse_text_map("\n".join(MAP))
-    walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
-    course = Course(rows=len(MAP), cols=len(MAP[0]), source=(0, 0), destination=(4, 6), obstacles=walls)
+    graph, course = floor()
     plan_file = tmp_path / "floor.json"
     plan_file.write_text(json.dumps(course.to_dict()))
     other = tmp_path / "other.json"  # a floor whose (0, 3) is free: the fleet's has a wall there
@@ -359,9 +360,7 @@ async def test_a_robot_that_lost_its_epoch_is_taken_out_and_joins_again(tmp_path
     # as after a restart faster than the broker noticed: the coordinator's next release names an
     # epoch the robot does not know; it refuses it, and the coordinator plans around it until it
     # is back in a new epoch
-    graph = parse_text_map("\n".join(MAP))
-    walls = frozenset((r, c) for r, row in enumerate(MAP) for c, ch in enumerate(row) if ch == "#")
-    course = Course(rows=len(MAP), cols=len(MAP[0]), source=(0, 0), destination=(4, 6), obstacles=walls)
+    graph, course = floor()
     with mosquitto(tmp_path) as port:
         url = f"mqtt://127.0.0.1:{port}"
         robot = make_linked("ep-1", url, start_cell=(0, 0), course=course, state_interval_s=0.5)
