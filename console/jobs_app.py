@@ -230,10 +230,10 @@ class JobsApp(CourseFilesApp):
         follow = asyncio.ensure_future(fleet_task(self.settings.mqtt, entry.fleet, task,
                                                   ("task_done", "task_rejected"), timeout_s=FOLLOW_TASK_S,
                                                   ca_file=self.settings.ca_file or None, on_event=said))
+        answered = asyncio.ensure_future(heard.wait())
         self.jobs_changed()
-        try:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(asyncio.shield(heard.wait()), 5.0)
+        try:  # a first word within 5 s, else a warning (the broker's refusal is said as it comes)
+            await asyncio.wait({follow, answered}, timeout=5.0, return_when=asyncio.FIRST_COMPLETED)
             if not heard.is_set() and not follow.done():
                 self.notify(f"fleet {entry.fleet} has not answered (is fleet serve running on this broker?)",
                             severity="warning")
@@ -244,6 +244,7 @@ class JobsApp(CourseFilesApp):
             self.jobs_changed()
         finally:
             follow.cancel()
+            answered.cancel()
 
     # -- the fleet's view (with a fleet given) -------------------------------------------------
     async def _watch_fleet(self) -> None:

@@ -188,8 +188,9 @@ class Coordination:
         return out
 
     def confirmed(self, name: str, point: int) -> list[str] | None:
-        """A person confirmed ``name`` at its stop, after ``point`` moves: it is planned on. The
-        tasks this finished; None when the robot does not wait there (a stale or repeated confirm)."""
+        """``name``'s stop after ``point`` moves is over (a person confirmed it, or its time is up):
+        it is planned on. The tasks this finished; None when the robot does not wait there (a stale
+        or repeated confirm)."""
         robot = self._robot(name)
         dwell = self.planner.dwell.get(robot)
         if dwell is None or dwell.point != point or self.schedule.done[robot] != point:

@@ -64,7 +64,8 @@ class Task:
 
 @dataclass(frozen=True)
 class Dwell:
-    """A robot held at a task's stop until a person confirms: after ``point`` moves, on ``cell``."""
+    """A robot held at a task's stop, after ``point`` moves, on ``cell``: until a person confirms,
+    or for ``seconds``."""
 
     cell: int
     point: int
@@ -120,7 +121,8 @@ class Lifelong:
         """tasks no robot has taken yet, oldest first"""
         self.blocked: set[int] = set()
         self.dwell: dict[int, Dwell] = {}
-        """robots held at a stop until confirmed: not planned, their cells planned around"""
+        """robots held at a stop (until a confirm, or for some seconds): not planned; nobody is
+        moved into their cells"""
         self.failed_cells: set[int] = set()
         """what robots that stopped for good hold (``blocked`` is these and the dwells' cells)"""
         self._nbrs: list[list[int]] = graph.nbrs
@@ -232,8 +234,8 @@ class Lifelong:
         self._set_blocked()
 
     def lift(self, robot: int) -> Dwell:
-        """The person at ``robot``'s stop confirmed: plan it on (the task's next stage, or the next
-        task; the caller marks a task whose goal this was no longer ``held``)."""
+        """``robot``'s stop is over (confirmed, or its time is up): plan it on (the task's next stage,
+        or the next task; the caller marks a task whose goal this was no longer ``held``)."""
         dwell = self.dwell.pop(robot)
         self._set_blocked()
         if dwell.stage == 0:
