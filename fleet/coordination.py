@@ -21,6 +21,7 @@ from gridcourier.errors import FleetError
 from gridcourier.fleet.instance import Graph
 from gridcourier.fleet.lifelong import Dwell, Lifelong, RobotPlan, Task
 from gridcourier.fleet.schedule import Schedule, Violation
+from gridcourier.protocol.fleet import MAX_WAIT_S
 
 #: The most tasks waiting or under way at once.
 MAX_TASKS = 100_000
@@ -334,7 +335,7 @@ class Coordination:
                 if int(key) not in planner.robots or str(task_id) not in core.tasks:
                     raise ValueError(f"a dwell of robot {key} for task {task_id!r:.40} not known")
                 planner.dwell[int(key)] = Dwell(_vertex(cell, graph), int(point), str(task_id), int(stage),
-                                                _seconds(seconds) if seconds is not None else None)
+                                                _wait_seconds(seconds) if seconds is not None else None)
             planner.block(())  # the dwells' cells are planned around
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise FleetError(f"coordinator state is malformed: {exc!r:.80}") from exc
@@ -346,11 +347,11 @@ class Coordination:
 def _wait(value: Any) -> str | float | None:
     if value is None or value == "confirm":
         return None if value is None else "confirm"
-    return _seconds(value)
+    return _wait_seconds(value)
 
 
-def _seconds(value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 86_400:
+def _wait_seconds(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= MAX_WAIT_S:
         raise FleetError(f"coordinator state: {value!r:.20} is not a stop's wait")
     return float(value)
 
