@@ -35,20 +35,41 @@ def course_of(graph: Graph, first: list[Cell] | None) -> Course:
                   obstacles=obstacles, name=graph.name)
 
 
-class FleetApp(App[None]):
+#: The keys of a fleet on its map (here and in ``fleet watch``): the next robot, zoom, quit.
+MAP_BINDINGS = [
+    Binding("t", "next_robot", "Next robot"),
+    Binding("minus", "zoom(1)", "Zoom out", show=False),
+    Binding("plus,equals_sign", "zoom(-1)", "Zoom in", show=False),
+    Binding("0", "fit", "Whole map", show=False),
+    Binding("q,ctrl+q", "quit", "Quit"),
+]
+
+#: A status line over the map.
+MAP_CSS = "#status { height: 1; } CourseGrid { height: 1fr; }"
+
+
+class MapKeys:
+    """Zoom and whole-map for an app that shows a fleet on its ``grid``."""
+
+    grid: CourseGrid
+
+    def action_zoom(self, step: int) -> None:
+        self.grid.action_zoom(step)
+
+    def action_fit(self) -> None:
+        self.grid.action_fit()
+
+
+class FleetApp(MapKeys, App[None]):
     BINDINGS = [
         Binding("right,l", "step(1)", "Step"),
         Binding("left,h", "step(-1)", "Back"),
         Binding("home", "jump(0)", "Start", show=False),
         Binding("end", "jump(-1)", "End", show=False),
         Binding("space", "play", "Play/pause"),
-        Binding("t", "next_robot", "Next robot"),
-        Binding("minus", "zoom(1)", "Zoom out", show=False),
-        Binding("plus,equals_sign", "zoom(-1)", "Zoom in", show=False),
-        Binding("0", "fit", "Whole map", show=False),
-        Binding("q,ctrl+q", "quit", "Quit"),
+        *MAP_BINDINGS,
     ]
-    CSS = "#status { height: 1; } CourseGrid { height: 1fr; }"
+    CSS = MAP_CSS
 
     def __init__(self, graph: Graph, solution: dict[str, Any]) -> None:
         super().__init__()
@@ -143,9 +164,3 @@ class FleetApp(App[None]):
             self.picked = (self.picked + 1) % len(self.paths)
             self.grid.centre_on(self.where(self.picked, self.t))
             self.show()
-
-    def action_zoom(self, step: int) -> None:
-        self.grid.action_zoom(step)
-
-    def action_fit(self) -> None:
-        self.grid.action_fit()

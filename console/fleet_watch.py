@@ -12,13 +12,12 @@ from __future__ import annotations
 from rich.text import Text
 from textual import work
 from textual.app import App, ComposeResult
-from textual.binding import Binding
 from textual.widgets import Footer, Static
 
 from gridcourier.console.course_grid import CourseGrid
 from gridcourier.console.editing import CourseDraft
 from gridcourier.console.fleet_panel import robot_doing
-from gridcourier.console.fleet_view import course_of
+from gridcourier.console.fleet_view import MAP_BINDINGS, MAP_CSS, MapKeys, course_of
 from gridcourier.console.links import watch_fleet
 from gridcourier.console.literal import literal
 from gridcourier.fleet.instance import Graph
@@ -32,15 +31,9 @@ def heading(robot: FleetRobot) -> Direction:
     return direction_between(robot.cell, ahead[0]) if ahead else Direction.UP
 
 
-class FleetWatchApp(App[None]):
-    BINDINGS = [
-        Binding("t", "next_robot", "Next robot"),
-        Binding("minus", "zoom(1)", "Zoom out", show=False),
-        Binding("plus,equals_sign", "zoom(-1)", "Zoom in", show=False),
-        Binding("0", "fit", "Whole map", show=False),
-        Binding("q,ctrl+q", "quit", "Quit"),
-    ]
-    CSS = "#status { height: 1; } CourseGrid { height: 1fr; }"
+class FleetWatchApp(MapKeys, App[None]):
+    BINDINGS = [*MAP_BINDINGS]
+    CSS = MAP_CSS
 
     def __init__(self, graph: Graph, url: str, fleet: str = "fleet", *, ca_file: str | None = None) -> None:
         super().__init__()
@@ -114,10 +107,4 @@ class FleetWatchApp(App[None]):
         self.picked = names[(at + 1) % len(names)]
         self.grid.centre_on(self.state.robots[self.picked].cell)
         self.show()
-
-    def action_zoom(self, step: int) -> None:
-        self.grid.action_zoom(step)
-
-    def action_fit(self) -> None:
-        self.grid.action_fit()
 
