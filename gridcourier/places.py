@@ -134,7 +134,12 @@ class MapFrame:
 
     def centre_of(self, cell: Cell, rows: int) -> tuple[float, float]:
         """The map-frame ``(x, y)`` of the centre of ``cell`` on a grid of ``rows`` rows."""
-        lx, ly = (cell[1] + 0.5) * self.cell_m, (rows - cell[0] - 0.5) * self.cell_m
+        return self.point_of(cell[1] + 0.5, cell[0] + 0.5, rows)
+
+    def point_of(self, col: float, row: float, rows: int) -> tuple[float, float]:
+        """The map-frame ``(x, y)`` of a point ``col`` cells right of the grid's left edge and
+        ``row`` cells below its top edge (a robot's pose; a cell's centre is at ``+ 0.5``)."""
+        lx, ly = col * self.cell_m, (rows - row) * self.cell_m
         x0, y0, yaw = self.origin
         return (x0 + lx * math.cos(yaw) - ly * math.sin(yaw), y0 + lx * math.sin(yaw) + ly * math.cos(yaw))
 

@@ -183,6 +183,9 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     service.add_argument("--key-file", metavar="PATH", help="accept only plans signed with this key")
     service.add_argument("--mqtt-password-file", metavar="PATH",
                          help="the broker password, from a file of its own (a systemd credential)")
+    service.add_argument("--vda5050", metavar="MANUFACTURER/SERIAL",
+                         help="also take VDA 5050 v2.1 orders on uagv/v2/MANUFACTURER/SERIAL/... (needs "
+                              "--mqtt and --course)")
     service.set_defaults(handler=_lazy("gridcourier.launch.robot:cmd_runtime"))
     for name, help_text in (("calibrate", "measure ticks per cell and per turn, the deadband and top speed"),
                             ("doctor", "wiring self-test: each motor each way, the encoders, the e-stop")):

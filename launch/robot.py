@@ -5,6 +5,7 @@
     config --> hardware (sim | pigpio | lgpio) --+
            --> state file (read once) ---+--> RobotService <-- plan, cmd --- MqttLink <--> broker
                                          |        |  publish(name, payload) --^
+                                         |        +--> VdaVehicle <-- order, instantActions --- VdaLink
                                          +--------+--> BlobPoller (jsonblob URL) --> submit_document
 
 The service builds no link and knows no transport: it gets ``publish`` and is fed messages.
@@ -32,6 +33,7 @@ from gridcourier.runtime.hardware.backends import resolved
 from gridcourier.runtime.hardware.hardware import Clock, Hardware
 from gridcourier.runtime.jobs.state_store import SavedState, StateStore
 from gridcourier.runtime.link.mqtt_link import MqttLink, client_id_for
+from gridcourier.runtime.link.vda_link import VdaLink
 from gridcourier.runtime.motion.drive import unwrap_group
 from gridcourier.runtime.service import RobotService
 from gridcourier.signing import read_secret
@@ -48,6 +50,8 @@ class Robot:
     """The MQTT link, when the config names a broker."""
     tasks: list[Coroutine[Any, Any, None]] = field(default_factory=list)
     """The links' loops, to run beside the service's own tasks."""
+    vda_link: VdaLink | None = None
+    """The VDA 5050 link, when the config names this robot's VDA 5050 identity."""
 
 
 def assemble(config: RuntimeConfig, hardware: Hardware, clock: Clock, *, store: StateStore | None = None,
@@ -73,6 +77,10 @@ def assemble(config: RuntimeConfig, hardware: Hardware, clock: Clock, *, store: 
     if link is not None:
         service.command_link(False)  # down until it first connects: the guard counts from now
     robot = Robot(service, link, [link.run()] if link else [])
+    if service.vda is not None and link is not None and config.mqtt_url:
+        robot.vda_link = VdaLink(config.mqtt_url, service.vda, client_id=f"{link.client_id}-vda",
+                                 tls_context=link.tls_context, backoff=backoff, password=password)
+        robot.tasks.append(robot.vda_link.run())
     if config.jsonblob_url:
         from gridcourier.runtime.link.blob_poller import BlobPoller
 
@@ -143,7 +151,7 @@ def cmd_runtime(args: argparse.Namespace) -> int:
     from_systemd = {k: v for k, v in credential_files(os.environ).items() if given[k] is None}
     config = load_runtime_config(args.config, backend=args.backend, mqtt_url=args.mqtt,
                                  robot_id=args.robot, jsonblob_url=args.jsonblob, course_file=args.course,
-                                 state_file=args.state_file, **(given | from_systemd))
+                                 state_file=args.state_file, vda5050=args.vda5050, **(given | from_systemd))
 
     if config.mqtt_url and not config.state_file:
         log.warning("no state file: this robot takes no retained plan or job (it could not tell one it "

@@ -22,6 +22,7 @@ from gridcourier.runtime.config import RuntimeConfig
 from gridcourier.runtime.hardware.hardware import Clock, sleep_or_wake
 from gridcourier.runtime.jobs.jobs import JobRunner
 from gridcourier.runtime.link.releases import Releases
+from gridcourier.runtime.link.vda5050 import VdaVehicle
 from gridcourier.runtime.motion.control import DriveController
 from gridcourier.runtime.motion.odometry import Pose
 
@@ -36,6 +37,7 @@ class CommandDesk:
     controller: DriveController
     jobs: JobRunner
     releases: Releases
+    vda: VdaVehicle | None
     state: str
     cell: Cell
     heading: Direction
@@ -49,6 +51,9 @@ class CommandDesk:
     _wake: asyncio.Event
 
     def _event(self, event: str, **fields: Any) -> None:
+        raise NotImplementedError
+
+    def stop_now(self, reason: str) -> None:
         raise NotImplementedError
 
     def on_command(self, payload: bytes, retained: bool = False) -> None:
@@ -83,6 +88,9 @@ class CommandDesk:
                 log.info("the command link is back: plans are taken again (a stopped robot waits for resume)")
                 self.link_problem = None
                 self.jobs.wake()
+                self.releases.resume()  # moves released while it was down (an idle robot only)
+                if self.vda is not None:
+                    self.vda.drive_on()
         elif self._link_down_since is None:
             self._link_down_since = self.clock.now()
         self._link_changed.set()
@@ -149,9 +157,9 @@ class CommandDesk:
             self.controller.emergency_stop()
             self._latch_estop("estop")
         elif name == "stop":
-            self._halt_now()
-            self.state = "stopped"
-            self._event("stopped", reason="stop")
+            self.stop_now("stop")
+            if self.vda is not None:
+                self.vda.operator_stopped()
         elif name == "resume":
             self.controller.resume()
             self._stop_requested = False
@@ -170,5 +178,7 @@ class CommandDesk:
             self._wake.set()
             self.jobs.wake()  # a job paused by the stop or e-stop goes on
             self.releases.resume()  # so do released fleet moves after a stop (an e-stop forgot them)
+            if self.vda is not None:
+                self.vda.resume()  # and a VDA 5050 order's base (the vehicle keeps its order)
         return None
 

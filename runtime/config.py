@@ -9,6 +9,7 @@ from typing import Any
 from gridcourier.errors import ConfigError, CourseError, PlanError
 from gridcourier.grid import MAX_COURSE_BYTES, Course
 from gridcourier.protocol import check_robot_id
+from gridcourier.protocol.vda5050 import parse_identity
 from gridcourier.untrusted import load_json_file, load_toml_file
 
 
@@ -334,6 +335,18 @@ class RuntimeConfig:
     """The ``[pins]`` table: wiring."""
     sensors: SensorConfig = SensorConfig()
     """The ``[sensors]`` table: the optional gyro and line sensors."""
+    vda5050: str | None = None
+    """``MANUFACTURER/SERIAL``: also speak VDA 5050 v2.1 on ``uagv/v2/<manufacturer>/<serial>/...``
+    (beside our own topics); needs ``mqtt_url`` and the robot's own course (its map)."""
+    vda5050_visualization_hz: float = 1.0
+    """VDA 5050 ``visualization`` messages per second; 0 sends none."""
+
+    @property
+    def vda5050_identity(self) -> tuple[str, str]:
+        """``(manufacturer, serial)`` of ``vda5050``."""
+        if self.vda5050 is None:
+            raise ConfigError("vda5050 is not set")
+        return parse_identity(self.vda5050)
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -358,6 +371,7 @@ class RuntimeConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
                 raise ConfigError(f"{name} must be between {low} and {high}, got {value!r}")
+        self._check_vda5050()
         cell = self.start_cell
         if (not isinstance(cell, (list, tuple)) or len(cell) != 2
                 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in cell)):
@@ -386,6 +400,23 @@ class RuntimeConfig:
                 gpio = getattr(self.sensors, name)
                 if gpio in taken:
                     raise ConfigError(f"[sensors] {name} shares GPIO {gpio} with {taken[gpio]}")
+
+
+    def _check_vda5050(self) -> None:
+        hz = self.vda5050_visualization_hz
+        if isinstance(hz, bool) or not isinstance(hz, (int, float)) or not 0 <= hz <= 50:
+            raise ConfigError(f"vda5050_visualization_hz must be between 0 and 50, got {hz!r}")
+        if self.vda5050 is None:
+            return
+        try:
+            parse_identity(self.vda5050)
+        except PlanError as exc:
+            raise ConfigError(str(exc)) from None
+        if self.mqtt_url is None:
+            raise ConfigError("vda5050 needs a broker (mqtt_url, --mqtt)")
+        if self.course is None:
+            raise ConfigError("vda5050 needs the robot's own course (course_file, --course): an order's "
+                              "nodes are points on its map")
 
 
 def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:

@@ -45,6 +45,7 @@ from gridcourier.runtime.link.intake import PlanChecker
 from gridcourier.runtime.link.plan_intake import PlanIntake
 from gridcourier.runtime.link.releases import Releases
 from gridcourier.runtime.link.systemd import notify, watchdog_interval_s
+from gridcourier.runtime.link.vda5050 import VdaVehicle
 from gridcourier.runtime.motion.control import DriveController, EStopError, StallError
 from gridcourier.runtime.motion.drive import Progress, execute_plan
 from gridcourier.runtime.motion.fusion import Lost
@@ -133,6 +134,14 @@ class RobotService(PlanIntake, CommandDesk):
         """Plans and jobs refused, by what they are: never taken when they come again."""
         self.releases = Releases(self)
         """Moves a fleet coordinator released (a robot without a fleet never hears of one)."""
+        self.vda: VdaVehicle | None = None
+        """The VDA 5050 vehicle interface, when ``vda5050`` names this robot (its link's ``publish``
+        is wired by the composition root)."""
+        if config.vda5050:
+            manufacturer, serial = config.vda5050_identity
+            self.vda = VdaVehicle(self, manufacturer, serial,
+                                  visualization_hz=config.vda5050_visualization_hz,
+                                  state_interval_s=config.state_interval_s)
         job_store = JobStore(config.state_file) if config.state_file else None
         self.jobs = JobRunner(self, clock, job_store, self._writer, self._checker.check_job)
         """The delivery queue: jobs of stops, each leg driven as a plan."""
@@ -146,8 +155,9 @@ class RobotService(PlanIntake, CommandDesk):
 
     @property
     def in_fleet(self) -> bool:
-        """Whether a fleet coordinator drives this robot now (it takes no plan or job of its own)."""
-        return self.releases.epoch is not None
+        """Whether a fleet coordinator or a VDA 5050 master drives this robot now (it takes no plan
+        or job of its own)."""
+        return self.releases.epoch is not None or (self.vda is not None and self.vda.active)
 
     @property
     def latest_created(self) -> datetime | None:
@@ -163,6 +173,12 @@ class RobotService(PlanIntake, CommandDesk):
         self._halt_now()
         if self.state not in ("estop", "fault", "lost"):
             self.state = "idle"
+
+    def stop_now(self, reason: str) -> None:
+        """Halt now, dropping the plan (not latched): ``stopped`` until a resume or a new plan."""
+        self._halt_now()
+        self.state = "stopped"
+        self._event("stopped", reason=reason)
 
     def _controller(self) -> DriveController:
         """The encoder-PID controller, its pose at the robot's cell and heading, the button wired."""
@@ -247,6 +263,8 @@ class RobotService(PlanIntake, CommandDesk):
                 interval = watchdog_interval_s()
                 if interval:
                     tg.create_task(self._watchdog(interval), name="watchdog")
+                if self.vda is not None:
+                    tg.create_task(self.vda.run(), name="vda5050")
                 for coro in extra or []:
                     tg.create_task(coro)
                 notify("READY=1")
@@ -275,6 +293,7 @@ class RobotService(PlanIntake, CommandDesk):
         self.moves_total, self.move_index = offset + len(plan.directions), offset
         self._save(plan, offset, finished=False)
         fleet = plan.plan_id == self.releases.epoch  # released moves: each one's start is reported
+        vda = self.vda if self.vda is not None and plan.plan_id == self.vda.plan_id else None
 
         def moved(p: Progress) -> None:
             self.cell, self.heading = p.cell, p.heading
@@ -285,6 +304,8 @@ class RobotService(PlanIntake, CommandDesk):
                 self._event("move_done", plan_id=plan.plan_id, move=done - 1, cell=p.cell)
                 if fleet:
                     self.releases.moved(done - 1, p.cell)
+                if vda is not None:
+                    vda.moved(p.cell)
 
         def interrupted() -> bool:
             return self._pending is not None or self._stop_requested

@@ -179,8 +179,8 @@ class JobRunner:
             return False
         if self.host.in_fleet:  # not remembered: out of the fleet, the same job may be taken
             self.host.report("job_rejected", job_id=job.job_id,
-                             reason="the robot drives for a fleet coordinator: give the delivery to the "
-                                    "fleet")
+                             reason="the robot drives for a fleet coordinator or a VDA 5050 master: give "
+                                    "the delivery to the fleet")
             return False
         reason = None
         if job.robot_id not in (None, self.host.robot_id):

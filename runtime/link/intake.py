@@ -36,6 +36,7 @@ from gridcourier.fields import check_fits, check_on_grid, same_map
 from gridcourier.grid import Cell, Course, Direction
 from gridcourier.jobs import Job, Stop
 from gridcourier.protocol import Plan
+from gridcourier.protocol.vda5050 import VALIDATION_ERROR, Order, VdaError
 from gridcourier.signing import verify
 
 log = logging.getLogger(__name__)
@@ -176,6 +177,16 @@ def _work_job(payload: bytes) -> tuple[Any, ...]:
         return ("error", str(exc))
 
 
+def _work_vda(payload: bytes) -> tuple[Any, ...]:
+    """In the worker: a VDA 5050 order parsed and its structure checked, or why it is refused."""
+    try:
+        return ("ok", Order.from_json(payload))
+    except VdaError as exc:
+        return ("refused", exc.error_type, str(exc), exc.references)
+    except PlanError as exc:
+        return ("refused", VALIDATION_ERROR, str(exc), ())
+
+
 def _start_resource_tracker() -> None:
     """Start multiprocessing's resource tracker with a real standard error.
 
@@ -253,6 +264,15 @@ class PlanChecker:
         """The checked job; PlanError with the reason otherwise."""
         return _job_from_compact(await self._in_worker("job", _work_job, payload))
 
+    async def check_vda_order(self, payload: bytes) -> Order:
+        """The VDA 5050 order in ``payload``, its structure checked (its cells are the vehicle's to
+        judge); VdaError with the standard's error type otherwise."""
+        answer = await self._in_worker("order", _work_vda, payload)
+        if answer[0] == "refused":
+            raise VdaError(answer[1], answer[2], answer[3])
+        order: Order = answer[1]
+        return order
+
     def close(self) -> None:
         """Stop the worker."""
         if self._pool is not None:
@@ -278,3 +298,7 @@ class ThreadChecker(PlanChecker):
     async def check_job(self, payload: bytes) -> Job:
         """As :meth:`PlanChecker.check_job`, in a thread."""
         return await asyncio.to_thread(parse_and_check_job, payload, self.key, self.course)
+
+    async def check_vda_order(self, payload: bytes) -> Order:
+        """As :meth:`PlanChecker.check_vda_order`, in a thread."""
+        return await asyncio.to_thread(Order.from_json, payload)

@@ -24,6 +24,7 @@ from gridcourier.runtime.jobs.refusals import Refusals, plan_key
 from gridcourier.runtime.jobs.state_store import SavedState
 from gridcourier.runtime.link.intake import PlanChecker, check_route, parse_and_check
 from gridcourier.runtime.link.releases import Releases
+from gridcourier.runtime.link.vda5050 import VdaVehicle
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +44,7 @@ class PlanIntake:
     link_problem: str | None
     jobs: JobRunner
     releases: Releases
+    vda: VdaVehicle | None
     refusals: Refusals
     dropped: int
     _key: bytes | None
@@ -167,6 +169,11 @@ class PlanIntake:
             self._refuse(None, plan.plan_id, source,
                          reason="the robot drives for a fleet coordinator: it takes no plan of its own "
                                 "(an e-stop takes it out of the fleet)")
+            return False
+        if not trusted and self.vda is not None and self.vda.active:
+            self._refuse(None, plan.plan_id, source,
+                         reason=f"the robot drives VDA 5050 order {self.vda.order_id!r:.40}: it takes no "
+                                "plan of its own until the order is done or cancelled")
             return False
         if not trusted and self.jobs.current is not None:
             self._refuse(key, plan.plan_id, source,

@@ -169,8 +169,8 @@ class Releases:
         """Drive the released cells from the next cell boundary (extending the plan under way);
         a stopped robot keeps them for its resume."""
         host = self.host
-        if host.state not in ("idle", "driving"):
-            return
+        if host.state not in ("idle", "driving") or host.link_problem is not None:
+            return  # a robot no e-stop could reach starts nothing; it drives on once the link is back
         start = self._position()
         ahead = self.done + (1 if self.driving and host.next_cell != host.cell else 0)
         rest = self.cells[ahead - self.done:None if self.hold is None else max(0, self.hold - self.done)]
