@@ -24,7 +24,8 @@ pytestmark = pytest.mark.timeout(120)
 
 #: A small floor: the grid's lower-left corner at (1.0, 2.0) in the map, cells of half a metre.
 COURSE = Course(rows=5, cols=7, source=(0, 0), destination=(4, 6), name="floor-1",
-                obstacles=frozenset({(1, 1), (2, 2)}), frame=MapFrame(cell_m=0.5, origin=(1.0, 2.0, 0.0)))
+                obstacles=frozenset({(1, 1), (2, 2)}), frame=MapFrame(cell_m=0.5, origin=(1.0, 2.0, 0.0)),
+                places=(("dock", (1, 0)),))
 
 #: 5 released nodes along the top row, then 3 horizon nodes down column 4.
 ROUTE = [(0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (1, 4), (2, 4), (3, 4)]
@@ -186,10 +187,13 @@ async def test_rule_breaking_orders_are_errors_in_state_and_nothing_moves(broker
         assert robot.service.cell == (0, 0) and moved(robot) == 0
         assert not any(e["event"] == "move_start" for e in robot.service.events)
         assert robot.service.state == "idle" and (sim.pose.x, sim.pose.y) == start  # the wheels never turned
-        # a good order is taken after all that, and clears the warnings
-        await m.send("order", order_of(COURSE, [(0, 0), (0, 1)], released=2, order_id="good"))
-        done = await m.until(lambda s: s["lastNodeId"] == "n0-1" and not s["driving"], "the good order done")
-        assert done["errors"] == []
+        # a good order is taken after all that, and clears the warnings; a node may name a place
+        good = order_of(COURSE, [(0, 0), (1, 0)], released=2, order_id="good")
+        del good["nodes"][1]["nodePosition"]
+        good["nodes"][1]["nodeId"] = good["edges"][0]["endNodeId"] = "dock"
+        await m.send("order", good)
+        done = await m.until(lambda s: s["lastNodeId"] == "dock" and not s["driving"], "the good order done")
+        assert done["errors"] == [] and robot.service.cell == (1, 0)
 
 
 @pytest.mark.asyncio
@@ -253,6 +257,13 @@ async def test_cancel_order_stops_at_the_next_node_and_a_new_order_is_taken(brok
         assert last in ("n0-2", "n0-3")  # the next node from where the cancel found it, no further
         cell = robot.service.cell
         assert cell == (0, int(last[-1])) and robot.service.state == "idle"
+        # an update of the cancelled order is refused: a new order is the way on
+        update = order_of(COURSE, [cell, (1, cell[1])], released=2, update=1, first_seq=2 * int(last[-1]))
+        update["nodes"][0]["nodeId"] = last
+        await m.send("order", update)
+        got = await m.until(lambda s: any("cancelled" in e["errorDescription"] for e in s["errors"]),
+                            "the update refused")
+        assert got["errors"][-1]["errorType"] == "orderUpdateError" and robot.service.cell == cell
         # a second cancel: no order to cancel
         await m.send("instantActions", instant("cancelOrder"))
         got = await m.until(lambda s: any(e["errorType"] == "noOrderToCancel" for e in s["errors"]),
@@ -437,3 +448,22 @@ async def test_an_update_while_driving_extends_the_plan_and_a_lost_command_link_
         service.command_link(True)  # back: the idle robot drives the base it holds
         await m.until(lambda s: s["lastNodeId"] == "n3-4" and not s["driving"], "the base driven")
         assert service.cell == (3, 4)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--vda5050", "ACME"], "MANUFACTURER/SERIAL"),
+    (["--vda5050", "ACME/R#1"], "vda5050 serial"),
+    (["--vda5050", "ACME/R1"], "needs a broker"),
+    (["--vda5050", "ACME/R1", "--mqtt", "mqtt://127.0.0.1:1"], "own course"),
+])
+def test_runtime_vda5050_flag_errors_exit_2_with_one_line(argv: list[str], message: str,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    from gridcourier.launch.main import main
+
+    try:
+        code = main(["runtime", *argv])
+    except SystemExit as exc:
+        code = exc.code  # type: ignore[assignment]
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
