@@ -8,11 +8,32 @@ import logging
 from pathlib import Path
 
 from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
-from gridcourier.fleet.instance import read_map
+from gridcourier.coordinator.vda import VdaFleet
+from gridcourier.errors import CourseError, FleetError
+from gridcourier.fleet.instance import Graph, read_map
+from gridcourier.grid import MAX_COURSE_BYTES, Course
 from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.places import MapFrame
+from gridcourier.protocol.vda5050 import DEFAULT_CELL_M
 from gridcourier.signing import load_key
+from gridcourier.untrusted import load_json_file
 
 log = logging.getLogger(__name__)
+
+
+def vda_fleet(course_path: str, graph: Graph, identities: list[str]) -> VdaFleet | None:
+    """The VDA 5050 vehicles named by ``--vda5050``, on the course's map (its name is the ``mapId``)."""
+    if not identities:
+        return None
+    data = load_json_file(course_path, "course", max_bytes=MAX_COURSE_BYTES, max_depth=4, error=FleetError)
+    try:
+        course = Course.from_dict(data)
+    except CourseError as exc:
+        raise FleetError(f"--vda5050 needs a course file (JSON): {exc}") from None
+    if not course.name:
+        raise FleetError("--vda5050 needs a course with a name: it is the map's mapId")
+    frame = course.frame or MapFrame(cell_m=DEFAULT_CELL_M)
+    return VdaFleet(graph, frame, course.name, identities)
 
 
 def cmd_fleet_serve(args: argparse.Namespace) -> int:
@@ -23,7 +44,7 @@ def cmd_fleet_serve(args: argparse.Namespace) -> int:
                                state_path=Path(args.state) if args.state else None,
                                lookahead=args.lookahead, quarter_turn_steps=args.quarter_turn_steps,
                                key=load_key(args.key) if args.key else None)
-    coordinator = Coordinator(graph, config)
+    coordinator = Coordinator(graph, config, vda=vda_fleet(args.course, graph, args.vda5050 or []))
     log.info("coordinator %s on %s: %d free cells, %d robots known", args.name, address, graph.size,
              len(coordinator.core.names))
     try:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gridcourier.coordinator.vda import VdaFleet, VdaVehicle
 from gridcourier.errors import FleetError, PlanError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.fleet.coordination import Coordination
@@ -90,10 +91,12 @@ class Coordinator:
     """Joins robots, takes tasks, releases moves; one broker session at a time."""
 
     def __init__(self, graph: Graph, config: CoordinatorConfig, *,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter, vda: VdaFleet | None = None) -> None:
+        """``vda``: VDA 5050 vehicles to drive beside our robots (:mod:`gridcourier.coordinator.vda`)."""
         self.graph = graph
         self.config = config
         self.clock = clock
+        self.vda = vda
         self.epochs: dict[str, str] = {}
         self.core = self._load() or Coordination(graph, quarter_turn_steps=config.quarter_turn_steps,
                                                  lookahead=config.lookahead, seed=config.seed)
@@ -140,15 +143,22 @@ class Coordinator:
         self.epochs = {str(k): str(v) for k, v in data["epochs"].items()}
         if set(self.epochs) != set(core.names):
             raise FleetError(f"{path.name}: the epochs do not match the robots")
+        kept = data.get("vda5050", {})
+        if not isinstance(kept, dict):
+            raise FleetError(f"{path.name}: vda5050 must be an object")
+        for name, vehicle in (self.vda.vehicles.items() if self.vda else ()):
+            if name in kept:
+                vehicle.restore(kept[name])
         log.info("coordinator: took up %d robots and %d tasks from %s", len(core.names), core.open_tasks(),
                  path)
         return core
 
     def _save(self) -> None:
         if self.config.state_path is not None:
-            atomic_write_text(self.config.state_path,
-                              json.dumps({"epochs": self.epochs, "core": self.core.to_dict()},
-                                         separators=(",", ":")))
+            state: dict[str, Any] = {"epochs": self.epochs, "core": self.core.to_dict()}
+            if self.vda is not None:
+                state["vda5050"] = {name: v.to_dict() for name, v in self.vda.vehicles.items()}
+            atomic_write_text(self.config.state_path, json.dumps(state, separators=(",", ":")))
 
     # -- messages in
 
@@ -166,6 +176,10 @@ class Coordinator:
     def _handle(self, name: str, payload: bytes) -> None:
         if name == fleet_topic(self.config.name, "tasks"):
             self._task(FleetTask.from_json(payload))
+            return
+        if self.vda is not None and (found := self.vda.message_of(name)) is not None:
+            if payload:
+                self._vda_message(*found, payload)
             return
         parts = name.split("/")
         if len(parts) != 3 or parts[0] != "gridcourier":
@@ -249,6 +263,77 @@ class Coordinator:
             self._fail(robot, f"reported a move it was not released: {exc}")
             raise
 
+    def _vda_message(self, vehicle: VdaVehicle, kind: str, payload: bytes) -> None:
+        """A VDA 5050 vehicle's ``state`` or ``connection``: it joins, moves on, or is out."""
+        assert self.vda is not None
+        name, core = vehicle.name, self.core
+        in_fleet = name in core.index and core.index[name] not in core.failed
+        if kind == "connection":
+            state = self.vda.connection(payload)
+            if state != "ONLINE" and in_fleet:
+                self._fail(name, f"its VDA 5050 connection is {state}")
+            return
+        report = self.vda.state(payload)
+        vehicle.seen = report
+        if not in_fleet:
+            where = self.vda.joinable(report)
+            if isinstance(where, str):
+                log.debug("coordinator: %s does not join: %s", name, where)
+                return
+            cell, heading = where
+            core.join(name, self.graph.vertex(cell, f"{name}'s cell"), heading)
+            self.epochs[name] = uuid.uuid4().hex[:16]
+            vehicle.order_id, vehicle.update_id, vehicle.base = f"fleet-{self.epochs[name]}", -1, 0
+            vehicle.start, vehicle.last_message = cell, None
+            self._dirty.add(name)
+            log.info("coordinator: VDA 5050 vehicle %s joined at %s", name, list(cell))
+            return
+        why = self.vda.unfit(report) or self.vda.refusal(vehicle, report)
+        if why is not None:
+            self._fail(name, why)
+            return
+        done = self.vda.moves_done(vehicle, report)
+        if done is None:
+            return  # not yet on this coordinator's order
+        robot, sched = core.index[name], core.schedule
+        while sched.done[robot] < done:
+            move = sched.next_move(robot)
+            if move is None:
+                self._fail(name, f"reported node {report.last_node_id!r:.40} (sequenceId "
+                                 f"{report.last_sequence_id}), past what it was released")
+                return
+            for task_id in core.finished(name, move.seq, move.dst):
+                self._events.append({"event": "task_done", "id": task_id, "robot": name})
+
+    def _vda_resends(self) -> list[tuple[str, str]]:
+        """Each VDA 5050 vehicle's newest order again (at a new session): lost while this
+        coordinator was away, it is taken now; a vehicle that had it ignores a repeat."""
+        if self.vda is None:
+            return []
+        out = []
+        for vehicle in self.vda.vehicles.values():
+            robot = self.core.index.get(vehicle.name)
+            if vehicle.last_message is not None and robot is not None and robot not in self.core.failed:
+                out.append((self.vda.topic(vehicle), vehicle.last_message))
+        return out
+
+    def _vda_orders(self, dirty: list[str]) -> list[tuple[str, str]]:
+        """The order updates that carry the new releases of the VDA 5050 vehicles among ``dirty``."""
+        if self.vda is None:
+            return []
+        out = []
+        for name in dirty:
+            vehicle = self.vda.vehicles.get(name)
+            if vehicle is None:
+                continue
+            view = self.core.robot_view(name)
+            robot = self.core.index[name]
+            payload = self.vda.order_of(vehicle, self.core.schedule.done[robot], view["released"],
+                                        at=view["cell"])
+            if payload is not None:
+                out.append((self.vda.topic(vehicle), payload))
+        return out
+
     def _fail(self, robot: str, why: str) -> None:
         log.warning("coordinator: %s %s; the others are planned around it", robot, why)
         self.core.fail(robot)
@@ -282,11 +367,14 @@ class Coordinator:
         for robot in core.names:  # a failed robot gets no more; what it had stays its own
             if core.index[robot] in core.failed:
                 self._dirty.discard(robot)
-        self._save()
         dirty, self._dirty = sorted(self._dirty), set()
+        orders = self._vda_orders(dirty)  # before the save: what is sent is what the file says
+        self._save()
         events, self._events = self._events, []
+        vda = self.vda.vehicles if self.vda is not None else {}
         # side by side: each waits for its acknowledgement, and one robot's need not wait for another's
-        releases = [(topic(robot, "release"), self.release_of(robot).to_json()) for robot in dirty]
+        releases = [(topic(robot, "release"), self.release_of(robot).to_json()) for robot in dirty
+                    if robot not in vda] + orders
         await asyncio.gather(*(publish(client, name, payload, qos=1) for name, payload in releases))
         for robot in dirty:
             self.sent[robot] = self.sent.get(robot, 0) + 1
@@ -367,6 +455,10 @@ class Coordinator:
             for name in ("state", "event", "availability"):
                 await subscribe(client, f"gridcourier/+/{name}", qos=1)
             await subscribe(client, fleet_topic(self.config.name, "tasks"), qos=1)
+            for name in self.vda.subscriptions() if self.vda is not None else ():
+                await subscribe(client, name, qos=1)
+            for order_topic, order in self._vda_resends():
+                await publish(client, order_topic, order, qos=1)
             self._dirty.update(n for n in self.core.names if self.core.index[n] not in self.core.failed)
             await self.flush(client)
             if ready is not None:

@@ -365,6 +365,9 @@ def _add_fleet_service_commands(fleet_sub: argparse._SubParsersAction[_Parser]) 
                        help="plan steps a quarter turn takes (default 1)")
     serve.add_argument("--key", help="sign releases with this key file (robots that take only signed plans)")
     serve.add_argument("--ca-file", help="CA certificate for mqtts://")
+    serve.add_argument("--vda5050", action="append", metavar="MANUFACTURER/SERIAL",
+                       help="also drive this VDA 5050 vehicle by orders (repeat for more; the course "
+                            "must be a named JSON course: its name is the mapId)")
     serve.set_defaults(handler=_lazy("gridcourier.coordinator.cli:cmd_fleet_serve"))
     sim = fleet_sub.add_parser("sim", help="the coordinator and N simulated robots through a real broker")
     sim.add_argument("map", help="a course (JSON or text map) or a MovingAI .map file")

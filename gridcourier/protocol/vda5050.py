@@ -477,3 +477,128 @@ class InstantActions:
     def to_dict(self) -> dict[str, Any]:
         """As it goes on the wire."""
         return {**self.header.to_dict(), "actions": [a.to_dict() for a in self.actions]}
+
+
+#: The most node and edge states, errors and action states read from one vehicle state.
+MAX_STATE_ITEMS = 2000
+
+#: The largest state message read from a vehicle.
+MAX_STATE_BYTES = 2_000_000
+
+#: A map frame's cell side, metres, for a course without one (as the robot's ``[sensors] cell_m``).
+DEFAULT_CELL_M = 0.30
+
+CONNECTION_STATES = ("ONLINE", "OFFLINE", "CONNECTIONBROKEN")
+ESTOP_STATES = ("AUTOACK", "MANUAL", "REMOTE", "NONE")
+
+
+@dataclass(frozen=True)
+class AgvPosition:
+    """Where a vehicle says it is."""
+
+    x: float
+    y: float
+    theta: float
+    map_id: str
+    initialized: bool
+
+
+@dataclass(frozen=True)
+class VehicleError:
+    """One entry of a vehicle's ``errors``."""
+
+    error_type: str
+    level: str
+    references: tuple[tuple[str, str], ...] = ()
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class VdaState:
+    """What a master needs of a vehicle's ``state``, read strictly and boundedly (the rest is let
+    pass: a vehicle may say more than this master uses)."""
+
+    header: Header
+    order_id: str
+    order_update_id: int
+    last_node_id: str
+    last_sequence_id: int
+    node_states: tuple[tuple[str, int, bool], ...]
+    """``(nodeId, sequenceId, released)`` of each node still to go."""
+    driving: bool
+    paused: bool
+    position: AgvPosition | None
+    errors: tuple[VehicleError, ...]
+    estop: str
+    operating_mode: str
+
+    @classmethod
+    def from_json(cls, payload: bytes | str) -> VdaState:
+        """The state in ``payload``; VdaError (``validationError``) naming what is wrong."""
+        what = "state"
+        try:
+            data = _object(load_json(payload, what, max_bytes=MAX_STATE_BYTES, max_depth=MAX_VDA_DEPTH),
+                           what)
+        except VdaError:
+            raise
+        except PlanError as exc:
+            raise _invalid(what, f"cannot be read: {exc}") from None
+        nodes = []
+        for i, item in enumerate(_list(data, "nodeStates", what, MAX_STATE_ITEMS)):
+            node = _object(item, f"state node {i}")
+            where = f"state node {i}"
+            nodes.append((_text(node, "nodeId", where) or "", _uint32(node, "sequenceId", where),
+                          _flag(node, "released", where)))
+        errors = []
+        for i, item in enumerate(_list(data, "errors", what, MAX_STATE_ITEMS)):
+            where = f"state error {i}"
+            entry = _object(item, where)
+            refs = []
+            for j, ref in enumerate(_list(entry, "errorReferences", where, 100, optional=True)):
+                r = _object(ref, f"{where} reference {j}")
+                refs.append((_text(r, "referenceKey", where, limit=200) or "",
+                             _text(r, "referenceValue", where, limit=200, empty=True) or ""))
+            errors.append(VehicleError(error_type=_text(entry, "errorType", where, limit=200) or "",
+                                       level=_text(entry, "errorLevel", where, limit=20) or "",
+                                       references=tuple(refs),
+                                       description=_text(entry, "errorDescription", where, optional=True,
+                                                         limit=2000, empty=True) or ""))
+        position = None
+        if data.get("agvPosition") is not None:
+            where = "state agvPosition"
+            p = _object(data["agvPosition"], where)
+            position = AgvPosition(x=_number(p, "x", where) or 0.0, y=_number(p, "y", where) or 0.0,
+                                   theta=_number(p, "theta", where, low=-2 * math.pi,
+                                                 high=2 * math.pi) or 0.0,
+                                   map_id=_text(p, "mapId", where, empty=True) or "",
+                                   initialized=_flag(p, "positionInitialized", where))
+        safety = _object(data.get("safetyState"), "state safetyState")
+        estop = safety.get("eStop")
+        if estop not in ESTOP_STATES:
+            raise _invalid(what, f"safetyState.eStop must be one of {', '.join(ESTOP_STATES)}, got "
+                                 f"{estop!r:.20}")
+        return cls(header=Header.of(data, what),
+                   order_id=_text(data, "orderId", what, empty=True) or "",
+                   order_update_id=_uint32(data, "orderUpdateId", what),
+                   last_node_id=_text(data, "lastNodeId", what, empty=True) or "",
+                   last_sequence_id=_uint32(data, "lastNodeSequenceId", what), node_states=tuple(nodes),
+                   driving=_flag(data, "driving", what),
+                   paused=bool(data.get("paused")) if isinstance(data.get("paused"), bool) else False,
+                   position=position, errors=tuple(errors), estop=str(estop),
+                   operating_mode=_text(data, "operatingMode", what, limit=20) or "")
+
+
+def connection_state(payload: bytes | str) -> str:
+    """``connectionState`` of a ``connection`` message; VdaError when it has none."""
+    what = "connection"
+    try:
+        data = _object(load_json(payload, what, max_bytes=64_000, max_depth=4), what)
+    except VdaError:
+        raise
+    except PlanError as exc:
+        raise _invalid(what, f"cannot be read: {exc}") from None
+    state = data.get("connectionState")
+    if state not in CONNECTION_STATES:
+        raise _invalid(what, f"connectionState must be one of {', '.join(CONNECTION_STATES)}, got "
+                             f"{state!r:.30}")
+    return str(state)
