@@ -209,6 +209,106 @@ def test_job_payloads_never_move_a_motor_unless_the_job_is_good(payload: bytes) 
     asyncio.run(go())
 
 
+VDA_COURSE = {"rows": 3, "cols": 4, "source": [0, 0], "destination": [2, 3], "obstacles": [[1, 1]],
+              "name": "floor", "map": {"cell_m": 0.5, "origin": [0.0, 0.0, 0.0]}}
+
+
+def _vda_node(cell: tuple[int, int], seq: int) -> dict[str, Any]:
+    return {"nodeId": f"n{seq}", "sequenceId": seq, "released": True, "actions": [],
+            "nodePosition": {"x": 0.25 + 0.5 * cell[1], "y": 1.25 - 0.5 * cell[0], "mapId": "floor"}}
+
+
+VALID_ORDER = {"headerId": 1, "timestamp": "2026-12-17T00:00:00.00Z", "version": "2.1.0",
+               "manufacturer": "ACME", "serialNumber": "R1", "orderId": "o1", "orderUpdateId": 0,
+               "nodes": [_vda_node((0, 0), 0), _vda_node((0, 1), 2), _vda_node((0, 2), 4)],
+               "edges": [{"edgeId": f"e{s}", "sequenceId": s, "released": True, "startNodeId": f"n{s - 1}",
+                          "endNodeId": f"n{s + 1}", "actions": []} for s in (1, 3)]}
+VALID_INSTANT = {"headerId": 1, "timestamp": "2026-12-17T00:00:00.00Z", "version": "2.1.0",
+                 "manufacturer": "ACME", "serialNumber": "R1",
+                 "actions": [{"actionId": "a", "actionType": "startPause", "blockingType": "NONE"}]}
+vda_nodes = st.lists(st.fixed_dictionaries({}, optional={"nodeId": json_values, "sequenceId": json_values,
+                                                         "released": json_values, "actions": json_values,
+                                                         "nodePosition": json_values}), max_size=3)
+
+
+@fuzz
+@given(name=st.sampled_from(["order", "instantActions"]),
+       payload=payloads | mutated(VALID_ORDER).map(as_bytes) | mutated(VALID_INSTANT).map(as_bytes)
+       | vda_nodes.map(lambda nodes: as_bytes(VALID_ORDER | {"nodes": nodes}))
+       | st.builds(lambda field, text: as_bytes({**VALID_ORDER, field: text}),
+                   st.sampled_from(["orderId", "manufacturer", "serialNumber", "version"]), hostile_text))
+@example(name="order", payload=as_bytes(VALID_ORDER))
+def test_vda5050_messages_never_move_a_motor_unless_the_order_is_good(name: str, payload: bytes) -> None:
+    from gridcourier.grid import Course
+    from gridcourier.protocol.vda5050 import Order
+
+    async def go() -> None:
+        clock = SimulatedClock()
+        sim = SimRobot(clock, cell=(0, 0))
+        start = (sim.pose.x, sim.pose.y)
+        config = RuntimeConfig(course=Course.from_dict(VDA_COURSE), mqtt_url="mqtt://127.0.0.1:1",
+                               vda5050="ACME/R1")
+        service = RobotService(config, sim, clock, checker=ThreadChecker)
+        vehicle = service.vda
+        assert vehicle is not None
+        task = asyncio.create_task(service.run())
+        await clock.sleep_until(0.1)
+        vehicle.on_message(name, payload, False)
+        while name == "order" and vehicle.checked + vehicle.rejected == 0:  # checked off the loop
+            await asyncio.sleep(0.001)
+        moved, read_at = False, clock.now()
+        while clock.now() < read_at + 1.0:
+            await clock.sleep_until(clock.now() + 0.02)
+            moved = moved or sim.duty != (0.0, 0.0)
+        json.dumps(vehicle.state_fields())  # the state it would publish is always JSON
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        if payload == as_bytes(VALID_ORDER):
+            assert name != "order" or (vehicle.order_id == "o1" and moved)  # taken, and driven
+        if not vehicle.order_id:
+            assert not moved and service.plan is None and (sim.pose.x, sim.pose.y) == start
+            assert all(e["errorDescription"] and "\n" not in e["errorDescription"] for e in vehicle.errors)
+            return
+        order = Order.from_json(payload)  # only a real order, from this cell, along the course
+        assert name == "order" and order.header.serial_number == "R1"
+        assert service.cell in [(0, 0), (0, 1), (0, 2)] and sim.duty == (0.0, 0.0)
+
+    asyncio.run(go())
+
+
+VALID_VDA_STATE = {"headerId": 1, "timestamp": "2026-12-17T00:00:00.00Z", "version": "2.1.0",
+                   "manufacturer": "ACME", "serialNumber": "R1", "orderId": "", "orderUpdateId": 0,
+                   "lastNodeId": "", "lastNodeSequenceId": 0, "nodeStates": [], "edgeStates": [],
+                   "driving": False, "actionStates": [], "errors": [], "operatingMode": "AUTOMATIC",
+                   "batteryState": {"batteryCharge": 50, "charging": False},
+                   "safetyState": {"eStop": "NONE", "fieldViolation": False},
+                   "agvPosition": {"x": 0.25, "y": 1.25, "theta": 0.0, "mapId": "floor",
+                                   "positionInitialized": True}}
+
+
+@fuzz
+@given(name=st.sampled_from(["state", "connection"]),
+       payload=payloads | mutated(VALID_VDA_STATE).map(as_bytes)
+       | st.builds(lambda p: as_bytes(VALID_VDA_STATE | {"agvPosition": p}),
+                   mutated(VALID_VDA_STATE["agvPosition"]))  # type: ignore[arg-type]
+       | st.sampled_from([b'{"connectionState": "OFFLINE"}', b'{"connectionState": 5}']))
+@example(name="state", payload=as_bytes(VALID_VDA_STATE))
+def test_vda5050_vehicle_messages_at_the_coordinator(name: str, payload: bytes) -> None:
+    from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
+    from gridcourier.coordinator.vda import VdaFleet
+    from gridcourier.fleet.instance import Graph
+    from gridcourier.places import MapFrame
+
+    graph = Graph.from_free([[(r, c) != (1, 1) for c in range(4)] for r in range(3)], "floor")
+    coordinator = Coordinator(graph, CoordinatorConfig(robots=frozenset()),
+                              vda=VdaFleet(graph, MapFrame(cell_m=0.5), "floor", ["ACME/R1"]))
+    coordinator.handle(f"uagv/v2/ACME/R1/{name}", payload)  # never raises: taken, or dropped and counted
+    if coordinator.core.names:  # joined: only from a real, idle state on a free cell
+        assert name == "state" and coordinator.dropped == 0
+        assert coordinator.core.graph.cells[coordinator.core.schedule.at[0]] == (0, 0)
+
+
 GOOD_TELEMETRY = {"state": "driving", "cell": [1, 2], "next_cell": [1, 3], "heading": 2, "ticks": [1, 2],
                   "duty": [0.1, 0.2], "pid_error": [0.5, 1.0], "move": 1, "moves": 3, "plan_id": "p",
                   "revision": 2, "fault": None, "signed_plans": True}

@@ -141,6 +141,8 @@ class VdaVehicle:
         self._wake = asyncio.Event()
         self._state_now = False
         self.rejected = 0
+        self.checked = 0
+        """Orders checked so far (taken, ignored or refused)."""
 
     # -- what the robot is doing for the master ------------------------------------------------
     @property
@@ -188,13 +190,12 @@ class VdaVehicle:
                 payload = self._waiting.popleft()
                 try:
                     order = await self.host._checker.check_vda_order(payload)
-                except VdaError as exc:
-                    self._refuse(exc)
-                    continue
-                except PlanError as exc:
-                    self._refuse(VdaError(VALIDATION_ERROR, f"order {exc}"))
-                    continue
-                self.take_order(order)
+                except PlanError as exc:  # a VdaError, or the checker's own failure
+                    self._refuse(exc if isinstance(exc, VdaError)
+                                 else VdaError(VALIDATION_ERROR, f"order {exc}"))
+                else:
+                    self.take_order(order)
+                self.checked += 1
             self._wake.clear()
             await self._wake.wait()
 
