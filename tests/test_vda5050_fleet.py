@@ -235,3 +235,35 @@ def test_fleet_serve_vda5050_needs_a_named_json_course(course: str, message: str
     assert code == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+async def test_a_restarted_coordinator_takes_its_vehicles_up_from_its_state_file(broker: int,
+                                                                                  tmp_path: Path) -> None:
+    vda = pytest.importorskip("vda5050")
+    state = tmp_path / "fleet.json"
+    cells: dict[Cell, str] = {}
+    collisions: list[str] = []
+    vehicle = SdkVehicle(vda, broker, "V1", (0, 0), cells, collisions, step_s=0.2)
+    fleet = VdaFleet(GRAPH, FRAME, "floor-1", ["ACME/V1"])
+    await vehicle.start()
+    driver = asyncio.create_task(vehicle.drive())
+    try:
+        async with coordinator_on(broker, fleet, state) as first:
+            await until(lambda: first.core.names == ["vda5050.ACME.V1"], 20, "it joined")
+            await send_tasks(broker, [FleetTask(id="long", start=(0, 6), goal=(4, 6))])
+            await until(lambda: vehicle.last_seq >= 4, 30, "two moves done")
+            order_id = fleet.vehicles["vda5050.ACME.V1"].order_id
+        kept = json.loads(state.read_text())["vda5050"]["vda5050.ACME.V1"]
+        assert kept["order_id"] == order_id and kept["update_id"] >= 0 and kept["last_message"]
+        again = VdaFleet(GRAPH, FRAME, "floor-1", ["ACME/V1"])
+        async with coordinator_on(broker, again, state) as second:
+            assert second.core.names == ["vda5050.ACME.V1"]
+            assert again.vehicles["vda5050.ACME.V1"].order_id == order_id  # the same order goes on
+            await until(lambda: second.core.done_count == 1, 60, "the task done after the restart")
+            assert not second.core.failed
+    finally:
+        driver.cancel()
+        await asyncio.gather(driver, return_exceptions=True)
+        await vehicle.stop()
+    assert vehicle.cell == (4, 6) and not collisions
+    assert not vehicle.client.publisher.snapshot().errors  # every update stitched on by its rules
