@@ -20,7 +20,7 @@ import logging
 import random
 import ssl
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
 from dataclasses import dataclass
 from typing import Any, NoReturn
 
@@ -94,6 +94,34 @@ async def subscribe(client: aiomqtt.Client, topic: str, **options: Any) -> None:
     """``client.subscribe`` in a long-lived session, then :func:`checkpoint`."""
     await client.subscribe(topic, **options)
     checkpoint()
+
+
+async def serve_both(receive: Coroutine[Any, Any, None], transmit: Coroutine[Any, Any, None], *,
+                     goodbye: Callable[[], Awaitable[None]]) -> NoReturn:
+    """Run a connection's receiving and transmitting loops until one fails (its error is raised);
+    on a cancel (a clean exit), ``goodbye()`` runs before the cancel goes on, on the same connection.
+
+    Two tasks awaited by hand, not a TaskGroup: on Python 3.11 a TaskGroup whose child fails while
+    the parent waits in ``__aexit__`` leaves the parent's cancel count raised, and :func:`checkpoint`
+    would then take the next connection for a cancelled one and stop the link.
+    """
+    tasks = (asyncio.create_task(receive), asyncio.create_task(transmit))
+    try:
+        done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
+    except asyncio.CancelledError:
+        for task in tasks:
+            task.cancel()
+        await goodbye()
+        raise
+    finally:
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+    for task in done:
+        error = task.exception()
+        if error is not None:
+            raise error
+    raise aiomqtt.MqttError("the connection's tasks ended")
 
 
 def _cancelling() -> bool:

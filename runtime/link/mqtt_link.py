@@ -24,7 +24,7 @@ import aiomqtt
 
 from gridcourier.errors import ConfigError
 from gridcourier.fileio import atomic_write_text
-from gridcourier.mqtt import Backoff, connection, keep_connected, publish, subscribe
+from gridcourier.mqtt import Backoff, connection, keep_connected, publish, serve_both, subscribe
 from gridcourier.mqtt import client as mqtt_client
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol import topic
@@ -232,33 +232,16 @@ class MqttLink:
                      self.previous_id, self.robot_id)
             self.previous_id = None
         self._mark("main", True)
-        # Two tasks awaited by hand, not a TaskGroup: on Python 3.11 a TaskGroup whose child fails
-        # while the parent waits in __aexit__ leaves the parent's cancel count raised, and
-        # checkpoint() would then take the next connection for a cancelled one and stop the link.
-        receive = asyncio.create_task(self._receive(client, {topic(self.robot_id, "plan"): "plan",
-                                                             topic(self.robot_id, "job"): "job",
-                                                             topic(self.robot_id, "release"): "release"}))
-        transmit = asyncio.create_task(self._transmit(client))
+        mine = {topic(self.robot_id, "plan"): "plan", topic(self.robot_id, "job"): "job",
+                topic(self.robot_id, "release"): "release"}
         try:
-            done, _ = await asyncio.wait({receive, transmit}, return_when=asyncio.FIRST_EXCEPTION)
-        except asyncio.CancelledError:
-            # a clean exit: say offline on this connection, before it closes (the last will only
+            # a clean exit says offline on this connection, before it closes (the last will only
             # fires on an unclean one), so a dashboard hears it in order after the last report
-            receive.cancel()
-            transmit.cancel()
-            await self._say_offline(client)
-            raise
+            await serve_both(self._receive(client, mine), self._transmit(client),
+                             goodbye=lambda: self._say_offline(client))
         finally:
             self.connected = False
             self._mark("main", False)
-            receive.cancel()
-            transmit.cancel()
-            await asyncio.gather(receive, transmit, return_exceptions=True)
-        for task in done:
-            error = task.exception()
-            if error is not None:
-                raise error
-        raise aiomqtt.MqttError("the connection's tasks ended")
 
     async def _receive(self, client: aiomqtt.Client, mine: dict[str, str]) -> None:
         async for msg in client.messages:

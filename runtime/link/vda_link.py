@@ -23,7 +23,16 @@ from collections import deque
 from dataclasses import replace
 from typing import Any
 
-from gridcourier.mqtt import Backoff, MqttError, connection, keep_connected, last_will, publish, subscribe
+from gridcourier.mqtt import (
+    Backoff,
+    MqttError,
+    connection,
+    keep_connected,
+    last_will,
+    publish,
+    serve_both,
+    subscribe,
+)
 from gridcourier.mqtt_url import BrokerAddress
 from gridcourier.protocol.vda5050 import vda_topic
 from gridcourier.runtime.link.vda5050 import VdaVehicle
@@ -88,27 +97,13 @@ class VdaLink:
             log.info("VDA 5050 connected to %s as %s/%s", self.address, self.vehicle.manufacturer,
                      self.vehicle.serial)
             self.vehicle.on_connected()
-            receive = asyncio.create_task(self._receive(client))
-            transmit = asyncio.create_task(self._transmit(client))
             try:
-                done, _ = await asyncio.wait({receive, transmit}, return_when=asyncio.FIRST_EXCEPTION)
-            except asyncio.CancelledError:
-                receive.cancel()
-                transmit.cancel()
-                await self._say_offline(client)
-                raise
+                await serve_both(self._receive(client), self._transmit(client),
+                                 goodbye=lambda: self._say_offline(client))
             finally:
                 self.connected = False
                 self.subscribed.clear()
                 self._outbox.clear()
-                receive.cancel()
-                transmit.cancel()
-                await asyncio.gather(receive, transmit, return_exceptions=True)
-            for task in done:
-                error = task.exception()
-                if error is not None:
-                    raise error
-            raise MqttError("the VDA 5050 connection's tasks ended")
 
     async def _receive(self, client: Any) -> None:
         mine = {self.topic("order"): "order", self.topic("instantActions"): "instantActions"}
