@@ -104,3 +104,32 @@ def test_example_config_loads() -> None:
     example = Path(__file__).resolve().parents[1] / "examples" / "runtime.toml"
     config = load_runtime_config(str(example))
     assert config.backend == "auto" and config.robot_id == "courier-1"
+
+
+def test_runtime_speaks_vda5050_and_its_last_will_says_connection_broken(broker: int) -> None:
+    """``--vda5050``: ONLINE (retained) once connected; killed, the broker says CONNECTIONBROKEN."""
+    from vda_master import schema_problems
+
+    office = Path(__file__).resolve().parents[1] / "examples" / "office.json"
+    proc = subprocess.Popen([EXE, "runtime", "--backend", "sim", "--mqtt", f"mqtt://127.0.0.1:{broker}",
+                             "--robot", "bot8", "--course", str(office), "--vda5050", "acme/bot8"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    watch = subprocess.Popen(["mosquitto_sub", "-h", "127.0.0.1", "-p", str(broker), "-q", "1",
+                              "-t", "uagv/v2/acme/bot8/connection", "-C", "2", "-W", "30"],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert watch.stdout is not None
+        online = json.loads(watch.stdout.readline())  # the retained ONLINE, or the live one
+        assert online["connectionState"] == "ONLINE" and not schema_problems("connection", online)
+        state = json.loads(sub_once(broker, "uagv/v2/acme/bot8/factsheet")[0])  # retained
+        assert not schema_problems("factsheet", state) and state["serialNumber"] == "bot8"
+        proc.kill()  # no clean exit: the broker sends the last will
+        out, _ = watch.communicate(timeout=30)
+        broken = json.loads(out.splitlines()[0])
+        assert broken["connectionState"] == "CONNECTIONBROKEN" and not schema_problems("connection", broken)
+        assert json.loads(sub_once(broker, "uagv/v2/acme/bot8/connection")[0])["connectionState"] == \
+            "CONNECTIONBROKEN"  # retained for a master that comes later
+    finally:
+        for p in (proc, watch):
+            if p.poll() is None:
+                p.kill()
