@@ -183,7 +183,7 @@ def test_the_mosquitto_snippet_runs_and_its_acl_keeps_robots_to_their_own_topics
     from mosquitto import mosquitto
 
     passwd = tmp_path / "passwd"
-    for user in ("courier-1", "courier-2", "operator"):
+    for user in ("courier-1", "courier-2", "operator", "fleet"):
         subprocess.run(["mosquitto_passwd", "-b", *(["-c"] if user == "courier-1" else []), str(passwd), user,
                         f"pw-{user}"], check=True, capture_output=True)
     passwd.chmod(0o600)
@@ -205,11 +205,10 @@ def test_the_mosquitto_snippet_runs_and_its_acl_keeps_robots_to_their_own_topics
         def login(user: str) -> aiomqtt.Client:
             return aiomqtt.Client("127.0.0.1", port, username=user, password=f"pw-{user}")
 
-        async def hears(user: str, topic: str) -> bool:
+        async def hears(user: str, topic: str, by: str = "operator") -> bool:
             async with aiomqtt.Client("127.0.0.1", port, username=user, password=f"pw-{user}") as listener:
                 await listener.subscribe(topic, qos=1)
-                async with aiomqtt.Client("127.0.0.1", port, username="operator",
-                                          password="pw-operator") as op:
+                async with aiomqtt.Client("127.0.0.1", port, username=by, password=f"pw-{by}") as op:
                     await op.publish(topic, b"x", qos=1)
                 try:
                     async with asyncio.timeout(1.0):  # a denied subscription hears nothing: a bound
@@ -224,6 +223,17 @@ def test_the_mosquitto_snippet_runs_and_its_acl_keeps_robots_to_their_own_topics
         got["own job"] = await hears("courier-1", "gridcourier/courier-1/job")
         got["own cmd"] = await hears("courier-1", "gridcourier/courier-1/cmd")
         got["another's cmd"] = await hears("courier-1", "gridcourier/courier-2/cmd")
+        # the fleet: releases from the coordinator's login, robots' reports to it, its state to the console
+        got["own release"] = await hears("courier-1", "gridcourier/courier-1/release", by="fleet")
+        got["another's release"] = await hears("courier-1", "gridcourier/courier-2/release", by="fleet")
+        got["fleet hears states"] = await hears("fleet", "gridcourier/courier-2/state", by="courier-2")
+        got["console hears the fleet"] = await hears("operator", "gridcourier-fleet/fleet/state", by="fleet")
+        got["fleet hears tasks"] = await hears("fleet", "gridcourier-fleet/fleet/tasks")
+        # VDA 5050: a robot whose serial is its id reads its own order, writes its own state
+        got["own vda order"] = await hears("courier-1", "uagv/v2/acme/courier-1/order", by="fleet")
+        got["another's vda order"] = await hears("courier-1", "uagv/v2/acme/courier-2/order", by="fleet")
+        got["own vda state"] = await hears("fleet", "uagv/v2/acme/courier-1/state", by="courier-1")
+        got["another's vda state"] = await hears("fleet", "uagv/v2/acme/courier-2/state", by="courier-1")
         # Home Assistant: a robot writes its own device config and nothing else under homeassistant/
         async with login("operator") as op:
             await op.subscribe("homeassistant/#", qos=1)
@@ -284,7 +294,10 @@ def test_the_mosquitto_snippet_runs_and_its_acl_keeps_robots_to_their_own_topics
     with mosquitto(tmp_path, conf) as port:
         got = asyncio.run(check(port))
     assert got == {"own plan": True, "another's plan": False, "own job": True, "own cmd": True,
-                   "another's cmd": False, "own device config": True, "oversized refused": True,
+                   "another's cmd": False, "own release": True, "another's release": False,
+                   "fleet hears states": True, "console hears the fleet": True, "fleet hears tasks": True,
+                   "own vda order": True, "another's vda order": False, "own vda state": True,
+                   "another's vda state": False, "own device config": True, "oversized refused": True,
                    "largest plan passes": True, "own state": True, "another's state": False,
                    "wrong password": False}
 
