@@ -284,11 +284,12 @@ class Coordinator:
             core.join(name, self.graph.vertex(cell, f"{name}'s cell"), heading)
             self.epochs[name] = uuid.uuid4().hex[:16]
             vehicle.order_id, vehicle.update_id, vehicle.base = f"fleet-{self.epochs[name]}", -1, 0
-            vehicle.start, vehicle.last_message = cell, None
+            vehicle.start, vehicle.last_message, vehicle.acknowledged = cell, None, False
             self._dirty.add(name)
             log.info("coordinator: VDA 5050 vehicle %s joined at %s", name, list(cell))
             return
-        why = self.vda.unfit(report) or self.vda.refusal(vehicle, report)
+        why = (self.vda.unfit(report) or self.vda.refusal(vehicle, report)
+               or self.vda.lost_order(vehicle, report))
         if why is not None:
             self._fail(name, why)
             return

@@ -78,12 +78,16 @@ class VdaVehicle:
     """The cell it joined at (node ``0``)."""
     last_message: str | None = None
     """The newest order sent, to send again after a reconnect (the vehicle ignores a repeat)."""
+    acknowledged: bool = False
+    """Whether a state of the vehicle has shown this order: one that shows another after that
+    means the vehicle lost it (a restart), and it is out until it joins again."""
     seen: VdaState | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """As the coordinator's state file keeps it."""
         return {"order_id": self.order_id, "update_id": self.update_id, "base": self.base,
-                "start": list(self.start) if self.start else None, "last_message": self.last_message}
+                "start": list(self.start) if self.start else None, "last_message": self.last_message,
+                "acknowledged": self.acknowledged}
 
     def restore(self, data: Any) -> None:
         """Take what the state file kept (checked: the file is outside input too)."""
@@ -99,6 +103,7 @@ class VdaVehicle:
         self.order_id, self.update_id, self.base = order_id, update_id, base
         self.start = (start[0], start[1]) if start else None
         self.last_message = last if isinstance(last, str) else None
+        self.acknowledged = data.get("acknowledged") is True
 
 
 def vehicle_name(manufacturer: str, serial: str) -> str:
@@ -191,6 +196,19 @@ class VdaFleet:
         for e in state.errors:
             if e.error_type in REFUSALS and ("orderId", vehicle.order_id) in e.references:
                 return f"{e.error_type}: {e.description:.200}"
+        return None
+
+    @staticmethod
+    def lost_order(vehicle: VdaVehicle, state: VdaState) -> str | None:
+        """Why the vehicle no longer holds this coordinator's order, if it does not (it showed it
+        before and now shows another: a restart wiped it)."""
+        if vehicle.order_id is None:
+            return None
+        if state.order_id == vehicle.order_id:
+            vehicle.acknowledged = True
+            return None
+        if vehicle.acknowledged:
+            return f"it lost its order {vehicle.order_id} (it shows {state.order_id!r:.40}: restarted?)"
         return None
 
     @staticmethod

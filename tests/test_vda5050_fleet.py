@@ -267,3 +267,37 @@ async def test_a_restarted_coordinator_takes_its_vehicles_up_from_its_state_file
         await vehicle.stop()
     assert vehicle.cell == (4, 6) and not collisions
     assert not vehicle.client.publisher.snapshot().errors  # every update stitched on by its rules
+
+
+def test_a_vehicle_that_lost_its_order_is_out_and_joins_again_in_a_new_one() -> None:
+    """A vehicle that restarts faster than the broker notices (no CONNECTIONBROKEN) shows an empty
+    order: it is an obstacle at once, never waited for, and joins again from rest."""
+    fleet = VdaFleet(GRAPH, FRAME, "floor-1", ["ACME/V1"])
+    coordinator = Coordinator(GRAPH, CoordinatorConfig(robots=frozenset()), vda=fleet)
+    x, y = FRAME.centre_of((0, 0), COURSE.rows)
+
+    def state(order_id: str, last: int = 0) -> bytes:
+        return json.dumps({"headerId": 1, "timestamp": "2026-12-17T00:00:00.00Z", "version": "2.1.0",
+                           "manufacturer": "ACME", "serialNumber": "V1", "orderId": order_id,
+                           "orderUpdateId": 0, "lastNodeId": "", "lastNodeSequenceId": last,
+                           "nodeStates": [], "edgeStates": [], "driving": False, "actionStates": [],
+                           "errors": [], "operatingMode": "AUTOMATIC",
+                           "batteryState": {"batteryCharge": 50, "charging": False},
+                           "safetyState": {"eStop": "NONE", "fieldViolation": False},
+                           "agvPosition": {"x": x, "y": y, "theta": 0.0, "mapId": "floor-1",
+                                           "positionInitialized": True}}).encode()
+
+    topic = "uagv/v2/ACME/V1/state"
+    coordinator.handle(topic, state(""))
+    vehicle = fleet.vehicles["vda5050.ACME.V1"]
+    first = vehicle.order_id
+    assert coordinator.core.names == ["vda5050.ACME.V1"] and first is not None
+    coordinator.handle(topic, state(""))  # not taken yet: the order may still be on its way
+    assert not coordinator.core.failed
+    coordinator.handle(topic, state(first))  # taken
+    assert vehicle.acknowledged and not coordinator.core.failed
+    coordinator.handle(topic, state(""))  # then gone: restarted
+    assert coordinator.core.failed == {0}
+    coordinator.handle(topic, state(""))  # idle on a free cell: in again, with a new order
+    assert not coordinator.core.failed and vehicle.order_id not in (None, first)
+    assert coordinator.dropped == 0
