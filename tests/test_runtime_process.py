@@ -7,7 +7,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -38,10 +37,12 @@ def test_runtime_drives_a_plan_and_stops_cleanly_on_a_signal(broker: int, tmp_pa
         assert sub_once(broker, "gridcourier/bot7/availability") == ["online"]
         state = json.loads(sub_once(broker, "gridcourier/bot7/state")[0])
         assert state["cell"] == [1, 0] and state["version"] == 1
+        # the retained availability comes first: the subscription is live before the plan goes
         events = subprocess.Popen(["mosquitto_sub", "-h", "127.0.0.1", "-p", str(broker), "-q", "1",
-                                   "-t", "gridcourier/bot7/event", "-C", "4", "-W", "20"],
+                                   "-t", "gridcourier/bot7/availability", "-t", "gridcourier/bot7/event",
+                                   "-C", "5", "-W", "20"],
                                   stdout=subprocess.PIPE, text=True)
-        time.sleep(0.3)
+        assert events.stdout is not None and events.stdout.readline().strip() == "online"
         subprocess.run(["mosquitto_pub", "-h", "127.0.0.1", "-p", str(broker), "-q", "1",
                         "-t", "gridcourier/bot7/plan", "-m", '{"array": ["2", "2"]}'], check=True)
         out, _ = events.communicate(timeout=25)
