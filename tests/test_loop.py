@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 from blob_fixture import blob_server
 from mosquitto import free_port
-from robots import make_robot, run_until_arrived
+from robots import make_linked, make_robot, run_until_arrived
 
 from gridcourier.launch.main import main
 from gridcourier.runtime.service import RobotService
@@ -100,10 +100,12 @@ def test_cmd_stops_a_driving_robot_and_is_one_line_when_the_broker_is_away(
     url = f"mqtt://127.0.0.1:{broker}"
 
     async def go() -> RobotService:
-        service, extra = make_robot("cmd-bot", url)
-        task = asyncio.create_task(service.run(extra))
+        robot = make_linked("cmd-bot", url)
+        service, link = robot.service, robot.link
+        assert link is not None
+        task = asyncio.create_task(service.run(robot.tasks))
         try:
-            await asyncio.sleep(0.8)
+            await asyncio.wait_for(link.subscribed.wait(), 20)  # both connections up: cmd is heard
             service.submit_plan(Plan(directions=(Direction.RIGHT,) * 2, plan_id="c1"), "test")
             while service.state != "driving":
                 await asyncio.sleep(0.02)
