@@ -183,9 +183,9 @@ class VdaFleet:
             return f"its e-stop is {state.estop}"
         fatal = [e for e in state.errors if e.level == "FATAL"]
         if fatal:
-            return f"it reports a FATAL {fatal[0].error_type!r:.40}: {fatal[0].description:.100}"
+            return f"it reports a FATAL {fatal[0].error_type!r:.40}: {fatal[0].description!r:.100}"
         if state.operating_mode not in DRIVABLE_MODES:
-            return f"it is in {state.operating_mode or 'no'} operating mode"
+            return f"it is in operating mode {state.operating_mode!r:.20}"
         return None
 
     @staticmethod
@@ -195,7 +195,7 @@ class VdaFleet:
             return None
         for e in state.errors:
             if e.error_type in REFUSALS and ("orderId", vehicle.order_id) in e.references:
-                return f"{e.error_type}: {e.description:.200}"
+                return f"{e.error_type!r:.40}: {e.description!r:.200}"
         return None
 
     @staticmethod

@@ -145,14 +145,28 @@ def _invalid(what: str, problem: str, references: Sequence[tuple[str, str]] = ()
 
 
 def _text(data: Mapping[str, Any], key: str, what: str, *, optional: bool = False,
-          limit: int = MAX_ID_LEN, empty: bool = False) -> str | None:
+          limit: int = MAX_ID_LEN, empty: bool = False, free: bool = False) -> str | None:
+    """A string field; an id or a name (not ``free`` text) must be printable: no control
+    character, no lone surrogate (it would reach logs, plan ids and screens)."""
     value = data.get(key)
     if value is None and optional:
         return None
     if not isinstance(value, str) or len(value) > limit or (not value and not empty):
         raise _invalid(what, f"field {key!r} must be a string of {0 if empty else 1}-{limit} characters, "
                              f"got {value!r:.60}")
+    if not free and not _printable(value):
+        raise _invalid(what, f"field {key!r} must be printable text, got {value!r:.60}")
     return value
+
+
+def _printable(value: str) -> bool:
+    if not value.isprintable():
+        return False
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 def _uint32(data: Mapping[str, Any], key: str, what: str) -> int:
@@ -562,7 +576,7 @@ class VdaState:
                                        level=_text(entry, "errorLevel", where, limit=20) or "",
                                        references=tuple(refs),
                                        description=_text(entry, "errorDescription", where, optional=True,
-                                                         limit=2000, empty=True) or ""))
+                                                         limit=2000, empty=True, free=True) or ""))
         position = None
         if data.get("agvPosition") is not None:
             where = "state agvPosition"

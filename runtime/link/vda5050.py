@@ -226,8 +226,8 @@ class VdaVehicle:
         ref = [("orderId", order.order_id)]
         header = order.header
         if (header.manufacturer, header.serial_number) != (self.manufacturer, self.serial):
-            raise VdaError(VALIDATION_ERROR, f"order is for {header.manufacturer:.40}/"
-                                             f"{header.serial_number:.40}, this vehicle is "
+            raise VdaError(VALIDATION_ERROR, f"order is for {header.manufacturer!r:.40}/"
+                                             f"{header.serial_number!r:.40}, this vehicle is "
                                              f"{self.manufacturer}/{self.serial}", ref)
         host = self.host
         if order.order_id != self.order_id or not self.order_id:
@@ -257,7 +257,7 @@ class VdaVehicle:
             for key, done in list(self.action_states.items()):
                 if done["actionStatus"] in ("FINISHED", "FAILED"):
                     del self.action_states[key]
-            log.info("VDA 5050 order %s taken: %d nodes, %d released", order.order_id, len(order.nodes),
+            log.info("VDA 5050 order %r taken: %d nodes, %d released", order.order_id[:40], len(order.nodes),
                      len(order.base))
             return True
         if order.order_update_id < self.order_update_id:
@@ -265,7 +265,7 @@ class VdaVehicle:
                                                f"current {self.order_update_id} (stale)",
                            [*ref, ("orderUpdateId", str(order.order_update_id))])
         if order.order_update_id == self.order_update_id:
-            log.info("VDA 5050 order %s update %d again: ignored", order.order_id, order.order_update_id)
+            log.info("VDA 5050 order %r update %d again: ignored", order.order_id[:40], order.order_update_id)
             return False
         refs = [*ref, ("orderUpdateId", str(order.order_update_id))]
         if self.cancelled:
@@ -290,7 +290,7 @@ class VdaVehicle:
         self.order_update_id = order.order_update_id
         self.stops = [*base, *stops[1:]]
         self.edges = [*self.edges[:len(base)], *order.edges]
-        log.info("VDA 5050 order %s update %d taken: %d nodes ahead, %d released", order.order_id,
+        log.info("VDA 5050 order %r update %d taken: %d nodes ahead, %d released", order.order_id[:40],
                  order.order_update_id, len(self.stops), sum(s.node.released for s in self.stops))
         return True
 
@@ -422,8 +422,8 @@ class VdaVehicle:
             message = InstantActions.from_json(payload)
             sender = message.header
             if (sender.manufacturer, sender.serial_number) != (self.manufacturer, self.serial):
-                raise VdaError(VALIDATION_ERROR, f"instant actions are for {sender.manufacturer:.40}/"
-                                                 f"{sender.serial_number:.40}, this vehicle is "
+                raise VdaError(VALIDATION_ERROR, f"instant actions are for {sender.manufacturer!r:.40}/"
+                                                 f"{sender.serial_number!r:.40}, this vehicle is "
                                                  f"{self.manufacturer}/{self.serial}")
         except VdaError as exc:
             self._refuse(exc)
@@ -448,7 +448,7 @@ class VdaVehicle:
 
     def _instant(self, action: Action) -> None:
         kind, host = action.action_type, self.host
-        log.info("VDA 5050 instant action %s (%s)", kind, action.action_id)
+        log.info("VDA 5050 instant action %r (%r)", kind[:40], action.action_id[:40])
         if kind == "startPause":
             self.paused = True
             if self.driving:
@@ -471,7 +471,7 @@ class VdaVehicle:
             self._action_state(action, "FINISHED")
             self.publish_factsheet()
         else:
-            self._action_state(action, "FAILED", f"{kind} is not an action of this vehicle")
+            self._action_state(action, "FAILED", f"{kind!r:.40} is not an action of this vehicle")
             self.errors.append(error_entry("instantActionError", f"instant action {kind!r:.40} is not "
                                            "supported (see the factsheet)",
                                            [("actionId", action.action_id), ("actionType", kind)]))
