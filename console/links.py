@@ -21,7 +21,7 @@ import httpx
 from gridcourier.errors import NetworkError, PlanError
 from gridcourier.jobs import Job
 from gridcourier.mqtt import Backoff, connection, keep_connected, subscribe
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol import (
     MAX_MESSAGE_BYTES,
     Command,
@@ -46,9 +46,9 @@ class PublishError(NetworkError):
 
 
 async def _publish_once(url: str, robot_id: str, name: str, payload: str, *, retain: bool,
-                        what: str, timeout_s: float, ca_file: str | None) -> BrokerAddress:
+                        what: str, timeout_s: float, ca_file: str | None) -> Brokers:
     """Connect, publish one QoS 1 message on the robot's topic ``name``, disconnect."""
-    address = BrokerAddress.parse(url)
+    address = Brokers.parse(url)
     try:
         async with connection(address, address.tls_context(ca_file), logger=log, timeout=timeout_s) as client:
             await client.publish(topic(robot_id, name), payload, qos=1, retain=retain, timeout=timeout_s)
@@ -101,7 +101,7 @@ async def send_command(url: str, robot_id: str, name: str, *, timeout_s: float =
 async def robot_state(url: str, robot_id: str, *, timeout_s: float = 2.0,
                       ca_file: str | None = None) -> RobotState | None:
     """The robot's retained state, None when the broker holds none (or it is unreadable)."""
-    address = BrokerAddress.parse(url)
+    address = Brokers.parse(url)
     try:
         async with connection(address, address.tls_context(ca_file), logger=log, timeout=timeout_s) as client:
             await subscribe(client, topic(robot_id, "state"), qos=1)
@@ -136,7 +136,7 @@ async def watch_events(url: str, robot_id: str, mine: Callable[[RobotEvent], boo
     """Hand each of the robot's events that ``mine`` picks to ``on_event`` until one named in
     ``ends`` comes; return it. ``ready`` is awaited once the events are subscribed (so none is
     missed: it sends what they answer). NoAnswer after ``timeout_s``."""
-    address = BrokerAddress.parse(url)
+    address = Brokers.parse(url)
     reached = False
     try:
         async with connection(address, address.tls_context(ca_file), logger=log, timeout=10) as client:
@@ -188,7 +188,7 @@ async def fleet_task(url: str, fleet: str, task: FleetTask, ends: tuple[str, ...
     """Give ``task`` to fleet coordinator ``fleet`` and return its first event about it that is
     one of ``ends`` (``task_queued``, ``task_done``, ``task_rejected``); None after ``timeout_s``.
     ``on_event`` hears every event about it until then."""
-    address = BrokerAddress.parse(url)
+    address = Brokers.parse(url)
     events = fleet_topic(fleet, "events")
     try:
         async with connection(address, address.tls_context(ca_file), logger=log, timeout=timeout_s) as client:
@@ -221,7 +221,7 @@ async def watch_fleet(url: str, fleet: str, on_state: Callable[[FleetState], Non
                       backoff: Backoff | None = None) -> None:
     """Hand every state fleet coordinator ``fleet`` publishes to ``on_state``, through broker
     restarts, until cancelled; a malformed one is logged and skipped."""
-    address = BrokerAddress.parse(url)
+    address = Brokers.parse(url)
     tls = address.tls_context(ca_file)
     name = fleet_topic(fleet, "state")
 
@@ -246,7 +246,7 @@ async def watch_fleet(url: str, fleet: str, on_state: Callable[[FleetState], Non
 async def clear_retained(url: str, topics: list[str], *, timeout_s: float = 5.0,
                          ca_file: str | None = None) -> None:
     """Publish an empty retained message (which deletes the retained one) on each of ``topics``."""
-    address = BrokerAddress.parse(url)
+    address = Brokers.parse(url)
     try:
         async with connection(address, address.tls_context(ca_file), logger=log, timeout=timeout_s) as client:
             for name in topics:
@@ -297,7 +297,7 @@ class RobotWatcher:
 
     def __init__(self, url: str, on_message: OnRobotMessage, on_link: OnLinkChange, *,
                  backoff: Backoff | None = None, ca_file: str | None = None) -> None:
-        self.address = BrokerAddress.parse(url)
+        self.address = Brokers.parse(url)
         self.tls = self.address.tls_context(ca_file)
         self.on_message = on_message
         self.on_link = on_link

@@ -17,7 +17,7 @@ from typing import Any
 
 from gridcourier.errors import ConfigError
 from gridcourier.fileio import atomic_write_text
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol import topic
 from gridcourier.untrusted import load_toml_file
 
@@ -45,7 +45,7 @@ class ConsoleSettings:
 
     def __post_init__(self) -> None:
         if self.mqtt:
-            BrokerAddress.parse(self.mqtt)
+            Brokers.parse(self.mqtt)
         topic(self.robot, "plan")  # validates the id
         if self.fleet:
             topic(self.fleet, "plan")  # a fleet's name is a robot-id-like word

@@ -12,7 +12,7 @@ from gridcourier.coordinator.vda import VdaFleet
 from gridcourier.errors import CourseError, FleetError
 from gridcourier.fleet.instance import Graph, read_map
 from gridcourier.grid import MAX_COURSE_BYTES, Course
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import Brokers
 from gridcourier.places import MapFrame
 from gridcourier.protocol.vda5050 import DEFAULT_CELL_M
 from gridcourier.signing import load_key
@@ -39,7 +39,7 @@ def vda_fleet(course_path: str, graph: Graph, identities: list[str]) -> VdaFleet
 def cmd_fleet_serve(args: argparse.Namespace) -> int:
     """Coordinate the robots on ``--course`` through the broker at ``--mqtt`` until stopped."""
     graph = read_map(args.course)
-    address = BrokerAddress.parse(args.mqtt)
+    address = Brokers.parse(args.mqtt)
     config = CoordinatorConfig(name=args.name, robot_prefix=args.robot_prefix,
                                state_path=Path(args.state) if args.state else None,
                                lookahead=args.lookahead, quarter_turn_steps=args.quarter_turn_steps,

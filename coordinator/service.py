@@ -35,7 +35,7 @@ from gridcourier.fileio import atomic_write_text
 from gridcourier.fleet.coordination import Coordination
 from gridcourier.fleet.instance import MAX_ROBOTS, Graph
 from gridcourier.mqtt import Backoff, connection, keep_connected, publish, subscribe
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import BrokerAddress, Brokers
 from gridcourier.protocol import (
     FleetTask,
     Release,
@@ -447,7 +447,7 @@ class Coordinator:
 
     # -- the session
 
-    async def session(self, address: BrokerAddress, tls: ssl.SSLContext | None = None,
+    async def session(self, address: BrokerAddress | Brokers, tls: ssl.SSLContext | None = None,
                       ready: Callable[[], None] | None = None) -> None:
         """One broker session: subscribe, send every outstanding release again, serve."""
         async with connection(address, tls, logger=log, keepalive=10) as client:
@@ -477,7 +477,7 @@ class Coordinator:
                 timers.cancel()
                 await asyncio.gather(beat, timers, return_exceptions=True)
 
-    async def run(self, address: BrokerAddress, tls: ssl.SSLContext | None = None,
+    async def run(self, address: BrokerAddress | Brokers, tls: ssl.SSLContext | None = None,
                   ready: Callable[[], None] | None = None) -> None:
         """Serve through broker restarts, until cancelled."""
 

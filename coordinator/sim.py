@@ -25,7 +25,7 @@ from gridcourier.fleet.kinematic import KinematicRobot, Occupancy
 from gridcourier.fleet.simulate import SimConfig, TaskFeed, Watch, heading_table, percentile, placements
 from gridcourier.grid import Direction
 from gridcourier.mqtt import connection, last_will, publish, subscribe
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import BrokerAddress, Brokers
 from gridcourier.protocol import (
     MAX_MESSAGE_BYTES,
     FleetTask,
@@ -151,7 +151,7 @@ class Observer:
             self.occupancy.done(parts[1], index[report.cell])
 
 
-async def observe(address: BrokerAddress, observer: Observer, *, fleet: str = "fleet",
+async def observe(address: BrokerAddress | Brokers, observer: Observer, *, fleet: str = "fleet",
                   ready: Callable[[], None] | None = None,
                   after: Callable[[], Awaitable[None]] | None = None) -> None:
     """Feed ``observer`` every robot's state and events and the fleet's events, until cancelled
@@ -174,7 +174,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
     ``<prefix>-1..N``; the JSON summary."""
     if config.robots > MAX_MQTT_ROBOTS:
         raise FleetError(f"--robots must be at most {MAX_MQTT_ROBOTS} over MQTT, got {config.robots}")
-    address = BrokerAddress.parse(url)
+    address = Brokers.parse(url)
     rng = random.Random(config.seed)
     starts, cells = placements(graph, config.robots, rng)
     heading_of = heading_table(graph)
@@ -281,7 +281,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
             "first_collision": observer.occupancy.collisions[0] if observer.occupancy.collisions else None}
 
 
-async def _clear_retained(address: BrokerAddress, names: list[str]) -> None:
+async def _clear_retained(address: BrokerAddress | Brokers, names: list[str]) -> None:
     """Clear what an earlier run on this broker left retained for these robots."""
     async with connection(address, logger=log, keepalive=30) as client:
         for name in names:

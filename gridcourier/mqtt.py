@@ -27,7 +27,7 @@ from typing import Any, NoReturn
 import aiomqtt
 
 from gridcourier.errors import ConfigError
-from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress
+from gridcourier.mqtt_url import SOCKET_OPTIONS, BrokerAddress, Brokers
 
 log = logging.getLogger(__name__)
 
@@ -44,25 +44,40 @@ def client(address: BrokerAddress, tls: ssl.SSLContext | None = None, *,
 
 
 @contextlib.asynccontextmanager
-async def connection(address: BrokerAddress, tls: ssl.SSLContext | None = None, *,
+async def connection(address: BrokerAddress | Brokers, tls: ssl.SSLContext | None = None, *,
                      logger: logging.Logger | None = None, **options: Any) -> AsyncIterator[aiomqtt.Client]:
     """A connected client for the block; a cancel stays a cancel.
+
+    Given several brokers (:class:`Brokers`), it connects to the one that took the last connection
+    and, when that one refuses or cannot be reached, to the next (failover); a session that fails
+    on one makes the next attempt start with the one after it.
 
     aiomqtt can turn a cancel that lands mid-disconnect into an MqttError; a reconnect loop that
     retried on it would swallow the cancel and keep a stopped link alive.
     """
-    cancelled = False
-    try:
-        async with client(address, tls, logger=logger, **options) as connected:
-            try:
-                yield connected
-            except asyncio.CancelledError:
-                cancelled = True
+    brokers = address if isinstance(address, Brokers) else Brokers((address,))
+    candidates = brokers.order()
+    for k, candidate in enumerate(candidates):
+        entered = cancelled = False
+        try:
+            async with client(candidate, tls, logger=logger, **options) as connected:
+                entered = True
+                brokers.took(candidate)
+                try:
+                    yield connected
+                except asyncio.CancelledError:
+                    cancelled = True
+                    raise
+            return
+        except aiomqtt.MqttError as exc:
+            if cancelled:
+                raise asyncio.CancelledError from None
+            if entered:
+                brokers.lost(candidate)
                 raise
-    except aiomqtt.MqttError:
-        if cancelled:
-            raise asyncio.CancelledError from None
-        raise
+            if k == len(candidates) - 1:
+                raise
+            (logger or log).warning("MQTT broker %s: %s; trying %s", candidate, exc, candidates[k + 1])
 
 
 def last_will(topic: str, payload: bytes) -> aiomqtt.Will:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import socket
 import ssl
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from urllib.parse import unquote, urlsplit
 
 from gridcourier.errors import ConfigError
@@ -49,3 +49,75 @@ class BrokerAddress:
     def __str__(self) -> str:  # never shows the password
         user = f"{self.username}@" if self.username else ""
         return f"{'mqtts' if self.tls else 'mqtt'}://{user}{self.host}:{self.port}"
+
+
+#: Most brokers in one list.
+MAX_BROKERS = 16
+
+
+class Brokers:
+    """Several brokers of one cluster, ``mqtt://a:1883,mqtt://b:1883``: a client connects to the one
+    that took its last connection, and on a refusal tries the next (failover).
+
+    Every URL names the same kind of link (all ``mqtt://`` or all ``mqtts://``); a login given in
+    one applies to each that gives none.
+    """
+
+    def __init__(self, addresses: tuple[BrokerAddress, ...]) -> None:
+        if not addresses:
+            raise ConfigError("no broker given")
+        self.addresses = addresses
+        self._good = 0
+
+    @classmethod
+    def parse(cls, text: str) -> Brokers:
+        """Read one URL or a comma-separated list of them."""
+        if not isinstance(text, str):
+            raise ConfigError(f"MQTT URL must be a string, got {type(text).__name__}")
+        urls = [u.strip() for u in text.split(",")]
+        if len(urls) > MAX_BROKERS:
+            raise ConfigError(f"at most {MAX_BROKERS} brokers, got {len(urls)}")
+        if any(not u for u in urls):
+            raise ConfigError(f"MQTT URL list has an empty entry: {text!r:.200}")
+        addresses = [BrokerAddress.parse(u) for u in urls]
+        if len({a.tls for a in addresses}) > 1:
+            raise ConfigError("MQTT URLs in one list must all be mqtt:// or all mqtts://")
+        login = next((a for a in addresses if a.username), None)
+        if login is not None:
+            addresses = [a if a.username else replace(a, username=login.username, password=login.password)
+                         for a in addresses]
+        return cls(tuple(addresses))
+
+    @property
+    def tls(self) -> bool:
+        return self.addresses[0].tls
+
+    def tls_context(self, ca_file: str | None = None) -> ssl.SSLContext | None:
+        """As :meth:`BrokerAddress.tls_context` (the list shares one kind of link)."""
+        return self.addresses[0].tls_context(ca_file)
+
+    def with_password(self, password: str) -> Brokers:
+        """The same brokers, logging in with ``password``."""
+        return Brokers(tuple(replace(a, password=password) for a in self.addresses))
+
+    def order(self) -> list[BrokerAddress]:
+        """The brokers to try, the one that took the last connection first."""
+        k = self._good
+        return [*self.addresses[k:], *self.addresses[:k]]
+
+    def took(self, address: BrokerAddress) -> None:
+        """``address`` took a connection: try it first next time."""
+        self._good = self.addresses.index(address)
+
+    def lost(self, address: BrokerAddress) -> None:
+        """A session on ``address`` failed: try the next one first (it may be down for good)."""
+        if len(self.addresses) > 1 and self.addresses[self._good] == address:
+            self._good = (self._good + 1) % len(self.addresses)
+
+    @property
+    def current(self) -> BrokerAddress:
+        """The broker tried first."""
+        return self.addresses[self._good]
+
+    def __str__(self) -> str:  # never shows a password
+        return ",".join(str(a) for a in self.addresses)

@@ -128,10 +128,10 @@ class DemoBackend:
     async def _start_fleet(self) -> list[asyncio.Task[None]]:
         """The coordinator (and, for the console, a stream of errands), once every robot has joined."""
         from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
-        from gridcourier.mqtt_url import BrokerAddress
+        from gridcourier.mqtt_url import Brokers
 
         coordinator = Coordinator(course_graph(self.course), CoordinatorConfig(robots=frozenset(self.robots)))
-        address = BrokerAddress.parse(self.mqtt_url)
+        address = Brokers.parse(self.mqtt_url)
         started = [asyncio.create_task(coordinator.run(address), name="coordinator")]
         try:
             async with asyncio.timeout(30), coordinator.progress:
@@ -159,10 +159,10 @@ class DemoBackend:
 
     async def _wait_online_once(self) -> None:
         from gridcourier.mqtt import connection
-        from gridcourier.mqtt_url import BrokerAddress
+        from gridcourier.mqtt_url import Brokers
 
         waiting = set(self.robots)
-        async with asyncio.timeout(15), connection(BrokerAddress.parse(self.mqtt_url)) as client:
+        async with asyncio.timeout(15), connection(Brokers.parse(self.mqtt_url)) as client:
             for robot in self.robots:
                 await client.subscribe(topic(robot, "availability"), qos=1)
             async for msg in client.messages:
@@ -237,13 +237,13 @@ async def _deliver_and_watch(course: Course, backend: DemoBackend, count: int,
 
     from gridcourier.coordinator.sim import Observer
     from gridcourier.mqtt import connection, subscribe
-    from gridcourier.mqtt_url import BrokerAddress
+    from gridcourier.mqtt_url import Brokers
     from gridcourier.protocol import fleet_topic
 
     graph = course_graph(course)
     observer = Observer(graph, set(backend.robots))
     t0 = time.perf_counter()
-    async with connection(BrokerAddress.parse(backend.mqtt_url)) as client:
+    async with connection(Brokers.parse(backend.mqtt_url)) as client:
         for which in ("state", "event"):
             await subscribe(client, f"gridcourier/+/{which}", qos=1)
         await subscribe(client, fleet_topic("fleet", "events"), qos=1)
@@ -277,10 +277,10 @@ def run_headless_fleet(course: Course, backend: DemoBackend, timeout_s: float,
 async def _publish_and_wait(plan: Any, backend: DemoBackend, robot: str, timeout_s: float) -> dict[str, Any]:
     from gridcourier.console.links import publish_blob, publish_mqtt
     from gridcourier.mqtt import connection
-    from gridcourier.mqtt_url import BrokerAddress
+    from gridcourier.mqtt_url import Brokers
 
     t0 = time.perf_counter()
-    async with connection(BrokerAddress.parse(backend.mqtt_url)) as client:
+    async with connection(Brokers.parse(backend.mqtt_url)) as client:
         await client.subscribe(topic(robot, "event"), qos=1)
         await publish_mqtt(plan, backend.mqtt_url, robot)
         blob = await publish_blob(plan, backend.blob_url)

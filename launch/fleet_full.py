@@ -22,7 +22,7 @@ from gridcourier.fleet.simulate import SimConfig, TaskFeed, percentile, placemen
 from gridcourier.grid import Course, Direction
 from gridcourier.launch.robot import assemble
 from gridcourier.mqtt import connection, publish
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol import Command, FleetTask, fleet_topic, topic
 from gridcourier.runtime.config import RuntimeConfig
 from gridcourier.runtime.hardware.sim import SimRobot
@@ -71,7 +71,7 @@ async def run_full(graph: Graph, config: SimConfig, url: str, *, prefix: str = "
     """Run ``config`` with real runtimes through the broker at ``url``; the JSON summary."""
     if config.robots > MAX_FULL_ROBOTS:
         raise FleetError(f"--runtime full runs at most {MAX_FULL_ROBOTS} robots, got {config.robots}")
-    address = BrokerAddress.parse(url)
+    address = Brokers.parse(url)
     rng = random.Random(config.seed)
     starts, cells = placements(graph, config.robots, rng)
     course = course_of(graph)

@@ -27,7 +27,7 @@ from typing import Any
 from gridcourier.errors import GridcourierError
 from gridcourier.grid import Direction
 from gridcourier.mqtt import Backoff
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import Brokers
 from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
 from gridcourier.runtime.hardware.backends import resolved
 from gridcourier.runtime.hardware.hardware import Clock, Hardware
@@ -60,7 +60,7 @@ def assemble(config: RuntimeConfig, hardware: Hardware, clock: Clock, *, store: 
     service: RobotService  # bound below; the link's handler looks it up only once messages flow
     link = None
     if config.mqtt_url:
-        tls = BrokerAddress.parse(config.mqtt_url).tls_context(config.mqtt_ca_file)
+        tls = Brokers.parse(config.mqtt_url).tls_context(config.mqtt_ca_file)
 
         async def on_message(name: str, payload: bytes, retained: bool) -> None:
             await service.on_mqtt(name, payload, retained)
@@ -71,7 +71,8 @@ def assemble(config: RuntimeConfig, hardware: Hardware, clock: Clock, *, store: 
         link = MqttLink(config.mqtt_url, config.robot_id, on_message, tls_context=tls, backoff=backoff,
                         previous_id=renamed, password=password,
                         client_id=client_id_for(config.robot_id, config.state_file),
-                        on_commands=lambda up: service.command_link(up))
+                        on_commands=lambda up: service.command_link(up),
+                        on_connected=lambda: service.restate())
     service = RobotService(config, hardware, clock, publish=link.publish if link else None,
                            store=store, saved=saved)
     if link is not None:

@@ -8,6 +8,7 @@ from typing import Any
 
 from gridcourier.errors import ConfigError, CourseError, PlanError
 from gridcourier.grid import MAX_COURSE_BYTES, Course
+from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol import check_robot_id
 from gridcourier.protocol.vda5050 import parse_identity
 from gridcourier.untrusted import load_json_file, load_toml_file
@@ -366,6 +367,8 @@ class RuntimeConfig:
             schemes = ("mqtt://", "mqtts://") if name == "mqtt_url" else ("http://", "https://")
             if not isinstance(value, str) or not value.startswith(schemes):
                 raise ConfigError(f"{name} must start with {' or '.join(schemes)}, got {value!r}")
+            if name == "mqtt_url":
+                Brokers.parse(value)  # each URL of a list of brokers (a cluster's nodes)
         for name, low, high in (("poll_interval_s", 0.1, 3600), ("telemetry_hz", 0.1, 50),
                                 ("state_interval_s", 0.1, 3600), ("command_link_timeout_s", 0, 3600)):
             value = getattr(self, name)

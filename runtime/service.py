@@ -108,6 +108,7 @@ class RobotService(PlanIntake, CommandDesk):
         self.link_problem: str | None = None
         """Why the robot stopped and takes no plan: its commands' connection is down too long."""
         self._link_changed = asyncio.Event()
+        self._restate = False
         self.publish: Publish = publish or (lambda *_: None)
         # The latest events, newest last; bounded, since the service runs for months.
         self.events: deque[dict[str, Any]] = deque(maxlen=1000)
@@ -369,13 +370,18 @@ class RobotService(PlanIntake, CommandDesk):
             current = self.status()
             fields, now = current.fields(), self.clock.now()
             changed = fields != last
-            if changed or now - beat >= self.config.state_interval_s:
+            if changed or self._restate or now - beat >= self.config.state_interval_s:
+                self._restate = False
                 if changed:
                     notify(f"STATUS={self.summary()}")
                 last, beat = fields, now
                 self.publish("state", replace(current, ts=utc_now_iso()).to_json(), 1, True)
             next_t += STATE_LOOK_S
             await self.clock.sleep_until(next_t)
+
+    def restate(self) -> None:
+        """Send the retained state at the next look (a new broker connection: it may not hold it)."""
+        self._restate = True
 
     def summary(self) -> str:
         """One line for ``systemctl status``: what the robot is doing."""

@@ -17,7 +17,7 @@ import ssl
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import aiomqtt
@@ -26,7 +26,7 @@ from gridcourier.errors import ConfigError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.mqtt import Backoff, connection, keep_connected, publish, serve_both, subscribe
 from gridcourier.mqtt import client as mqtt_client
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol import topic
 from gridcourier.runtime.link.discovery import discovery_messages, removal_messages
 from gridcourier.untrusted import read_bounded
@@ -104,13 +104,14 @@ class MqttLink:
                  tls_context: ssl.SSLContext | None = None, backoff: Backoff | None = None,
                  max_kept: int = 1000, previous_id: str | None = None, password: str | None = None,
                  client_id: str | None = None,
-                 on_commands: Callable[[bool], None] | None = None) -> None:
+                 on_commands: Callable[[bool], None] | None = None,
+                 on_connected: Callable[[], None] | None = None) -> None:
         """``client_id``: the main connection's (``-cmd`` is added for the commands'), by default
         :func:`client_id_for` without a state file; ``on_commands(up)`` hears each change of the
         commands' connection (the service stops a robot that cannot be e-stopped)."""
-        self.address = BrokerAddress.parse(url)
+        self.address = Brokers.parse(url)
         if password is not None:  # from a file of its own (a systemd credential), not the URL
-            self.address = replace(self.address, password=password)
+            self.address = self.address.with_password(password)
         self.robot_id = robot_id
         self.on_message = on_message
         self.tls_context = tls_context or self.address.tls_context()
@@ -128,6 +129,9 @@ class MqttLink:
         """The main connection's MQTT client id (``-cmd`` added for the commands'): unguessable, and
         kept across restarts, so a second runtime with this robot id is noticed."""
         self.on_commands = on_commands or (lambda up: None)
+        self.on_connected = on_connected or (lambda: None)
+        """Told each time the main connection is up again (the service sends its state anew: the
+        broker it is on now may not have it retained, a cluster's other node or a restarted one)."""
         self.duplicate_suspected = False
         """Set once the main connection was closed soon after opening, again and again: the mark
         of another client with the same id (the broker hands the session to the newest)."""
@@ -232,6 +236,7 @@ class MqttLink:
                      self.previous_id, self.robot_id)
             self.previous_id = None
         self._mark("main", True)
+        self.on_connected()
         mine = {topic(self.robot_id, "plan"): "plan", topic(self.robot_id, "job"): "job",
                 topic(self.robot_id, "release"): "release"}
         try:
@@ -283,7 +288,7 @@ class MqttLink:
         try:
             # the plain client, not connection(): this runs while the service's own cancel is
             # being handled, and connection() would take that cancel for a new one
-            async with asyncio.timeout(2.0), mqtt_client(self.address, self.tls_context,
+            async with asyncio.timeout(2.0), mqtt_client(self.address.current, self.tls_context,
                                                          logger=log) as client:
                 await self._say_offline(client)
         except (aiomqtt.MqttError, TimeoutError, OSError) as exc:

@@ -20,7 +20,6 @@ import asyncio
 import logging
 import ssl
 from collections import deque
-from dataclasses import replace
 from typing import Any
 
 from gridcourier.mqtt import (
@@ -33,7 +32,7 @@ from gridcourier.mqtt import (
     serve_both,
     subscribe,
 )
-from gridcourier.mqtt_url import BrokerAddress
+from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol.vda5050 import vda_topic
 from gridcourier.runtime.link.vda5050 import VdaVehicle
 
@@ -49,9 +48,9 @@ class VdaLink:
     def __init__(self, url: str, vehicle: VdaVehicle, *, client_id: str,
                  tls_context: ssl.SSLContext | None = None, backoff: Backoff | None = None,
                  password: str | None = None) -> None:
-        self.address = BrokerAddress.parse(url)
+        self.address = Brokers.parse(url)
         if password is not None:
-            self.address = replace(self.address, password=password)
+            self.address = self.address.with_password(password)
         self.vehicle = vehicle
         self.client_id = client_id
         self.tls_context = tls_context or self.address.tls_context()
