@@ -309,6 +309,12 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     blob.add_argument("--max-total-bytes", type=int, default=200_000_000,
                       help="most bytes stored in all (default 200 MB)")
     blob.set_defaults(handler=_lazy("gridcourier.hub.blob_server:cmd_blob_server"))
+    cluster = sub.add_parser("cluster", help="a clustered broker on this machine: NATS nodes, MQTT on each")
+    cluster.add_argument("--nodes", type=int, default=3, help="how many nodes (default 3)")
+    cluster.add_argument("--dir", required=True,
+                         help="where the nodes keep their configs, logs and JetStream")
+    cluster.add_argument("--json", action="store_true", help="print one JSON object with the MQTT URLs")
+    cluster.set_defaults(handler=_lazy("gridcourier.hub.cluster:cmd_cluster"))
     completion = sub.add_parser("completion", help="print a shell completion script (bash, zsh, fish)")
     completion.add_argument("shell", choices=("bash", "zsh", "fish"), help="the shell")
     completion.set_defaults(handler=_lazy("gridcourier.launch.completion:cmd_completion"))
