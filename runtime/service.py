@@ -315,11 +315,16 @@ class RobotService(PlanIntake, CommandDesk):
             if fleet and cell != self.cell:
                 self._event("move_start", plan_id=plan.plan_id, move=self.move_index, from_cell=self.cell,
                             to=cell)
+            if vda is not None:  # an edge's maxSpeed holds while the robot drives it
+                self.controller.speed_factor = vda.speed_factor(cell) if cell != self.cell else 1.0
             self.next_cell = cell
 
         try:
-            _, _, completed = await execute_plan(self.controller, plan.directions, self.cell,
-                                                 self.heading, moved, interrupted, begin)
+            try:
+                _, _, completed = await execute_plan(self.controller, plan.directions, self.cell,
+                                                     self.heading, moved, interrupted, begin)
+            finally:
+                self.controller.speed_factor = 1.0  # every plan starts at the robot's own speeds
         except EStopError:
             self.next_cell = self.cell
             self._save(plan, self.move_index, finished=True)

@@ -7,6 +7,7 @@ schema of its topic (:mod:`vda_master`); the robot is the simulated one, driven 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 
@@ -467,3 +468,49 @@ def test_runtime_vda5050_flag_errors_exit_2_with_one_line(argv: list[str], messa
     assert code == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_an_edges_max_speed_holds_on_that_edge_and_one_slower_than_speed_min_is_refused() -> None:
+    from gridcourier.runtime.hardware.sim import SimRobot
+    from gridcourier.runtime.link.intake import ThreadChecker
+    from gridcourier.runtime.motion.clock import SimulatedClock
+    from gridcourier.runtime.service import RobotService
+
+    async def go() -> tuple[list[float], list[float], str]:
+        clock = SimulatedClock()
+        sim = SimRobot(clock, cell=(0, 0))
+        config = RuntimeConfig(course=COURSE, mqtt_url="mqtt://127.0.0.1:1", vda5050="ACME/R1")
+        service = RobotService(config, sim, clock, checker=ThreadChecker)
+        vehicle = service.vda
+        assert vehicle is not None
+        task = asyncio.create_task(service.run())
+        await clock.sleep_until(0.1)
+        slow = vehicle.cruise_m_s / 2
+        order = order_of(COURSE, ROUTE[:4], released=4)
+        order["edges"][1]["maxSpeed"] = slow  # (0, 1) -> (0, 2) at half speed
+        too_slow = order_of(COURSE, ROUTE[:2], released=2, order_id="crawl")
+        too_slow["edges"][0]["maxSpeed"] = vehicle.cruise_m_s * 0.1
+        assert not vehicle.take_order(Order.from_json(json.dumps(too_slow)))
+        reason = vehicle.errors[0]["errorDescription"]  # shown until an order is taken
+        assert vehicle.take_order(Order.from_json(json.dumps(order)))
+        free, limited = [], []
+        while service.cell != (0, 3) or service.state != "idle":
+            await clock.sleep_until(clock.now() + 0.02)
+            speed = max(service.controller.speed)
+            (limited if service.next_cell == (0, 2) and service.cell == (0, 1) else free).append(speed)
+            assert clock.now() < 60, "the order was not driven"
+        assert service.controller.speed_factor == 1.0  # back to its own speed after the order
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        return free, limited, reason
+
+    free, limited, reason = asyncio.run(go())
+    cruise = RuntimeConfig().drive.cruise_ticks_s
+    assert "speedMin" in reason
+    assert max(free) > 0.8 * cruise  # the other edges at cruise
+    # half the speed on that edge: its peak (the speed loop overshoots at the start of a move, as at
+    # cruise) and its steady middle
+    assert limited and max(limited) < 0.6 * max(free), (max(limited), max(free))
+    middle = limited[len(limited) // 4: len(limited) // 2]
+    assert 0.4 * cruise < sum(middle) / len(middle) < 0.6 * cruise, middle

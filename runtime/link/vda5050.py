@@ -77,6 +77,10 @@ DEFAULT_DEVIATION_CELLS = 0.25
 #: Orders waiting to be checked; more are refused (a flood must not delay the instant actions).
 MAX_WAITING_ORDERS = 4
 
+#: The slowest an edge's ``maxSpeed`` makes the robot drive, as a share of its cruise speed (below
+#: this the wheels would stall in their deadband); the factsheet's ``speedMin``.
+MIN_SPEED_FACTOR = 0.25
+
 #: Action states kept (the newest), and errors shown at once.
 MAX_ACTION_STATES = 100
 MAX_ERRORS = 20
@@ -250,6 +254,7 @@ class VdaVehicle:
                                             f"{list(first.cell)}), but the vehicle stands on cell "
                                             f"{list(host.cell)}", [*ref, ("nodeId", first.node.node_id)])
             self._check_actions(order)
+            self._check_speeds(order)
             self.order_id, self.order_update_id = order.order_id, order.order_update_id
             self.cancelled, self.revision = False, 0
             self.last_node_id, self.last_sequence_id = first.node.node_id, first.node.sequence_id
@@ -284,6 +289,7 @@ class VdaVehicle:
                            [*refs, ("nodeId", head.node_id)])
         stops = self._stops(order.nodes, order, start=end_cell)
         self._check_actions(order, skip_first=True)
+        self._check_speeds(order)
         if len(base) + len(stops) > MAX_ORDER_NODES:
             raise VdaError(ORDER_UPDATE_ERROR, f"the order would hold more than {MAX_ORDER_NODES} nodes",
                            refs)
@@ -371,6 +377,22 @@ class VdaVehicle:
                                             "drives straight from cell to cell",
                                [ref, ("edgeId", edge.edge_id), ("field", "trajectory")])
 
+    @property
+    def cruise_m_s(self) -> float:
+        """The robot's cruise speed on the map (the drive calibration and the map's cell)."""
+        drive = self.host.config.drive
+        return drive.cruise_ticks_s / drive.ticks_per_cell * self.frame.cell_m
+
+    def _check_speeds(self, order: Order) -> None:
+        """An edge may not ask for less than this robot's slowest steady speed (it would exceed it)."""
+        slowest = MIN_SPEED_FACTOR * self.cruise_m_s
+        for edge in order.edges:
+            if edge.max_speed is not None and edge.max_speed < slowest - 1e-9:
+                raise VdaError(ORDER_ERROR, f"edge {edge.edge_id!r:.40} has maxSpeed {edge.max_speed:g} "
+                                            f"m/s; this vehicle drives no slower than {slowest:.3f} m/s "
+                                            "(speedMin)",
+                               [("orderId", order.order_id), ("edgeId", edge.edge_id), ("field", "maxSpeed")])
+
     # -- driving -------------------------------------------------------------------------------
     def _drive(self) -> None:
         """Drive the released base from the next cell boundary (extending or ending the plan under
@@ -390,6 +412,16 @@ class VdaVehicle:
         plan = Plan(directions=tuple(cells_to_directions([start, *ahead])), plan_id=self.plan_id,
                     revision=self.revision, robot_id=host.robot_id, start=start, created_at=utc_now_iso())
         host._take(plan, 0)
+
+    def speed_factor(self, cell: Cell) -> float:
+        """The share of the robot's cruise speed allowed on the way into ``cell``: the ``maxSpeed``
+        of the edge to the next node there (orders slower than ``MIN_SPEED_FACTOR`` are refused), else 1."""
+        if not (self.stops and self.edges and self.stops[0].cell == cell):
+            return 1.0
+        limit = self.edges[0].max_speed
+        if limit is None:
+            return 1.0
+        return max(MIN_SPEED_FACTOR, min(1.0, limit / self.cruise_m_s))
 
     def moved(self, cell: Cell) -> None:
         """A forward move of this order's plan ended on ``cell``: the next node is traversed."""
@@ -581,8 +613,7 @@ class VdaVehicle:
     def factsheet(self) -> dict[str, Any]:
         """What this robot is and can do, honestly (no load handling, no node or edge actions)."""
         host = self.host
-        drive, cell_m = host.config.drive, self.frame.cell_m
-        speed = drive.cruise_ticks_s / drive.ticks_per_cell * cell_m
+        cell_m, speed = self.frame.cell_m, self.cruise_m_s
         interval = 1.0 / self.visualization_hz if self.visualization_hz else self.state_interval_s
         return {
             "typeSpecification": {
@@ -594,7 +625,7 @@ class VdaVehicle:
                 "navigationTypes": ["VIRTUAL_LINE_GUIDED"],
             },
             "physicalParameters": {
-                "speedMin": 0.0, "speedMax": round(speed, 3),
+                "speedMin": round(speed * MIN_SPEED_FACTOR, 3), "speedMax": round(speed, 3),
                 "accelerationMax": round(speed / 0.5, 3), "decelerationMax": round(speed / 0.5, 3),
                 "heightMax": round(cell_m, 3), "width": round(cell_m, 3), "length": round(cell_m, 3),
             },
@@ -614,6 +645,8 @@ class VdaVehicle:
                     {"parameter": "order.nodes.nodePosition", "support": "SUPPORTED",
                      "description": "the node's cell on the course's map; without it, the nodeId must "
                                     "name a place of the course"},
+                    {"parameter": "order.edges.maxSpeed", "support": "SUPPORTED",
+                     "description": "kept on the edge; an edge slower than speedMin is refused"},
                     {"parameter": "order.nodes.nodePosition.allowedDeviationXY", "support": "SUPPORTED",
                      "description": f"a node must lie this close to a cell centre (default "
                                     f"{DEFAULT_DEVIATION_CELLS:g} of a cell)"},
