@@ -95,17 +95,8 @@ class Master:
 
     async def until(self, check: Callable[[dict[str, Any]], object], what: str,
                     timeout_s: float = 20) -> dict[str, Any]:
-        """The first state (the newest first) for which ``check`` holds, waiting for it."""
-        async def wait() -> dict[str, Any]:
-            while True:
-                if self.states() and check(self.state):
-                    return self.state
-                self.changed.clear()
-                await self.changed.wait()
-        try:
-            return await asyncio.wait_for(wait(), timeout_s)
-        except TimeoutError:
-            raise AssertionError(f"no state with {what} in {timeout_s} s; the last: {self.state}") from None
+        """The newest state once ``check`` holds for it, waiting for it."""
+        return await self.until_message("state", check, what, timeout_s)
 
     async def until_message(self, topic: str, check: Callable[[dict[str, Any]], object], what: str,
                             timeout_s: float = 20) -> dict[str, Any]:
@@ -120,7 +111,9 @@ class Master:
         try:
             return await asyncio.wait_for(wait(), timeout_s)
         except TimeoutError:
-            raise AssertionError(f"no {topic} message with {what} in {timeout_s} s") from None
+            last = self.messages.get(topic, [None])[-1]
+            raise AssertionError(f"no {topic} message with {what} in {timeout_s} s; the last: "
+                                 f"{last}") from None
 
     async def _listen(self) -> None:
         async for msg in self.client.messages:
