@@ -67,6 +67,7 @@ class Coordination:
         robot = self.index.get(name)
         if robot is None:
             robot = len(self.names)
+            self.schedule.join(robot, cell, done)  # first: a refusal (a held cell) leaves nothing behind
             self.names.append(name)
             self.index[name] = robot
         elif robot in self.failed:
@@ -75,7 +76,6 @@ class Coordination:
             return
         else:
             raise FleetError(f"robot {name!r:.40} has joined already")
-        self.schedule.join(robot, cell, done)
         self.planned[robot] = []
         self.planner.add_robot(robot, heading)
 

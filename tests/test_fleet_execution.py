@@ -190,6 +190,22 @@ def test_two_robots_cannot_join_on_one_cell() -> None:
         core.join("b", 0, 2)
     with pytest.raises(FleetError):
         core.join("a", 1, 2)
+    assert core.names == ["a"] and "b" not in core.index  # the refused one left nothing behind
+    core.join("b", 2, 0)  # and may join where there is room
+    assert core.names == ["a", "b"] and core.robot_view("b")["cell"] == (0, 2)
+
+
+def test_a_robot_that_claims_a_held_cell_is_refused_and_the_coordinator_goes_on() -> None:
+    from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
+    from gridcourier.protocol import RobotState
+
+    graph = parse_text_map("....")
+    coordinator = Coordinator(graph, CoordinatorConfig())
+    for robot in ("a", "b"):  # both say they stand on (0, 1)
+        state = RobotState(robot_id=robot, state="idle", cell=(0, 1), heading=2)
+        coordinator.handle(f"gridcourier/{robot}/state", state.to_json().encode())
+    assert coordinator.core.names == ["a"] and coordinator.dropped == 1
+    assert set(coordinator.summary()["robots"]) == {"a"}  # what the state topic shows still works
 
 
 def test_fleet_sim_over_a_real_broker_does_every_task_and_the_observer_sees_no_collision(
