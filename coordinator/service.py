@@ -123,6 +123,8 @@ class Coordinator:
         """one flush at a time: the message loop's, the stop timers' (their awaits would interleave)"""
         self._dwell_since: dict[tuple[int, int], float] = {}
         """(robot, move count) of a timed stop -> when the robot stood there"""
+        self._vda_asks: list[tuple[str, str]] = []
+        """stateRequests to send with the next flush (VDA 5050 vehicles just heard ONLINE)"""
         self._timers = asyncio.Event()
         """set after each flush: the stop timers look again"""
         """a batch changed what the state shows, and the state has not been sent since"""
@@ -272,6 +274,8 @@ class Coordinator:
             state = self.vda.connection(payload)
             if state != "ONLINE" and in_fleet:
                 self._fail(name, f"its VDA 5050 connection is {state}")
+            elif state == "ONLINE":  # its first state may have gone out before we listened
+                self._vda_asks.append(self.vda.state_request(vehicle))
             return
         report = self.vda.state(payload)
         vehicle.seen = report
@@ -374,8 +378,9 @@ class Coordinator:
         events, self._events = self._events, []
         vda = self.vda.vehicles if self.vda is not None else {}
         # side by side: each waits for its acknowledgement, and one robot's need not wait for another's
+        asks, self._vda_asks = self._vda_asks, []
         releases = [(topic(robot, "release"), self.release_of(robot).to_json()) for robot in dirty
-                    if robot not in vda] + orders
+                    if robot not in vda] + orders + asks
         await asyncio.gather(*(publish(client, name, payload, qos=1) for name, payload in releases))
         for robot in dirty:
             self.sent[robot] = self.sent.get(robot, 0) + 1
@@ -460,6 +465,8 @@ class Coordinator:
                 await subscribe(client, name, qos=1)
             for order_topic, order in self._vda_resends():
                 await publish(client, order_topic, order, qos=1)
+            if self.vda is not None:  # their states are not retained: ask for them
+                self._vda_asks += [self.vda.state_request(v) for v in self.vda.vehicles.values()]
             self._dirty.update(n for n in self.core.names if self.core.index[n] not in self.core.failed)
             await self.flush(client)
             if ready is not None:

@@ -36,9 +36,11 @@ from gridcourier.protocol.vda5050 import (
     ORDER_ERROR,
     ORDER_UPDATE_ERROR,
     VALIDATION_ERROR,
+    Action,
     Edge,
     Header,
     Headers,
+    InstantActions,
     Node,
     NodePosition,
     Order,
@@ -259,6 +261,15 @@ class VdaFleet:
     def topic(self, vehicle: VdaVehicle) -> str:
         """The vehicle's ``order`` topic."""
         return vda_topic(vehicle.manufacturer, vehicle.serial, "order")
+
+    def state_request(self, vehicle: VdaVehicle) -> tuple[str, str]:
+        """A ``stateRequest`` instant action for ``vehicle`` (its ``state`` is not retained: a master
+        that comes, or comes back, asks for it rather than wait for its next change or beat)."""
+        header = Header(**_header_fields(vehicle.headers.next("instantActions")))
+        action = Action(action_id=f"state-request-{header.header_id}", action_type="stateRequest")
+        message = InstantActions(header=header, actions=(action,))
+        return (vda_topic(vehicle.manufacturer, vehicle.serial, "instantActions"),
+                json.dumps(message.to_dict(), separators=(",", ":")))
 
 
 def _header_fields(wire: dict[str, Any]) -> dict[str, Any]:

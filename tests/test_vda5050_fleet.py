@@ -163,17 +163,21 @@ async def test_the_coordinator_drives_our_runtime_over_vda5050_and_every_message
     robot = make_linked("courier-9", f"mqtt://127.0.0.1:{broker}", course=COURSE, vda5050="ACME/R1",
                         start_cell=(0, 0))
     fleet = VdaFleet(GRAPH, FRAME, "floor-1", ["ACME/R1"])
-    async with master(broker) as m, running([robot]), coordinator_on(broker, fleet) as coordinator:
-        await until(lambda: coordinator.core.names == ["vda5050.ACME.R1"], 20, "it joined")
-        await send_tasks(broker, [FleetTask(id="far", start=(0, 4), goal=(4, 6))])
-        await until(lambda: coordinator.core.done_count == 1, 90, "the task done")
-        assert robot.service.cell == (4, 6)
-        assert not coordinator.core.failed
-        final = await m.until(lambda s: s["lastNodeId"] == "4,6", "the goal node")
-        assert final["errors"] == [] and final["orderId"].startswith("fleet-")
-        assert final["orderUpdateId"] >= 1  # the base grew by order updates
-        # its own plans wait while the coordinator's order is open; it refused none of the updates
-        assert not any(e["event"] == "plan_rejected" for e in robot.service.events)
+    async with master(broker) as m, running([robot]):
+        # its first state is out before the coordinator listens (a state is not retained): the
+        # coordinator asks for one (stateRequest) instead of waiting for the 30 s beat
+        await m.until(lambda s: s["orderId"] == "", "its first state")
+        async with coordinator_on(broker, fleet) as coordinator:
+            await until(lambda: coordinator.core.names == ["vda5050.ACME.R1"], 10, "it joined")
+            await send_tasks(broker, [FleetTask(id="far", start=(0, 4), goal=(4, 6))])
+            await until(lambda: coordinator.core.done_count == 1, 90, "the task done")
+            assert robot.service.cell == (4, 6)
+            assert not coordinator.core.failed
+            final = await m.until(lambda s: s["lastNodeId"] == "4,6", "the goal node")
+            assert final["errors"] == [] and final["orderId"].startswith("fleet-")
+            assert final["orderUpdateId"] >= 1  # the base grew by order updates
+            # it refused none of the orders and updates
+            assert not any(e["event"] == "plan_rejected" for e in robot.service.events)
 
 
 async def test_a_vehicle_that_refuses_its_order_or_stops_is_an_obstacle_and_rejoins_once_idle(
