@@ -278,7 +278,6 @@ class Coordinator:
                 self._vda_asks.append(self.vda.state_request(vehicle))
             return
         report = self.vda.state(payload)
-        vehicle.seen = report
         if not in_fleet:
             where = self.vda.joinable(report)
             if isinstance(where, str):

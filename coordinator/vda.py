@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from gridcourier.errors import FleetError, PlanError
@@ -83,7 +83,6 @@ class VdaVehicle:
     acknowledged: bool = False
     """Whether a state of the vehicle has shown this order: one that shows another after that
     means the vehicle lost it (a restart), and it is out until it joins again."""
-    seen: VdaState | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """As the coordinator's state file keeps it."""

@@ -88,10 +88,6 @@ class Brokers:
                          for a in addresses]
         return cls(tuple(addresses))
 
-    @property
-    def tls(self) -> bool:
-        return self.addresses[0].tls
-
     def tls_context(self, ca_file: str | None = None) -> ssl.SSLContext | None:
         """As :meth:`BrokerAddress.tls_context` (the list shares one kind of link)."""
         return self.addresses[0].tls_context(ca_file)

@@ -131,13 +131,6 @@ class Cluster:
                                       f"{timeout_s:g} s") from None
                 time.sleep(0.05)
 
-    def kill(self, node: Node) -> None:
-        """``kill -9`` one node."""
-        if node.proc is not None and node.proc.poll() is None:
-            node.proc.kill()
-            node.proc.wait(timeout=10)
-        node.proc = None
-
     def stop(self) -> None:
         """Stop every node (SIGTERM, then SIGKILL after 5 s)."""
         for node in self.nodes:

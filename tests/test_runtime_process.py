@@ -122,8 +122,8 @@ def test_runtime_speaks_vda5050_and_its_last_will_says_connection_broken(broker:
         assert watch.stdout is not None
         online = json.loads(watch.stdout.readline())  # the retained ONLINE, or the live one
         assert online["connectionState"] == "ONLINE" and not schema_problems("connection", online)
-        state = json.loads(sub_once(broker, "uagv/v2/acme/bot8/factsheet")[0])  # retained
-        assert not schema_problems("factsheet", state) and state["serialNumber"] == "bot8"
+        sheet = json.loads(sub_once(broker, "uagv/v2/acme/bot8/factsheet")[0])  # retained
+        assert not schema_problems("factsheet", sheet) and sheet["serialNumber"] == "bot8"
         proc.kill()  # no clean exit: the broker sends the last will
         out, _ = watch.communicate(timeout=30)
         broken = json.loads(out.splitlines()[0])

@@ -10,13 +10,16 @@ import asyncio
 import contextlib
 import json
 import math
+from collections.abc import AsyncIterator
+from typing import Any
 
 import pytest
 from robots import make_linked, running
-from vda_master import instant, master, node_at, order_of, schema_problems
+from vda_master import Master, instant, master, node_at, order_of, schema_problems
 
 from gridcourier.errors import ConfigError, PlanError
 from gridcourier.grid import Course
+from gridcourier.launch.robot import Robot
 from gridcourier.places import MapFrame
 from gridcourier.protocol.vda5050 import Order, VdaError, parse_identity, vda_timestamp
 from gridcourier.runtime.config import RuntimeConfig
@@ -35,6 +38,15 @@ ROUTE = [(0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (1, 4), (2, 4), (3, 4)]
 def vda_robot(port: int, **config: object):
     return make_linked("courier-1", f"mqtt://127.0.0.1:{port}", course=COURSE, vda5050="ACME/R1",
                        vda5050_visualization_hz=5.0, **config)
+
+
+@contextlib.asynccontextmanager
+async def robot_and_master(broker: int, **config: Any) -> AsyncIterator[tuple[Robot, Master]]:
+    """A VDA 5050 robot running on the broker, and our master once the robot's first state is in."""
+    robot = vda_robot(broker, **config)
+    async with master(broker) as m, running([robot]):
+        await m.until(lambda s: s["orderId"] == "", "a first state")
+        yield robot, m
 
 
 def moved(robot) -> int:
@@ -104,9 +116,8 @@ def test_identity_and_config_checks() -> None:
 # -- a robot on a broker ----------------------------------------------------------------------
 @pytest.mark.asyncio
 async def test_five_released_nodes_drive_exactly_those_then_an_update_drives_the_rest(broker: int) -> None:
-    robot = vda_robot(broker)
-    async with master(broker) as m, running([robot]):
-        online = await m.until(lambda s: s["orderId"] == "", "a first state")
+    async with robot_and_master(broker) as (robot, m):
+        online = m.state
         assert online["driving"] is False and online["nodeStates"] == []
         await m.send("order", order_of(COURSE, ROUTE, released=5))
         await m.until(lambda s: s["driving"], "driving")
@@ -146,10 +157,8 @@ async def test_five_released_nodes_drive_exactly_those_then_an_update_drives_the
 
 @pytest.mark.asyncio
 async def test_rule_breaking_orders_are_errors_in_state_and_nothing_moves(broker: int) -> None:
-    robot = vda_robot(broker)
-    sim = robot.service.hw
-    async with master(broker) as m, running([robot]):
-        await m.until(lambda s: s["orderId"] == "", "a first state")
+    async with robot_and_master(broker) as (robot, m):
+        sim = robot.service.hw
         start = (sim.pose.x, sim.pose.y)
         cases: list[tuple[object, str]] = []
         off = order_of(COURSE, [(0, 0), (0, 1)], released=2, order_id="off")
@@ -213,9 +222,7 @@ async def test_a_retained_order_or_action_is_refused_it_would_come_at_every_reco
 
 @pytest.mark.asyncio
 async def test_stale_and_base_changing_updates_are_refused_and_the_order_goes_on(broker: int) -> None:
-    robot = vda_robot(broker)
-    async with master(broker) as m, running([robot]):
-        await m.until(lambda s: s["orderId"] == "", "a first state")
+    async with robot_and_master(broker) as (robot, m):
         await m.send("order", order_of(COURSE, ROUTE, released=3, update=2))
         await m.until(lambda s: s["lastNodeId"] == "n0-2" and not s["driving"], "the base's end")
         stale = order_of(COURSE, ROUTE[2:], released=6, update=1, first_seq=4)
@@ -244,9 +251,7 @@ async def test_stale_and_base_changing_updates_are_refused_and_the_order_goes_on
 
 @pytest.mark.asyncio
 async def test_cancel_order_stops_at_the_next_node_and_a_new_order_is_taken(broker: int) -> None:
-    robot = vda_robot(broker)
-    async with master(broker) as m, running([robot]):
-        await m.until(lambda s: s["orderId"] == "", "a first state")
+    async with robot_and_master(broker) as (robot, m):
         await m.send("order", order_of(COURSE, ROUTE, released=8))
         await m.until(lambda s: s["lastNodeId"] == "n0-1", "the second node")
         await m.send("instantActions", instant("cancelOrder"))
@@ -278,10 +283,8 @@ async def test_cancel_order_stops_at_the_next_node_and_a_new_order_is_taken(brok
 
 @pytest.mark.asyncio
 async def test_pause_and_our_estop_which_beats_every_order_and_action(broker: int) -> None:
-    robot = vda_robot(broker)
-    service = robot.service
-    async with master(broker) as m, running([robot]):
-        await m.until(lambda s: s["orderId"] == "", "a first state")
+    async with robot_and_master(broker) as (robot, m):
+        service = robot.service
         await m.send("order", order_of(COURSE, ROUTE[:5], released=5))
         await m.until(lambda s: s["lastNodeId"] == "n0-1", "the second node")
         await m.send("instantActions", instant("startPause"))
@@ -309,10 +312,8 @@ async def test_pause_and_our_estop_which_beats_every_order_and_action(broker: in
 
 @pytest.mark.asyncio
 async def test_our_own_plans_wait_while_an_order_is_open_and_unknown_actions_fail(broker: int) -> None:
-    robot = vda_robot(broker)
-    service = robot.service
-    async with master(broker) as m, running([robot]):
-        await m.until(lambda s: s["orderId"] == "", "a first state")
+    async with robot_and_master(broker) as (robot, m):
+        service = robot.service
         await m.send("order", order_of(COURSE, ROUTE, released=2))
         await m.until(lambda s: s["lastNodeId"] == "n0-1" and not s["driving"], "the base's end")
         from gridcourier.protocol import Plan
@@ -350,9 +351,7 @@ async def test_the_last_will_says_connection_broken_and_the_factsheet_validates(
 
 @pytest.mark.asyncio
 async def test_a_flood_of_orders_is_refused_past_a_few_and_instant_actions_still_act(broker: int) -> None:
-    robot = vda_robot(broker)
-    async with master(broker) as m, running([robot]):
-        await m.until(lambda s: s["orderId"] == "", "a first state")
+    async with robot_and_master(broker) as (robot, m):
         big = order_of(COURSE, ROUTE, released=8)
         big["nodes"][0]["nodeDescription"] = "x" * 200_000
         for i in range(30):
@@ -423,10 +422,8 @@ async def test_the_vda5050_sdk_master_drives_our_robot_base_then_update_then_can
 @pytest.mark.asyncio
 async def test_an_update_while_driving_extends_the_plan_and_a_lost_command_link_holds_the_robot(
         broker: int) -> None:
-    robot = vda_robot(broker, command_link_timeout_s=0.5)
-    service = robot.service
-    async with master(broker) as m, running([robot]):
-        await m.until(lambda s: s["orderId"] == "", "a first state")
+    async with robot_and_master(broker, command_link_timeout_s=0.5) as (robot, m):
+        service = robot.service
         await m.send("order", order_of(COURSE, ROUTE, released=5))
         await m.until(lambda s: s["lastNodeId"] == "n0-1", "the second node")
         await m.send("order", order_of(COURSE, ROUTE[4:7], released=2, update=1, first_seq=8))

@@ -376,8 +376,13 @@ class Edge:
         return data
 
 
-def _message(payload: bytes | str, what: str) -> Mapping[str, Any]:
-    data = load_json(payload, what, max_bytes=MAX_VDA_BYTES, max_depth=MAX_VDA_DEPTH)
+def _message(payload: bytes | str, what: str, *, max_bytes: int = MAX_VDA_BYTES,
+             max_depth: int = MAX_VDA_DEPTH) -> Mapping[str, Any]:
+    """The JSON object in ``payload``; a ``validationError`` naming what is wrong otherwise."""
+    try:
+        data = load_json(payload, what, max_bytes=max_bytes, max_depth=max_depth)
+    except PlanError as exc:
+        raise _invalid(what, f"cannot be read: {exc}") from None
     return _object(data, what)
 
 
@@ -396,12 +401,7 @@ class Order:
     def from_json(cls, payload: bytes | str) -> Order:
         """The order in ``payload``; VdaError (``validationError``) naming what is wrong."""
         what = "order"
-        try:
-            data = _message(payload, what)
-        except VdaError:
-            raise
-        except PlanError as exc:
-            raise _invalid("order", f"cannot be read: {exc}") from None
+        data = _message(payload, what)
         header = Header.of(data, what)
         order_id = _text(data, "orderId", what) or ""
         ref = [("orderId", order_id)]
@@ -477,12 +477,7 @@ class InstantActions:
     def from_json(cls, payload: bytes | str) -> InstantActions:
         """The instant actions in ``payload``; VdaError (``validationError``) naming what is wrong."""
         what = "instantActions"
-        try:
-            data = _message(payload, what)
-        except VdaError:
-            raise
-        except PlanError as exc:
-            raise _invalid(what, f"cannot be read: {exc}") from None
+        data = _message(payload, what)
         header = Header.of(data, what)
         actions = tuple(Action.of(a, f"instant action {i}")
                         for i, a in enumerate(_list(data, "actions", what, MAX_INSTANT_ACTIONS)))
@@ -550,13 +545,7 @@ class VdaState:
     def from_json(cls, payload: bytes | str) -> VdaState:
         """The state in ``payload``; VdaError (``validationError``) naming what is wrong."""
         what = "state"
-        try:
-            data = _object(load_json(payload, what, max_bytes=MAX_STATE_BYTES, max_depth=MAX_VDA_DEPTH),
-                           what)
-        except VdaError:
-            raise
-        except PlanError as exc:
-            raise _invalid(what, f"cannot be read: {exc}") from None
+        data = _message(payload, what, max_bytes=MAX_STATE_BYTES)
         nodes = []
         for i, item in enumerate(_list(data, "nodeStates", what, MAX_STATE_ITEMS)):
             node = _object(item, f"state node {i}")
@@ -605,12 +594,7 @@ class VdaState:
 def connection_state(payload: bytes | str) -> str:
     """``connectionState`` of a ``connection`` message; VdaError when it has none."""
     what = "connection"
-    try:
-        data = _object(load_json(payload, what, max_bytes=64_000, max_depth=4), what)
-    except VdaError:
-        raise
-    except PlanError as exc:
-        raise _invalid(what, f"cannot be read: {exc}") from None
+    data = _message(payload, what, max_bytes=64_000, max_depth=4)
     state = data.get("connectionState")
     if state not in CONNECTION_STATES:
         raise _invalid(what, f"connectionState must be one of {', '.join(CONNECTION_STATES)}, got "

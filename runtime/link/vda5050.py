@@ -308,30 +308,27 @@ class VdaVehicle:
     def _stops(self, nodes: tuple[Node, ...], order: Order, start: Cell | None = None) -> list[_Stop]:
         """Each node's cell, checked: on the map, near a free cell's centre, each a step from the last."""
         ref = ("orderId", order.order_id)
-        stops = []
-        previous = start
+        stops: list[_Stop] = []
         for k, node in enumerate(nodes):
             cell = self.cell_of(node, ref)
-            if previous is not None and abs(cell[0] - previous[0]) + abs(cell[1] - previous[1]) != 1 \
-                    and not (k == 0 and start is not None):
-                edge = order.edges[k - 1].edge_id if k else ""
-                raise VdaError(ORDER_ERROR, f"edge {edge!r:.40} joins cells {list(previous)} and "
-                                            f"{list(cell)}: this robot drives one cell at a time, to a "
-                                            "neighbouring cell", [ref, ("edgeId", edge)])
             if k == 0 and start is not None and cell != start:
                 raise VdaError(ORDER_UPDATE_ERROR, f"order update's first node {node.node_id!r:.40} is on "
                                                    f"cell {list(cell)}, not the base's end {list(start)}",
                                [ref, ("nodeId", node.node_id)])
+            if k and abs(cell[0] - stops[-1].cell[0]) + abs(cell[1] - stops[-1].cell[1]) != 1:
+                edge = order.edges[k - 1].edge_id
+                raise VdaError(ORDER_ERROR, f"edge {edge!r:.40} joins cells {list(stops[-1].cell)} and "
+                                            f"{list(cell)}: this robot drives one cell at a time, to a "
+                                            "neighbouring cell", [ref, ("edgeId", edge)])
             stops.append(_Stop(node, cell))
-            previous = cell
         return stops
 
     def cell_of(self, node: Node, ref: tuple[str, str]) -> Cell:
         """The free cell ``node`` stands for; VdaError (``orderError``) naming the node otherwise."""
         refs = [ref, ("nodeId", node.node_id)]
-        places = self.course.place_map()
         p = node.position
         if p is None:
+            places = self.course.place_map()
             if node.node_id in places:
                 return places[node.node_id]
             raise VdaError(ORDER_ERROR, f"node {node.node_id!r:.40} has no nodePosition and is no place of "

@@ -56,8 +56,7 @@ class VdaLink:
         self.tls_context = tls_context or self.address.tls_context()
         self.backoff = backoff or Backoff(initial_s=0.5, max_s=30.0)
         self.connected = False
-        self.subscribed = asyncio.Event()
-        """Set while order and instantActions are subscribed."""
+        """Whether the connection is up, order and instantActions subscribed."""
         self._outbox: deque[tuple[str, str, int, bool]] = deque(maxlen=MAX_OUTBOX)
         self._wake = asyncio.Event()
         vehicle.publish = self.publish
@@ -78,7 +77,6 @@ class VdaLink:
 
         def lost(exc: Exception, wait_s: float) -> None:
             self.connected = False
-            self.subscribed.clear()
             log.warning("VDA 5050 link to %s lost: %s; retrying in %.1fs", self.address, exc, wait_s)
 
         await keep_connected(self._session, backoff=self.backoff, on_lost=lost)
@@ -92,7 +90,6 @@ class VdaLink:
             await publish(client, self.topic("connection"), self.vehicle.connection("ONLINE"), qos=1,
                           retain=True)
             self.connected = True
-            self.subscribed.set()
             log.info("VDA 5050 connected to %s as %s/%s", self.address, self.vehicle.manufacturer,
                      self.vehicle.serial)
             self.vehicle.on_connected()
@@ -101,7 +98,6 @@ class VdaLink:
                                  goodbye=lambda: self._say_offline(client))
             finally:
                 self.connected = False
-                self.subscribed.clear()
                 self._outbox.clear()
 
     async def _receive(self, client: Any) -> None:
