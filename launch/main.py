@@ -163,12 +163,15 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     drive.add_argument("--speed", type=float, metavar="FACTOR", help="scale cruise and turn speeds")
     drive.add_argument("--heading", type=_heading, help="robot heading at the start")
     drive.add_argument("--sensors", metavar="LIST", default="gyro,lines",
-                       help="optional sensors to drive with: a comma-separated subset of gyro,lines, or none "
-                            "(the encoders are always used; default gyro,lines)")
+                       help="optional sensors to drive with: a comma-separated subset of gyro,lines,range, "
+                            "or none (the encoders are always used; default gyro,lines)")
+    drive.add_argument("--sim-obstacles", type=int, metavar="N",
+                       help="N people or objects appear 0.3-2 m ahead of the robot at random moments and "
+                            "clear again (needs a course)")
     drive.add_argument("--floor", choices=("default", "calibrated", "carpet"), default="default",
                        help="the simulated floor's turn slip and rolling (default: as hard as a real one)")
     drive.add_argument("--json", action="store_true", help="print one JSON object")
-    drive.set_defaults(handler=_lazy("gridcourier.runtime.cli:cmd_drive"))
+    drive.set_defaults(handler=_lazy("gridcourier.launch.drive:cmd_drive"))
     service = sub.add_parser("runtime", help="the robot service (plans over MQTT or jsonblob)")
     service.add_argument("--config", metavar="FILE", help="TOML configuration")
     service.add_argument("--backend", choices=("sim", "pigpio", "lgpio", "auto"),

@@ -107,7 +107,8 @@ def build_hardware(config: RuntimeConfig, clock: Clock, saved: SavedState | None
     from gridcourier.runtime.hardware.sim import SimRobot, sim_params_for
 
     cell, heading = (saved.cell, saved.heading) if saved else (config.start_cell, config.start_heading)
-    return SimRobot(clock, cell=cell, heading=Direction(heading), params=sim_params_for(config.sensors))
+    params = sim_params_for(config.sensors, cell_m=config.drive.cell_m)
+    return SimRobot(clock, cell=cell, heading=Direction(heading), params=params)
 
 
 async def run_service(config: RuntimeConfig) -> None:

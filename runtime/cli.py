@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from gridcourier.decoder import decode
 from gridcourier.errors import PlanError
 from gridcourier.fields import check_fits
-from gridcourier.grid import Cell, Direction
+from gridcourier.grid import Cell, Course, Direction
 from gridcourier.protocol import Plan, load_plan
 from gridcourier.runtime.config import DriveConfig, SensorConfig, load_course_json
+
+if TYPE_CHECKING:
+    from gridcourier.runtime.hardware.sim_world import SimWorld
 
 
 def start_heading(plan: Plan, given: Direction | None) -> Direction:
@@ -30,11 +35,16 @@ def cmd_decode(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_drive(args: argparse.Namespace) -> int:
-    """``gridcourier drive``: drive one plan on the simulated robot, no network."""
+def cmd_drive(args: argparse.Namespace, world_of: Callable[[Course, str], SimWorld] | None = None) -> int:
+    """``gridcourier drive``: drive one plan on the simulated robot, no network.
+
+    ``world_of(course, course_file)``: the simulated walls of a course read from a file (the
+    composition root reads a floor plan's image); without it, the course's obstacle cells.
+    """
     from gridcourier.runtime.hardware.sim import sim_params_for
     from gridcourier.runtime.hardware.sim_drive import drive_simulated
     from gridcourier.runtime.hardware.sim_sensors import FLOORS
+    from gridcourier.runtime.hardware.sim_world import SimWorld
 
     sensors = SensorConfig.of(args.sensors)
     plan = load_plan(args.plan)
@@ -50,24 +60,42 @@ def cmd_drive(args: argparse.Namespace) -> int:
         start = (0, 0)
     if course is not None:
         check_fits(course, start, plan.directions)
+    obstacles = args.sim_obstacles
+    if obstacles is not None and not 0 <= obstacles <= 10_000:
+        raise PlanError(f"--sim-obstacles must be between 0 and 10000, got {obstacles}")
+    if obstacles and course is None:
+        raise PlanError("--sim-obstacles needs a course (--course, or a plan that carries one)")
+    # the simulated robot is calibrated for the course's cells (its wheels are known exactly)
     config = DriveConfig()
+    if course is not None and course.frame is not None:
+        config = config.for_cell(course.frame.cell_m)
+    sensors.check_drive(config)
     if args.speed is not None:
         if not 0.1 <= args.speed <= 3.0:
             raise PlanError(f"--speed must be between 0.1 and 3, got {args.speed}")
         config = config.faster(args.speed)
+    world = None
+    if course is not None:
+        read = world_of is not None and args.course
+        world = world_of(course, args.course) if world_of is not None and read else SimWorld.of_course(course)
     heading = start_heading(plan, args.heading)
     report = drive_simulated(list(plan.directions), start, heading, seed=args.seed,
                              use_pid=not args.no_pid, config=config, sensors=sensors,
-                             params=sim_params_for(sensors, floor=FLOORS[args.floor]))
+                             params=sim_params_for(sensors, floor=FLOORS[args.floor], cell_m=config.cell_m),
+                             world=world, obstacles=obstacles or 0)
     if args.json:
         print(json.dumps(report.to_dict()))
     else:
         state = "arrived" if report.arrived else "did NOT arrive"
         print(f"{state}: {report.moves} moves in {report.seconds:.1f}s simulated with "
               f"{'encoders, ' + ', '.join(report.sensors) if report.sensors else 'encoders only'}, "
-              f"{report.final_error_cells:.3f} cell from the destination, worst "
+              f"{report.final_error_cells * report.cell_m:.3f} m from the destination, worst "
               f"{report.max_cell_error_cells:.3f} cell from a path cell, heading off by "
-              f"{report.heading_error_deg:.1f} deg")
+              f"{report.heading_error_deg:.1f} deg, {report.mean_speed_m_s:.2f} m/s on average")
+        if report.min_clearance_m is not None:
+            print(f"closest to a wall or an obstacle: {report.min_clearance_m:.3f} m; contacts: "
+                  f"{report.contacts}; held up {report.blocked_events} times by {report.obstacles} "
+                  "obstacles that appeared")
         if report.lost:
             print(report.lost)
     return 0 if report.arrived else 1

@@ -24,6 +24,9 @@ class DriveConfig:
 
     loop_hz: float = 50.0
     """Rate of the encoder-PID loop."""
+    cell_m: float = 0.30
+    """The side of the cell ``ticks_per_cell`` was calibrated for, metres: a course of another cell
+    size is refused (the robot would drive each move that much too far or too short)."""
     ticks_per_cell: float = 58.76
     """Encoder ticks of one wheel for one cell forward."""
     ticks_per_turn: float = 32.0
@@ -31,14 +34,16 @@ class DriveConfig:
     turn_mode: str = "spin"
     """``spin`` (in place, the sides turn opposite ways) or ``pivot`` (the paper's: one side
     drives, the other halts)."""
-    cruise_ticks_s: float = 60.0
-    """Wheel speed on a straight, ticks per second."""
-    turn_ticks_s: float = 40.0
-    """Wheel speed while turning, ticks per second."""
-    ramp_ticks: float = 15.0
-    """Ticks before the target where the speed starts ramping down."""
-    min_speed_fraction: float = 0.2
-    """Lowest speed of the ramp, as a fraction of the cruise speed."""
+    max_speed_m_s: float = 0.45
+    """Top speed on a straight, metres per second: consecutive moves in one direction are one
+    motion, which accelerates to this, passes the cell centres and brakes for the last one."""
+    turn_speed_m_s: float = 0.20
+    """Top wheel speed while turning, metres per second of wheel travel."""
+    accel_m_s2: float = 0.5
+    """Acceleration and braking limit, metres per second squared (straights and turns)."""
+    creep_m_s: float = 0.06
+    """The least speed a move is driven at until its target (braking ends here, above the
+    motors' deadband, so the last ticks come)."""
     speed_kp: float = 0.004
     """Speed PID proportional gain, duty per tick/s."""
     speed_ki: float = 0.03
@@ -67,8 +72,30 @@ class DriveConfig:
         """This drive with cruise and turn speeds scaled by ``factor`` (0.1-3), for a brisk simulator."""
         if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not 0.1 <= factor <= 3.0:
             raise ConfigError(f"speed factor must be between 0.1 and 3, got {factor!r:.40}")
-        return replace(self, cruise_ticks_s=self.cruise_ticks_s * factor,
-                       turn_ticks_s=self.turn_ticks_s * factor)
+        return replace(self, max_speed_m_s=self.max_speed_m_s * factor,
+                       turn_speed_m_s=self.turn_speed_m_s * factor, accel_m_s2=self.accel_m_s2 * factor,
+                       creep_m_s=self.creep_m_s * min(factor, 1.0))
+
+    def for_cell(self, cell_m: float) -> DriveConfig:
+        """This drive calibrated for cells of ``cell_m`` metres, where the wheels' ticks per metre
+        is known (the simulator's own geometry; a real robot is measured with ``calibrate``)."""
+        if abs(cell_m - self.cell_m) <= 1e-9 * self.cell_m:
+            return self
+        return replace(self, cell_m=cell_m, ticks_per_cell=self.ticks_per_cell * cell_m / self.cell_m)
+
+    @property
+    def ticks_per_m(self) -> float:
+        """Encoder ticks of one wheel per metre of travel."""
+        return self.ticks_per_cell / self.cell_m
+
+    def check_course(self, course_cell_m: float | None, what: str = "the course") -> None:
+        """ConfigError unless a course of ``course_cell_m`` metre cells (None: not stated) fits
+        this calibration."""
+        if course_cell_m is not None and abs(course_cell_m - self.cell_m) > 1e-6 * self.cell_m:
+            raise ConfigError(f"{what} has {course_cell_m:g} m cells but the robot is calibrated for "
+                              f"{self.cell_m:g} m cells ([drive] cell_m): recalibrate ticks_per_cell for "
+                              f"{course_cell_m:g} m and set cell_m, or use a course made at "
+                              f"{self.cell_m:g} m")
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -90,8 +117,11 @@ class DriveConfig:
             value = getattr(self, name)
             if value is not None and not 0 <= value < 1:
                 raise ConfigError(f"{name} must be from 0 to below 1, got {value}")
-        if self.min_speed_fraction > 1:
-            raise ConfigError(f"min_speed_fraction must be at most 1, got {self.min_speed_fraction}")
+        if not 0.02 <= self.cell_m <= 5.0:
+            raise ConfigError(f"cell_m must be between 0.02 and 5 metres, got {self.cell_m}")
+        if self.creep_m_s > min(self.max_speed_m_s, self.turn_speed_m_s):
+            raise ConfigError(f"creep_m_s must be at most max_speed_m_s and turn_speed_m_s, "
+                              f"got {self.creep_m_s}")
 
     @property
     def track_ticks(self) -> float:
@@ -184,7 +214,7 @@ class PinConfig:
 
 
 #: The optional sensors (``drive --sensors``; the encoders are always used).
-SENSORS = ("gyro", "lines")
+SENSORS = ("gyro", "lines", "range")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -201,6 +231,22 @@ class SensorConfig:
     """An MPU-6050-class gyro on I2C gives the heading (read through the GPIO daemon)."""
     lines: bool = False
     """Two grid-line sensors give position fixes at the cell boundaries' tape."""
+    range: bool = False
+    """Three time-of-flight range sensors (front, left, right): the front one stops the robot
+    before it touches what is in its way (simulated only in this release)."""
+    range_ahead_m: float = 0.13
+    """How far ahead of the robot's centre the front sensor sits (at the body's front), metres."""
+    range_side_m: float = 0.08
+    """How far to each side of the centre the side sensors sit, metres."""
+    range_max_m: float = 2.5
+    """Beyond this the sensors see nothing, metres."""
+    stop_gap_m: float = 0.07
+    """The robot stops this far short of what the front sensor sees, metres."""
+    stale_s: float = 0.25
+    """A front distance older than this is no distance: the robot stops until one comes."""
+    stuck_s: float = 10.0
+    """Held up this long by something in its way, the robot reports that it is stuck (it still
+    goes on once the way clears)."""
     gyro_bus: int = 1
     """The I2C bus of the gyro (1: the header's SDA/SCL)."""
     gyro_address: int = 0x68
@@ -218,8 +264,9 @@ class SensorConfig:
     """The output's level over the tape (most comparator modules: 1 over black tape)."""
     line_filter_us: int = 300
     """A line sensor's level must hold this long to count."""
-    cell_m: float = 0.30
-    """Cell side of the taped grid, metres."""
+    cell_m: float | None = None
+    """Cell side of the taped grid, metres; None: the drive's (``[drive] cell_m``), which it must
+    equal where it is set."""
     line_ahead_m: float = 0.07
     """How far ahead of the axle the line sensors are, metres."""
     line_spacing_m: float = 0.14
@@ -237,9 +284,9 @@ class SensorConfig:
             return cls()
         bad = [w for w in words if w not in SENSORS]
         if bad or not words or len(set(words)) != len(words):
-            raise ConfigError("sensors must be a comma-separated subset of gyro,lines, or none; "
+            raise ConfigError("sensors must be a comma-separated subset of gyro,lines,range, or none; "
                               f"got {names!r:.60}")
-        return cls(gyro="gyro" in words, lines="lines" in words)
+        return cls(gyro="gyro" in words, lines="lines" in words, range="range" in words)
 
     @property
     def names(self) -> list[str]:
@@ -247,7 +294,7 @@ class SensorConfig:
         return [n for n in SENSORS if getattr(self, n)]
 
     def __post_init__(self) -> None:
-        for name in ("gyro", "lines", "gyro_z_up"):
+        for name in ("gyro", "lines", "range", "gyro_z_up"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"[sensors] {name} must be true or false, got {getattr(self, name)!r:.40}")
         for name in ("line_left", "line_right"):
@@ -260,17 +307,31 @@ class SensorConfig:
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
                 raise ConfigError(f"[sensors] {name} must be an integer {low}-{high}, got {value!r:.40}")
         ranges: tuple[tuple[str, float, float], ...] = (
-            ("gyro_scale", 0.8, 1.2), ("cell_m", 0.05, 5.0), ("line_ahead_m", 0.0, 1.0),
+            ("gyro_scale", 0.8, 1.2), ("line_ahead_m", 0.0, 1.0), ("range_ahead_m", 0.0, 1.0),
+            ("range_side_m", 0.0, 1.0), ("range_max_m", 0.1, 10.0), ("stop_gap_m", 0.02, 1.0),
+            ("stale_s", 0.02, 2.0), ("stuck_s", 0.5, 3600.0),
             ("line_spacing_m", 0.005, 1.0), ("line_width_m", 0.001, 0.2), ("line_latency_s", 0.0, 0.05))
         for name, least, most in ranges:
             value = getattr(self, name)
             if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
                     or not least <= value <= most):
                 raise ConfigError(f"[sensors] {name} must be between {least} and {most}, got {value!r:.40}")
+        if self.cell_m is not None:
+            value = self.cell_m
+            if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+                    or not 0.02 <= value <= 5.0):
+                raise ConfigError(f"[sensors] cell_m must be between 0.02 and 5, got {value!r:.40}")
+
+    def check_drive(self, drive: DriveConfig) -> None:
+        """ConfigError unless these sensors fit ``drive``'s cells: one cell size, and line sensors
+        close enough to the axle not to cross a line while turning."""
+        if self.cell_m is not None and abs(self.cell_m - drive.cell_m) > 1e-6 * drive.cell_m:
+            raise ConfigError(f"[sensors] cell_m {self.cell_m:g} differs from [drive] cell_m "
+                              f"{drive.cell_m:g}")
         reach = math.hypot(self.line_ahead_m, self.line_spacing_m / 2)
-        if reach >= self.cell_m / 2:
+        if self.lines and reach >= drive.cell_m / 2:
             raise ConfigError(f"[sensors] the line sensors sit {reach:.3f} m from the axle: more than half a "
-                              f"cell ({self.cell_m / 2:.3f} m), so they would cross lines while turning")
+                              f"cell ({drive.cell_m / 2:.3f} m), so they would cross lines while turning")
 
 
 #: The GPIO backends a robot can run on.
@@ -380,6 +441,12 @@ class RuntimeConfig:
                 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in cell)):
             raise ConfigError(f"start_cell must be a [row, col] pair of non-negative integers, got {cell!r}")
         object.__setattr__(self, "start_cell", (cell[0], cell[1]))
+        self.sensors.check_drive(self.drive)
+        if self.sensors.range and self.backend != "sim":
+            raise ConfigError("[sensors] range: range sensors are simulated only in this release "
+                              "(backend sim); leave it out on a real robot")
+        if self.course is not None:
+            self.drive.check_course(self.course.frame.cell_m if self.course.frame else None)
         if self.course is not None and not self.course.is_free(self.start_cell):
             raise ConfigError(f"start_cell {list(self.start_cell)} is not a free cell of the course")
         if self.start_heading not in (0, 1, 2, 3):
@@ -440,6 +507,7 @@ def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"config has unknown key {unknown[0]!r}")
+    raw_drive = data.get("drive")
     for table, cls in (("drive", DriveConfig), ("pins", PinConfig), ("sensors", SensorConfig)):
         if table in data:
             data[table] = _from_table(cls, data[table], table)
@@ -450,16 +518,31 @@ def load_runtime_config(path: str | None, **overrides: Any) -> RuntimeConfig:
             raise ConfigError(f"start_heading must be 0-3 or left/up/right/down, got {heading!r}")
         data["start_heading"] = names[heading]
     data.update({k: v for k, v in overrides.items() if v is not None})
+    course = data.get("course")
+    stated = isinstance(raw_drive, dict) and ("cell_m" in raw_drive or "ticks_per_cell" in raw_drive)
+    if data.get("backend", "sim") == "sim" and isinstance(course, Course) and course.frame and not stated:
+        # the simulated robot's wheels are known exactly: it is calibrated for the course's cells
+        data["drive"] = data.get("drive", DriveConfig()).for_cell(course.frame.cell_m)
     try:
         return RuntimeConfig(**data)
     except TypeError as exc:
         raise ConfigError(f"config: {exc}") from exc
 
 
+#: ``[drive]`` keys of earlier releases, in ticks, and what took their place (in metres).
+RENAMED_DRIVE_KEYS = {"cruise_ticks_s": "max_speed_m_s", "turn_ticks_s": "turn_speed_m_s",
+                      "ramp_ticks": "accel_m_s2", "min_speed_fraction": "creep_m_s"}
+
+
 def _from_table(cls: type[Any], data: object, where: str) -> Any:
     """Build the config dataclass ``cls`` from a TOML table, naming unknown keys."""
     if not isinstance(data, dict):
         raise ConfigError(f"[{where}] must be a table")
+    if cls is DriveConfig:
+        for old, new in RENAMED_DRIVE_KEYS.items():
+            if old in data:
+                raise ConfigError(f"[drive] {old} is gone: speeds are in metres now, set {new} instead "
+                                  f"(ticks/s / ticks_per_cell * cell_m is m/s)")
     unknown = sorted(set(data) - {f.name for f in fields(cls)})
     if unknown:
         raise ConfigError(f"[{where}] has unknown key {unknown[0]!r}")

@@ -321,8 +321,11 @@ class RobotService(PlanIntake, CommandDesk):
 
         try:
             try:
+                # a coordinator counts one move in flight at a time: fleet robots commit to one
+                # cell ahead (at 0.30 m cells that costs no speed; at 0.10 m they slow at each)
                 _, _, completed = await execute_plan(self.controller, plan.directions, self.cell,
-                                                     self.heading, moved, interrupted, begin)
+                                                     self.heading, moved, interrupted, begin,
+                                                     max_ahead=1 if fleet or vda is not None else None)
             finally:
                 self.controller.speed_factor = 1.0  # every plan starts at the robot's own speeds
         except EStopError:
@@ -383,6 +386,13 @@ class RobotService(PlanIntake, CommandDesk):
                 self.publish("state", replace(current, ts=utc_now_iso()).to_json(), 1, True)
             next_t += STATE_LOOK_S
             await self.clock.sleep_until(next_t)
+
+    def committed_in(self, cells: list[Cell]) -> int:
+        """How many of ``cells`` (the cells ahead, in order) the robot must still drive before it
+        can stop: a motion forward is committed to ``next_cell``, one or more cells on."""
+        if self.next_cell == self.cell or self.next_cell not in cells:
+            return 0
+        return cells.index(self.next_cell) + 1
 
     def restate(self) -> None:
         """Send the retained state at the next look (a new broker connection: it may not hold it)."""

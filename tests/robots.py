@@ -11,7 +11,7 @@ from typing import Any
 from gridcourier.launch.robot import Robot, assemble
 from gridcourier.mqtt import Backoff
 from gridcourier.runtime.config import DriveConfig, RuntimeConfig
-from gridcourier.runtime.hardware.sim import SimRobot
+from gridcourier.runtime.hardware.sim import SimParams, SimRobot
 from gridcourier.runtime.link.mqtt_link import MqttLink
 from gridcourier.runtime.motion.clock import MonotonicClock
 from gridcourier.runtime.service import RobotService
@@ -25,9 +25,11 @@ def make_linked(robot: str = "courier-1", mqtt_url: str | None = None, *, seed: 
                 backoff: Backoff | None = None, **config: Any) -> Robot:
     """A real-time service on a simulated robot, wired to its links as ``gridcourier runtime`` wires it."""
     clock = MonotonicClock()
-    config.setdefault("drive", BRISK)
-    return assemble(RuntimeConfig(robot_id=robot, mqtt_url=mqtt_url, **config), SimRobot(clock, seed=seed),
-                    clock, backoff=backoff)
+    course = config.get("course")
+    # the simulated robot is calibrated for its course's cells (its wheels are known exactly)
+    config.setdefault("drive", BRISK.for_cell(course.frame.cell_m) if course and course.frame else BRISK)
+    sim = SimRobot(clock, seed=seed, params=SimParams(cell_m=config["drive"].cell_m))
+    return assemble(RuntimeConfig(robot_id=robot, mqtt_url=mqtt_url, **config), sim, clock, backoff=backoff)
 
 
 def make_robot(robot: str = "courier-1", mqtt_url: str | None = None, *, seed: int = 3,

@@ -61,7 +61,7 @@ def test_the_robot_view_follows_its_job() -> None:
 async def test_a_job_from_the_console_is_driven_and_confirmed_stop_by_stop(broker: int) -> None:
     url = f"mqtt://127.0.0.1:{broker}"
     robot = make_linked("jobs-1", url, course=COURSE,
-                        drive=DriveConfig(cruise_ticks_s=100.0, turn_ticks_s=70.0))  # a brisk robot
+                        drive=DriveConfig(max_speed_m_s=0.55, turn_speed_m_s=0.35))  # a brisk robot
     async with running([robot]) as (service,):
         app = ConsoleApp(COURSE, settings=ConsoleSettings(mqtt=url, robot="jobs-1"), torch_present=True)
         async with app.run_test(size=(110, 32)) as pilot:
@@ -105,7 +105,7 @@ async def test_a_delivery_given_to_the_fleet_from_the_jobs_tab_waits_for_each_co
     coordinator = Coordinator(parse_text_map("\n".join(rows)), CoordinatorConfig(robots=frozenset({"fj-1"})))
     serving = asyncio.create_task(coordinator.run(BrokerAddress.parse(url)))
     robot = make_linked("fj-1", url, course=COURSE,
-                        drive=DriveConfig(cruise_ticks_s=100.0, turn_ticks_s=70.0))  # a brisk robot
+                        drive=DriveConfig(max_speed_m_s=0.55, turn_speed_m_s=0.35))  # a brisk robot
     try:
         async with running([robot]) as (service,):
             await until(lambda: coordinator.core.names == ["fj-1"], 20, "the robot joined the fleet")

@@ -28,8 +28,8 @@ state_file = "{state}"
 course_file = "{course}"
 telemetry_hz = 2
 [drive]
-cruise_ticks_s = 120.0
-turn_ticks_s = 80.0
+max_speed_m_s = 0.6
+turn_speed_m_s = 0.4
 """
 
 

@@ -142,7 +142,7 @@ async def test_blob_poller_keeps_the_last_good_plan_through_timeouts_with_backof
 
 async def start_runtime(broker: Broker, state: Path, course: Path) -> asyncio.subprocess.Process:
     brisk = state.with_name("brisk.toml")  # a quicker simulated robot: the same moves, less waiting
-    brisk.write_text("[drive]\ncruise_ticks_s = 100.0\nturn_ticks_s = 70.0\n")
+    brisk.write_text("[drive]\nmax_speed_m_s = 0.55\nturn_speed_m_s = 0.35\n")
     return await asyncio.create_subprocess_exec(
         EXE, "runtime", "--config", str(brisk), "--backend", "sim", "--mqtt", broker.url, "--robot", "bot9",
         "--course", str(course), "--state-file", str(state), stdout=asyncio.subprocess.DEVNULL,

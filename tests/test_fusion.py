@@ -143,8 +143,10 @@ def test_a_robot_put_down_off_its_cell_is_lost_and_stops_with_the_motors_at_zero
                                      sensors=SensorConfig.of("gyro,lines"))
         with pytest.raises(Lost, match="lost"):
             await drive_with(controller, [2, 2, 2, 2], (0, 0), Direction.RIGHT)
-        stopped_at = sim.pose.x
         assert sim.duty == (0.0, 0.0) and controller.lost is not None
+        while sim.read_encoders() and sim.moving:  # the coast from cruise speed, motors at zero
+            await clock.sleep_until(clock.now() + 0.02)
+        stopped_at = sim.pose.x
         await clock.sleep_until(clock.now() + 2.0)  # nothing drives it on
         assert sim.read_encoders() and abs(sim.pose.x - stopped_at) < 0.05
         assert sim.pose.x < 3.5, "it drove the whole plan"

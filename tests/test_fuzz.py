@@ -29,8 +29,8 @@ from gridcourier.hub.blob_server import BlobStore, create_app
 from gridcourier.protocol import Command, Plan, RobotEvent, RobotState, check_robot_id, parse_robot_message
 from gridcourier.rl.course import parse_course
 from gridcourier.rl.qlearning import QModel
-from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
-from gridcourier.runtime.hardware.sim import SimRobot
+from gridcourier.runtime.config import DriveConfig, RuntimeConfig, load_runtime_config
+from gridcourier.runtime.hardware.sim import SimParams, SimRobot
 from gridcourier.runtime.jobs.state_store import SavedState
 from gridcourier.runtime.link.intake import ThreadChecker
 from gridcourier.runtime.motion.clock import SimulatedClock
@@ -244,10 +244,10 @@ def test_vda5050_messages_never_move_a_motor_unless_the_order_is_good(name: str,
 
     async def go() -> None:
         clock = SimulatedClock()
-        sim = SimRobot(clock, cell=(0, 0))
+        sim = SimRobot(clock, cell=(0, 0), params=SimParams(cell_m=0.5))
         start = (sim.pose.x, sim.pose.y)
         config = RuntimeConfig(course=Course.from_dict(VDA_COURSE), mqtt_url="mqtt://127.0.0.1:1",
-                               vda5050="ACME/R1")
+                               vda5050="ACME/R1", drive=DriveConfig().for_cell(0.5))
         service = RobotService(config, sim, clock, checker=ThreadChecker)
         vehicle = service.vda
         assert vehicle is not None

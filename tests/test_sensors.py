@@ -26,7 +26,8 @@ PLAN = {"array": ["2", "2", "3", "3", "2", "2", "1", "2", "3", "3"], "start": [2
 def test_the_sensors_table_is_read_and_checked(tmp_path: Path) -> None:
     conf = tmp_path / "pi.toml"
     conf.write_text("[sensors]\ngyro = true\nlines = true\ngyro_address = 0x69\nline_left = 25\n"
-                    "line_right = 26\nline_level = 0\ncell_m = 0.25\n")
+                    "line_right = 26\nline_level = 0\ncell_m = 0.25\n"
+                    "[drive]\ncell_m = 0.25\nticks_per_cell = 49.0\n")
     sensors = load_runtime_config(str(conf)).sensors
     assert (sensors.gyro, sensors.lines, sensors.gyro_address, sensors.line_left, sensors.line_level) == \
         (True, True, 0x69, 25, 0)
@@ -38,7 +39,8 @@ def test_the_sensors_table_is_read_and_checked(tmp_path: Path) -> None:
                            ("line_left = 24", "line_left and line_right share GPIO 24"),
                            ("gyro = 1", "gyro must be true or false"),
                            ("gyro_address = 300", "gyro_address must be an integer"),
-                           ("line_ahead_m = 0.2", "more than half a cell")):
+                           ("lines = true\nline_ahead_m = 0.2", "more than half a cell"),
+                           ("cell_m = 0.1", r"cell_m 0.1 differs from \[drive\] cell_m 0.3")):
         conf.write_text(f"[sensors]\n{table}\n")
         with pytest.raises(ConfigError, match=message):
             load_runtime_config(str(conf))
@@ -53,7 +55,7 @@ def test_sensor_lists_name_subsets_of_gyro_and_lines(names: str, expected: list[
 
 @pytest.mark.parametrize("bad", ["", "gyro,gyro", "lidar", "none,gyro", "gyro lines"])
 def test_a_bad_sensor_list_is_refused(bad: str) -> None:
-    with pytest.raises(ConfigError, match="subset of gyro,lines"):
+    with pytest.raises(ConfigError, match="subset of gyro,lines,range"):
         SensorConfig.of(bad)
 
 

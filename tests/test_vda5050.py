@@ -475,8 +475,12 @@ def test_an_edges_max_speed_holds_on_that_edge_and_one_slower_than_speed_min_is_
 
     async def go() -> tuple[list[float], list[float], str]:
         clock = SimulatedClock()
-        sim = SimRobot(clock, cell=(0, 0))
-        config = RuntimeConfig(course=COURSE, mqtt_url="mqtt://127.0.0.1:1", vda5050="ACME/R1")
+        from gridcourier.runtime.config import DriveConfig
+        from gridcourier.runtime.hardware.sim import SimParams
+
+        sim = SimRobot(clock, cell=(0, 0), params=SimParams(cell_m=0.5))
+        config = RuntimeConfig(course=COURSE, mqtt_url="mqtt://127.0.0.1:1", vda5050="ACME/R1",
+                               drive=DriveConfig().for_cell(0.5))
         service = RobotService(config, sim, clock, checker=ThreadChecker)
         vehicle = service.vda
         assert vehicle is not None
@@ -503,7 +507,8 @@ def test_an_edges_max_speed_holds_on_that_edge_and_one_slower_than_speed_min_is_
         return free, limited, reason
 
     free, limited, reason = asyncio.run(go())
-    cruise = RuntimeConfig().drive.cruise_ticks_s
+    drive = RuntimeConfig().drive
+    cruise = drive.max_speed_m_s * drive.ticks_per_m
     assert "speedMin" in reason
     assert max(free) > 0.8 * cruise  # the other edges at cruise
     # half the speed on that edge: its peak (the speed loop overshoots at the start of a move, as at

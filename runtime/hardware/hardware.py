@@ -42,6 +42,18 @@ class LineEdge:
     """Clock time of the edge."""
 
 
+@dataclass(frozen=True)
+class RangeReading:
+    """A range sensor's newest distance, stamped on the control clock."""
+
+    sensor: int
+    """0: the front sensor, 1: the left one, 2: the right one."""
+    metres: float
+    """From the sensor to what it sees; ``math.inf`` when nothing is within its range."""
+    t: float
+    """Clock time of the ranging."""
+
+
 class Clock(Protocol):
     """Time for the control loop: real, or simulated so tests run faster than real time."""
 
@@ -88,6 +100,11 @@ class Hardware(Protocol):
 
     def read_lines(self) -> list[LineEdge]:
         """The grid-line sensors' edges since the last call, oldest first ([] when none wired)."""
+        ...
+
+    def read_ranges(self) -> list[RangeReading]:
+        """Each range sensor's newest reading ([] when none are wired); a reading repeats until
+        the sensor's next ranging (its ``t`` says when it was taken)."""
         ...
 
     def estop_pressed(self) -> bool:

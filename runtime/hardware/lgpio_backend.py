@@ -36,7 +36,7 @@ from collections.abc import Callable
 from typing import Any
 
 from gridcourier.runtime.config import PinConfig, SensorConfig
-from gridcourier.runtime.hardware.hardware import Clock, EncoderReading, HardwareError, LineEdge
+from gridcourier.runtime.hardware.hardware import Clock, EncoderReading, HardwareError, LineEdge, RangeReading
 from gridcourier.runtime.hardware.mpu6050 import (
     GYRO_ZOUT,
     SETUP,
@@ -323,6 +323,10 @@ class LgpioHardware:
         rate: float = self._guard(read, "read the gyro")
         self._heard_s = self.clock.now()
         return rate
+
+    def read_ranges(self) -> list[RangeReading]:
+        """No range sensors on this backend yet (the configuration refuses them off the simulator)."""
+        return []
 
     def read_lines(self) -> list[LineEdge]:
         """The line sensors' edges since the last call, on the control clock."""

@@ -26,8 +26,18 @@ from typing import Any
 
 from gridcourier.grid import Cell, Direction
 from gridcourier.runtime.config import SensorConfig
-from gridcourier.runtime.hardware.hardware import Clock, EncoderReading, LineEdge
-from gridcourier.runtime.hardware.sim_sensors import FLOORS, GyroSpec, LineSpec, SimFloor, SimGyro, SimLines
+from gridcourier.runtime.hardware.hardware import Clock, EncoderReading, LineEdge, RangeReading
+from gridcourier.runtime.hardware.sim_sensors import (
+    FLOORS,
+    GyroSpec,
+    LineSpec,
+    RangeSpec,
+    SimFloor,
+    SimGyro,
+    SimLines,
+    SimRanges,
+)
+from gridcourier.runtime.hardware.sim_world import Appearances, SimWorld
 from gridcourier.runtime.motion.odometry import HEADING_RAD
 
 #: How soon after an edge a contact bounce repeats it.
@@ -36,6 +46,7 @@ _BOUNCE_S = 20e-6
 
 DATASHEET_GYRO = GyroSpec()
 LINE_SENSORS = LineSpec()
+RANGE_SENSORS = RangeSpec()
 
 #: Points of the true trail kept (one every 0.02 cell: about 400 cells).
 TRAIL_POINTS = 20_000
@@ -72,6 +83,10 @@ class SimParams:
     """The gyro's datasheet figures."""
     lines: LineSpec = LINE_SENSORS
     """Where the line sensors sit and how they fail."""
+    ranges: RangeSpec = RANGE_SENSORS
+    """How the range sensors range (where they sit is the robot's ``[sensors]``)."""
+    body_radius_m: float = 0.13
+    """The robot's body as a disc around its centre, metres: what touches a wall or a person."""
     missed_edge_prob: float = 0.0002
     """Chance that an encoder edge is not counted (nothing can see it: the error stays)."""
     bounce_prob: float = 0.002
@@ -86,7 +101,14 @@ def sim_params_for(sensors: SensorConfig, **changes: Any) -> SimParams:
     """The simulated robot with its line sensors where ``sensors`` says they are."""
     lines = LineSpec(ahead_m=sensors.line_ahead_m, spacing_m=sensors.line_spacing_m,
                      latency_s=sensors.line_latency_s)
-    return replace(SimParams(), lines=lines, **changes)
+    ranges = replace(RangeSpec(), max_m=sensors.range_max_m)
+    return replace(SimParams(), lines=lines, ranges=ranges, **changes)
+
+
+def range_mounts(sensors: SensorConfig) -> tuple[tuple[float, float, float], ...]:
+    """Where the range sensors sit: ``(ahead, left, yaw)`` of the front, left and right ones."""
+    side = sensors.range_side_m
+    return ((sensors.range_ahead_m, 0.0, 0.0), (0.0, side, math.pi / 2), (0.0, -side, -math.pi / 2))
 
 
 @dataclass
@@ -104,8 +126,11 @@ class SimRobot:
     """A simulated robot implementing :class:`runtime.hardware.hardware.Hardware`, advanced by its clock."""
 
     def __init__(self, clock: Clock, *, cell: Cell = (0, 0), heading: Direction = Direction.RIGHT,
-                 params: SimParams | None = None, seed: int = 0, trail_points: int = TRAIL_POINTS) -> None:
-        """``trail_points``: how much of the true trail to keep (a measured drive keeps all of it)."""
+                 params: SimParams | None = None, seed: int = 0, trail_points: int = TRAIL_POINTS,
+                 world: SimWorld | None = None, sensors: SensorConfig | None = None) -> None:
+        """``trail_points``: how much of the true trail to keep (a measured drive keeps all of it);
+        ``world``: the walls and movers around it (its range sensors, where ``sensors`` has them,
+        range in it, and its body's clearance is measured against it)."""
         self.params = p = params or SimParams()
         self.clock = clock
         self._rng = random.Random(seed)
@@ -127,6 +152,22 @@ class SimRobot:
         # the sensors' own streams: the motors' noise is the same whichever sensors are read
         self.gyro = SimGyro(p.gyro, random.Random(f"gyro-{seed}"))
         self.lines = SimLines(p.lines, p.floor, p.cell_m, random.Random(f"lines-{seed}"))
+        self.world = world
+        wired = sensors is not None and sensors.range and world is not None
+        self.ranges = SimRanges(p.ranges, range_mounts(sensors) if wired and sensors else (), p.cell_m,
+                                random.Random(f"ranges-{seed}"))
+        self.min_clearance_m = math.inf
+        """The closest the body has come to a wall or a mover (from the true pose)."""
+        self.contacts = 0
+        """How many times the body touched one."""
+        self._touching = False
+        self._next_clearance_s = 0.0
+        self.appearances: Appearances | None = None
+        """Who steps into the robot's way (``drive --sim-obstacles``), set by the caller."""
+        self.speed_m_s = 0.0
+        """The robot's true speed along its heading."""
+        self.first_moved_s: float | None = None
+        """When it first moved."""
         self.pose = TruePose(cell[1] + 0.5, cell[0] + 0.5, HEADING_RAD[heading])
         self.pose.trail = deque(maxlen=trail_points)
         self.pose.trail.append((self.pose.x, self.pose.y))
@@ -160,6 +201,25 @@ class SimRobot:
         """The line sensors' edges since the last call."""
         self._advance(self.clock.now())
         return self.lines.take()
+
+    def read_ranges(self) -> list[RangeReading]:
+        """Each range sensor's newest distance ([] without a world or range sensors)."""
+        self._advance(self.clock.now())
+        return [RangeReading(n, latest[0], latest[1]) for n, latest in enumerate(self.ranges.latest)
+                if latest is not None]
+
+    def _measure(self, t: float) -> None:
+        """The body's clearance now (every 5 ms of simulated time: 2 mm at 0.45 m/s)."""
+        if self.world is None or t < self._next_clearance_s:
+            return
+        self._next_clearance_s = t + 0.005
+        pose, p = self.pose, self.params
+        gap = self.world.clearance(pose.x, pose.y, t) * p.cell_m - p.body_radius_m
+        self.min_clearance_m = min(self.min_clearance_m, gap)
+        touching = gap <= 0.0
+        if touching and not self._touching:
+            self.contacts += 1
+        self._touching = touching
 
     def close(self) -> None:
         """Stop; the simulator keeps its pose for inspection."""
@@ -231,6 +291,16 @@ class SimRobot:
             moving = bool(v or yaw)
             if moving or self.lines.busy:
                 self.lines.advance(self._t, pose.x, pose.y, pose.heading_rad, dt, moving)
+            self.speed_m_s = v * p.cell_m
+            if self.first_moved_s is None and (v or yaw):
+                self.first_moved_s = self._t
+            if self.world is not None:
+                if self.appearances is not None:
+                    self.appearances.tick(self._t, pose.x, pose.y, pose.heading_rad, self.speed_m_s)
+                if self.ranges.mounts:
+                    self.ranges.advance(self._t, pose.x, pose.y, pose.heading_rad, self.world)
+                if moving:
+                    self._measure(self._t)
             if v:
                 last = pose.trail[-1]
                 if abs(pose.x - last[0]) + abs(pose.y - last[1]) > 0.02:
@@ -290,6 +360,10 @@ class MiswiredRobot:
     def read_lines(self) -> list[LineEdge]:
         """The line sensors, as wired right."""
         return self.sim.read_lines()
+
+    def read_ranges(self) -> list[RangeReading]:
+        """The range sensors, as wired right."""
+        return self.sim.read_ranges()
 
     def estop_pressed(self) -> bool:
         """The simulated e-stop button."""

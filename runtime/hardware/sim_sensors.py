@@ -211,3 +211,61 @@ class SimLines:
         """The output edges since the last call."""
         edges, self._edges = self._edges, []
         return edges
+
+
+@dataclass(frozen=True, kw_only=True)
+class RangeSpec:
+    """Time-of-flight range sensors as a VL53L1X gives them: the front one and one each side."""
+
+    period_s: float = 0.033
+    """A new distance every this long (the ranging's timing budget, 33 ms)."""
+    max_m: float = 2.5
+    """Beyond this nothing is seen (a long-distance mode in office light)."""
+    sigma_m: float = 0.008
+    """Noise of one distance, 1 sigma, metres..."""
+    sigma_rel: float = 0.01
+    """...plus this fraction of it."""
+    dropout_prob: float = 0.03
+    """Chance that a ranging gives nothing (a status other than valid): the sample is skipped."""
+    cone_rad: float = math.radians(6.0)
+    """Half-width of the field of view (a narrowed region of interest): the nearest of its edges
+    and its centre is the distance."""
+
+
+class SimRanges:
+    """Range sensors at fixed places on the robot, ranging in turn in the world."""
+
+    def __init__(self, spec: RangeSpec, mounts: tuple[tuple[float, float, float], ...], cell_m: float,
+                 rng: random.Random) -> None:
+        """``mounts``: each sensor's ``(ahead, left, yaw)`` from the robot's centre, metres and
+        radians (yaw to the left positive)."""
+        self.spec = spec
+        self.mounts = mounts
+        self.cell_m = cell_m
+        self._rng = rng
+        self._next_s = 0.0
+        self.latest: list[tuple[float, float] | None] = [None] * len(mounts)
+        """Each sensor's newest distance (metres, ``inf``: nothing in range) and when it was taken."""
+
+    def advance(self, t: float, x: float, y: float, heading: float, world: object) -> None:
+        """Range if a period has passed (``world`` is a :class:`SimWorld`)."""
+        if t < self._next_s:
+            return
+        self._next_s = t + self.spec.period_s
+        spec, cell = self.spec, self.cell_m
+        c, s = math.cos(heading), math.sin(heading)
+        for n, (ahead, left, yaw) in enumerate(self.mounts):
+            if self._rng.random() < spec.dropout_prob:
+                continue
+            # the robot's left is at -90 degrees of its heading (y grows downward)
+            sx = x + (ahead * c + left * s) / cell
+            sy = y + (ahead * s - left * c) / cell
+            aim = heading - yaw
+            best = min(world.cast(sx, sy, aim + d, spec.max_m / cell, t)  # type: ignore[attr-defined]
+                       for d in (0.0, -spec.cone_rad, spec.cone_rad))
+            metres = best * cell
+            if math.isfinite(metres):
+                metres = max(0.0, metres + self._rng.gauss(0.0, spec.sigma_m + spec.sigma_rel * metres))
+                if metres > spec.max_m:
+                    metres = math.inf
+            self.latest[n] = (metres, t)

@@ -172,7 +172,7 @@ class Releases:
         if host.state not in ("idle", "driving") or host.link_problem is not None:
             return  # a robot no e-stop could reach starts nothing; it drives on once the link is back
         start = self._position()
-        ahead = self.done + (1 if self.driving and host.next_cell != host.cell else 0)
+        ahead = self.done + (host.committed_in(self.cells) if self.driving else 0)
         rest = self.cells[ahead - self.done:None if self.hold is None else max(0, self.hold - self.done)]
         if not rest:
             return

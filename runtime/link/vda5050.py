@@ -113,7 +113,7 @@ class VdaVehicle:
             raise PlanError("a VDA 5050 vehicle needs the robot's own course (its map)")
         self.host = host
         self.course = course
-        self.frame = course.frame or MapFrame(cell_m=host.config.sensors.cell_m)
+        self.frame = course.frame or MapFrame(cell_m=host.config.drive.cell_m)
         self.map_id = course.name or "course"
         """The ``mapId`` of the robot's map: the course's name."""
         self.manufacturer, self.serial = manufacturer, serial
@@ -376,9 +376,8 @@ class VdaVehicle:
 
     @property
     def cruise_m_s(self) -> float:
-        """The robot's cruise speed on the map (the drive calibration and the map's cell)."""
-        drive = self.host.config.drive
-        return drive.cruise_ticks_s / drive.ticks_per_cell * self.frame.cell_m
+        """The robot's top speed on a straight (its drive configuration)."""
+        return self.host.config.drive.max_speed_m_s
 
     def _check_speeds(self, order: Order) -> None:
         """An edge may not ask for less than this robot's slowest steady speed (it would exceed it)."""
@@ -401,8 +400,8 @@ class VdaVehicle:
             return  # someone else's plan: orders are refused while one runs
         start = self._cell_at_last()
         ahead = [s.cell for s in self.stops if s.node.released]
-        if self.driving and host.next_cell != host.cell and ahead and ahead[0] == host.next_cell:
-            ahead = ahead[1:]  # being driven to now
+        if self.driving:
+            ahead = ahead[host.committed_in(ahead):]  # being driven to now
         if not ahead and not self.driving:
             return
         self.revision += 1
@@ -512,10 +511,8 @@ class VdaVehicle:
             self.errors.append(error_entry(NO_ORDER_TO_CANCEL, "cancelOrder: the vehicle has no order to "
                                            "cancel", [("actionId", action.action_id)]))
             return
-        keep = 0
-        if self.driving and host.next_cell != host.cell and self.stops \
-                and self.stops[0].cell == host.next_cell:
-            keep = 1  # on its way to the next node: it stops there
+        # on its way to a node ahead: it stops there
+        keep = host.committed_in([s.cell for s in self.stops]) if self.driving else 0
         self.stops, self.edges = self.stops[:keep], self.edges[:keep]
         self.cancelled = True
         self._cancelling = action.action_id

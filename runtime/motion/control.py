@@ -1,21 +1,26 @@
-"""The encoder-PID task: executes one move at a time at a fixed rate on absolute deadlines.
+"""The encoder-PID task: executes one motion at a time at a fixed rate on absolute deadlines.
 
 The controller keeps a pose estimate (:mod:`runtime.motion.fusion`: the ticks' odometry, fused with the
-gyro and the line sensors' fixes where the robot has them) and drives each move towards a target
-pose (the next cell's centre, or the new heading), so an error in one move is made up in the
-next instead of piling up. A line fix the estimate cannot explain stops the robot (``Lost``).
-Each period (20 ms at the default 50 Hz)::
+gyro and the line sensors' fixes where the robot has them) and drives each motion towards a target
+pose (a cell's centre, or the new heading), so an error in one move is made up in the next
+instead of piling up. A line fix the estimate cannot explain stops the robot (``Lost``).
 
-    remaining r   FORWARD: ticks left along the heading to the cell centre
+Consecutive moves forward are one motion: the robot drives through the centres between (each
+one passed is reported, so cells are still counted one by one) and stops only at the last, where
+the plan turns or ends; a stop asked for on the way ends the motion at the first centre ahead it
+can brake for. Each period (20 ms at the default 50 Hz)::
+
+    remaining r   FORWARD: ticks left along the heading to the motion's last centre
                   turn:    wheel ticks left to the target heading
-    target speed  v = cruise * clamp(r / ramp_ticks, min_fraction, 1)         ramp-down
-    straightness  e = heading - bearing to the cell centre (ticks of wheel difference)
-                  v_L = v - k_s * e,  v_R = v + k_s * e                        FORWARD only
-    duty          sign * (feedforward(v) + PID(v - measured speed))            per wheel
+    target speed  v = min(top, v_last + a dt, sqrt(2 a (r - lead)))     accelerate, cruise, brake
+                  v = max(v, creep)                                     until the target is reached
+    straightness  e = heading - bearing to the centre (ticks of wheel difference)
+                  v_L = v - k_s * e,  v_R = v + k_s * e                  FORWARD only
+    duty          sign * (feedforward(v) + PID(v - measured speed))      per wheel
 
-The duty is cut when r falls to ``stop_lead_ticks`` (the wheels coast on, and between edges
-they are already further than counted); the move ends once they have settled, so the coast
-counts in that move.
+Speeds and the acceleration are configured in metres (:class:`DriveConfig`) and run in ticks. The
+duty is cut when r falls to ``stop_lead_ticks`` (the wheels coast on, and between edges they are
+already further than counted); the motion ends once they have settled, so the coast counts in it.
 Turns spin in place by default (each side ``ticks_per_turn`` for 90 degrees) or pivot (the
 paper's: the outer side drives twice that, the inner one halts; the robot's centre then moves by
 half a track, so pivots suit cells much larger than the robot). Without the PID
@@ -29,7 +34,7 @@ import asyncio
 import logging
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from gridcourier.decoder import Move
@@ -47,6 +52,15 @@ log = logging.getLogger(__name__)
 STILL_PERIODS = 15
 
 
+#: A forward motion asks to commit to its next point this long before it would have to brake
+#: for the one committed to (the executor answers within a period or two).
+COMMIT_AHEAD_S = 0.15
+
+
+#: Held up by something in the way, the robot goes on once the way has been clear this long.
+RESUME_S = 0.3
+
+
 class StallError(HardwareError):
     """Duty was applied but a wheel produced no ticks for the configured time."""
 
@@ -57,15 +71,35 @@ class EStopError(HardwareError):
 
 @dataclass
 class _Goal:
-    """The move being executed and what the loop tracks for it."""
+    """The motion being executed and what the loop tracks for it."""
 
     move: Move
-    target: Pose
+    points: list[Pose]
+    """The centres it drives through, the last the one it stops on (one pose for a turn)."""
     start_ticks: tuple[int, int]
     done: asyncio.Future[None]
+    news: asyncio.Event = field(default_factory=asyncio.Event)
+    """Set by the loop when a point was passed or the motion wants to commit to one more."""
+    last: int = 0
+    """Index of the last point it may drive to (a stop on the way makes it the committed one)."""
+    committed: int = 0
+    """Index of the point it is committed to stop on: it can always brake for it."""
+    passed: int = 0
+    """Points passed (before ``committed``)."""
+    asking: bool = False
+    """The loop asks the executor to commit to the next point (it nears its braking distance)."""
+    max_ahead: int = 1
+    """The most points committed to and not yet passed (the moves in flight)."""
+    speed: float = 0.0
+    """The speed last asked for, ticks/s (the profile accelerates from it)."""
     pid: list[PIDState] = field(default_factory=lambda: [PID_START, PID_START])
     finished_at: float | None = None
     last_progress_s: list[float] = field(default_factory=lambda: [0.0, 0.0])
+
+    @property
+    def target(self) -> Pose:
+        """The pose the motion stops on, as committed so far."""
+        return self.points[self.committed]
 
 
 class SpeedEstimator:
@@ -141,10 +175,32 @@ class DriveController:
         self.speed_factor = 1.0
         self.on_button: Callable[[], None] | None = None
         """Told when the hardware e-stop button latched the e-stop (the service reports it)."""
+        self.blocked_since: float | None = None
+        """When something in the way (the front range sensor's) began to hold the robot; None: free."""
+        self.blocked_events = 0
+        """How many times the robot has been held up."""
+        self.stuck = False
+        """Held up for ``stuck_s`` (until the way clears)."""
+        self.front_m: float | None = None
+        """The front range sensor's newest distance, metres (None: none yet)."""
+        self._clear_since: float | None = None
+        self._silent_since: float | None = None
+        self.on_blocked: Callable[[str], None] | None = None
+        """Told ``blocked``, ``stuck`` and ``clear`` as something in the way holds the robot."""
 
     # -- what the executor calls -------------------------------------------------------------
-    async def execute(self, move: Move, target: Pose) -> None:
-        """Drive one move towards ``target``; raises StallError, EStopError or HardwareError."""
+    async def execute(self, move: Move, target: Pose, *, via: Sequence[Pose] = (),
+                      on_pass: Callable[[int], None] | None = None,
+                      on_commit: Callable[[int], bool] | None = None, max_ahead: int | None = None) -> int:
+        """Drive one motion to ``target`` through the centres ``via`` (forward only), without
+        stopping at them; raises StallError, EStopError or HardwareError.
+
+        The robot is committed to stop on ``via[0]`` (or ``target``) at first: ``on_commit(j)``
+        is asked, outside the control loop, before it commits to point ``j`` instead (once the
+        robot could soon no longer brake for the one before); False ends the motion at the one
+        before. With no ``on_commit`` every point is committed to. ``on_pass(i)`` is told as
+        ``via[i]`` is passed. Returns the index of the point it stopped on (``len(via)``: ``target``).
+        """
         while True:
             if self._estopped:
                 raise EStopError("e-stop is engaged; resume first")
@@ -154,20 +210,49 @@ class DriveController:
                 break
             # the gyro's offset is being measured (a few seconds standing still)
             await self.clock.sleep_until(self.clock.now() + 1.0 / self.cfg.loop_hz)
+        if via and move is not Move.FORWARD:
+            raise ValueError("only a forward motion passes centres")
         reading = self.hw.read_encoders()
         now = self.clock.now()
-        goal = _Goal(move, target, (reading.left_ticks, reading.right_ticks),
-                     asyncio.get_running_loop().create_future(), last_progress_s=[now, now])
+        points = [*via, target]
+        last = len(points) - 1
+        goal = _Goal(move, points, (reading.left_ticks, reading.right_ticks),
+                     asyncio.get_running_loop().create_future(), last=last,
+                     committed=0 if on_commit is not None else last, last_progress_s=[now, now],
+                     max_ahead=max_ahead if max_ahead is not None else len(points))
         for est in self._speed:
             est.reset()
         self._goal = goal
-        log.info("move %s started", move.value)
+        log.info("move %s started (%d cells)", move.value, len(points) if move is Move.FORWARD else 0)
+        told = 0
         try:
-            await goal.done
+            while True:
+                if not goal.done.done():
+                    waiter: asyncio.Future[object] = asyncio.ensure_future(goal.news.wait())
+                    watched: set[asyncio.Future[object]] = {goal.done, waiter}  # type: ignore[arg-type]
+                    try:
+                        await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
+                    finally:
+                        waiter.cancel()
+                goal.news.clear()
+                while told < goal.passed:
+                    told += 1
+                    if on_pass is not None:
+                        on_pass(told - 1)
+                if goal.done.done():
+                    goal.done.result()
+                    break
+                if goal.asking and on_commit is not None:
+                    if goal.committed < goal.last and on_commit(goal.committed + 1):
+                        goal.committed += 1
+                    else:
+                        goal.last = goal.committed  # stop on the one committed to
+                    goal.asking = False
         finally:
             if self._goal is goal:
                 self._goal = None
         log.debug("move %s done", move.value)
+        return goal.committed
 
     def emergency_stop(self) -> None:
         """Zero the motors now and fail the current move; later moves wait for :meth:`resume`."""
@@ -274,14 +359,27 @@ class DriveController:
         for i in (0, 1):
             if delta[i]:
                 goal.last_progress_s[i] = now
+        if goal.move is Move.FORWARD:
+            self._passing(goal, ticks, dt)
         remaining, sign, skew = self._plan(goal, ticks)
+        if self.sensors.range and goal.move is Move.FORWARD and goal.finished_at is None:
+            free = self._free_ahead(now, speeds)
+            if free < 0.0:  # no distance yet: stand
+                goal.last_progress_s = [now, now]
+                if self.duty != (0.0, 0.0):
+                    self.hw.stop()
+                    self.duty = (0.0, 0.0)
+                return
+            if self._held(goal, free, remaining, now):
+                return
+            remaining = min(remaining, free + self.cfg.stop_lead_ticks)
         duties = [0.0, 0.0]
         errors = [0.0, 0.0]
-        active = remaining > self.cfg.stop_lead_ticks
+        # once reached, a target stays reached: the coast, and a correction of the estimate while
+        # the wheels settle (the gyro's offset learnt standing), are made up by the next move
+        active = remaining > self.cfg.stop_lead_ticks and goal.finished_at is None
         if active:
-            ramp = max(self.cfg.min_speed_fraction, min(1.0, remaining / self.cfg.ramp_ticks))
-            cruise = self.cfg.cruise_ticks_s if goal.move is Move.FORWARD else self.cfg.turn_ticks_s
-            v = cruise * self.speed_factor * ramp
+            v = goal.speed = self._profile(goal, remaining, dt)
             for i in (0, 1):
                 if sign[i] == 0:
                     continue
@@ -317,15 +415,122 @@ class DriveController:
             if not goal.done.done():
                 goal.done.set_result(None)
 
+    def _free_ahead(self, now: float, speeds: tuple[float, float]) -> float:
+        """Ticks the robot may still drive before it is ``stop_gap_m`` short of what its front
+        sensor sees: 0 once the sensor has said nothing for ``stale_s`` (held up), -1 while it
+        has only just fallen silent (the robot stands, as before its first ranging)."""
+        front = None
+        for reading in self.hw.read_ranges():
+            if reading.sensor == 0 and (front is None or reading.t > front.t):
+                front = reading
+        self.front_m = front.metres if front is not None else None
+        if front is None or now - front.t > self.sensors.stale_s:
+            if self._silent_since is None:
+                self._silent_since = now
+            # the first ranging comes within a period or two: until then, wait without a word
+            return 0.0 if now - self._silent_since > self.sensors.stale_s else -1.0
+        self._silent_since = None
+        if math.isinf(front.metres):
+            return math.inf
+        # it drove on since the ranging
+        moved = (speeds[0] + speeds[1]) / 2 * (now - front.t)
+        return max(0.0, (front.metres - self.sensors.stop_gap_m) * self.cfg.ticks_per_m - moved)
+
+    def _held(self, goal: _Goal, free: float, remaining: float, now: float) -> bool:
+        """Whether something in the way holds the robot where it is this period (motors off); it
+        goes on once the way is clear by a little more than it stopped at."""
+        cfg = self.cfg
+        resume = self.sensors.stop_gap_m * 0.5 * cfg.ticks_per_m
+        limit = resume if self.blocked_since is not None else cfg.stop_lead_ticks
+        clear = free > limit or remaining <= free
+        if clear and self.blocked_since is not None:
+            # the way must stay clear a moment (a noisy distance near the limit is not a way)
+            if self._clear_since is None:
+                self._clear_since = now
+            clear = now - self._clear_since >= RESUME_S
+        else:
+            self._clear_since = None
+        if clear:
+            if self.blocked_since is not None:
+                self.blocked_since = None
+                self.stuck = False
+                log.info("the way is clear: driving on")
+                self._tell("clear")
+                goal.last_progress_s = [now, now]  # (it was not stalled: it was held)
+                goal.pid = [PID_START, PID_START]
+            return False
+        if self.blocked_since is None:
+            self.blocked_since = now
+            self.blocked_events += 1
+            why = "the front range sensor is silent" if self.front_m is None else \
+                f"something {self.front_m:.2f} m ahead"
+            log.warning("blocked: %s", why)
+            self._tell("blocked")
+        elif not self.stuck and now - self.blocked_since >= self.sensors.stuck_s:
+            self.stuck = True
+            log.warning("stuck: blocked for %.1f s", now - self.blocked_since)
+            self._tell("stuck")
+        goal.speed = 0.0
+        goal.last_progress_s = [now, now]
+        if self.duty != (0.0, 0.0):
+            self.hw.stop()
+            self.duty = (0.0, 0.0)
+        return True
+
+    def _tell(self, what: str) -> None:
+        if self.on_blocked is not None:
+            self.on_blocked(what)
+
+    def _profile(self, goal: _Goal, remaining: float, dt: float) -> float:
+        """The speed to ask for now, ticks/s: accelerate to the top speed, brake to arrive at the
+        creep speed, never below it until there (the trapezoid of a profiled motion)."""
+        cfg = self.cfg
+        per_m = cfg.ticks_per_m
+        top = (cfg.max_speed_m_s if goal.move is Move.FORWARD else cfg.turn_speed_m_s) * per_m
+        # never ask for more than the slower side can give with room for the PID to correct
+        top = min(top * self.speed_factor, 0.9 * min(cfg.full_duty_of(0), cfg.full_duty_of(1)))
+        accel = cfg.accel_m_s2 * per_m
+        creep = min(cfg.creep_m_s * per_m, top)
+        braking = math.sqrt(2 * accel * max(0.0, remaining - cfg.stop_lead_ticks))
+        return max(creep, min(top, goal.speed + accel * dt, braking))
+
+    def _ahead(self, goal: _Goal, i: int, ticks: tuple[int, int]) -> float:
+        """Ticks left to point ``i`` of a forward motion (negative once past it)."""
+        if not self.use_pid:  # open loop: the count since the motion's start
+            done = max(ticks[0] - goal.start_ticks[0], ticks[1] - goal.start_ticks[1])
+            return self.cfg.ticks_per_cell * (i + 1) - done
+        p, pose = goal.points[i], self.pose
+        along = (p.x - pose.x) * math.cos(p.heading_rad) + (p.y - pose.y) * math.sin(p.heading_rad)
+        return along * self.cfg.ticks_per_cell
+
+    def _passing(self, goal: _Goal, ticks: tuple[int, int], dt: float) -> None:
+        """Count the centres driven past, and ask to commit to the next point once the robot
+        nears the distance it needs to brake for the committed one (``COMMIT_AHEAD_S`` early, so
+        the executor's answer comes in time; until it does the robot brakes for the old one)."""
+        news = False
+        while goal.passed < goal.committed and self._ahead(goal, goal.passed, ticks) <= 0:
+            goal.passed += 1
+            news = True
+        in_flight = goal.committed - goal.passed + 1
+        if goal.committed < goal.last and not goal.asking and in_flight < goal.max_ahead:
+            cfg = self.cfg
+            accel = cfg.accel_m_s2 * cfg.ticks_per_m
+            faster = goal.speed + accel * dt
+            need = faster * faster / (2 * accel) + cfg.stop_lead_ticks + faster * COMMIT_AHEAD_S
+            if self._ahead(goal, goal.committed, ticks) <= need:
+                goal.asking = news = True
+        if news:
+            goal.news.set()
+
     def _plan(self, goal: _Goal, ticks: tuple[int, int]) -> tuple[float, tuple[int, int], float]:
         """Remaining ticks, the sign of each side and the straightness skew (ticks/s) for a goal."""
         cfg = self.cfg
         pose, target = self.pose, goal.target
         if not self.use_pid:
             # Open loop: a fixed tick count per move, measured from the move's start.
-            done = max(ticks[0] - goal.start_ticks[0], ticks[1] - goal.start_ticks[1])
             if goal.move is Move.FORWARD:
-                return cfg.ticks_per_cell - done, (1, 1), 0.0
+                return self._ahead(goal, goal.committed, ticks), (1, 1), 0.0
+            done = max(ticks[0] - goal.start_ticks[0], ticks[1] - goal.start_ticks[1])
             turns = 2 if goal.move is Move.U_TURN else 1
             per = cfg.ticks_per_turn * (2 if cfg.turn_mode == "pivot" else 1) * turns
             return per - done, self._turn_sign(goal.move is Move.LEFT), 0.0

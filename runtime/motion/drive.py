@@ -11,7 +11,7 @@ import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from gridcourier.decoder import Move, decode_steps, heading_after
+from gridcourier.decoder import Move, Step, decode_steps, heading_after
 from gridcourier.grid import Cell, Direction, step
 from gridcourier.runtime.config import DriveConfig, SensorConfig
 from gridcourier.runtime.hardware.hardware import Clock, Hardware
@@ -49,30 +49,71 @@ def unwrap_group(exc: BaseExceptionGroup[BaseException]) -> BaseException:
 async def execute_plan(controller: DriveController, directions: Sequence[int], start: Cell,
                        heading: Direction, on_move: OnMove | None = None,
                        interrupt: Callable[[], bool] | None = None,
-                       on_begin: Callable[[Cell, Direction], None] | None = None
-                       ) -> tuple[Cell, Direction, bool]:
-    """Run each decoded move through ``controller``.
+                       on_begin: Callable[[Cell, Direction], None] | None = None, *, smooth: bool = True,
+                       max_ahead: int | None = None) -> tuple[Cell, Direction, bool]:
+    """Run the decoded moves through ``controller``, each run of moves forward as one motion
+    (``smooth=False``: each move a motion of its own, stopping at every cell; ``max_ahead``: at
+    most this many moves begun and not yet done, see :meth:`DriveController.execute`).
 
-    Returns the final cell and heading, and whether every move ran: ``interrupt`` is asked
-    before each move (at a cell boundary) and a True answer ends the plan there. ``on_begin``
-    is told, as each move starts, the cell and heading it will end on (the next boundary).
+    Returns the final cell and heading, and whether every move ran: ``interrupt`` is asked at
+    each cell boundary (before a move, and as a motion passes a centre) and a True answer ends
+    the plan at the first cell the robot can stop on. ``on_begin`` is told, as the robot commits
+    to each move, the cell and heading it can stop on next (a motion forward commits to a cell
+    once it needs that cell to brake in); ``on_move`` as each one ends (a centre passed counts).
     """
     cell, facing = start, heading
-    for s in decode_steps(directions, heading):
+    steps = decode_steps(directions, heading)
+    k = 0
+    while k < len(steps):
         if interrupt is not None and interrupt():
             return cell, facing, False
-        nxt_cell, nxt_facing = cell, facing
-        if s.move is Move.FORWARD:
-            nxt_cell = step(cell, facing)
-        else:
+        s = steps[k]
+        if s.move is not Move.FORWARD:
             nxt_facing = heading_after(facing, s.move)
+            if on_begin is not None:
+                on_begin(cell, nxt_facing)
+            await controller.execute(s.move, Pose.at(cell, nxt_facing))
+            facing = nxt_facing
+            log.info("move %d %s done: at %s facing %s", s.index, s.move.value, list(cell), facing.name)
+            if on_move is not None:
+                on_move(Progress(s.index, s.move, cell, facing))
+            k += 1
+            continue
+        run = [s]
+        while smooth and k + len(run) < len(steps) and steps[k + len(run)].move is Move.FORWARD:
+            run.append(steps[k + len(run)])
+        cells = [step(cell, facing)]
+        for _ in run[1:]:
+            cells.append(step(cells[-1], facing))
         if on_begin is not None:
-            on_begin(nxt_cell, nxt_facing)
-        await controller.execute(s.move, Pose.at(nxt_cell, nxt_facing))
-        cell, facing = nxt_cell, nxt_facing
-        log.info("move %d %s done: at %s facing %s", s.index, s.move.value, list(cell), facing.name)
-        if on_move is not None:
-            on_move(Progress(s.index, s.move, cell, facing))
+            on_begin(cells[0], facing)
+
+        def arrived(i: int, cells: list[Cell] = cells, run: list[Step] = run,
+                    facing: Direction = facing) -> None:
+            nonlocal cell
+            cell = cells[i]
+            log.info("move %d F done: at %s facing %s", run[i].index, list(cell), facing.name)
+            if on_move is not None:
+                on_move(Progress(run[i].index, Move.FORWARD, cell, facing))
+
+        refused = False
+
+        def commit(j: int, cells: list[Cell] = cells, facing: Direction = facing) -> bool:
+            nonlocal refused
+            if interrupt is not None and interrupt():
+                refused = True
+                return False
+            if on_begin is not None:
+                on_begin(cells[j], facing)
+            return True
+
+        poses = [Pose.at(c, facing) for c in cells]
+        last = await controller.execute(Move.FORWARD, poses[-1], via=poses[:-1], on_pass=arrived,
+                                        on_commit=commit, max_ahead=max_ahead)
+        arrived(last)
+        k += last + 1
+        if refused and k < len(steps):  # (one stopped short for its horizon goes on with the next)
+            return cell, facing, False
     return cell, facing, True
 
 
@@ -87,7 +128,7 @@ async def drive(hardware: Hardware, clock: Clock, config: DriveConfig, direction
 
 
 async def drive_with(controller: DriveController, directions: Sequence[int], start: Cell,
-                     heading: Direction, on_move: OnMove | None = None
+                     heading: Direction, on_move: OnMove | None = None, *, smooth: bool = True
                      ) -> tuple[Cell, Direction, DriveController]:
     """Drive ``directions`` with ``controller``'s loop running beside; motors stopped however it ends."""
     hardware = controller.hw
@@ -95,7 +136,8 @@ async def drive_with(controller: DriveController, directions: Sequence[int], sta
         async with asyncio.TaskGroup() as tg:
             loop_task = tg.create_task(controller.run(), name="encoder-pid")
             try:
-                cell, facing, _ = await execute_plan(controller, directions, start, heading, on_move)
+                cell, facing, _ = await execute_plan(controller, directions, start, heading, on_move,
+                                                     smooth=smooth)
             finally:
                 loop_task.cancel()
     except BaseExceptionGroup as group:

@@ -48,6 +48,10 @@ X, Y, H, K, B, G = range(6)
 N = 6
 
 
+#: The cell side the estimator's defaults (in cells) are given for, metres.
+REFERENCE_CELL_M = 0.30
+
+
 class Lost(HardwareError):
     """A line was found where the estimate says none can be: the robot does not know where it is."""
 
@@ -100,12 +104,19 @@ class FusionConfig:
     @classmethod
     def of(cls, drive: DriveConfig, sensors: SensorConfig) -> FusionConfig:
         """The estimator's view of a robot with this drive calibration and these sensors."""
-        cell = sensors.cell_m
+        cell = drive.cell_m
+        # the defaults are for 0.30 m cells: what is a length scales with the cell, what grows
+        # with the distance driven (a variance per cell) scales with its square root
+        s = cell / REFERENCE_CELL_M
         return cls(cell_per_tick=1.0 / drive.ticks_per_cell,
                    track_cells=drive.track_ticks / drive.ticks_per_cell, gyro=sensors.gyro,
                    lines=sensors.lines, line_ahead_cells=sensors.line_ahead_m / cell,
                    line_offset_cells=sensors.line_spacing_m / 2 / cell,
-                   line_width_cells=sensors.line_width_m / cell, line_latency_s=sensors.line_latency_s)
+                   line_width_cells=sensors.line_width_m / cell, line_latency_s=sensors.line_latency_s,
+                   line_sigma_cells=cls.line_sigma_cells / s,
+                   gate_min_cells=min(0.45, cls.gate_min_cells / s),
+                   drift_rad_per_cell=cls.drift_rad_per_cell * math.sqrt(s),
+                   roll_wander=cls.roll_wander * math.sqrt(s))
 
 
 @dataclass

@@ -1,0 +1,244 @@
+"""The simulated robot's surroundings: the floor plan's walls, and people and objects that appear.
+
+What the simulated range sensors see and what the robot's body can touch. Positions are in cells
+(x = column, y = row, as in :mod:`runtime.hardware.sim`)::
+
+    walls     an occupancy grid of square pixels: the floor plan's own pixels where the course was
+              imported from one (its real walls, not the inflated cells), else the course's
+              obstacle cells; off the grid is a wall
+    movers    discs (a person, a chair) that appear at a moment and clear at another
+
+Two queries, each cheap enough to ask every few milliseconds of simulated time:
+
+- :meth:`SimWorld.cast`: how far a ray goes before it meets a wall pixel or a disc (a grid walk,
+  one pixel at a time, the way a ray crosses them: Amanatides and Woo);
+- :meth:`SimWorld.clearance`: how far a point is from the nearest wall pixel and disc. The walls'
+  part comes from a distance transform made once (each pixel keeps its nearest wall pixel: two
+  raster passes over the grid, as Danielsson's 8SSEDT), refined exactly among the neighbours.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from gridcourier.grid import Course
+
+#: A pixel index with no wall pixel near it yet (the transform's "far").
+_FAR = -1
+
+
+@dataclass
+class Mover:
+    """A disc that stands in the way from ``appear_s`` to ``clear_s`` (simulated seconds)."""
+
+    x: float
+    y: float
+    radius: float
+    appear_s: float
+    clear_s: float
+
+    def present(self, t: float) -> bool:
+        """Whether it stands there at time ``t``."""
+        return self.appear_s <= t < self.clear_s
+
+
+class SimWorld:
+    """Walls on a pixel grid in cell units, and the movers among them."""
+
+    def __init__(self, width: int, height: int, px_per_cell: float, occupied: bytearray, *,
+                 top_y: float = 0.0) -> None:
+        """``occupied``: ``width * height`` bytes, row-major from the top, nonzero where a wall is;
+        ``top_y``: the cell ``y`` of the grid's top edge (its left edge is at ``x`` 0)."""
+        if len(occupied) != width * height or width <= 0 or height <= 0 or px_per_cell <= 0:
+            raise ValueError("the occupancy grid's size does not match its bytes")
+        self.width, self.height, self.k, self.top_y = width, height, px_per_cell, top_y
+        self.occupied = occupied
+        self.movers: list[Mover] = []
+        self._nearest = self._transform()
+
+    @classmethod
+    def of_course(cls, course: Course, pixels: tuple[int, int, Sequence[bytes]] | None = None) -> SimWorld:
+        """The world of ``course``: its floor plan's pixels (``(width, height, rows)`` of 0/1
+        bytes, row 0 at the top, as the import read them) where given, else its obstacle cells."""
+        if pixels is not None and course.frame is not None and course.frame.resolution_m:
+            width, height, rows = pixels
+            k = course.frame.cell_m / course.frame.resolution_m
+            grid = bytearray(b"".join(rows))
+            # the grid is anchored at the image's lower-left corner: its top is above row 0's
+            return cls(width, height, k, grid, top_y=course.rows - height / k)
+        grid = bytearray(course.rows * course.cols)
+        for r, c in course.obstacles:
+            grid[r * course.cols + c] = 1
+        return cls(course.cols, course.rows, 1.0, grid)
+
+    # -- walls -------------------------------------------------------------------------------
+    def _wall(self, i: int, j: int) -> bool:
+        """Whether pixel (row ``i``, column ``j``) is a wall (off the grid is)."""
+        if 0 <= i < self.height and 0 <= j < self.width:
+            return bool(self.occupied[i * self.width + j])
+        return True
+
+    def _transform(self) -> list[int]:
+        """Each pixel's nearest wall pixel (a flat index; off-grid walls are handled apart)."""
+        w, h = self.width, self.height
+        near = [_FAR] * (w * h)
+        for p in range(w * h):
+            if self.occupied[p]:
+                near[p] = p
+
+        def d2(p: int, q: int) -> int:
+            di, dj = p // w - q // w, p % w - q % w
+            return di * di + dj * dj
+
+        def relax(p: int, n: int) -> None:
+            q = near[n]
+            if q != _FAR and (near[p] == _FAR or d2(p, q) < d2(p, near[p])):
+                near[p] = q
+
+        for i in range(h):
+            for j in range(w):
+                p = i * w + j
+                if i:
+                    relax(p, p - w)
+                    if j:
+                        relax(p, p - w - 1)
+                    if j + 1 < w:
+                        relax(p, p - w + 1)
+                if j:
+                    relax(p, p - 1)
+            for j in range(w - 2, -1, -1):
+                relax(i * w + j, i * w + j + 1)
+        for i in range(h - 1, -1, -1):
+            for j in range(w - 1, -1, -1):
+                p = i * w + j
+                if i + 1 < h:
+                    relax(p, p + w)
+                    if j + 1 < w:
+                        relax(p, p + w + 1)
+                    if j:
+                        relax(p, p + w - 1)
+                if j + 1 < w:
+                    relax(p, p + 1)
+            for j in range(1, w):
+                relax(i * w + j, i * w + j - 1)
+        return near
+
+    def _square_distance(self, px: float, py: float, i: int, j: int) -> float:
+        """From a point (pixel units) to pixel (i, j)'s square, pixels."""
+        dx = max(j - px, 0.0, px - (j + 1))
+        dy = max(i - py, 0.0, py - (i + 1))
+        return math.hypot(dx, dy)
+
+    def wall_clearance(self, x: float, y: float) -> float:
+        """How far the point (cells) is from the nearest wall, cells (0 inside one)."""
+        px, py = x * self.k, (y - self.top_y) * self.k
+        # the grid's edge is a wall too
+        best = min(px, py, self.width - px, self.height - py)
+        if best <= 0:
+            return 0.0
+        ci, cj = math.floor(py), math.floor(px)
+        w = self.width
+        for i in range(max(0, ci - 1), min(self.height, ci + 2)):
+            for j in range(max(0, cj - 1), min(w, cj + 2)):
+                q = self._nearest[i * w + j]
+                if q != _FAR:
+                    best = min(best, self._square_distance(px, py, q // w, q % w))
+        return best / self.k
+
+    def clearance(self, x: float, y: float, t: float) -> float:
+        """How far the point is from the nearest wall or mover present at ``t``, cells."""
+        best = self.wall_clearance(x, y)
+        for m in self.movers:
+            if m.present(t):
+                best = min(best, max(0.0, math.hypot(x - m.x, y - m.y) - m.radius))
+        return best
+
+    # -- rays --------------------------------------------------------------------------------
+    def cast(self, x: float, y: float, heading: float, max_cells: float, t: float) -> float:
+        """How far a ray from (x, y) along ``heading`` goes before it hits something, cells;
+        ``math.inf`` when nothing is within ``max_cells``."""
+        hit = self._cast_walls(x, y, heading, max_cells)
+        dx, dy = math.cos(heading), math.sin(heading)
+        for m in self.movers:
+            if not m.present(t):
+                continue
+            # the ray's first crossing of the disc, if any
+            fx, fy = x - m.x, y - m.y
+            b = fx * dx + fy * dy
+            c = fx * fx + fy * fy - m.radius * m.radius
+            disc = b * b - c
+            if disc < 0:
+                continue
+            s = -b - math.sqrt(disc)
+            if s < 0 <= c:
+                continue  # the disc is behind
+            hit = min(hit, max(0.0, s))
+        return hit if hit <= max_cells else math.inf
+
+    def _cast_walls(self, x: float, y: float, heading: float, max_cells: float) -> float:
+        k = self.k
+        px, py = x * k, (y - self.top_y) * k
+        dx, dy = math.cos(heading), math.sin(heading)
+        j, i = math.floor(px), math.floor(py)
+        if self._wall(i, j):
+            return 0.0
+        step_j = 1 if dx > 0 else -1
+        step_i = 1 if dy > 0 else -1
+        inf = math.inf
+        t_dj = abs(1.0 / dx) if dx else inf
+        t_di = abs(1.0 / dy) if dy else inf
+        next_j = ((j + 1 - px) if dx > 0 else (px - j)) * t_dj if dx else inf
+        next_i = ((i + 1 - py) if dy > 0 else (py - i)) * t_di if dy else inf
+        limit = max_cells * k
+        while True:
+            if next_j < next_i:
+                s, next_j = next_j, next_j + t_dj
+                j += step_j
+            else:
+                s, next_i = next_i, next_i + t_di
+                i += step_i
+            if s > limit:
+                return inf
+            if self._wall(i, j):
+                return s / k
+
+    def free_along(self, points: Iterable[tuple[float, float]], radius: float) -> bool:
+        """Whether a disc of ``radius`` cells fits at every point (clear of the walls)."""
+        return all(self.wall_clearance(x, y) > radius for x, y in points)
+
+
+class Appearances:
+    """People and objects that step into the robot's way: ``count`` of them, one at a random
+    moment in each equal share of ``expected_s``, while the robot drives forward, at 0.3-2 m from
+    its body's front along its heading (where a disc of that size fits among the walls); each
+    clears again after 2-6 s."""
+
+    def __init__(self, world: SimWorld, count: int, expected_s: float, rng: random.Random, *,
+                 cell_m: float, body_radius_m: float, near_m: float = 0.3, far_m: float = 2.0) -> None:
+        self.world, self.count, self.rng = world, count, rng
+        self.cell_m, self.body_m = cell_m, body_radius_m
+        self.near_m, self.far_m = near_m, far_m
+        share = expected_s / max(count, 1)
+        self._due = [(i + rng.uniform(0.1, 0.9)) * share for i in range(count)]
+        self.appeared = 0
+        self.gaps_m: list[float] = []
+        """For each appearance, how far ahead of the body it stood, metres."""
+
+    def tick(self, t: float, x: float, y: float, heading: float, speed_m_s: float) -> None:
+        """Place the next one if it is due and the robot is driving forward."""
+        if self.appeared >= self.count or t < self._due[self.appeared] or speed_m_s < 0.1:
+            return
+        rng, cell = self.rng, self.cell_m
+        gap = rng.uniform(self.near_m, self.far_m)
+        radius = rng.uniform(0.10, 0.25)
+        along = (self.body_m + gap + radius) / cell
+        mx, my = x + along * math.cos(heading), y + along * math.sin(heading)
+        if self.world.wall_clearance(mx, my) * cell <= radius:
+            self._due[self.appeared] = t + 0.1  # no room there: a little later
+            return
+        self.world.movers.append(Mover(mx, my, radius / cell, t, t + rng.uniform(2.0, 6.0)))
+        self.gaps_m.append(gap)
+        self.appeared += 1

@@ -1,0 +1,210 @@
+"""Driving an office floor: one motion for a straight, calibration against the course, and the
+front range sensor that stops the robot short of whatever steps into its way."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import random
+
+import pytest
+
+from gridcourier.decoder import Move
+from gridcourier.errors import ConfigError
+from gridcourier.grid import Course, Direction
+from gridcourier.places import MapFrame
+from gridcourier.runtime.config import DriveConfig, RuntimeConfig, SensorConfig, load_runtime_config
+from gridcourier.runtime.hardware.sim import SimParams, SimRobot, sim_params_for
+from gridcourier.runtime.hardware.sim_drive import SimDriveReport, drive_simulated
+from gridcourier.runtime.hardware.sim_world import Mover, SimWorld
+from gridcourier.runtime.motion.clock import SimulatedClock
+from gridcourier.runtime.motion.control import DriveController
+from gridcourier.runtime.motion.drive import execute_plan
+from gridcourier.runtime.motion.odometry import Pose
+
+SMALL = DriveConfig().for_cell(0.1)
+GYRO_RANGE = SensorConfig.of("gyro,range")
+
+
+def corridor(length: int, *, width: int = 7) -> Course:
+    """A straight corridor of 0.1 m cells, walled on both long sides."""
+    walls = {(0, c) for c in range(length)} | {(width - 1, c) for c in range(length)}
+    return Course(rows=width, cols=length, source=(width // 2, 1), destination=(width // 2, length - 4),
+                  obstacles=frozenset(walls), frame=MapFrame(cell_m=0.1))
+
+
+def drive_corridor(length: int, sensors: SensorConfig = GYRO_RANGE, **kw: object) -> SimDriveReport:
+    course = corridor(length)
+    return drive_simulated([2] * (length - 5), course.source, Direction.RIGHT, config=SMALL, sensors=sensors,
+                           params=sim_params_for(sensors, cell_m=0.1), world=SimWorld.of_course(course),
+                           **kw)  # type: ignore[arg-type]
+
+
+def test_a_straight_is_one_motion_five_times_faster_than_stopping_at_every_cell() -> None:
+    sensors = SensorConfig.of("gyro")
+    smooth = drive_corridor(40, sensors, seed=3)
+    stepwise = drive_corridor(40, sensors, seed=3, smooth=False)
+    assert smooth.arrived and stepwise.arrived
+    assert smooth.mean_speed_m_s >= 5 * 0.055
+    assert smooth.mean_speed_m_s >= 2 * stepwise.mean_speed_m_s
+    assert smooth.final_error_cells * 0.1 <= 0.03
+
+
+def test_cells_are_still_counted_one_by_one_and_a_stop_lands_on_a_cell() -> None:
+    async def go() -> tuple[list[tuple[int, int]], tuple[int, int], bool, float]:
+        clock = SimulatedClock()
+        sim = SimRobot(clock, cell=(3, 1), params=SimParams(cell_m=0.1))
+        controller = DriveController(sim, clock, SMALL, start=Pose.at((3, 1), Direction.RIGHT))
+        seen: list[tuple[int, int]] = []
+        begun: list[tuple[int, int]] = []
+        loop = asyncio.create_task(controller.run())
+
+        def interrupt() -> bool:
+            return len(seen) >= 12  # a stop asked for on the way, at cruise speed
+
+        try:
+            cell, _, done = await execute_plan(controller, [2] * 30, (3, 1), Direction.RIGHT,
+                                               lambda p: seen.append(p.cell), interrupt,
+                                               lambda c, _: begun.append(c))
+        finally:
+            loop.cancel()
+        sim.read_encoders()
+        return seen, cell, done, abs(sim.pose.x - (cell[1] + 0.5)) * 0.1
+
+    seen, cell, done, off_m = asyncio.run(go())
+    assert not done
+    assert seen == [(3, c) for c in range(2, 2 + len(seen))]  # every cell, in order, none skipped
+    assert 12 < len(seen) <= 16 and cell == seen[-1]  # it braked for a cell ahead, committed to
+    assert off_m < 0.03  # on that cell's centre
+
+
+def test_the_course_cell_size_must_match_the_calibration() -> None:
+    course = corridor(10)
+    with pytest.raises(ConfigError, match=r"0\.1 m cells but the robot is calibrated for 0\.3 m"):
+        RuntimeConfig(course=course, start_cell=course.source)
+    RuntimeConfig(course=course, start_cell=course.source,
+                  drive=DriveConfig(cell_m=0.1, ticks_per_cell=19.59))
+
+
+def test_old_tick_speeds_in_a_config_name_their_replacement(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "robot.toml"
+    path.write_text("[drive]\ncruise_ticks_s = 60.0\n")
+    with pytest.raises(ConfigError, match="set max_speed_m_s instead"):
+        load_runtime_config(str(path))
+
+
+def test_range_sensors_see_walls_by_ray_casting() -> None:
+    world = SimWorld.of_course(corridor(30))
+    # from the middle of the corridor (row 3.5) up to the wall row 0 (its lower edge at y=1)
+    assert world.cast(5.5, 3.5, -math.pi / 2, 30, 0.0) == pytest.approx(2.5)
+    assert world.cast(5.5, 3.5, 0.0, 10, 0.0) == math.inf  # along it: nothing within 1 m (10 cells)
+    assert world.cast(5.5, 3.5, 0.0, 30, 0.0) == pytest.approx(24.5)  # the grid's end is a wall
+    world.movers.append(Mover(9.5, 3.5, 1.0, 1.0, 2.0))
+    assert world.cast(5.5, 3.5, 0.0, 30, 1.5) == pytest.approx(3.0)
+    assert world.cast(5.5, 3.5, 0.0, 30, 2.5) == pytest.approx(24.5)  # cleared
+    assert world.clearance(5.5, 3.5, 1.5) == pytest.approx(2.5)
+    assert world.wall_clearance(5.5, 2.0) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_obstacles_that_appear_ahead_are_never_touched(seed: int) -> None:
+    report = drive_corridor(70, seed=seed, obstacles=3)
+    assert report.obstacles >= 2
+    assert report.contacts == 0 and report.min_clearance_m is not None and report.min_clearance_m > 0.0
+    assert report.blocked_events >= 1 and report.lost is None
+    # each one clears and the robot drives on to the end (where its odometry alone puts it)
+    assert report.final_error_cells * 0.1 < 0.06
+
+
+def test_the_robot_stops_at_least_5_cm_short_and_reports_it_is_held_up() -> None:
+    async def go() -> tuple[list[str], float, float]:
+        clock = SimulatedClock()
+        course = corridor(60)
+        world = SimWorld.of_course(course)
+        sim = SimRobot(clock, cell=course.source, params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=world,
+                       sensors=GYRO_RANGE)
+        controller = DriveController(sim, clock, SMALL, start=Pose.at(course.source, Direction.RIGHT),
+                                     sensors=SensorConfig.of("range"))
+        told: list[str] = []
+        controller.on_blocked = told.append
+        loop = asyncio.create_task(controller.run())
+        target = Pose.at((3, 50), Direction.RIGHT)
+        move = asyncio.create_task(controller.execute(Move.FORWARD, target))
+        while sim.speed_m_s < 0.4:  # at cruise speed...
+            await clock.sleep_until(clock.now() + 0.02)
+        # ...a person steps in 0.3 m ahead of the body, and stays 15 s
+        ahead = (sim.params.body_radius_m + 0.3 + 0.2) / 0.1
+        world.movers.append(Mover(sim.pose.x + ahead, sim.pose.y, 2.0, clock.now(), clock.now() + 15.0))
+        while "stuck" not in told:
+            await clock.sleep_until(clock.now() + 0.1)
+        gap = world.clearance(sim.pose.x, sim.pose.y, clock.now()) * 0.1 - sim.params.body_radius_m
+        stood = sim.pose.x
+        await move
+        loop.cancel()
+        return told, gap, sim.pose.x - stood
+
+    told, gap, drove_on = asyncio.run(go())
+    assert told[:2] == ["blocked", "stuck"] and told[-1] == "clear"
+    assert gap >= 0.05
+    assert drove_on > 3  # the way cleared: it went on to its target
+
+
+def test_a_silent_front_sensor_holds_the_robot() -> None:
+    class Deaf(SimRobot):
+        def read_ranges(self):  # type: ignore[no-untyped-def]
+            return []
+
+    async def go() -> tuple[float, list[str]]:
+        clock = SimulatedClock()
+        sim = Deaf(clock, cell=(3, 1), params=SimParams(cell_m=0.1))
+        controller = DriveController(sim, clock, SMALL, start=Pose.at((3, 1), Direction.RIGHT),
+                                     sensors=SensorConfig.of("range"))
+        told: list[str] = []
+        controller.on_blocked = told.append
+        loop = asyncio.create_task(controller.run())
+        move = asyncio.create_task(controller.execute(Move.FORWARD, Pose.at((3, 10), Direction.RIGHT)))
+        while not told:
+            await clock.sleep_until(clock.now() + 0.02)
+        await clock.sleep_until(clock.now() + 2.0)
+        moved = sim.pose.x - 1.5
+        move.cancel()
+        loop.cancel()
+        return moved, told
+
+    moved, told = asyncio.run(go())
+    assert told == ["blocked"] and moved < 0.05
+
+
+def test_drive_cli_reports_the_office_contract(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from gridcourier.launch.main import main
+
+    course = corridor(40)
+    (tmp_path / "course.json").write_text(json.dumps(course.to_dict()))
+    (tmp_path / "plan.json").write_text(json.dumps({"array": ["2"] * 35}))
+    code = main(["drive", str(tmp_path / "plan.json"), "--course", str(tmp_path / "course.json"), "--backend",
+                 "sim", "--sensors", "gyro,range", "--seed", "2", "--sim-obstacles", "1", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["arrived"]
+    for key in ("final_error_m", "heading_error_deg", "min_clearance_m", "mean_speed_m_s", "contacts",
+                "blocked_events"):
+        assert key in out
+    assert out["contacts"] == 0 and out["min_clearance_m"] > 0 and out["mean_speed_m_s"] > 0.2
+    # line sensors 7 cm ahead cannot work on 0.1 m cells: one line, exit 2
+    assert main(["drive", str(tmp_path / "plan.json"), "--course", str(tmp_path / "course.json"),
+                 "--sensors", "gyro,lines"]) == 2
+    assert "line sensors" in capsys.readouterr().err
+
+
+def test_appearances_stand_where_they_fit() -> None:
+    from gridcourier.runtime.hardware.sim_world import Appearances
+
+    world = SimWorld.of_course(corridor(60))
+    app = Appearances(world, 5, 10.0, random.Random(1), cell_m=0.1, body_radius_m=0.13)
+    t = 0.0
+    while t < 12.0:
+        app.tick(t, 5.5, 3.5, 0.0, 0.4)
+        t += 0.01
+    assert app.appeared == 5 and all(0.3 <= g <= 2.0 for g in app.gaps_m)
+    for m in world.movers:
+        assert world.wall_clearance(m.x, m.y) > m.radius
