@@ -73,8 +73,10 @@ def assemble(config: RuntimeConfig, hardware: Hardware, clock: Clock, *, store: 
                         client_id=client_id_for(config.robot_id, config.state_file),
                         on_commands=lambda up: service.command_link(up),
                         on_connected=lambda: service.restate())
+    world = getattr(hardware, "world", None)  # the simulated robot's walls: its map too
+    walls = world.field() if world is not None and config.sensors.range else None
     service = RobotService(config, hardware, clock, publish=link.publish if link else None,
-                           store=store, saved=saved)
+                           store=store, saved=saved, walls=walls)
     if link is not None:
         service.command_link(False)  # down until it first connects: the guard counts from now
     robot = Robot(service, link, [link.run()] if link else [])
@@ -107,8 +109,13 @@ def build_hardware(config: RuntimeConfig, clock: Clock, saved: SavedState | None
     from gridcourier.runtime.hardware.sim import SimRobot, sim_params_for
 
     cell, heading = (saved.cell, saved.heading) if saved else (config.start_cell, config.start_heading)
+    from gridcourier.runtime.hardware.sim_world import SimWorld
+
     params = sim_params_for(config.sensors, cell_m=config.drive.cell_m)
-    return SimRobot(clock, cell=cell, heading=Direction(heading), params=params)
+    # with range sensors it drives among its course's walls (their cells: the service knows no image)
+    world = SimWorld.of_course(config.course) if config.sensors.range and config.course else None
+    return SimRobot(clock, cell=cell, heading=Direction(heading), params=params, world=world,
+                    sensors=config.sensors)
 
 
 async def run_service(config: RuntimeConfig) -> None:

@@ -289,6 +289,13 @@ class SensorConfig:
         return cls(gyro="gyro" in words, lines="lines" in words, range="range" in words)
 
     @property
+    def range_mounts(self) -> tuple[tuple[float, float, float], ...]:
+        """Where the range sensors sit: ``(ahead, left, yaw)`` of the front, left and right ones,
+        metres and radians from the robot's centre and heading (yaw to the left positive)."""
+        side = self.range_side_m
+        return ((self.range_ahead_m, 0.0, 0.0), (0.0, side, math.pi / 2), (0.0, -side, -math.pi / 2))
+
+    @property
     def names(self) -> list[str]:
         """The optional sensors in use, for reports (``[]``: encoders only)."""
         return [n for n in SENSORS if getattr(self, n)]
@@ -445,6 +452,9 @@ class RuntimeConfig:
         if self.sensors.range and self.backend != "sim":
             raise ConfigError("[sensors] range: range sensors are simulated only in this release "
                               "(backend sim); leave it out on a real robot")
+        if self.sensors.range and self.course is None:
+            raise ConfigError("[sensors] range needs the robot's own course (course_file, --course): "
+                              "its walls are what the sensors see and the map it localises on")
         if self.course is not None:
             self.drive.check_course(self.course.frame.cell_m if self.course.frame else None)
         if self.course is not None and not self.course.is_free(self.start_cell):

@@ -50,6 +50,7 @@ from gridcourier.runtime.motion.control import DriveController, EStopError, Stal
 from gridcourier.runtime.motion.drive import Progress, execute_plan
 from gridcourier.runtime.motion.fusion import Lost
 from gridcourier.runtime.motion.odometry import Pose
+from gridcourier.runtime.motion.wallmap import WallField
 from gridcourier.signing import load_key
 
 log = logging.getLogger(__name__)
@@ -71,9 +72,12 @@ class RobotService(PlanIntake, CommandDesk):
 
     def __init__(self, config: RuntimeConfig, hardware: Hardware, clock: Clock, *,
                  publish: Publish | None = None, store: StateStore | None = None,
-                 saved: SavedState | None = None, checker: type[PlanChecker] = PlanChecker) -> None:
+                 saved: SavedState | None = None, checker: type[PlanChecker] = PlanChecker,
+                 walls: WallField | None = None) -> None:
         """``store`` and ``saved``: the state file, already read (else read here when configured);
-        ``checker``: where plan documents are checked (a process of their own by default)."""
+        ``checker``: where plan documents are checked (a process of their own by default);
+        ``walls``: the robot's map of its floor, to localise on with its range sensors."""
+        self.walls = walls
         self.config = config
         self.hw = hardware
         self.clock = clock
@@ -184,7 +188,8 @@ class RobotService(PlanIntake, CommandDesk):
     def _controller(self) -> DriveController:
         """The encoder-PID controller, its pose at the robot's cell and heading, the button wired."""
         controller = DriveController(self.hw, self.clock, self.config.drive,
-                                     start=Pose.at(self.cell, self.heading), sensors=self.config.sensors)
+                                     start=Pose.at(self.cell, self.heading), sensors=self.config.sensors,
+                                     walls=self.walls)
         controller.on_button = lambda: self._latch_estop("estop button")
         return controller
 

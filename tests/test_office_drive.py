@@ -208,3 +208,40 @@ def test_appearances_stand_where_they_fit() -> None:
     assert app.appeared == 5 and all(0.3 <= g <= 2.0 for g in app.gaps_m)
     for m in world.movers:
         assert world.wall_clearance(m.x, m.y) > m.radius
+
+
+def test_the_range_sensors_localise_the_robot_against_its_map() -> None:
+    """12 m down a corridor: the floor's rolling error alone leaves the encoders and gyro about 6 cm
+    off; the range fixes against the map land it within 2 cm, and say how sure they are."""
+    blind = drive_corridor(125, SensorConfig.of("gyro"), seed=0)
+    seeing = drive_corridor(125, seed=0)
+    assert blind.final_error_cells * 0.1 > 0.04  # (the drift this test is about)
+    assert seeing.final_error_cells * 0.1 < 0.02 and seeing.estimate_error_cells * 0.1 < 0.02
+    assert seeing.heading_error_deg < 1.0
+
+
+def test_a_map_the_beams_cannot_explain_is_lost_and_the_motors_stop() -> None:
+    """The robot is put down 0.4 m from where it believes: its side beams find no wall where the
+    map has one, for seconds on end; it says it is lost and stops."""
+    from gridcourier.runtime.motion.fusion import Lost
+
+    async def go() -> tuple[str, tuple[float, float]]:
+        clock = SimulatedClock()
+        course = corridor(80, width=9)
+        world = SimWorld.of_course(course)
+        sim = SimRobot(clock, cell=(2, 1), params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=world,
+                       sensors=GYRO_RANGE)
+        believed = Pose.at((6, 1), Direction.RIGHT)  # four cells off, sideways
+        controller = DriveController(sim, clock, SMALL, start=believed, sensors=GYRO_RANGE,
+                                     walls=world.field())
+        loop = asyncio.create_task(controller.run())
+        try:
+            await controller.execute(Move.FORWARD, Pose.at((6, 70), Direction.RIGHT))
+            return "arrived", sim.duty
+        except Lost as exc:
+            return str(exc), sim.duty
+        finally:
+            loop.cancel()
+
+    why, duty = asyncio.run(go())
+    assert why.startswith("lost:") and duty == (0.0, 0.0)

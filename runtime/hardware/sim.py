@@ -105,12 +105,6 @@ def sim_params_for(sensors: SensorConfig, **changes: Any) -> SimParams:
     return replace(SimParams(), lines=lines, ranges=ranges, **changes)
 
 
-def range_mounts(sensors: SensorConfig) -> tuple[tuple[float, float, float], ...]:
-    """Where the range sensors sit: ``(ahead, left, yaw)`` of the front, left and right ones."""
-    side = sensors.range_side_m
-    return ((sensors.range_ahead_m, 0.0, 0.0), (0.0, side, math.pi / 2), (0.0, -side, -math.pi / 2))
-
-
 @dataclass
 class TruePose:
     """Where the robot really is, in cell units."""
@@ -154,7 +148,7 @@ class SimRobot:
         self.lines = SimLines(p.lines, p.floor, p.cell_m, random.Random(f"lines-{seed}"))
         self.world = world
         wired = sensors is not None and sensors.range and world is not None
-        self.ranges = SimRanges(p.ranges, range_mounts(sensors) if wired and sensors else (), p.cell_m,
+        self.ranges = SimRanges(p.ranges, sensors.range_mounts if wired and sensors else (), p.cell_m,
                                 random.Random(f"ranges-{seed}"))
         self.min_clearance_m = math.inf
         """The closest the body has come to a wall or a mover (from the true pose)."""
@@ -216,6 +210,11 @@ class SimRobot:
         pose, p = self.pose, self.params
         gap = self.world.clearance(pose.x, pose.y, t) * p.cell_m - p.body_radius_m
         self.min_clearance_m = min(self.min_clearance_m, gap)
+        for mover in self.world.movers:
+            if mover.present(t):
+                apart = math.hypot(pose.x - mover.x, pose.y - mover.y) - mover.radius
+                near = apart * p.cell_m - p.body_radius_m
+                mover.closest_m = min(mover.closest_m, near)
         touching = gap <= 0.0
         if touching and not self._touching:
             self.contacts += 1

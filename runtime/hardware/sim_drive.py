@@ -130,8 +130,9 @@ def drive_simulated(directions: Sequence[int], start: Cell, heading: Direction, 
                                           cell_m=p.cell_m, body_radius_m=p.body_radius_m)
         cells = directions_to_cells(start, directions)
         moves = len(steps)
+        walls = world.field() if world is not None and chosen.range else None
         controller = DriveController(sim, clock, cfg, use_pid=use_pid, start=Pose.at(start, heading),
-                                     sensors=chosen)
+                                     sensors=chosen, walls=walls)
         lost = None
         facing = heading
         # a drive that cannot finish (held up for good) ends: a generous limit in simulated time

@@ -13,8 +13,8 @@ Two queries, each cheap enough to ask every few milliseconds of simulated time:
 - :meth:`SimWorld.cast`: how far a ray goes before it meets a wall pixel or a disc (a grid walk,
   one pixel at a time, the way a ray crosses them: Amanatides and Woo);
 - :meth:`SimWorld.clearance`: how far a point is from the nearest wall pixel and disc. The walls'
-  part comes from a distance transform made once (each pixel keeps its nearest wall pixel: two
-  raster passes over the grid, as Danielsson's 8SSEDT), refined exactly among the neighbours.
+  part comes from a distance transform made once (:func:`runtime.motion.wallmap.nearest`),
+  refined exactly among the neighbours.
 """
 
 from __future__ import annotations
@@ -25,9 +25,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from gridcourier.grid import Course
-
-#: A pixel index with no wall pixel near it yet (the transform's "far").
-_FAR = -1
+from gridcourier.runtime.motion.wallmap import FAR, WallField, nearest
 
 
 @dataclass
@@ -39,6 +37,8 @@ class Mover:
     radius: float
     appear_s: float
     clear_s: float
+    closest_m: float = math.inf
+    """The closest the robot's body came to it, metres (the simulator measures it)."""
 
     def present(self, t: float) -> bool:
         """Whether it stands there at time ``t``."""
@@ -83,48 +83,18 @@ class SimWorld:
 
     def _transform(self) -> list[int]:
         """Each pixel's nearest wall pixel (a flat index; off-grid walls are handled apart)."""
+        occupied = self.occupied
+        return nearest(self.width, self.height, lambda p: bool(occupied[p]))
+
+    def field(self) -> WallField:
+        """The robot's map of these walls (without the movers: no map knows them), the grid's
+        edge a wall too, as here: a border of wall pixels around it."""
         w, h = self.width, self.height
-        near = [_FAR] * (w * h)
-        for p in range(w * h):
-            if self.occupied[p]:
-                near[p] = p
-
-        def d2(p: int, q: int) -> int:
-            di, dj = p // w - q // w, p % w - q % w
-            return di * di + dj * dj
-
-        def relax(p: int, n: int) -> None:
-            q = near[n]
-            if q != _FAR and (near[p] == _FAR or d2(p, q) < d2(p, near[p])):
-                near[p] = q
-
-        for i in range(h):
-            for j in range(w):
-                p = i * w + j
-                if i:
-                    relax(p, p - w)
-                    if j:
-                        relax(p, p - w - 1)
-                    if j + 1 < w:
-                        relax(p, p - w + 1)
-                if j:
-                    relax(p, p - 1)
-            for j in range(w - 2, -1, -1):
-                relax(i * w + j, i * w + j + 1)
-        for i in range(h - 1, -1, -1):
-            for j in range(w - 1, -1, -1):
-                p = i * w + j
-                if i + 1 < h:
-                    relax(p, p + w)
-                    if j + 1 < w:
-                        relax(p, p + w + 1)
-                    if j:
-                        relax(p, p + w - 1)
-                if j + 1 < w:
-                    relax(p, p + 1)
-            for j in range(1, w):
-                relax(i * w + j, i * w + j - 1)
-        return near
+        rows = [b"\x01" * (w + 2)]
+        rows += [b"\x01" + bytes(self.occupied[i * w:(i + 1) * w]) + b"\x01" for i in range(h)]
+        rows.append(b"\x01" * (w + 2))
+        return WallField(w + 2, h + 2, self.k, b"".join(rows), top_y=self.top_y - 1 / self.k,
+                         left_x=-1 / self.k)
 
     def _square_distance(self, px: float, py: float, i: int, j: int) -> float:
         """From a point (pixel units) to pixel (i, j)'s square, pixels."""
@@ -144,7 +114,7 @@ class SimWorld:
         for i in range(max(0, ci - 1), min(self.height, ci + 2)):
             for j in range(max(0, cj - 1), min(w, cj + 2)):
                 q = self._nearest[i * w + j]
-                if q != _FAR:
+                if q != FAR:
                     best = min(best, self._square_distance(px, py, q // w, q % w))
         return best / self.k
 

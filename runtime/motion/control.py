@@ -39,10 +39,11 @@ from dataclasses import dataclass, field
 
 from gridcourier.decoder import Move
 from gridcourier.runtime.config import DriveConfig, SensorConfig
-from gridcourier.runtime.hardware.hardware import Clock, Hardware, HardwareError
+from gridcourier.runtime.hardware.hardware import Clock, Hardware, HardwareError, RangeReading
 from gridcourier.runtime.motion.fusion import Estimator, FusionConfig, Lost
 from gridcourier.runtime.motion.odometry import Pose
 from gridcourier.runtime.motion.pid import PID_START, PIDGains, PIDState, pid_update
+from gridcourier.runtime.motion.wallmap import WallField
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,11 @@ STILL_PERIODS = 15
 #: for the one committed to (the executor answers within a period or two).
 COMMIT_AHEAD_S = 0.15
 
+
+#: A range reading's sigma for the localiser: this much, metres, and this share of the distance
+#: (a VL53L1X's ranging noise, with room for the map's own error).
+RANGE_SIGMA_M = 0.015
+RANGE_SIGMA_REL = 0.01
 
 #: Held up by something in the way, the robot goes on once the way has been clear this long.
 RESUME_S = 0.3
@@ -143,7 +149,8 @@ class DriveController:
 
     def __init__(self, hardware: Hardware, clock: Clock, config: DriveConfig, *,
                  use_pid: bool = True, start: Pose | None = None, record_periods: bool = False,
-                 sensors: SensorConfig | None = None) -> None:
+                 sensors: SensorConfig | None = None, walls: WallField | None = None) -> None:
+        """``walls``: the robot's map of its floor; with range sensors it localises against it."""
         self.hw = hardware
         self.clock = clock
         self.cfg = config
@@ -184,6 +191,11 @@ class DriveController:
         self.front_m: float | None = None
         """The front range sensor's newest distance, metres (None: none yet)."""
         self._clear_since: float | None = None
+        self.walls = walls if self.sensors.range else None
+        cell = config.cell_m
+        self._mounts = [(a / cell, left / cell, yaw) for a, left, yaw in self.sensors.range_mounts]
+        self._ranged = [-math.inf] * len(self._mounts)
+        """When each range sensor's reading last taken was ranged."""
         self._silent_since: float | None = None
         self.on_blocked: Callable[[str], None] | None = None
         """Told ``blocked``, ``stuck`` and ``clear`` as something in the way holds the robot."""
@@ -350,6 +362,13 @@ class DriveController:
                 except Lost as exc:
                     self._lose(exc)
                     return
+        ranges = self.hw.read_ranges() if self.sensors.range else []
+        if self.walls is not None and self.lost is None:
+            try:
+                self._localise(ranges)
+            except Lost as exc:
+                self._lose(exc)
+                return
         goal = self._goal
         if goal is None:
             if self.duty != (0.0, 0.0):
@@ -363,7 +382,7 @@ class DriveController:
             self._passing(goal, ticks, dt)
         remaining, sign, skew = self._plan(goal, ticks)
         if self.sensors.range and goal.move is Move.FORWARD and goal.finished_at is None:
-            free = self._free_ahead(now, speeds)
+            free = self._free_ahead(now, speeds, ranges)
             if free < 0.0:  # no distance yet: stand
                 goal.last_progress_s = [now, now]
                 if self.duty != (0.0, 0.0):
@@ -415,12 +434,27 @@ class DriveController:
             if not goal.done.done():
                 goal.done.set_result(None)
 
-    def _free_ahead(self, now: float, speeds: tuple[float, float]) -> float:
+    def _localise(self, ranges: list[RangeReading]) -> None:
+        """Each new range reading is a fix against the map (sigma: the sensor's noise and a
+        quarter of a pixel of the map). Raises :class:`Lost`."""
+        assert self.walls is not None
+        walls, per_m = self.walls, 1.0 / self.cfg.cell_m
+        for reading in ranges:
+            n = reading.sensor
+            if not 0 <= n < len(self._mounts) or reading.t <= self._ranged[n]:
+                continue
+            self._ranged[n] = reading.t
+            if not math.isfinite(reading.metres) or reading.metres > self.sensors.range_max_m:
+                continue  # nothing in range says little
+            sigma = (RANGE_SIGMA_M + RANGE_SIGMA_REL * reading.metres) * per_m + 0.25 / walls.k
+            self.estimator.range_fix(reading.t, self._mounts[n], reading.metres * per_m, sigma, walls)
+
+    def _free_ahead(self, now: float, speeds: tuple[float, float], ranges: list[RangeReading]) -> float:
         """Ticks the robot may still drive before it is ``stop_gap_m`` short of what its front
         sensor sees: 0 once the sensor has said nothing for ``stale_s`` (held up), -1 while it
         has only just fallen silent (the robot stands, as before its first ranging)."""
         front = None
-        for reading in self.hw.read_ranges():
+        for reading in ranges:
             if reading.sensor == 0 and (front is None or reading.t > front.t):
                 front = reading
         self.front_m = front.metres if front is not None else None

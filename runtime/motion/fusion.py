@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from gridcourier.runtime.config import DriveConfig, SensorConfig
 from gridcourier.runtime.hardware.hardware import HardwareError, LineEdge
 from gridcourier.runtime.motion.odometry import Pose
+from gridcourier.runtime.motion.wallmap import WallField
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +99,17 @@ class FusionConfig:
     """A fix further than this many sigmas from the estimate is rejected..."""
     gate_min_cells: float = 0.12
     """...and further than this (model error the sigmas do not carry)."""
+    range_gate_sigma: float = 3.0
+    """A range reading further than this many sigmas from the map is someone or something else."""
+    range_gate_max_cells: float = 0.27
+    """...and never further than this from a wall of the map (8 cm in 0.30 m cells): a beam that
+    ends further from every wall met someone or something the map does not have."""
+    range_lost_after: int = 90
+    """This many range readings in a row that the map cannot explain (3 s of three sensors)...
+    """
+    range_lost_travel_cells: float = 1.7
+    """...over at least this much driving (0.5 m in 0.30 m cells; held up by a person in front,
+    the robot is not lost): it does not know where it is."""
     bias_ready_rad_s: float = math.radians(0.0015)
     """The robot moves once it knows the gyro's offset this well (about 5 s standing still)."""
 
@@ -116,6 +128,8 @@ class FusionConfig:
                    line_sigma_cells=cls.line_sigma_cells / s,
                    gate_min_cells=min(0.45, cls.gate_min_cells / s),
                    drift_rad_per_cell=cls.drift_rad_per_cell * math.sqrt(s),
+                   range_gate_max_cells=cls.range_gate_max_cells / s,
+                   range_lost_travel_cells=cls.range_lost_travel_cells / s,
                    roll_wander=cls.roll_wander * math.sqrt(s))
 
 
@@ -151,6 +165,12 @@ class Estimator:
         """Line pulses rejected (a speck, too short, or out of the gate)."""
         self._outliers = 0
         self._ready = False
+        self.range_fixes = 0
+        """Range readings taken against the map."""
+        self.range_rejected = 0
+        """Range readings the map could not explain (gated out)."""
+        self._range_outliers = 0
+        self._moved_since_fix = 0.0
 
     def placed_at(self, pose: Pose) -> None:
         """The robot has been put down at ``pose`` (by hand): the pose starts again from there,
@@ -214,6 +234,7 @@ class Estimator:
         self.x += ds * c
         self.y += ds * s
         self.h += dh
+        self._moved_since_fix += abs(ds)
         # P = F P F' + G Q G': F = I + E, the motion's Jacobian in (x, y, h, k, b, g), sparse;
         # Q the noise of the distance, of the heading change, of the floor's scale and of the
         # gyro's offset
@@ -353,6 +374,51 @@ class Estimator:
         # the correction holds for the recent past too: later fixes are placed on it
         self._history = deque(((t, x + dx, y + dy, hh + dh) for t, x, y, hh in self._history),
                               maxlen=self._history.maxlen)
+
+    # -- range fixes -------------------------------------------------------------------------
+    def range_fix(self, t: float, mount: tuple[float, float, float], distance: float, sigma: float,
+                  walls: WallField) -> bool:
+        """One range reading against the map: the beam from the sensor at ``mount`` (ahead, left,
+        yaw; cells and radians) reached ``distance`` cells at time ``t``; where it ends the map
+        should have a wall. Returns whether it was taken (a person, a chair, a reflection the
+        map does not know is gated out). Raises :class:`Lost` once the map disagrees with every
+        beam for long."""
+        pose = self._at(t) or (self.x, self.y, self.h)
+        x, y, h = pose
+        ahead, left, yaw = mount
+        c, s = math.cos(h), math.sin(h)
+        aim = h - yaw
+        ca, sa = math.cos(aim), math.sin(aim)
+        ex = x + ahead * c + left * s + distance * ca
+        ey = y + ahead * s - left * c + distance * sa
+        value, gx, gy = walls.value(ex, ey)
+        if gx * gx + gy * gy < 0.25:  # inside a wall, or between two: the field says nothing there
+            self.range_rejected += 1
+            return False
+        dex = -ahead * s + left * c - distance * sa
+        dey = ahead * c + left * s + distance * ca
+        jac = [gx, gy, gx * dex + gy * dey, 0.0, 0.0, 0.0]
+        r = sigma * sigma
+        s_var = sum(jac[i] * sum(self.P[i][j] * jac[j] for j in range(3)) for i in range(3)) + r
+        innovation = -value
+        gate = min(max(self.cfg.range_gate_sigma * math.sqrt(s_var), 2 * sigma),
+                   self.cfg.range_gate_max_cells)
+        if abs(innovation) > gate:
+            self.range_rejected += 1
+            self._range_outliers += 1
+            if (self._range_outliers >= self.cfg.range_lost_after
+                    and self._moved_since_fix >= self.cfg.range_lost_travel_cells):
+                self._range_outliers = 0
+                raise Lost(f"lost: {self.cfg.range_lost_after} range readings in a row disagree with the map "
+                           f"near ({self.x:.2f}, {self.y:.2f})")
+            return False
+        self._range_outliers = 0
+        self._moved_since_fix = 0.0
+        self.range_fixes += 1
+        dx, dy, dh = self._update(jac, innovation, r)
+        self._history = deque(((tt, hx + dx, hy + dy, hh + dh) for tt, hx, hy, hh in self._history),
+                              maxlen=self._history.maxlen)
+        return True
 
 
 def _diag(values: list[float]) -> Matrix:
