@@ -191,7 +191,15 @@ class RobotService(PlanIntake, CommandDesk):
                                      start=Pose.at(self.cell, self.heading), sensors=self.config.sensors,
                                      walls=self.walls)
         controller.on_button = lambda: self._latch_estop("estop button")
+        controller.on_blocked = self._blocked
         return controller
+
+    def _blocked(self, what: str) -> None:
+        """Something in the way holds the robot up (``blocked``, then ``stuck`` after ``stuck_s``, so a
+        console, a job or a coordinator can replan), or the way is ``clear`` again."""
+        front = self.controller.front_m
+        seen = "the front range sensor is silent" if front is None else f"something {front:.2f} m ahead"
+        self._event(what, cell=self.cell, reason=seen if what != "clear" else "the way is clear")
 
     def _restore(self, saved: SavedState | None) -> None:
         """Take the cell, heading and plan progress of the last run."""

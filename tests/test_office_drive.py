@@ -245,3 +245,33 @@ def test_a_map_the_beams_cannot_explain_is_lost_and_the_motors_stop() -> None:
 
     why, duty = asyncio.run(go())
     assert why.startswith("lost:") and duty == (0.0, 0.0)
+
+
+def test_the_service_reports_blocked_stuck_and_clear_as_events() -> None:
+    from gridcourier.protocol import Plan
+    from gridcourier.runtime.link.intake import ThreadChecker
+    from gridcourier.runtime.service import RobotService
+
+    async def go() -> list[dict[str, object]]:
+        clock = SimulatedClock()
+        course = corridor(60)
+        world = SimWorld.of_course(course)
+        sim = SimRobot(clock, cell=course.source, params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=world,
+                       sensors=GYRO_RANGE)
+        config = RuntimeConfig(course=course, start_cell=course.source, drive=SMALL,
+                               sensors=SensorConfig.of("range"))
+        service = RobotService(config, sim, clock, checker=ThreadChecker, walls=world.field())
+        task = asyncio.create_task(service.run())
+        await clock.sleep_until(0.1)
+        world.movers.append(Mover(20.5, 3.5, 2.0, 0.0, 14.0))  # in the way, for 14 s
+        plan = Plan(directions=tuple(Direction(2) for _ in range(50)), start=course.source)
+        service.submit_plan(plan, "test")
+        while not any(e["event"] == "clear" for e in service.events):
+            await clock.sleep_until(clock.now() + 0.1)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        return [e for e in service.events if e["event"] in ("blocked", "stuck", "clear")]
+
+    told = asyncio.run(go())
+    assert [e["event"] for e in told] == ["blocked", "stuck", "clear"]
+    assert "ahead" in str(told[0]["reason"])

@@ -26,7 +26,7 @@ COMMANDS = ("stop", "resume", "estop", "confirm", "cancel")
 #: Events a robot reports on its ``event`` topic.
 EVENTS = ("plan_accepted", "plan_rejected", "move_start", "move_done", "arrived", "fault", "stopped",
           "command_accepted", "command_rejected", "job_accepted", "job_rejected", "arrived_at", "waiting",
-          "job_done", "job_cancelled", "lost")
+          "job_done", "job_cancelled", "lost", "blocked", "stuck", "clear")
 
 MAX_MESSAGE_BYTES = 64_000
 
