@@ -51,7 +51,8 @@ def building(width_m: float, height_m: float, resolution_m: float, seed: int,
             centre = float(rng.uniform(x + 0.5 + door / 2, max(x + 0.6 + door / 2, x1 - 0.5 - door / 2)))
             wall_y = y0 if side == "north" else y1 - t
             box(centre - door / 2, wall_y, centre + door / 2, wall_y + t, FREE)
-            for _ in range(int(rng.integers(0, 3))):  # desks
+            desks = int(rng.integers(0, 3))
+            for _ in range(desks if x1 - x >= 2.4 else 0):  # desks (where a room has room for one)
                 dx, dy = float(rng.uniform(x + 0.8, x1 - 1.6)), float(rng.uniform(y0 + 0.8, y1 - 1.4))
                 box(dx, dy, dx + 1.2, dy + 0.6, WALL)
             rooms[f"{side} {number}"] = ((x + x1) / 2, y0 + 0.5 if side == "north" else y1 - 0.5)
