@@ -63,6 +63,10 @@ COMMIT_AHEAD_S = 0.15
 RANGE_SIGMA_M = 0.015
 RANGE_SIGMA_REL = 0.01
 
+#: A stall is ticks missing while the duty is this far above the deadband: just above it, a wheel
+#: braking to the creep speed turns too slowly to tick for a while, and is not stalled.
+STALL_MARGIN = 0.05
+
 #: Held up by something in the way, the robot goes on once the way has been clear this long.
 RESUME_S = 0.3
 
@@ -411,7 +415,7 @@ class DriveController:
                 errors[i] = vi - speeds[i]
                 duties[i] = sign[i] * max(0.0, min(1.0, ff + correction))
                 stalled_for = now - goal.last_progress_s[i]
-                if stalled_for > self.cfg.stall_s and abs(duties[i]) > self.cfg.deadband_of(i):
+                if stalled_for > self.cfg.stall_s and abs(duties[i]) > self.cfg.deadband_of(i) + STALL_MARGIN:
                     self._fail(goal, StallError(
                         f"{'left' if i == 0 else 'right'} wheel stalled: duty {abs(duties[i]):.2f} "
                         f"and no ticks for {stalled_for:.2f}s"))
