@@ -414,6 +414,10 @@ class DriveController:
                     correction = 0.0
                 errors[i] = vi - speeds[i]
                 duties[i] = sign[i] * max(0.0, min(1.0, ff + correction))
+                if abs(self.duty[i]) <= self.cfg.deadband_of(i) + STALL_MARGIN:
+                    # not driven last period: a stall's time counts from the first period it is
+                    # (a loop held up before the motion's first sample saw no ticks at zero duty)
+                    goal.last_progress_s[i] = now
                 stalled_for = now - goal.last_progress_s[i]
                 if stalled_for > self.cfg.stall_s and abs(duties[i]) > self.cfg.deadband_of(i) + STALL_MARGIN:
                     self._fail(goal, StallError(
