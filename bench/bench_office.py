@@ -39,7 +39,7 @@ from gridcourier.rl.floorplan import import_map
 from gridcourier.runtime.config import DriveConfig, SensorConfig
 from gridcourier.runtime.hardware.sim import sim_params_for
 from gridcourier.runtime.hardware.sim_drive import drive_simulated
-from gridcourier.runtime.hardware.sim_world import Mover, SimWorld
+from gridcourier.runtime.hardware.sim_world import SimWorld
 from gridcourier.runtime.motion import fusion
 
 CELL_M = 0.1
@@ -127,15 +127,10 @@ def obstacle_trials(count: int) -> dict[str, object]:
                                  obstacles=1)
         contacts += report.contacts
         held += report.blocked_events > 0
-        for mover in world.movers:  # how close the body came to it (the clearance counts walls too)
-            gaps.append(mover_gap(report, mover))
+        # how close the body came to each (the report's clearance counts the walls too)
+        gaps.extend(mover.closest_m for mover in world.movers)
     return {"trials": count, "contacts": contacts, "held_up": held,
             "least_gap_m": min(gaps) if gaps else None, "median_gap_m": median(gaps) if gaps else None}
-
-
-def mover_gap(report: object, mover: Mover) -> float:
-    """The closest the body came to one appearing obstacle (recorded by the simulator)."""
-    return mover.closest_m
 
 
 def localiser_cpu(periods: int = 3000) -> float:

@@ -76,8 +76,8 @@ def cmd_drive(args: argparse.Namespace, world_of: Callable[[Course, str], SimWor
         config = config.faster(args.speed)
     world = None
     if course is not None:
-        read = world_of is not None and args.course
-        world = world_of(course, args.course) if world_of is not None and read else SimWorld.of_course(course)
+        world = world_of(course, args.course) if world_of is not None and args.course \
+            else SimWorld.of_course(course)
     heading = start_heading(plan, args.heading)
     report = drive_simulated(list(plan.directions), start, heading, seed=args.seed,
                              use_pid=not args.no_pid, config=config, sensors=sensors,

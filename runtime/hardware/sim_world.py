@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from gridcourier.grid import Course
@@ -174,10 +174,6 @@ class SimWorld:
                 return inf
             if self._wall(i, j):
                 return s / k
-
-    def free_along(self, points: Iterable[tuple[float, float]], radius: float) -> bool:
-        """Whether a disc of ``radius`` cells fits at every point (clear of the walls)."""
-        return all(self.wall_clearance(x, y) > radius for x, y in points)
 
 
 class Appearances:
