@@ -29,6 +29,7 @@ from textual.app import ComposeResult, SystemCommand
 from textual.binding import Binding
 from textual.containers import Horizontal, VerticalScroll
 from textual.css.query import NoMatches
+from textual.message import Message
 from textual.screen import Screen
 from textual.widgets import Footer, Header, TabbedContent, TabPane
 
@@ -39,6 +40,7 @@ from gridcourier.console.jobs_app import JobsApp
 from gridcourier.console.jobs_panel import JobsPanel
 from gridcourier.console.links import RobotWatcher
 from gridcourier.console.messages import (
+    FromOutside,
     LinkChanged,
     Published,
     RobotMessage,
@@ -169,6 +171,13 @@ class ConsoleApp(JobsApp):
                         yield FleetPanel(self.settings.fleet, id="fleet")
         yield StatusLine(id="status")
         yield Footer()
+
+    async def _on_message(self, message: Message) -> None:
+        # A training thread, the broker watcher or a publish can report while the app is closing and
+        # its panels are being torn down: there is nothing left to show that on.
+        if isinstance(message, FromOutside) and self._exit:
+            return
+        await super()._on_message(message)
 
     def on_mount(self) -> None:
         """Focus the grid, start watching the broker, start the telemetry redraw timer."""

@@ -8,7 +8,11 @@ from gridcourier.protocol import RobotReport
 from gridcourier.rl.training import Progress, TrainResult
 
 
-class TrainProgress(Message):
+class FromOutside(Message):
+    """What a worker, a thread or the broker tells the UI: it can land while the app is closing."""
+
+
+class TrainProgress(FromOutside):
     """A learner's progress report, from its training thread."""
 
     def __init__(self, progress: Progress) -> None:
@@ -16,7 +20,7 @@ class TrainProgress(Message):
         self.progress = progress
 
 
-class TrainDone(Message):
+class TrainDone(FromOutside):
     """A learner finished (converged, ran out of budget or was cancelled)."""
 
     def __init__(self, result: TrainResult, purpose: str, revision: int) -> None:
@@ -28,7 +32,7 @@ class TrainDone(Message):
         """The course draft's revision when the run started: the result is stale after any edit."""
 
 
-class TrainFailed(Message):
+class TrainFailed(FromOutside):
     """A learner could not run (bad hyperparameters, torch missing, ...)."""
 
     def __init__(self, algo: str, reason: str) -> None:
@@ -37,7 +41,7 @@ class TrainFailed(Message):
         self.reason = reason
 
 
-class RobotMessage(Message):
+class RobotMessage(FromOutside):
     """A message from a robot's telemetry, state, availability or event topic."""
 
     def __init__(self, robot_id: str, name: str, data: RobotReport) -> None:
@@ -48,7 +52,7 @@ class RobotMessage(Message):
         """Typed: Telemetry, RobotState, RobotEvent, or ``online``/``offline``."""
 
 
-class LinkChanged(Message):
+class LinkChanged(FromOutside):
     """The broker connection came up or went down."""
 
     def __init__(self, connected: bool, detail: str) -> None:
@@ -57,7 +61,7 @@ class LinkChanged(Message):
         self.detail = detail
 
 
-class Published(Message):
+class Published(FromOutside):
     """A publish to one target finished: ``ok`` with where it went, or not with why."""
 
     def __init__(self, target: str, ok: bool, detail: str) -> None:
