@@ -5,9 +5,10 @@ Three processes, as on a robot: the runtime (``gridcourier runtime``, its real b
 ``rgpio`` for lgpio, ``pigpio`` for pigpio), an emulated GPIO daemon with the simulated physics
 behind its pins (tests/fake_rgpiod.py or tests/fake_pigpiod.py, and runtime/hardware/sim.py, in a helper
 process of their own) and mosquitto. The runtime drives a long plan from the broker, publishes
-telemetry at 10 Hz, and its process's CPU time (user + system, /proc) is read over a window of
-driving. Baseline in the same run: a bare 50 Hz asyncio loop (sleep to the next period, nothing
-else) in a process of its own, over the same window.
+telemetry at 10 Hz, and its process's CPU time (every thread's run time in the scheduler's
+nanoseconds, /proc/PID/task/*/schedstat; user + system ticks where the kernel keeps none) is read
+over a window of driving. Baseline in the same run: a bare 50 Hz asyncio loop (sleep to the next
+period, nothing else) in a process of its own, over the same window.
 
 Target: under 2% of one core (0.02 CPU s per s of driving). Medians of five windows of one drive:
 a single window swings by a quarter on a 2-core machine shared with the daemon and the broker.
@@ -98,9 +99,14 @@ asyncio.run(bridge())
 
 
 def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK_S
+    """CPU seconds of process ``pid`` so far, all its threads: the scheduler's own count (ns)
+    where the kernel keeps one, else user + system time (in clock ticks, 10 ms)."""
+    try:
+        return sum(int(Path(task, "schedstat").read_text().split()[0])
+                   for task in Path(f"/proc/{pid}/task").iterdir()) / 1e9
+    except (OSError, ValueError, IndexError):
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / TICK_S
 
 
 def serpentine(rows: int = 10, cols: int = 12) -> list[str]:
@@ -114,7 +120,7 @@ def serpentine(rows: int = 10, cols: int = 12) -> list[str]:
 
 
 def measure(backend: str, seconds: float, folder: Path, windows: int = 5,
-            telemetry_hz: float = 10.0) -> dict[str, Any]:
+            telemetry_hz: float = 10.0, profile: str | None = None) -> dict[str, Any]:
     """Median CPU shares over ``windows`` windows of one drive (the runtime's and the bare loop's)."""
     rig = subprocess.Popen([sys.executable, "-c", RIG.format(tests=str(ROOT / "tests"), root=str(ROOT),
                                                              backend=backend)],
@@ -140,6 +146,10 @@ def measure(backend: str, seconds: float, folder: Path, windows: int = 5,
                                           f"gridcourier/cpu-{backend}/telemetry"], stdout=subprocess.PIPE,
                                          text=True)
             time.sleep(3.0)  # warm up: the first moves, imports settled (a window, not a signal)
+            spy = None if profile is None else subprocess.Popen(
+                ["py-spy", "record", "-p", str(robot.pid), "-d", str(int(seconds)), "-r", "200", "-t",
+                 "-f", "speedscope" if profile.endswith(".json") else "flamegraph", "-o", profile],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             shares: list[tuple[float, float]] = []
             for _ in range(windows):
                 start = (time.monotonic(), cpu_s(robot.pid), cpu_s(bare.pid))
@@ -149,6 +159,8 @@ def measure(backend: str, seconds: float, folder: Path, windows: int = 5,
                 shares.append(((end[1] - start[1]) / wall, (end[2] - start[2]) / wall))
             telemetry.terminate()
             out, _ = telemetry.communicate(timeout=5)
+            if spy is not None:
+                spy.wait(timeout=30)
             states = [json.loads(line).get("state") for line in out.splitlines() if line.startswith("{")]
         finally:
             for proc in (robot, bare):
@@ -165,6 +177,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--backend", choices=("lgpio", "pigpio", "both"), default="both")
+    parser.add_argument("--profile", metavar="FILE", help="also sample the runtime with py-spy over the "
+                        "windows (FILE.svg: a flame graph, FILE.json: speedscope); it adds its own load")
     args = parser.parse_args()
     print(f"machine: {machine()}")
     backends = ["lgpio", "pigpio"] if args.backend == "both" else [args.backend]
@@ -174,7 +188,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for backend in backends:
             (Path(tmp) / backend).mkdir()
-            r = measure(backend, args.seconds, Path(tmp) / backend)
+            profile = None if args.profile is None else args.profile.replace(".", f"-{backend}.", 1)
+            r = measure(backend, args.seconds, Path(tmp) / backend, profile=profile)
             verdict = "met" if r["runtime"] < 0.02 else "NOT met"
             print(f"{backend:<8}  {r['wall_s']:5.1f}s   {r['runtime'] * 100:6.2f}% ({verdict:<7})"
                   f"               {r['bare'] * 100:6.2f}%        {r['runtime'] / max(r['bare'], 1e-9):5.1f}x"
