@@ -28,6 +28,8 @@ FREE_CHARS = frozenset(".G")
 BLOCKED_CHARS = frozenset("@OTSW")
 
 Cell = tuple[int, int]
+STEP = 64
+"""A move's cost in the units of :attr:`Graph.extra` (a clearance cost to a 64th of a move)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,9 +45,13 @@ class Graph:
     nbrs: list[list[int]]
     """vertex -> the free vertices one step up, left, right or down"""
     name: str = ""
+    extra: list[int] | None = None
+    """vertex -> what a move into it costs beyond the move, in :data:`STEP` units (a floor plan's
+    clearance, :mod:`gridcourier.rl.clearance`); None: every move costs the same"""
 
     @classmethod
-    def from_free(cls, free: Sequence[Sequence[bool]], name: str = "") -> Graph:
+    def from_free(cls, free: Sequence[Sequence[bool]], name: str = "",
+                  costs: Sequence[Sequence[float]] | None = None) -> Graph:
         rows = len(free)
         cols = len(free[0]) if rows else 0
         if rows * cols > MAX_CELLS:
@@ -56,7 +62,10 @@ class Graph:
         for r, c in cells:
             around = ((r - 1, c), (r, c - 1), (r, c + 1), (r + 1, c))
             nbrs.append([index[n] for n in around if n in index])
-        return cls(rows=rows, cols=cols, cells=cells, index=index, nbrs=nbrs, name=name)
+        extra = None if costs is None else [round(STEP * float(costs[r][c])) for r, c in cells]
+        if extra is not None and not any(extra):
+            extra = None
+        return cls(rows=rows, cols=cols, cells=cells, index=index, nbrs=nbrs, name=name, extra=extra)
 
     @property
     def size(self) -> int:
@@ -224,8 +233,12 @@ def read_map(path: str | Path) -> Graph:
                                                 error=CourseError))
         except CourseError as exc:
             raise FleetError(f"{p.name}: {exc}") from None
+        from gridcourier.rl.clearance import cell_costs
+
+        costs = cell_costs(course)
         return Graph.from_free([[(r, c) not in course.obstacles for c in range(course.cols)]
-                                for r in range(course.rows)], p.name)
+                                for r in range(course.rows)], p.name,
+                               None if costs is None else costs.tolist())
     return parse_text_map(text, p.name)
 
 

@@ -26,6 +26,7 @@ is lifted.
 
 from __future__ import annotations
 
+import heapq
 import random
 from collections import OrderedDict, deque
 from collections.abc import Iterable
@@ -33,7 +34,7 @@ from dataclasses import dataclass, field
 
 from gridcourier.errors import FleetError
 from gridcourier.fleet.distance import UNREACHABLE
-from gridcourier.fleet.instance import Graph
+from gridcourier.fleet.instance import STEP, Graph
 from gridcourier.fleet.lacam import Pibt
 from gridcourier.fleet.schedule import Move, Schedule
 
@@ -304,14 +305,19 @@ class Lifelong:
     # -- distances and parking
 
     def table(self, goal: int) -> list[int]:
-        """Moves from every cell to ``goal`` around the blocked cells (cached, least recently used out)."""
+        """Moves from every cell to ``goal`` around the blocked cells (cached, least recently used
+        out); on a graph with clearance costs, what the cheapest way costs, in STEP units: robots
+        are guided along the routes that keep their distance, and take the cheapest tasks."""
         tables = self._tables
         found = tables.get(goal)
         if found is not None:
             tables.move_to_end(goal)
             return found
         dist = [UNREACHABLE] * self.graph.size
-        if goal not in self._far:
+        extra = self.graph.extra
+        if goal in self._far:
+            pass
+        elif extra is None:
             dist[goal] = 0
             queue = [goal]
             nbrs = self._far_nbrs
@@ -321,6 +327,23 @@ class Lifelong:
                     if dist[w] == UNREACHABLE:
                         dist[w] = du
                         queue.append(w)
+        else:  # a floor plan's clearance: what the cheapest way costs, in STEP units (Dijkstra)
+            dist[goal] = 0
+            heap = [(0, goal)]
+            nbrs = self._far_nbrs
+            while heap:
+                du, u = heapq.heappop(heap)
+                if du > dist[u]:
+                    continue
+                dw = du + STEP + extra[u]  # a move from a neighbour into u
+                for w in nbrs[u]:
+                    if dw < dist[w]:
+                        dist[w] = dw
+                        heapq.heappush(heap, (dw, w))
+            # counted from where a move into each cell begins (its own cost in), so that the
+            # neighbour with the least is the one to move to; the goal still reads 0
+            at_goal = extra[goal]
+            dist = [d if d == UNREACHABLE else d + e - at_goal for d, e in zip(dist, extra, strict=True)]
         tables[goal] = dist
         if len(tables) > self._max_tables:
             tables.popitem(last=False)

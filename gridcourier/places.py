@@ -119,9 +119,15 @@ class MapFrame:
     """The floor-plan image the course was made from, relative to the course file (for pictures)."""
     resolution_m: float | None = None
     """Side of one pixel of that image, metres."""
+    clearance_m: float | None = None
+    """How far routes keep from obstacles where there is room (each move into a cell nearer an
+    obstacle than this costs more, as Nav2's inflation cost falls off with distance); None or 0:
+    routes are the shortest, whatever they pass."""
 
     def __post_init__(self) -> None:
         _number(self.cell_m, "map cell_m", 1e-3, 100.0)
+        if self.clearance_m is not None:
+            object.__setattr__(self, "clearance_m", _number(self.clearance_m, "map clearance_m", 0.0, 10.0))
         if not isinstance(self.origin, (tuple, list)) or len(self.origin) != 3:
             raise CourseError(f"map origin must be [x, y, yaw], got {self.origin!r:.60}")
         origin = tuple(_number(v, "map origin", -1e6, 1e6) for v in self.origin)
@@ -157,6 +163,8 @@ class MapFrame:
             data["image"] = self.image
         if self.resolution_m is not None:
             data["resolution_m"] = self.resolution_m
+        if self.clearance_m:
+            data["clearance_m"] = self.clearance_m
         return data
 
     @classmethod
@@ -164,13 +172,14 @@ class MapFrame:
         """Read the course file's ``map`` object, naming the field at fault."""
         if not isinstance(data, Mapping):
             raise CourseError(f"course map must be an object, got {type(data).__name__}")
-        unknown = sorted(set(data) - {"cell_m", "origin", "image", "resolution_m"})
+        unknown = sorted(set(data) - {"cell_m", "origin", "image", "resolution_m", "clearance_m"})
         if unknown:
             raise CourseError(f"course map has unknown field {unknown[0]!r:.60}")
         if "cell_m" not in data:
             raise CourseError("course map is missing field 'cell_m'")
         return cls(cell_m=data["cell_m"], origin=data.get("origin", (0.0, 0.0, 0.0)),
-                   image=data.get("image"), resolution_m=data.get("resolution_m"))
+                   image=data.get("image"), resolution_m=data.get("resolution_m"),
+                   clearance_m=data.get("clearance_m"))
 
 
 def parse_cell_text(text: str) -> Cell | None:

@@ -91,6 +91,9 @@ def _add_course_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                      help="inflate obstacles by the robot's radius (default 0)")
     imp.add_argument("--margin", type=float, default=0.0, metavar="METRES",
                      help="and by this much more clearance (default 0)")
+    imp.add_argument("--clearance", type=float, default=0.5, metavar="METRES",
+                     help="routes keep this far from obstacles where there is room, at a cost that "
+                          "falls off with distance (default 0.5; 0: the shortest routes)")
     imp.add_argument("--out", required=True, metavar="COURSE", help="write the course here (JSON)")
     imp.add_argument("--resolution", type=float, metavar="METRES", help="metres per pixel of a bare image")
     imp.add_argument("--origin", metavar="X,Y,YAW", help="a bare image's lower-left pose (default 0,0,0)")

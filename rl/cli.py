@@ -190,7 +190,8 @@ def cmd_course_import(args: argparse.Namespace) -> int:
 
     places = read_places_file(args.places) if args.places else None
     report = import_map(args.map, cell_m=args.cell, robot_radius_m=args.robot_radius, margin_m=args.margin,
-                        resolution_m=args.resolution, origin=_origin(args.origin), places=places,
+                        clearance_m=args.clearance, resolution_m=args.resolution, origin=_origin(args.origin),
+                        places=places,
                         source=args.source, destination=args.destination, name=args.name,
                         course_dir=Path(args.out).parent)
     course = require_solvable(report.course)

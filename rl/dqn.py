@@ -466,7 +466,7 @@ def _train(torch: Any, course: Course, cfg: DQNConfig, on_progress: ProgressCall
                 if on_progress is not None:
                     on_progress(Progress(ALGO, episodes, steps, eps, mean_ret, length,
                                          time.perf_counter() - t0))
-                if stop.update(length, clock=updates):
+                if stop.update(length, clock=updates, cost=mdp.path_cost(path)):
                     converged = True
                 elif cancel is not None and cancel.is_set():
                     cancelled = True

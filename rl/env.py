@@ -15,9 +15,13 @@ enter the destination  -1          the episode ends (terminal, value 0)
 
 Every move costs the same and nothing is paid for arriving, so an episode's return is minus the
 number of moves taken (minus one more per bump): maximising return *is* finding the shortest
-collision-free path. Starting the values at 0, above every true value, makes the learners
-optimistic, so they keep trying untried moves instead of settling on the first path that works
-(the flaw of the sparse 0/+1 reward).
+collision-free path. On a course that asks for clearance (:mod:`rl.clearance`) a move into a cell
+near an obstacle costs more by that cell's clearance cost (and a bump more still): maximising
+return is then finding the cheapest route, the one that keeps its distance where there is room.
+
+Starting the values at 0, above every true value, makes the learners optimistic, so they keep
+trying untried moves instead of settling on the first path that works (the flaw of the sparse
+0/+1 reward).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gridcourier.grid import Cell, Course
+from gridcourier.rl.clearance import WEIGHT, cell_costs, route_cost
 
 STEP_REWARD = -1.0
 BUMP_REWARD = -2.0
@@ -52,6 +57,8 @@ class GridMDP:
     """bool (S, 4): whether the action enters the destination."""
     free: np.ndarray
     """bool (S,): whether the state is a free cell."""
+    costs: np.ndarray | None = None
+    """float64 (rows, cols): each cell's clearance cost (:mod:`rl.clearance`), None without one."""
 
     @classmethod
     def from_course(cls, course: Course) -> GridMDP:
@@ -69,10 +76,22 @@ class GridMDP:
         ok = inside & free[nr_c, nc_c]
         here = np.arange(rows * cols)[:, None]
         next_state = np.where(ok, nr_c * cols + nc_c, here).astype(np.int64)
-        reward = np.where(ok, STEP_REWARD, BUMP_REWARD).astype(np.float32)
+        costs = cell_costs(course)
+        if costs is None:
+            reward = np.where(ok, STEP_REWARD, BUMP_REWARD).astype(np.float32)
+        else:  # a bump stays below the dearest move
+            entered = costs.ravel()[next_state]
+            reward = np.where(ok, STEP_REWARD - entered, BUMP_REWARD - WEIGHT).astype(np.float32)
         terminal = next_state == course.destination[0] * cols + course.destination[1]
         terminal &= ok
-        return cls(course, next_state, reward, terminal, free.ravel())
+        return cls(course, next_state, reward, terminal, free.ravel(), costs)
+
+    def path_cost(self, path: list[Cell] | None) -> float | None:
+        """What ``path`` costs (:func:`rl.clearance.route_cost`); None without a path or without
+        clearance (the length says it all then)."""
+        if path is None or self.costs is None:
+            return None
+        return route_cost(self.course, path, self.costs)
 
     @property
     def n_states(self) -> int:

@@ -210,20 +210,22 @@ def read_places_file(path: str | os.PathLike[str]) -> Any:
 
 
 def import_map(map_path: str | os.PathLike[str], *, cell_m: float, robot_radius_m: float = 0.0,
-               margin_m: float = 0.0, resolution_m: float | None = None,
+               margin_m: float = 0.0, clearance_m: float = 0.0, resolution_m: float | None = None,
                origin: tuple[float, float, float] = (0.0, 0.0, 0.0), places: Any = None,
                source: str | None = None, destination: str | None = None, name: str | None = None,
                course_dir: str | os.PathLike[str] | None = None) -> ImportReport:
     """Read a map (a ROS map YAML, or a bare PGM/PNG with ``resolution_m``) and make its course.
 
+    ``clearance_m``: how far routes keep from obstacles where there is room (:mod:`rl.clearance`).
     ``places``: a places document (:func:`gridcourier.places.read_places`); ``source`` and
     ``destination``: a place name or ``ROW,COL`` (else :func:`default_ends`); ``course_dir``: where
     the course will be written, so the image is recorded relative to it.
     """
     begun = time.perf_counter()
-    for label, value in (("--cell", cell_m), ("--robot-radius", robot_radius_m), ("--margin", margin_m)):
-        if not math.isfinite(value) or value < 0 or (label == "--cell" and value <= 0) or value > 100:
-            raise MapError(f"{label} must be a number of metres (above 0 for --cell, at most 100), "
+    for label, value, most in (("--cell", cell_m, 100), ("--robot-radius", robot_radius_m, 100),
+                               ("--margin", margin_m, 100), ("--clearance", clearance_m, 10)):
+        if not math.isfinite(value) or value < 0 or (label == "--cell" and value <= 0) or value > most:
+            raise MapError(f"{label} must be a number of metres (above 0 for --cell, at most {most}), "
                            f"got {value}")
     path = Path(map_path)
     if path.suffix.lower() in (".yaml", ".yml"):
@@ -246,7 +248,8 @@ def import_map(map_path: str | os.PathLike[str], *, cell_m: float, robot_radius_
     image_ref = str(info.image.resolve())
     if course_dir is not None:
         image_ref = os.path.relpath(info.image.resolve(), Path(course_dir).resolve())
-    frame = MapFrame(cell_m=cell_m, origin=info.origin, image=image_ref, resolution_m=info.resolution_m)
+    frame = MapFrame(cell_m=cell_m, origin=info.origin, image=image_ref, resolution_m=info.resolution_m,
+                     clearance_m=clearance_m or None)
     rows, cols = blocked.shape
     obstacles = frozenset((int(r), int(c)) for r, c in np.argwhere(blocked))
     # a provisional course (ends anywhere free) to resolve places and the ends against

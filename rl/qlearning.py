@@ -347,7 +347,7 @@ def train(
         steps += check_every * k
         sweeps += check_every
 
-        path = replay.mdp.argmax_path(replay.q)  # the stop rule needs its length only
+        path = replay.mdp.argmax_path(replay.q)  # the stop rule needs its length (and cost) only
         length = len(path) - 1 if path is not None else None
         mean_ret = ret_sum / ret_count if ret_count else None
         ret_sum, ret_count = 0.0, 0
@@ -355,7 +355,7 @@ def train(
         if on_progress is not None:
             on_progress(Progress(ALGO, episodes, steps, eps, mean_ret, length,
                                  time.perf_counter() - t0))
-        if stop.update(length, clock=sweeps):
+        if stop.update(length, clock=sweeps, cost=replay.mdp.path_cost(path)):
             converged = True
             break
         if cancel is not None and cancel.is_set():

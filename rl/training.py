@@ -9,6 +9,7 @@ from typing import Any
 
 from gridcourier.grid import Cell, Course, Direction, cells_to_directions
 from gridcourier.rl.bfs import shortest_length
+from gridcourier.rl.clearance import cell_costs, cheapest_cost, route_cost
 
 
 @dataclass(frozen=True)
@@ -57,19 +58,21 @@ class StopRule:
 
     patience: int
     span_per_move: float = 0.0
-    _last: int | None = None
+    _last: tuple[int, float | None] | None = None
     _streak: int = 0
     _since: float = 0.0
 
-    def update(self, path_length: int | None, clock: float = 0.0) -> bool:
-        """Record a check's greedy path length; True when training should stop."""
+    def update(self, path_length: int | None, clock: float = 0.0, cost: float | None = None) -> bool:
+        """Record a check's greedy path length (and, on a course with clearance, its cost: a
+        cheaper way of the same length is a change too); True when training should stop."""
         if path_length is None:
             self._last, self._streak = None, 0
             return False
-        if path_length == self._last:
+        key = (path_length, None if cost is None else round(cost, 6))
+        if key == self._last:
             self._streak += 1
         else:
-            self._last, self._streak, self._since = path_length, 1, clock
+            self._last, self._streak, self._since = key, 1, clock
         held = clock - self._since >= self.span_per_move * path_length
         return self._streak >= self.patience and held
 
@@ -106,6 +109,10 @@ class TrainResult:
     bfs_length: int | None
     curve: list[CurvePoint] = field(default_factory=list)
     config: dict[str, Any] = field(default_factory=dict)
+    path_cost: float | None = None
+    """On a course with clearance (:mod:`rl.clearance`): what the learned path costs."""
+    best_cost: float | None = None
+    """On a course with clearance: the cheapest route's cost (Dijkstra, after training)."""
 
     @property
     def directions(self) -> list[Direction]:
@@ -119,7 +126,10 @@ class TrainResult:
 
     @property
     def optimal(self) -> bool:
-        """Whether the learned path is as short as the BFS optimum (checked after training)."""
+        """Whether the learned path is as short as the BFS optimum (checked after training); on a
+        course with clearance, as cheap as the cheapest route (float32 values: to a millionth)."""
+        if self.best_cost is not None:
+            return self.path_cost is not None and self.path_cost <= self.best_cost * (1 + 1e-6) + 1e-9
         return self.path_length is not None and self.path_length == self.bfs_length
 
     def summary(self) -> dict[str, Any]:
@@ -134,6 +144,9 @@ class TrainResult:
             "optimal": self.optimal,
             "converged": self.converged,
             "cancelled": self.cancelled,
+            **({} if self.best_cost is None else {
+                "path_cost": None if self.path_cost is None else round(self.path_cost, 4),
+                "best_cost": round(self.best_cost, 4)}),
         }
 
 
@@ -150,7 +163,9 @@ def finish(
     curve: list[CurvePoint],
     config: dict[str, Any],
 ) -> TrainResult:
-    """Build the result, comparing against BFS only now that training is over."""
+    """Build the result, comparing against BFS (and the cheapest route, on a course with
+    clearance) only now that training is over."""
+    costs = cell_costs(course)
     return TrainResult(
         algo=algo,
         course=course,
@@ -163,4 +178,6 @@ def finish(
         bfs_length=shortest_length(course),
         curve=curve,
         config=config,
+        path_cost=None if costs is None or path is None else route_cost(course, path, costs),
+        best_cost=None if costs is None else cheapest_cost(course, costs),
     )
