@@ -1,8 +1,10 @@
 """The office robot on floor plans it has never seen: speed, arrival, clearance, obstacles, localiser CPU.
 
 Each floor plan is generated (:mod:`floorplans`, a new seed per run: corridor, rooms, doors, desks),
-imported at 0.1 m cells with the robot's radius and a margin, and a route of 200-500 moves found
-between two random free cells (breadth-first: the shortest). The simulated robot drives it with
+imported at 0.1 m cells with the robot's radius and a margin, and a route found between two random
+free cells 200-500 moves apart: with ``--clearance`` (0.5 m, course import's default) the cheapest
+one, which keeps its distance from walls where there is room (:mod:`rl.clearance`); with 0 the
+shortest (breadth-first). The simulated robot drives it with
 encoders, gyro and three range sensors, no line sensors, on the default floor (slip), among the
 plan's own pixels::
 
@@ -35,6 +37,7 @@ from gridcourier.grid import Course, Direction, cells_to_directions
 from gridcourier.launch.drive import floor_plan_world
 from gridcourier.places import MapFrame
 from gridcourier.rl.bfs import distances_from
+from gridcourier.rl.clearance import cheapest_path
 from gridcourier.rl.floorplan import import_map
 from gridcourier.runtime.config import DriveConfig, SensorConfig
 from gridcourier.runtime.hardware.sim import sim_params_for
@@ -68,7 +71,7 @@ def route(course: Course, rng: random.Random, least: int = 200,
     return None
 
 
-def office_routes(count: int, folder: Path) -> list[dict[str, object]]:
+def office_routes(count: int, folder: Path, clearance_m: float = 0.5) -> list[dict[str, object]]:
     results = []
     seed = 0
     while len(results) < count:
@@ -76,11 +79,13 @@ def office_routes(count: int, folder: Path) -> list[dict[str, object]]:
         img, _ = building(20.0, 15.0, 0.05, 1000 + seed)
         yaml = write_ros_map(folder / str(seed), "office", img, 0.05)
         course = import_map(yaml, cell_m=CELL_M, robot_radius_m=ROBOT_RADIUS_M + 0.02, margin_m=0.05,
-                            course_dir=yaml.parent).course
+                            clearance_m=clearance_m, course_dir=yaml.parent).course
         cells = route(course, random.Random(seed))
         if cells is None:
             continue
         course = course.with_changes(source=cells[0], destination=cells[-1])
+        if clearance_m:  # the route that keeps its distance between the same two cells
+            cells = cheapest_path(course) or cells
         path = folder / str(seed) / "course.json"
         path.write_text(json.dumps(course.to_dict()))
         world = floor_plan_world(course, str(path))
@@ -162,6 +167,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--routes", type=int, default=100)
     ap.add_argument("--trials", type=int, default=1000)
+    ap.add_argument("--clearance", type=float, default=0.5, help="the courses' clearance, metres (as "
+                    "course import's default; 0: the shortest routes)")
     args = ap.parse_args()
     smooth, stepwise = straight_speeds([10, 15, 20, 25, 30, 40])
     print(json.dumps({"straight_smooth_m_s": median(smooth), "straight_stepwise_m_s": median(stepwise),
@@ -172,7 +179,7 @@ def main() -> int:
     trials = obstacle_trials(args.trials)
     print(json.dumps(trials))
     with tempfile.TemporaryDirectory() as tmp:
-        runs = office_routes(args.routes, Path(tmp))
+        runs = office_routes(args.routes, Path(tmp), args.clearance)
     good = [r for r in runs if r["arrived"] and r["final_error_m"] <= 0.05  # type: ignore[operator]
             and r["heading_error_deg"] <= 3.0 and r["contacts"] == 0  # type: ignore[operator]
             and r["min_clearance_m"] >= ROBOT_RADIUS_M / 2]  # type: ignore[operator]
@@ -180,7 +187,7 @@ def main() -> int:
         return [float(r[name]) for r in runs]  # type: ignore[arg-type]
 
     finals = column("final_error_m")
-    print(json.dumps({"routes": len(runs), "within_targets": len(good),
+    print(json.dumps({"routes": len(runs), "clearance_m": args.clearance, "within_targets": len(good),
                       "final_error_m_median": median(finals), "final_error_m_p95": percentile(finals, 0.95),
                       "heading_error_deg_max": max(column("heading_error_deg")),
                       "min_clearance_m": min(column("min_clearance_m")),

@@ -88,17 +88,32 @@ def route_cost(course: Course, path: list[Cell], costs: np.ndarray | None = None
 
 
 def cheapest_cost(course: Course, costs: np.ndarray | None = None) -> float | None:
-    """The least :func:`route_cost` from source to destination (Dijkstra), None if unreachable:
-    the oracle the learners are checked against on a course with clearance."""
+    """The least :func:`route_cost` from source to destination, None if unreachable: the oracle
+    the learners are checked against on a course with clearance."""
+    found = _dijkstra(course, costs)
+    return None if found is None else found[0]
+
+
+def cheapest_path(course: Course, costs: np.ndarray | None = None) -> list[Cell] | None:
+    """One cheapest route from source to destination (cells, both ends), None if unreachable."""
+    found = _dijkstra(course, costs)
+    return None if found is None else found[1]
+
+
+def _dijkstra(course: Course, costs: np.ndarray | None) -> tuple[float, list[Cell]] | None:
     costs = cell_costs(course) if costs is None else costs
     extra = costs if costs is not None else np.zeros((course.rows, course.cols))
     goal = course.destination
     best = {course.source: 0.0}
+    came: dict[Cell, Cell] = {}
     heap = [(0.0, course.source)]
     while heap:
         d, here = heapq.heappop(heap)
         if here == goal:
-            return d
+            path = [here]
+            while path[-1] != course.source:
+                path.append(came[path[-1]])
+            return d, path[::-1]
         if d > best[here]:
             continue
         for direction in range(4):
@@ -108,5 +123,6 @@ def cheapest_cost(course: Course, costs: np.ndarray | None = None) -> float | No
             nd = d + 1.0 + float(extra[nxt[0], nxt[1]])
             if nd < best.get(nxt, math.inf):
                 best[nxt] = nd
+                came[nxt] = here
                 heapq.heappush(heap, (nd, nxt))
     return None

@@ -242,6 +242,10 @@ def import_map(map_path: str | os.PathLike[str], *, cell_m: float, robot_radius_
                        "the most is 500")
     np.logical_not(free, out=free)  # unknown is an obstacle: everything not free is inflated
     unsafe = inflate(free, radius_px)
+    edge = math.floor(radius_px + 1e-9)
+    if edge > 0:  # past the image's edge is unknown too: the robot keeps its radius from it
+        unsafe[:edge] = unsafe[-edge:] = True
+        unsafe[:, :edge] = unsafe[:, -edge:] = True
     pixels = (free.shape[1], free.shape[0])
     del free
     blocked = reduce_to_cells(unsafe, info.resolution_m, cell_m)

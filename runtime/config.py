@@ -240,6 +240,10 @@ class SensorConfig:
     """How far to each side of the centre the side sensors sit, metres."""
     range_max_m: float = 2.5
     """Beyond this the sensors see nothing, metres."""
+    range_cone_deg: float = 6.0
+    """Half-width of each range sensor's field of view, degrees (a VL53L1X with its region of
+    interest narrowed): a reading is the nearest surface anywhere in it, and the localiser
+    places it so (a door's jamb seen at the cone's edge is not a wall ahead)."""
     stop_gap_m: float = 0.07
     """The robot stops this far short of what the front sensor sees, metres."""
     stale_s: float = 0.25
@@ -315,7 +319,8 @@ class SensorConfig:
                 raise ConfigError(f"[sensors] {name} must be an integer {low}-{high}, got {value!r:.40}")
         ranges: tuple[tuple[str, float, float], ...] = (
             ("gyro_scale", 0.8, 1.2), ("line_ahead_m", 0.0, 1.0), ("range_ahead_m", 0.0, 1.0),
-            ("range_side_m", 0.0, 1.0), ("range_max_m", 0.1, 10.0), ("stop_gap_m", 0.02, 1.0),
+            ("range_side_m", 0.0, 1.0), ("range_max_m", 0.1, 10.0), ("range_cone_deg", 0.0, 15.0),
+            ("stop_gap_m", 0.02, 1.0),
             ("stale_s", 0.02, 2.0), ("stuck_s", 0.5, 3600.0),
             ("line_spacing_m", 0.005, 1.0), ("line_width_m", 0.001, 0.2), ("line_latency_s", 0.0, 0.05))
         for name, least, most in ranges:

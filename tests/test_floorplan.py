@@ -123,6 +123,18 @@ def test_a_free_cell_keeps_the_robot_clear_of_every_wall_and_unknown_pixel(tmp_p
     assert report.summary()["inflation_px"] == 4
 
 
+def test_free_pixels_at_the_images_edge_keep_the_robot_off_it(tmp_path: Path) -> None:
+    """Past the image's edge nothing is known: a map whose free space runs to the edge (a mapping
+    run that stopped there) gives no free cell whose robot would reach beyond it. (A course cell
+    0.15 m from an open edge was free, and the robot's body came 2 cm from it.)"""
+    img = np.full((40, 60), FREE, dtype=np.uint8)  # 3 m x 2 m, free to every edge
+    course = import_map(write_map(tmp_path, img), cell_m=0.1, robot_radius_m=0.15).course
+    free = [(r, c) for r in range(course.rows) for c in range(course.cols) if course.is_free((r, c))]
+    assert free and min(min(r, c, course.rows - 1 - r, course.cols - 1 - c) for r, c in free) == 2
+    plain = import_map(write_map(tmp_path, img), cell_m=0.1).course  # no radius: nothing to keep
+    assert not plain.obstacles
+
+
 @pytest.mark.parametrize("kind", ["P2", "P5-16", "PNG", "PNG-RGBA"])
 def test_every_image_format_gives_the_same_course(tmp_path: Path, kind: str) -> None:
     img = building(0.8)

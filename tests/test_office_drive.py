@@ -275,3 +275,55 @@ def test_the_service_reports_blocked_stuck_and_clear_as_events() -> None:
     told = asyncio.run(go())
     assert [e["event"] for e in told] == ["blocked", "stuck", "clear"]
     assert "ahead" in str(told[0]["reason"])
+
+
+def test_a_cell_just_short_of_a_wall_of_the_map_is_reached_while_an_obstacle_keeps_its_distance() -> None:
+    """The plan ends on a free cell whose centre is 0.15 m from the corridor's end wall: the body's
+    front stands 2 cm from it there, inside ``stop_gap_m``. The wall is the robot's own map's, where
+    its estimate says it should be: the robot drives to its cell without a word (it used to hold
+    there, blocked, then stuck, for ever). A person the map does not have, at the same place,
+    still stops it ``stop_gap_m`` short."""
+    course = corridor(42)
+    end = course.with_changes(obstacles=course.obstacles | {(r, 41) for r in range(1, 6)})
+
+    async def go(person: bool) -> tuple[str, float, list[str]]:
+        clock = SimulatedClock()
+        world = SimWorld.of_course(end)
+        sim = SimRobot(clock, cell=(3, 1), params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=world,
+                       sensors=GYRO_RANGE)
+        controller = DriveController(sim, clock, SMALL, start=Pose.at((3, 1), Direction.RIGHT),
+                                     sensors=GYRO_RANGE, walls=world.field())
+        told: list[str] = []
+        controller.on_blocked = told.append
+        if person:  # standing where the wall's face would be, 0.4 m before it
+            world.movers.append(Mover(39.0 - 4.0 + 0.5, 3.5, 0.5, 0.0, 1e9))
+        loop = asyncio.create_task(controller.run())
+        move = asyncio.create_task(controller.execute(Move.FORWARD, Pose.at((3, 39), Direction.RIGHT)))
+        while not move.done() and "stuck" not in told:
+            await clock.sleep_until(clock.now() + 0.05)
+        gap = world.clearance(sim.pose.x, sim.pose.y, clock.now()) * 0.1 - sim.params.body_radius_m
+        outcome = "arrived" if move.done() and move.exception() is None else "held"
+        move.cancel()
+        loop.cancel()
+        return outcome, gap, told
+
+    outcome, gap, told = asyncio.run(go(person=False))
+    assert outcome == "arrived" and told == [] and 0.005 < gap < 0.03
+    outcome, gap, told = asyncio.run(go(person=True))
+    assert outcome == "held" and told[:2] == ["blocked", "stuck"] and gap >= 0.05
+
+
+def test_a_beam_at_the_edge_of_the_cone_is_placed_there_not_at_its_centre() -> None:
+    """Facing down a corridor from 0.15 m off its upper wall, a sensor whose field of view is 6
+    degrees either side sees that wall at 1.43 m along the cone's edge (the door jamb case): with
+    the cone modelled the reading is the map's wall and is taken; placed at the centre of the
+    beam it is 1 cell short of any wall, an outlier."""
+    from gridcourier.runtime.motion.fusion import Estimator, FusionConfig
+
+    world = SimWorld.of_course(corridor(60))
+    walls = world.field()
+    seen = world.cast(3.0, 2.5, -math.radians(6.0), 30, 0.0)  # the upper wall's face is at y = 1
+    assert seen == pytest.approx(1.5 / math.sin(math.radians(6.0)))
+    for cone, taken in ((math.radians(6.0), True), (0.0, False)):
+        est = Estimator(FusionConfig.of(SMALL, GYRO_RANGE), Pose(3.0, 2.5, 0.0))
+        assert est.range_fix(0.0, (0.0, 0.0, 0.0), seen, 0.05, walls, cone) is taken

@@ -69,6 +69,13 @@ STALL_MARGIN = 0.05
 
 #: Held up by something in the way, the robot goes on once the way has been clear this long.
 RESUME_S = 0.3
+#: Where the map has a wall where the front sensor sees one, the robot may come this close to it
+#: (metres, a guard against touching it): the course says the cell is free for it, and the map's
+#: own walls are no surprise.
+MAP_GAP_M = 0.005
+#: How far a front distance may be from the map's (metres, besides the sensor's noise) to be the
+#: map's wall: the estimate's error and a pixel of the map.
+MAP_AGREE_M = 0.04
 
 
 class StallError(HardwareError):
@@ -198,6 +205,7 @@ class DriveController:
         self.walls = walls if self.sensors.range else None
         cell = config.cell_m
         self._mounts = [(a / cell, left / cell, yaw) for a, left, yaw in self.sensors.range_mounts]
+        self._cone = math.radians(self.sensors.range_cone_deg)
         self._ranged = [-math.inf] * len(self._mounts)
         """When each range sensor's reading last taken was ranged."""
         self._silent_since: float | None = None
@@ -455,7 +463,8 @@ class DriveController:
             if not math.isfinite(reading.metres) or reading.metres > self.sensors.range_max_m:
                 continue  # nothing in range says little
             sigma = (RANGE_SIGMA_M + RANGE_SIGMA_REL * reading.metres) * per_m + 0.25 / walls.k
-            self.estimator.range_fix(reading.t, self._mounts[n], reading.metres * per_m, sigma, walls)
+            self.estimator.range_fix(reading.t, self._mounts[n], reading.metres * per_m, sigma, walls,
+                                     self._cone)
 
     def _free_ahead(self, now: float, speeds: tuple[float, float], ranges: list[RangeReading]) -> float:
         """Ticks the robot may still drive before it is ``stop_gap_m`` short of what its front
@@ -476,7 +485,25 @@ class DriveController:
             return math.inf
         # it drove on since the ranging
         moved = (speeds[0] + speeds[1]) / 2 * (now - front.t)
-        return max(0.0, (front.metres - self.sensors.stop_gap_m) * self.cfg.ticks_per_m - moved)
+        gap = MAP_GAP_M if self._the_maps_wall(front.metres) else self.sensors.stop_gap_m
+        return max(0.0, (front.metres - gap) * self.cfg.ticks_per_m - moved)
+
+    def _the_maps_wall(self, metres: float) -> bool:
+        """Whether what the front sensor sees at ``metres`` is a wall of the robot's own map, where
+        the estimate says it should be (then the course's free cells are what limit the robot, as
+        a cell before a wall is a legal place to stop); anything the map does not have keeps its
+        distance of ``stop_gap_m``."""
+        if self.walls is None or self.lost is not None or not self._mounts:
+            return False
+        est, cell = self.estimator, self.cfg.cell_m
+        ahead, left, yaw = self._mounts[0]
+        c, s = math.cos(est.h), math.sin(est.h)
+        sx, sy = est.x + ahead * c + left * s, est.y + ahead * s - left * c
+        reach = (metres + MAP_AGREE_M) / cell + 1.0
+        offsets = (0.0, -self._cone, self._cone) if self._cone else (0.0,)
+        expected = min(self.walls.cast(sx, sy, est.h - yaw + off, reach) for off in offsets) * cell
+        tolerance = MAP_AGREE_M + 3 * (RANGE_SIGMA_M + RANGE_SIGMA_REL * metres)
+        return abs(metres - expected) <= tolerance
 
     def _held(self, goal: _Goal, free: float, remaining: float, now: float) -> bool:
         """Whether something in the way holds the robot where it is this period (motors off); it

@@ -109,7 +109,11 @@ class FusionConfig:
     """
     range_lost_travel_cells: float = 1.7
     """...over at least this much driving (0.5 m in 0.30 m cells; held up by a person in front,
-    the robot is not lost): it does not know where it is."""
+    the robot is not lost): it does not know where it is. As lost: one sensor whose readings the
+    map contradicts (it went on where the map has a wall) this many in a row over twice this
+    driving, whatever the others find (a front beam that the map explains the mirror way round in
+    a corridor does not vouch for a side beam that finds no wall where the map has one); a beam
+    that ends short of the map's wall met a person or a chair, and says nothing of being lost."""
     bias_ready_rad_s: float = math.radians(0.0015)
     """The robot moves once it knows the gyro's offset this well (about 5 s standing still)."""
 
@@ -171,6 +175,10 @@ class Estimator:
         """Range readings the map could not explain (gated out)."""
         self._range_outliers = 0
         self._moved_since_fix = 0.0
+        self._travelled = 0.0
+        self._beam_outliers: dict[tuple[float, float, float], tuple[int, float]] = {}
+        """each sensor's (mount's) readings in a row the map could not explain, and the driving
+        done at its last one it could"""
 
     def placed_at(self, pose: Pose) -> None:
         """The robot has been put down at ``pose`` (by hand): the pose starts again from there,
@@ -184,6 +192,9 @@ class Estimator:
         self._history.clear()
         self._pulses = [_Pulse(), _Pulse()]
         self._outliers = 0
+        self._range_outliers = 0
+        self._moved_since_fix = 0.0
+        self._beam_outliers.clear()
 
     # -- what the controller asks ------------------------------------------------------------
     @property
@@ -235,6 +246,7 @@ class Estimator:
         self.y += ds * s
         self.h += dh
         self._moved_since_fix += abs(ds)
+        self._travelled += abs(ds)
         # P = F P F' + G Q G': F = I + E, the motion's Jacobian in (x, y, h, k, b, g), sparse;
         # Q the noise of the distance, of the heading change, of the floor's scale and of the
         # gyro's offset
@@ -377,23 +389,32 @@ class Estimator:
 
     # -- range fixes -------------------------------------------------------------------------
     def range_fix(self, t: float, mount: tuple[float, float, float], distance: float, sigma: float,
-                  walls: WallField) -> bool:
+                  walls: WallField, cone: float = 0.0) -> bool:
         """One range reading against the map: the beam from the sensor at ``mount`` (ahead, left,
         yaw; cells and radians) reached ``distance`` cells at time ``t``; where it ends the map
-        should have a wall. Returns whether it was taken (a person, a chair, a reflection the
-        map does not know is gated out). Raises :class:`Lost` once the map disagrees with every
-        beam for long."""
+        should have a wall. A sensor whose field of view is ``cone`` radians either side sees the
+        nearest surface anywhere in it: the reading is placed at the centre or at either edge,
+        whichever the map puts nearest a wall. Returns whether it was taken (a person, a chair,
+        a reflection the map does not know is gated out). Raises :class:`Lost` once the map
+        disagrees with every beam for long."""
         pose = self._at(t) or (self.x, self.y, self.h)
         x, y, h = pose
         ahead, left, yaw = mount
         c, s = math.cos(h), math.sin(h)
-        aim = h - yaw
-        ca, sa = math.cos(aim), math.sin(aim)
-        ex = x + ahead * c + left * s + distance * ca
-        ey = y + ahead * s - left * c + distance * sa
-        value, gx, gy = walls.value(ex, ey)
+        sx, sy = x + ahead * c + left * s, y + ahead * s - left * c
+        best: tuple[float, float, float, float, float] | None = None
+        for off in ((0.0, -cone, cone) if cone else (0.0,)):
+            aim = h - yaw + off
+            ca, sa = math.cos(aim), math.sin(aim)
+            v, vx, vy = walls.value(sx + distance * ca, sy + distance * sa)
+            if best is None or abs(v) < abs(best[0]):
+                best = (v, vx, vy, ca, sa)
+        assert best is not None
+        value, gx, gy, ca, sa = best
+        beam = (sx, sy, h - yaw, distance, cone)
         if gx * gx + gy * gy < 0.25:  # inside a wall, or between two: the field says nothing there
             self.range_rejected += 1
+            self._contradicted(mount, beam, walls, self.cfg.range_gate_max_cells)
             return False
         dex = -ahead * s + left * c - distance * sa
         dey = ahead * c + left * s + distance * ca
@@ -406,12 +427,15 @@ class Estimator:
         if abs(innovation) > gate:
             self.range_rejected += 1
             self._range_outliers += 1
-            if (self._range_outliers >= self.cfg.range_lost_after
-                    and self._moved_since_fix >= self.cfg.range_lost_travel_cells):
+            cfg = self.cfg
+            if (self._range_outliers >= cfg.range_lost_after
+                    and self._moved_since_fix >= cfg.range_lost_travel_cells):
                 self._range_outliers = 0
-                raise Lost(f"lost: {self.cfg.range_lost_after} range readings in a row disagree with the map "
+                raise Lost(f"lost: {cfg.range_lost_after} range readings in a row disagree with the map "
                            f"near ({self.x:.2f}, {self.y:.2f})")
+            self._contradicted(mount, beam, walls, gate)
             return False
+        self._beam_outliers[mount] = (0, self._travelled)
         self._range_outliers = 0
         self._moved_since_fix = 0.0
         self.range_fixes += 1
@@ -419,6 +443,25 @@ class Estimator:
         self._history = deque(((tt, hx + dx, hy + dy, hh + dh) for tt, hx, hy, hh in self._history),
                               maxlen=self._history.maxlen)
         return True
+
+    def _contradicted(self, mount: tuple[float, float, float],
+                      beam: tuple[float, float, float, float, float], walls: WallField, gate: float) -> None:
+        """Count a reading the map could not explain against its sensor when the beam went on where
+        the map has a wall (one that ended short of it met a person or a chair the map does not
+        have, and says nothing of being lost); raise :class:`Lost` once one sensor has done that
+        ``range_lost_after`` times in a row over twice ``range_lost_travel_cells`` of driving."""
+        sx, sy, aim, distance, cone = beam
+        offsets = (0.0, -cone, cone) if cone else (0.0,)
+        expected = min(walls.cast(sx, sy, aim + off, distance + gate + 1.0) for off in offsets)
+        if distance <= expected + gate:
+            return
+        cfg = self.cfg
+        count, since = self._beam_outliers.get(mount, (0, self._travelled))
+        self._beam_outliers[mount] = (count + 1, since)
+        if count + 1 >= cfg.range_lost_after and self._travelled - since >= 2 * cfg.range_lost_travel_cells:
+            self._beam_outliers.clear()
+            raise Lost(f"lost: {cfg.range_lost_after} readings in a row of one range sensor go on where the "
+                       f"map has a wall, near ({self.x:.2f}, {self.y:.2f})")
 
 
 def _diag(values: list[float]) -> Matrix:

@@ -100,6 +100,20 @@ class WallField:
             field[p] = sign * min(cap, max(0.0, math.sqrt(di * di + dj * dj) - 0.5))
         self._field = field
 
+    def cast(self, x: float, y: float, heading: float, max_cells: float) -> float:
+        """How far a ray from (x, y) along ``heading`` goes before the map has a wall, cells
+        (sphere tracing the distance field, to a quarter of a pixel); ``math.inf`` beyond
+        ``max_cells``."""
+        dx, dy = math.cos(heading), math.sin(heading)
+        least = 0.25 / self.k
+        t = 0.0
+        while t <= max_cells:
+            gap = self.value(x + t * dx, y + t * dy)[0]
+            if gap <= least:
+                return t
+            t += gap
+        return math.inf
+
     def value(self, x: float, y: float) -> tuple[float, float, float]:
         """The signed distance at a point (cells) and its gradient ``(d/dx, d/dy)``; off the grid
         reads as inside a wall."""
