@@ -13,9 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from gridcourier.errors import ConfigError, PlanError
-from gridcourier.grid import Cell, Course
+from gridcourier.grid import Cell, Course, Direction
 from gridcourier.jobs import Job
 from gridcourier.protocol import CONTENT_ID_PREFIX, course_reference, load_plan, utc_now_iso
+from gridcourier.protocol.commands import MAX_RELOCATE_RADIUS_M
 
 
 def cmd_publish(args: argparse.Namespace) -> int:
@@ -118,13 +119,38 @@ def cmd_robot_command(args: argparse.Namespace) -> int:
         raise ConfigError("cmd needs a broker: give --mqtt URL or set GRIDCOURIER_MQTT")
     robot = args.robot or "courier-1"
     job_id, stop = getattr(args, "job", None), getattr(args, "stop", None)
-    timeout_s = args.timeout
+    at, heading = getattr(args, "at", None), getattr(args, "heading", None)
+    radius = getattr(args, "radius", None)
+    relocate = args.command == "relocate"
+    timeout_s = getattr(args, "timeout", None)
+    timeout_s = timeout_s if timeout_s is not None else 60.0 if relocate else 5.0
     if not 0 < timeout_s <= 600:
         raise ConfigError(f"--timeout must be between 0 and 600 seconds, got {timeout_s:g}")
+    if relocate and not at:
+        raise ConfigError("cmd relocate needs --at: a place of the robot's course or ROW,COL")
+    if not relocate and (at or heading is not None or radius is not None):
+        raise ConfigError("--at, --heading and --radius go with relocate only")
+    facing = None
+    if heading is not None:
+        try:
+            facing = Direction.parse(heading)
+        except ValueError as exc:
+            raise ConfigError(f"--heading: {exc}") from None
+    if radius is not None and not 0 <= radius <= MAX_RELOCATE_RADIUS_M:
+        raise ConfigError(f"--radius must be 0-{MAX_RELOCATE_RADIUS_M:g} metres, got {radius:g}")
     answer = asyncio.run(send_command(args.mqtt, robot, args.command, job_id=job_id, stop=stop,
-                                      timeout_s=timeout_s))
+                                      timeout_s=timeout_s, at=at, heading=facing, radius_m=radius))
     summary: dict[str, Any] = {"robot_id": robot, "command": args.command, "sent": True}
     summary |= ({"job_id": job_id} if job_id else {}) | ({"stop": stop} if stop is not None else {})
+    if relocate and answer is not None and answer.event != "command_rejected":
+        placed = answer.event == "relocated"
+        print(json.dumps(summary | {"answer": "relocated" if placed else "lost", "reason": answer.reason}
+                         | ({"cell": list(answer.cell), "heading": answer.heading.name}
+                            if placed and answer.cell is not None and answer.heading is not None else {})))
+        if not placed:
+            why = literal(answer.reason or "", oneline=True, limit=300)
+            print(f"gridcourier: error: {robot} could not relocate: {why}", file=sys.stderr)
+        return 0 if placed else 1
     if answer is None:
         print(json.dumps(summary | {"answer": None}))
         print(f"gridcourier: error: {robot} did not answer {args.command} within {timeout_s:g} s "

@@ -19,6 +19,7 @@ import aiomqtt
 import httpx
 
 from gridcourier.errors import NetworkError, PlanError
+from gridcourier.grid import Direction
 from gridcourier.jobs import Job
 from gridcourier.mqtt import Backoff, connection, keep_connected, subscribe
 from gridcourier.mqtt_url import Brokers
@@ -79,21 +80,26 @@ ANSWER_TIMEOUT_S = 5.0
 
 async def send_command(url: str, robot_id: str, name: str, *, timeout_s: float = ANSWER_TIMEOUT_S,
                        ca_file: str | None = None, job_id: str | None = None,
-                       stop: int | None = None) -> RobotEvent | None:
-    """Send ``name`` (stop, resume, estop, confirm, cancel) to ``robot_id`` (QoS 1, never retained)
-    and wait for its answer: ``command_accepted`` or ``command_rejected`` carrying the command's id,
-    or None when none came within ``timeout_s``. ``job_id`` and ``stop`` say which job and stop a
-    confirm or cancel is meant for."""
-    command = Command(command=name, id=uuid.uuid4().hex, job_id=job_id, stop=stop)
+                       stop: int | None = None, at: str | None = None, heading: Direction | None = None,
+                       radius_m: float | None = None) -> RobotEvent | None:
+    """Send ``name`` (stop, resume, estop, confirm, cancel, relocate) to ``robot_id`` (QoS 1, never
+    retained) and wait for its answer: ``command_accepted`` or ``command_rejected`` carrying the
+    command's id, or None when none came within ``timeout_s``. ``job_id`` and ``stop`` say which
+    job and stop a confirm or cancel is meant for. A ``relocate`` (``at``, ``heading``,
+    ``radius_m``) is followed to its end: ``relocated``, or ``lost`` with why (its scan and
+    search take seconds)."""
+    command = Command(command=name, id=uuid.uuid4().hex, job_id=job_id, stop=stop, at=at, heading=heading,
+                      radius_m=radius_m)
+    ends = ("command_rejected", "relocated", "lost") if name == "relocate" else \
+        ("command_accepted", "command_rejected")
 
     async def send() -> None:
         await _publish_once(url, robot_id, "cmd", command.to_json(), retain=False,
                             what=f"send {name} through", timeout_s=timeout_s, ca_file=ca_file)
 
     try:
-        return await watch_events(url, robot_id, lambda e: e.command_id == command.id,
-                                  ("command_accepted", "command_rejected"), lambda e: None, ready=send,
-                                  timeout_s=timeout_s, ca_file=ca_file)
+        return await watch_events(url, robot_id, lambda e: e.command_id == command.id, ends, lambda e: None,
+                                  ready=send, timeout_s=timeout_s, ca_file=ca_file)
     except NoAnswer:
         return None
 

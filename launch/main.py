@@ -226,17 +226,25 @@ def _add_server_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
                               "(write token from $GRIDCOURIER_BLOB_TOKEN)")
     publish.add_argument("--key-file", metavar="PATH", help="sign the plan with this key (HMAC-SHA256)")
     publish.set_defaults(handler=_lazy("gridcourier.console.cli:cmd_publish"))
-    cmd = sub.add_parser("cmd", help="send stop, estop or resume, or a job's confirm or cancel (MQTT)")
-    cmd.add_argument("command", choices=("stop", "estop", "resume", "confirm", "cancel"),
+    cmd = sub.add_parser("cmd", help="send stop, estop or resume, a job's confirm or cancel, or where a "
+                                     "robot is (relocate) (MQTT)")
+    cmd.add_argument("command", choices=("stop", "estop", "resume", "confirm", "cancel", "relocate"),
                      help="what the robot should do")
     cmd.add_argument("--mqtt", metavar="URL", help="broker, mqtt[s]://[user:pass@]host[:port] (required)")
     cmd.add_argument("--robot", metavar="ID", help="robot id (default courier-1)")
     cmd.add_argument("--job", metavar="ID", help="confirm/cancel: only if this is the robot's current job")
     cmd.add_argument("--stop", type=int, metavar="N",
                      help="confirm: only if the job waits at stop N (0-based)")
-    cmd.add_argument("--timeout", type=float, default=5.0, metavar="SECONDS",
-                     help="how long to wait for the robot's answer (default 5); exit 0 only if it took "
-                          "the command, 1 if it refused, 3 if nobody answered")
+    cmd.add_argument("--at", metavar="WHERE", help="relocate: where the robot is, a place of its course or "
+                     "ROW,COL (with range sensors: near there; it turns once and finds itself)")
+    cmd.add_argument("--heading", metavar="DIR", help="relocate: the way it faces, left/up/right/down "
+                     "(needed without range sensors)")
+    cmd.add_argument("--radius", type=float, metavar="METRES",
+                     help="relocate: how far from --at it may be (default 1; 0: exactly there)")
+    cmd.add_argument("--timeout", type=float, metavar="SECONDS",
+                     help="how long to wait for the robot's answer (default 5; relocate: 60, to its end); "
+                          "exit 0 only if it took the command (relocate: found itself), 1 if it refused, "
+                          "3 if nobody answered")
     deliver = sub.add_parser("deliver", help="plan a delivery of stops on a course and send it to a robot")
     deliver.add_argument("course", metavar="COURSE", nargs="?",
                          help="course file (its places name the stops); not with --job")

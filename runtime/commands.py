@@ -56,6 +56,9 @@ class CommandDesk:
     def stop_now(self, reason: str) -> None:
         raise NotImplementedError
 
+    def _relocate(self, cmd: Command) -> str | None:
+        raise NotImplementedError
+
     def on_command(self, payload: bytes, retained: bool = False) -> None:
         """A command's bytes: parsed, acted on, and answered (``command_accepted``/``_rejected``)."""
         try:
@@ -144,6 +147,8 @@ class CommandDesk:
             self._answer(cmd, refusal, **where)
         elif cmd.command in ("confirm", "cancel"):
             self._answer(cmd, self.jobs.command(cmd))
+        elif cmd.command == "relocate":
+            self._answer(cmd, self._relocate(cmd))
         else:
             self._answer(cmd, self._robot_command(cmd.command))
 

@@ -27,6 +27,7 @@ from typing import Any
 from gridcourier.decoder import Move
 from gridcourier.grid import Cell, Direction
 from gridcourier.protocol import (
+    Command,
     Plan,
     RobotEvent,
     RobotState,
@@ -51,6 +52,7 @@ from gridcourier.runtime.motion.drive import Progress, execute_plan
 from gridcourier.runtime.motion.fusion import Lost
 from gridcourier.runtime.motion.odometry import Pose
 from gridcourier.runtime.motion.wallmap import WallField
+from gridcourier.runtime.relocation import Relocation
 from gridcourier.signing import load_key
 
 log = logging.getLogger(__name__)
@@ -62,7 +64,7 @@ STATE_LOOK_S = 0.1
 Publish = Callable[[str, str, int, bool], None]
 
 
-class RobotService(PlanIntake, CommandDesk):
+class RobotService(PlanIntake, Relocation, CommandDesk):
     """The robot: takes plans and commands, drives, and reports.
 
     It builds no link: the composition root (:mod:`gridcourier.launch.robot`) hands it ``publish``
@@ -112,6 +114,9 @@ class RobotService(PlanIntake, CommandDesk):
         self.link_problem: str | None = None
         """Why the robot stopped and takes no plan: its commands' connection is down too long."""
         self._link_changed = asyncio.Event()
+        self._relocation: tuple[Command, Cell] | None = None
+        """a ``relocate`` being carried out (its scan and search)"""
+        self._relocation_wake = asyncio.Event()
         self._restate = False
         self.publish: Publish = publish or (lambda *_: None)
         # The latest events, newest last; bounded, since the service runs for months.
@@ -274,6 +279,7 @@ class RobotService(PlanIntake, CommandDesk):
                 tg.create_task(self._state_loop(), name="state")
                 tg.create_task(self.jobs.run(), name="jobs")
                 tg.create_task(self._link_guard(), name="link-guard")
+                tg.create_task(self._relocator(), name="relocate")
                 interval = watchdog_interval_s()
                 if interval:
                     tg.create_task(self._watchdog(interval), name="watchdog")

@@ -42,6 +42,7 @@ class PlanIntake:
     course: Course | None
     fault_from_state: str | None
     link_problem: str | None
+    _relocation: object | None
     jobs: JobRunner
     releases: Releases
     vda: VdaVehicle | None
@@ -188,7 +189,9 @@ class PlanIntake:
             except PlanError as exc:  # what the plan itself says: refused again whenever it comes
                 self._refuse(None, plan.plan_id, source, reason=str(exc))
                 return False
-        refusal = self.fault_from_state or self.link_problem or future_problem(
+        finding = "the robot is finding where it is (relocate): send the plan once it is placed" \
+            if self._relocation is not None else None
+        refusal = self.fault_from_state or self.link_problem or finding or future_problem(
             plan.created_at, datetime.now(UTC), "plan")
         if refusal is not None:
             self._refuse(key, plan.plan_id, source, reason=refusal)

@@ -76,6 +76,8 @@ MAP_GAP_M = 0.005
 #: How far a front distance may be from the map's (metres, besides the sensor's noise) to be the
 #: map's wall: the estimate's error and a pixel of the map.
 MAP_AGREE_M = 0.04
+#: A scan turns at this share of the turning speed (more readings a degree, less slip).
+SCAN_SPEED = 0.35
 
 
 class StallError(HardwareError):
@@ -209,6 +211,9 @@ class DriveController:
         self._ranged = [-math.inf] * len(self._mounts)
         """When each range sensor's reading last taken was ranged."""
         self._silent_since: float | None = None
+        self._scan: list[tuple[float, int, float]] | None = None
+        """While :meth:`scan` turns: each range reading, with the turn so far (see relocalise)."""
+        self._scan_from = 0.0
         self.on_blocked: Callable[[str], None] | None = None
         """Told ``blocked``, ``stuck`` and ``clear`` as something in the way holds the robot."""
 
@@ -293,11 +298,34 @@ class DriveController:
         """Where the robot thinks it is: the estimate of encoders and sensors."""
         return self.estimator.pose
 
-    def relocate(self, pose: Pose) -> None:
-        """The operator has put the robot at ``pose``: estimate from there, and drive again."""
-        self.estimator.placed_at(pose)
+    def relocate(self, pose: Pose, sigma_cells: float = 0.02, sigma_rad: float = math.radians(1.0)) -> None:
+        """The operator has put the robot at ``pose`` (or a scan found it there, that sure):
+        estimate from there, and drive again."""
+        self.estimator.placed_at(pose, sigma_cells, sigma_rad)
         self.lost = None
         log.info("relocated to (%.2f, %.2f)", pose.x, pose.y)
+
+    async def scan(self) -> list[tuple[float, int, float]]:
+        """Turn once where the robot stands (four quarter turns at a third of the turning speed),
+        keeping each range reading with how far it had turned since the start (radians) and its
+        distance (cells): what :func:`runtime.motion.relocalise.search` places the robot by. The
+        estimate is not believed meanwhile (no fixes; a lost robot may turn); EStopError,
+        StallError or HardwareError end it."""
+        if not self.sensors.range:
+            raise ValueError("a scan needs range sensors")
+        lost, self.lost = self.lost, None
+        factor, self.speed_factor = self.speed_factor, SCAN_SPEED
+        est = self.estimator
+        self._scan, self._scan_from = [], est.h
+        try:
+            for k in range(1, 5):
+                await self.execute(Move.LEFT, Pose(est.x, est.y, self._scan_from + k * math.pi / 2))
+            return self._scan
+        finally:
+            self._scan = None
+            self.speed_factor = factor
+            if self.lost is None:
+                self.lost = lost  # until relocated
 
     def resume(self) -> None:
         """Release the e-stop."""
@@ -368,14 +396,16 @@ class DriveController:
                     still=self._still_periods >= STILL_PERIODS)
         if self.sensors.lines:
             edges = self.hw.read_lines()
-            if self.lost is None:  # (once lost, the fixes cannot be placed until relocated)
+            if self.lost is None and self._scan is None:  # (lost, or scanning: not placed)
                 try:
                     est.lines(edges)
                 except Lost as exc:
                     self._lose(exc)
                     return
         ranges = self.hw.read_ranges() if self.sensors.range else []
-        if self.walls is not None and self.lost is None:
+        if self._scan is not None:
+            self._keep_scan(ranges)
+        elif self.walls is not None and self.lost is None:
             try:
                 self._localise(ranges)
             except Lost as exc:
@@ -449,6 +479,18 @@ class DriveController:
             self._goal = None
             if not goal.done.done():
                 goal.done.set_result(None)
+
+    def _keep_scan(self, ranges: list[RangeReading]) -> None:
+        assert self._scan is not None
+        per_m = 1.0 / self.cfg.cell_m
+        for reading in ranges:
+            n = reading.sensor
+            if not 0 <= n < len(self._mounts) or reading.t <= self._ranged[n]:
+                continue
+            self._ranged[n] = reading.t
+            if math.isfinite(reading.metres) and reading.metres <= self.sensors.range_max_m:
+                turned = self.estimator.heading_at(reading.t) - self._scan_from
+                self._scan.append((turned, n, reading.metres * per_m))
 
     def _localise(self, ranges: list[RangeReading]) -> None:
         """Each new range reading is a fix against the map (sigma: the sensor's noise and a

@@ -180,11 +180,11 @@ class Estimator:
         """each sensor's (mount's) readings in a row the map could not explain, and the driving
         done at its last one it could"""
 
-    def placed_at(self, pose: Pose) -> None:
-        """The robot has been put down at ``pose`` (by hand): the pose starts again from there,
-        with a hand's uncertainty; what was learnt of the floor and the gyro is kept."""
+    def placed_at(self, pose: Pose, sigma_cells: float = 0.02, sigma_rad: float = math.radians(1.0)) -> None:
+        """The robot has been put down at ``pose`` (by hand, or found there by a scan): the pose
+        starts again from there, that sure of it; what was learnt of the floor and the gyro is kept."""
         self.x, self.y, self.h = pose.x, pose.y, pose.heading_rad
-        fresh = _diag([0.02 ** 2, 0.02 ** 2, math.radians(1.0) ** 2])
+        fresh = _diag([sigma_cells ** 2, sigma_cells ** 2, sigma_rad ** 2])
         for i in range(N):
             for j in range(N):
                 if i < 3 or j < 3:
@@ -315,6 +315,11 @@ class Estimator:
                 self._fix(edge.sensor, start - self.cfg.line_latency_s, edge.t - self.cfg.line_latency_s)
 
     # -- line fixes --------------------------------------------------------------------------
+    def heading_at(self, t: float) -> float:
+        """The estimated heading at time ``t`` (the newest where the history does not reach)."""
+        then = self._at(t)
+        return self.h if then is None else then[2]
+
     def _at(self, t: float) -> tuple[float, float, float] | None:
         """The estimate as it was at time ``t``, interpolated; None outside the history."""
         hist = self._history
