@@ -171,6 +171,9 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
     drive.add_argument("--sim-obstacles", type=int, metavar="N",
                        help="N people or objects appear 0.3-2 m ahead of the robot at random moments and "
                             "clear again (needs a course)")
+    drive.add_argument("--sim-people", type=int, metavar="N",
+                       help="N people walk across the robot's way 0.3-2 m ahead, from 1-2 m to a side, at "
+                            "0.8-1.4 m/s (needs a course)")
     drive.add_argument("--floor", choices=("default", "calibrated", "carpet"), default="default",
                        help="the simulated floor's turn slip and rolling (default: as hard as a real one)")
     drive.add_argument("--json", action="store_true", help="print one JSON object")

@@ -65,6 +65,11 @@ def cmd_drive(args: argparse.Namespace, world_of: Callable[[Course, str], SimWor
         raise PlanError(f"--sim-obstacles must be between 0 and 10000, got {obstacles}")
     if obstacles and course is None:
         raise PlanError("--sim-obstacles needs a course (--course, or a plan that carries one)")
+    people = getattr(args, "sim_people", None)
+    if people is not None and not 0 <= people <= 10_000:
+        raise PlanError(f"--sim-people must be between 0 and 10000, got {people}")
+    if people and course is None:
+        raise PlanError("--sim-people needs a course (--course, or a plan that carries one)")
     # the simulated robot is calibrated for the course's cells (its wheels are known exactly)
     config = DriveConfig()
     if course is not None and course.frame is not None:
@@ -82,7 +87,7 @@ def cmd_drive(args: argparse.Namespace, world_of: Callable[[Course, str], SimWor
     report = drive_simulated(list(plan.directions), start, heading, seed=args.seed,
                              use_pid=not args.no_pid, config=config, sensors=sensors,
                              params=sim_params_for(sensors, floor=FLOORS[args.floor], cell_m=config.cell_m),
-                             world=world, obstacles=obstacles or 0)
+                             world=world, obstacles=obstacles or 0, people=people or 0)
     if args.json:
         print(json.dumps(report.to_dict()))
     else:
@@ -94,8 +99,9 @@ def cmd_drive(args: argparse.Namespace, world_of: Callable[[Course, str], SimWor
               f"{report.heading_error_deg:.1f} deg, {report.mean_speed_m_s:.2f} m/s on average")
         if report.min_clearance_m is not None:
             print(f"closest to a wall or an obstacle: {report.min_clearance_m:.3f} m; contacts: "
-                  f"{report.contacts}; held up {report.blocked_events} times by {report.obstacles} "
-                  "obstacles that appeared")
+                  f"{report.contacts} ({report.contacts_standing} while it stood); held up "
+                  f"{report.blocked_events} times by {report.obstacles} obstacles that appeared and "
+                  f"{report.people} people who walked across")
         if report.lost:
             print(report.lost)
     return 0 if report.arrived else 1

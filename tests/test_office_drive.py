@@ -327,3 +327,22 @@ def test_a_beam_at_the_edge_of_the_cone_is_placed_there_not_at_its_centre() -> N
     for cone, taken in ((math.radians(6.0), True), (0.0, False)):
         est = Estimator(FusionConfig.of(SMALL, GYRO_RANGE), Pose(3.0, 2.5, 0.0))
         assert est.range_fix(0.0, (0.0, 0.0, 0.0), seen, 0.05, walls, cone) is taken
+
+
+def test_people_walk_across_and_the_robot_reports_who_it_met_and_how() -> None:
+    """A person is a disc that walks: the sensors see it where it is at that moment; ``people``
+    walk across the robot's way (``drive --sim-people``), and the drive says how many there were
+    and how many of its contacts came while it stood (someone walking into it)."""
+    world = SimWorld.of_course(corridor(60, width=41))
+    walker = Mover(20.0, 5.0, 1.0, 0.0, 10.0, vx=0.0, vy=10.0)  # 1 m/s across, in 0.1 m cells
+    world.movers.append(walker)
+    assert walker.at(1.5) == (20.0, 20.0)
+    assert world.cast(10.0, 20.0, 0.0, 30, 1.5) == pytest.approx(9.0)  # in the way at 1.5 s
+    assert world.cast(10.0, 20.0, 0.0, 30, 0.1) == math.inf  # not yet
+    course = corridor(80, width=41)
+    report = drive_simulated([2] * 70, (20, 1), Direction.RIGHT, seed=4, config=SMALL, sensors=GYRO_RANGE,
+                             params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=SimWorld.of_course(course),
+                             people=2)
+    assert report.people == 2 and report.arrived and report.lost is None
+    assert 0 <= report.contacts_standing <= report.contacts
+    assert {"people", "contacts_standing"} <= set(report.to_dict())

@@ -154,10 +154,14 @@ class SimRobot:
         """The closest the body has come to a wall or a mover (from the true pose)."""
         self.contacts = 0
         """How many times the body touched one."""
+        self.contacts_standing = 0
+        """Of those, how many while the robot stood (a person walking into it)."""
         self._touching = False
         self._next_clearance_s = 0.0
         self.appearances: Appearances | None = None
         """Who steps into the robot's way (``drive --sim-obstacles``), set by the caller."""
+        self.walkers: Appearances | None = None
+        """Who walks across it (``drive --sim-people``), set by the caller."""
         self.speed_m_s = 0.0
         """The robot's true speed along its heading."""
         self.first_moved_s: float | None = None
@@ -212,12 +216,15 @@ class SimRobot:
         self.min_clearance_m = min(self.min_clearance_m, gap)
         for mover in self.world.movers:
             if mover.present(t):
-                apart = math.hypot(pose.x - mover.x, pose.y - mover.y) - mover.radius
+                mx, my = mover.at(t)
+                apart = math.hypot(pose.x - mx, pose.y - my) - mover.radius
                 near = apart * p.cell_m - p.body_radius_m
                 mover.closest_m = min(mover.closest_m, near)
         touching = gap <= 0.0
         if touching and not self._touching:
             self.contacts += 1
+            if self.speed_m_s < 0.02:
+                self.contacts_standing += 1  # walked into while it stood (a person from the side)
         self._touching = touching
 
     def close(self) -> None:
@@ -294,8 +301,9 @@ class SimRobot:
             if self.first_moved_s is None and (v or yaw):
                 self.first_moved_s = self._t
             if self.world is not None:
-                if self.appearances is not None:
-                    self.appearances.tick(self._t, pose.x, pose.y, pose.heading_rad, self.speed_m_s)
+                for appearing in (self.appearances, self.walkers):
+                    if appearing is not None:
+                        appearing.tick(self._t, pose.x, pose.y, pose.heading_rad, self.speed_m_s)
                 if self.ranges.mounts:
                     self.ranges.advance(self._t, pose.x, pose.y, pose.heading_rad, self.world)
                 if moving:

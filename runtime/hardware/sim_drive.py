@@ -50,6 +50,10 @@ class SimDriveReport:
     """Times something in the way held the robot up."""
     obstacles: int = 0
     """Obstacles that appeared in front of it."""
+    people: int = 0
+    """People who walked across its way."""
+    contacts_standing: int = 0
+    """Of the contacts, those while the robot stood (someone walked into it)."""
 
     def to_dict(self) -> dict[str, object]:
         """For ``--json``."""
@@ -58,7 +62,8 @@ class SimDriveReport:
         return {"arrived": self.arrived, "final_error_m": round(self.final_error_cells * self.cell_m, 4),
                 "mean_speed_m_s": round(self.mean_speed_m_s, 4), "min_clearance_m": clearance,
                 "contacts": self.contacts, "blocked_events": self.blocked_events,
-                "obstacles": self.obstacles, "cell_m": self.cell_m,
+                "obstacles": self.obstacles, "people": self.people,
+                "contacts_standing": self.contacts_standing, "cell_m": self.cell_m,
                 "final_error_cells": round(self.final_error_cells, 4),
                 "max_cell_error_cells": round(self.max_cell_error_cells, 4),
                 "heading_error_deg": round(self.heading_error_deg, 3),
@@ -104,13 +109,13 @@ def measure(sim: SimRobot, cells: Sequence[Cell], final_heading: Direction, seco
 def drive_simulated(directions: Sequence[int], start: Cell, heading: Direction, *, seed: int = 0,
                     use_pid: bool = True, config: DriveConfig | None = None,
                     params: SimParams | None = None, sensors: SensorConfig | None = None,
-                    world: SimWorld | None = None, obstacles: int = 0, smooth: bool = True
-                    ) -> SimDriveReport:
+                    world: SimWorld | None = None, obstacles: int = 0, smooth: bool = True,
+                    people: int = 0) -> SimDriveReport:
     """Drive ``directions`` on a simulated robot in simulated time (no wall-clock waits).
 
     ``world``: the walls (and room for the ``obstacles`` that appear ahead of the robot at random
-    moments); ``smooth=False`` drives every move as a motion of its own, stopping at each cell
-    (as earlier releases did: the benchmarks' baseline).
+    moments, and the ``people`` who walk across its way); ``smooth=False`` drives every move as a
+    motion of its own, stopping at each cell (as earlier releases did: the benchmarks' baseline).
     """
 
     async def go() -> SimDriveReport:
@@ -128,6 +133,9 @@ def drive_simulated(directions: Sequence[int], start: Cell, heading: Direction, 
         if world is not None and obstacles:
             sim.appearances = Appearances(world, obstacles, expected_s, random.Random(f"obstacles-{seed}"),
                                           cell_m=p.cell_m, body_radius_m=p.body_radius_m)
+        if world is not None and people:
+            sim.walkers = Appearances(world, people, expected_s, random.Random(f"people-{seed}"),
+                                      cell_m=p.cell_m, body_radius_m=p.body_radius_m, walking=True)
         cells = directions_to_cells(start, directions)
         moves = len(steps)
         walls = world.field() if world is not None and chosen.range else None
@@ -136,7 +144,7 @@ def drive_simulated(directions: Sequence[int], start: Cell, heading: Direction, 
         lost = None
         facing = heading
         # a drive that cannot finish (held up for good) ends: a generous limit in simulated time
-        limit_s = 10.0 + 4 * expected_s + 10.0 * obstacles + 3 * chosen.stuck_s
+        limit_s = 10.0 + 4 * expected_s + 10.0 * (obstacles + people) + 3 * chosen.stuck_s
 
         async def watchdog() -> None:
             while clock.now() < limit_s:  # (in steps: a sleeper far ahead would pull the clock there)
@@ -172,6 +180,8 @@ def drive_simulated(directions: Sequence[int], start: Cell, heading: Direction, 
                        cell_m=p.cell_m, mean_speed_m_s=forward * p.cell_m / spent,
                        min_clearance_m=sim.min_clearance_m if world is not None else None,
                        contacts=sim.contacts, blocked_events=controller.blocked_events,
-                       obstacles=sim.appearances.appeared if sim.appearances is not None else 0)
+                       obstacles=sim.appearances.appeared if sim.appearances is not None else 0,
+                       people=sim.walkers.appeared if sim.walkers is not None else 0,
+                       contacts_standing=sim.contacts_standing)
 
     return asyncio.run(go())

@@ -30,7 +30,8 @@ from gridcourier.runtime.motion.wallmap import FAR, WallField, nearest
 
 @dataclass
 class Mover:
-    """A disc that stands in the way from ``appear_s`` to ``clear_s`` (simulated seconds)."""
+    """A disc in the way from ``appear_s`` to ``clear_s`` (simulated seconds): standing at
+    ``(x, y)``, or walking from there at ``(vx, vy)`` cells a second (a person crossing)."""
 
     x: float
     y: float
@@ -39,10 +40,17 @@ class Mover:
     clear_s: float
     closest_m: float = math.inf
     """The closest the robot's body came to it, metres (the simulator measures it)."""
+    vx: float = 0.0
+    vy: float = 0.0
 
     def present(self, t: float) -> bool:
-        """Whether it stands there at time ``t``."""
+        """Whether it is there at time ``t``."""
         return self.appear_s <= t < self.clear_s
+
+    def at(self, t: float) -> tuple[float, float]:
+        """Where its centre is at time ``t``."""
+        gone = t - self.appear_s
+        return self.x + self.vx * gone, self.y + self.vy * gone
 
 
 class SimWorld:
@@ -123,7 +131,8 @@ class SimWorld:
         best = self.wall_clearance(x, y)
         for m in self.movers:
             if m.present(t):
-                best = min(best, max(0.0, math.hypot(x - m.x, y - m.y) - m.radius))
+                mx, my = m.at(t)
+                best = min(best, max(0.0, math.hypot(x - mx, y - my) - m.radius))
         return best
 
     # -- rays --------------------------------------------------------------------------------
@@ -136,7 +145,8 @@ class SimWorld:
             if not m.present(t):
                 continue
             # the ray's first crossing of the disc, if any
-            fx, fy = x - m.x, y - m.y
+            mx, my = m.at(t)
+            fx, fy = x - mx, y - my
             b = fx * dx + fy * dy
             c = fx * fx + fy * fy - m.radius * m.radius
             disc = b * b - c
@@ -180,13 +190,17 @@ class Appearances:
     """People and objects that step into the robot's way: ``count`` of them, one at a random
     moment in each equal share of ``expected_s``, while the robot drives forward, at 0.3-2 m from
     its body's front along its heading (where a disc of that size fits among the walls); each
-    clears again after 2-6 s."""
+    clears again after 2-6 s. ``walking``: people who cross its way instead, from 1-2 m to one
+    side of the spot, at 0.8-1.4 m/s square to its heading, gone once across (where their way is
+    clear of walls)."""
 
     def __init__(self, world: SimWorld, count: int, expected_s: float, rng: random.Random, *,
-                 cell_m: float, body_radius_m: float, near_m: float = 0.3, far_m: float = 2.0) -> None:
+                 cell_m: float, body_radius_m: float, near_m: float = 0.3, far_m: float = 2.0,
+                 walking: bool = False) -> None:
         self.world, self.count, self.rng = world, count, rng
         self.cell_m, self.body_m = cell_m, body_radius_m
         self.near_m, self.far_m = near_m, far_m
+        self.walking = walking
         share = expected_s / max(count, 1)
         self._due = [(i + rng.uniform(0.1, 0.9)) * share for i in range(count)]
         self.appeared = 0
@@ -202,9 +216,22 @@ class Appearances:
         radius = rng.uniform(0.10, 0.25)
         along = (self.body_m + gap + radius) / cell
         mx, my = x + along * math.cos(heading), y + along * math.sin(heading)
-        if self.world.wall_clearance(mx, my) * cell <= radius:
-            self._due[self.appeared] = t + 0.1  # no room there: a little later
-            return
-        self.world.movers.append(Mover(mx, my, radius / cell, t, t + rng.uniform(2.0, 6.0)))
+        if self.walking:
+            side = rng.choice((-1.0, 1.0)) * rng.uniform(1.0, 2.0) / cell
+            sx, sy = -math.sin(heading), math.cos(heading)  # square to the heading
+            start = (mx - side * sx, my - side * sy)
+            path = [(start[0] + k / 10 * 2 * side * sx, start[1] + k / 10 * 2 * side * sy) for k in range(11)]
+            if any(self.world.wall_clearance(px, py) * cell <= radius for px, py in path):
+                self._due[self.appeared] = t + 0.1  # no clear way across there: a little later
+                return
+            speed = rng.uniform(0.8, 1.4) / cell
+            vx, vy = math.copysign(speed, side) * sx, math.copysign(speed, side) * sy
+            self.world.movers.append(Mover(start[0], start[1], radius / cell, t, t + 2 * abs(side) / speed,
+                                           vx=vx, vy=vy))
+        else:
+            if self.world.wall_clearance(mx, my) * cell <= radius:
+                self._due[self.appeared] = t + 0.1  # no room there: a little later
+                return
+            self.world.movers.append(Mover(mx, my, radius / cell, t, t + rng.uniform(2.0, 6.0)))
         self.gaps_m.append(gap)
         self.appeared += 1
