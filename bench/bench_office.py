@@ -13,6 +13,7 @@ plan's own pixels::
     routes      final error, heading error, closest approach of the body to a wall (true pose)
     obstacles   a corridor; one person or object appears 0.3-2 m ahead of the body at cruise speed;
                 contacts and the gap it stopped at
+    people      a hall; one person walks across the robot's way: contacts (and those while it stood)
     localiser   the time the range fixes take, per 50 Hz control period (2 cores here)
 
 Run: ``python bench/bench_office.py [--routes N] [--trials N]``; figures go to bench/RESULTS.md.
@@ -138,6 +139,26 @@ def obstacle_trials(count: int) -> dict[str, object]:
             "least_gap_m": min(gaps) if gaps else None, "median_gap_m": median(gaps) if gaps else None}
 
 
+def people_trials(count: int) -> dict[str, object]:
+    """A 4 m wide hall, 11 m of it driven; one person walks across the robot's way 0.3-2 m ahead
+    of it, from 1-2 m to one side, at 0.8-1.4 m/s: contacts, and how many came while it stood."""
+    rows, cols = 40, 120
+    walls = frozenset({(0, c) for c in range(cols)} | {(rows - 1, c) for c in range(cols)})
+    hall = Course(rows=rows, cols=cols, source=(20, 1), destination=(20, 115), obstacles=walls,
+                  frame=MapFrame(cell_m=CELL_M))
+    contacts = standing = crossed = held = 0
+    for seed in range(count):
+        report = drive_simulated([2] * 110, hall.source, Direction.RIGHT, seed=seed, config=DRIVE,
+                                 sensors=SENSORS, params=sim_params_for(SENSORS, cell_m=CELL_M),
+                                 world=SimWorld.of_course(hall), people=1)
+        contacts += report.contacts
+        standing += report.contacts_standing
+        crossed += report.people
+        held += report.blocked_events > 0
+    return {"people_trials": count, "crossed": crossed, "contacts": contacts,
+            "contacts_while_standing": standing, "held_up": held}
+
+
 def localiser_cpu(periods: int = 3000) -> float:
     """Microseconds of range fixes per 50 Hz control period, driving a room-sized loop."""
     spent = [0.0]
@@ -167,6 +188,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--routes", type=int, default=100)
     ap.add_argument("--trials", type=int, default=1000)
+    ap.add_argument("--people", type=int, default=200, help="trials with a person walking across")
     ap.add_argument("--clearance", type=float, default=0.5, help="the courses' clearance, metres (as "
                     "course import's default; 0: the shortest routes)")
     args = ap.parse_args()
@@ -178,6 +200,7 @@ def main() -> int:
                       "share_of_core": round(cpu_us / 20_000, 4)}))
     trials = obstacle_trials(args.trials)
     print(json.dumps(trials))
+    print(json.dumps(people_trials(args.people)))
     with tempfile.TemporaryDirectory() as tmp:
         runs = office_routes(args.routes, Path(tmp), args.clearance)
     good = [r for r in runs if r["arrived"] and r["final_error_m"] <= 0.05  # type: ignore[operator]

@@ -26,7 +26,7 @@ BENCHMARKS: list[tuple[str, list[str], str | None]] = [
     ("bench_dqn.py", ["--seeds", "3"], "torch"),
     ("bench_drive.py", ["--seeds", "5"], None),
     ("bench_long_routes.py", ["--seeds", "2"], None),
-    ("bench_office.py", ["--routes", "5", "--trials", "50"], None),
+    ("bench_office.py", ["--routes", "5", "--trials", "50", "--people", "20"], None),
     ("bench_loop.py", ["--plans", "20", "--requests", "500"], "mosquitto"),
     ("bench_runtime.py", ["--seconds", "10", "--estops", "20"], "mosquitto"),
     ("bench_flood.py", ["--trials", "5"], "mosquitto"),

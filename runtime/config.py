@@ -238,6 +238,10 @@ class SensorConfig:
     """How far ahead of the robot's centre the front sensor sits (at the body's front), metres."""
     range_side_m: float = 0.08
     """How far to each side of the centre the side sensors sit, metres."""
+    range_side_yaw_deg: float = 45.0
+    """How far from straight ahead each side sensor looks, degrees: 45, so that they see who is
+    about to cross the robot's way (the robot slows for them) and still find the walls to
+    localise by; 90 looks square to the sides."""
     range_max_m: float = 2.5
     """Beyond this the sensors see nothing, metres."""
     range_cone_deg: float = 6.0
@@ -296,8 +300,8 @@ class SensorConfig:
     def range_mounts(self) -> tuple[tuple[float, float, float], ...]:
         """Where the range sensors sit: ``(ahead, left, yaw)`` of the front, left and right ones,
         metres and radians from the robot's centre and heading (yaw to the left positive)."""
-        side = self.range_side_m
-        return ((self.range_ahead_m, 0.0, 0.0), (0.0, side, math.pi / 2), (0.0, -side, -math.pi / 2))
+        side, yaw = self.range_side_m, math.radians(self.range_side_yaw_deg)
+        return ((self.range_ahead_m, 0.0, 0.0), (0.0, side, yaw), (0.0, -side, -yaw))
 
     @property
     def names(self) -> list[str]:
@@ -319,7 +323,8 @@ class SensorConfig:
                 raise ConfigError(f"[sensors] {name} must be an integer {low}-{high}, got {value!r:.40}")
         ranges: tuple[tuple[str, float, float], ...] = (
             ("gyro_scale", 0.8, 1.2), ("line_ahead_m", 0.0, 1.0), ("range_ahead_m", 0.0, 1.0),
-            ("range_side_m", 0.0, 1.0), ("range_max_m", 0.1, 10.0), ("range_cone_deg", 0.0, 15.0),
+            ("range_side_m", 0.0, 1.0), ("range_side_yaw_deg", 20.0, 135.0), ("range_max_m", 0.1, 10.0),
+            ("range_cone_deg", 0.0, 15.0),
             ("stop_gap_m", 0.02, 1.0),
             ("stale_s", 0.02, 2.0), ("stuck_s", 0.5, 3600.0),
             ("line_spacing_m", 0.005, 1.0), ("line_width_m", 0.001, 0.2), ("line_latency_s", 0.0, 0.05))

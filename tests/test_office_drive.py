@@ -346,3 +346,39 @@ def test_people_walk_across_and_the_robot_reports_who_it_met_and_how() -> None:
     assert report.people == 2 and report.arrived and report.lost is None
     assert 0 <= report.contacts_standing <= report.contacts
     assert {"people", "contacts_standing"} <= set(report.to_dict())
+
+
+def test_someone_beside_the_way_ahead_slows_the_robot_and_the_map_walls_do_not() -> None:
+    """The side sensors look 45 degrees out: a person 0.5 m to the left of the way, ahead, the
+    map does not have, slows the robot to SLOW_M_S until it is past (Nav2's slowdown zone); the
+    hall's walls, which the map has, never do. A person crossing then finds it all but stopped."""
+    from gridcourier.runtime.motion.control import SLOW_M_S
+
+    rows, cols = 40, 90
+    hall = Course(rows=rows, cols=cols, source=(20, 1), destination=(20, 85),
+                  obstacles=frozenset({(0, c) for c in range(cols)} | {(rows - 1, c) for c in range(cols)}),
+                  frame=MapFrame(cell_m=0.1))
+
+    async def go(person: bool) -> list[tuple[float, float]]:
+        clock = SimulatedClock()
+        world = SimWorld.of_course(hall)
+        sim = SimRobot(clock, cell=(20, 1), params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=world,
+                       sensors=GYRO_RANGE)
+        controller = DriveController(sim, clock, SMALL, start=Pose.at((20, 1), Direction.RIGHT),
+                                     sensors=GYRO_RANGE, walls=world.field())
+        if person:  # 5 m on, 0.5 m to its left (y grows downward)
+            world.movers.append(Mover(50.5, 15.5, 1.5, 0.0, 1e9))
+        loop = asyncio.create_task(controller.run())
+        move = asyncio.create_task(controller.execute(Move.FORWARD, Pose.at((20, 80), Direction.RIGHT)))
+        seen: list[tuple[float, float]] = []
+        while not move.done():
+            await clock.sleep_until(clock.now() + 0.05)
+            seen.append((sim.pose.x, sim.speed_m_s))
+        move.result()
+        loop.cancel()
+        return seen
+
+    plain = go(person=False)
+    assert max(v for x, v in asyncio.run(plain) if 30 < x < 60) > 0.4  # walls only: full speed
+    near = [v for x, v in asyncio.run(go(person=True)) if 44 < x < 49]
+    assert near and max(near) <= SLOW_M_S + 0.02

@@ -76,6 +76,16 @@ MAP_GAP_M = 0.005
 #: How far a front distance may be from the map's (metres, besides the sensor's noise) to be the
 #: map's wall: the estimate's error and a pixel of the map.
 MAP_AGREE_M = 0.04
+#: Beyond the body's half-width, how wide the way ahead is kept (metres) for what the side
+#: sensors see coming across it.
+SWEPT_MARGIN_M = 0.05
+#: Something the map does not have, seen by a side sensor ahead of the robot within this far
+#: (metres) and this far to either side of its way, slows it to ``SLOW_M_S`` for ``SLOW_HOLD_S``
+#: (Nav2's slowdown zone): someone about to cross finds it all but stopped.
+SLOW_ZONE_M = 1.2
+SLOW_ZONE_SIDE_M = 0.8
+SLOW_M_S = 0.12
+SLOW_HOLD_S = 0.6
 #: A scan turns at this share of the turning speed (more readings a degree, less slip).
 SCAN_SPEED = 0.35
 
@@ -157,6 +167,12 @@ class LoopStats:
     samples: int = 0
 
 
+def _agree_m(metres: float) -> float:
+    """How far a distance may be from the map's and still be the map's wall: the estimate's error
+    and a pixel, and three sigmas of the sensor's noise."""
+    return MAP_AGREE_M + 3 * (RANGE_SIGMA_M + RANGE_SIGMA_REL * metres)
+
+
 class DriveController:
     """Runs the encoder-PID loop and executes moves handed to it by :meth:`execute`."""
 
@@ -214,6 +230,8 @@ class DriveController:
         self._scan: list[tuple[float, int, float]] | None = None
         """While :meth:`scan` turns: each range reading, with the turn so far (see relocalise)."""
         self._scan_from = 0.0
+        self._slow_until = -math.inf
+        """Until when something beside the way ahead holds the speed down (see SLOW_ZONE_M)."""
         self.on_blocked: Callable[[str], None] | None = None
         """Told ``blocked``, ``stuck`` and ``clear`` as something in the way holds the robot."""
 
@@ -440,7 +458,7 @@ class DriveController:
         # the wheels settle (the gyro's offset learnt standing), are made up by the next move
         active = remaining > self.cfg.stop_lead_ticks and goal.finished_at is None
         if active:
-            v = goal.speed = self._profile(goal, remaining, dt)
+            v = goal.speed = self._profile(goal, remaining, dt, slow=now < self._slow_until)
             for i in (0, 1):
                 if sign[i] == 0:
                     continue
@@ -523,29 +541,72 @@ class DriveController:
             # the first ranging comes within a period or two: until then, wait without a word
             return 0.0 if now - self._silent_since > self.sensors.stale_s else -1.0
         self._silent_since = None
-        if math.isinf(front.metres):
-            return math.inf
-        # it drove on since the ranging
-        moved = (speeds[0] + speeds[1]) / 2 * (now - front.t)
-        gap = MAP_GAP_M if self._the_maps_wall(front.metres) else self.sensors.stop_gap_m
-        return max(0.0, (front.metres - gap) * self.cfg.ticks_per_m - moved)
+        free = math.inf
+        if not math.isinf(front.metres):
+            # it drove on since the ranging
+            moved = (speeds[0] + speeds[1]) / 2 * (now - front.t)
+            gap = MAP_GAP_M if self._the_maps_wall(front.metres) else self.sensors.stop_gap_m
+            free = max(0.0, (front.metres - gap) * self.cfg.ticks_per_m - moved)
+        return min(free, self._free_of_the_rest(now, speeds, ranges))
+
+    def _free_of_the_rest(self, now: float, speeds: tuple[float, float],
+                          ranges: list[RangeReading]) -> float:
+        """Ticks the robot may drive before it is ``stop_gap_m`` short of something the other
+        sensors see in its way: a reading the map does not explain whose beam (its centre or an
+        edge of its cone) ends ahead of the body's front within the body's width and a margin
+        (someone crossing from the side)."""
+        sensors, cell, per_m = self.sensors, self.cfg.cell_m, self.cfg.ticks_per_m
+        front, half = sensors.range_ahead_m, sensors.range_ahead_m + SWEPT_MARGIN_M
+        offsets = (0.0, -self._cone, self._cone) if self._cone else (0.0,)
+        free = math.inf
+        for reading in ranges:
+            n = reading.sensor
+            if (n == 0 or not 0 <= n < len(self._mounts) or not math.isfinite(reading.metres)
+                    or now - reading.t > sensors.stale_s):
+                continue
+            ahead, left, yaw = self._mounts[n][0] * cell, self._mounts[n][1] * cell, self._mounts[n][2]
+            cx, cy = ahead + reading.metres * math.cos(yaw), left + reading.metres * math.sin(yaw)
+            # (without a map there is no telling a wall from a person beside the way)
+            if (self.walls is not None and cx > 0.0 and abs(cy) <= SLOW_ZONE_SIDE_M
+                    and math.hypot(cx, cy) <= SLOW_ZONE_M and not self._explained(n, reading.metres)):
+                self._slow_until = max(self._slow_until, reading.t + SLOW_HOLD_S)
+            nearest = math.inf
+            for off in offsets:
+                x = ahead + reading.metres * math.cos(yaw + off)
+                y = left + reading.metres * math.sin(yaw + off)
+                if x > front and abs(y) <= half:
+                    nearest = min(nearest, x - front)
+            if math.isinf(nearest) or self._explained(n, reading.metres):
+                continue
+            moved = (speeds[0] + speeds[1]) / 2 * (now - reading.t)
+            free = min(free, max(0.0, (nearest - sensors.stop_gap_m) * per_m - moved))
+        return free
+
+    def _explained(self, n: int, metres: float) -> bool:
+        """Whether sensor ``n``'s reading is no nearer than the wall its map has there."""
+        expected = self._map_range(n, metres)
+        return expected is not None and metres >= expected - _agree_m(metres)
+
+    def _map_range(self, n: int, metres: float) -> float | None:
+        """How far sensor ``n`` should see (metres) by the map from where the estimate is, looked
+        for a little beyond ``metres``; None without a map to ask (or when lost)."""
+        if self.walls is None or self.lost is not None or not 0 <= n < len(self._mounts):
+            return None
+        est, cell = self.estimator, self.cfg.cell_m
+        ahead, left, yaw = self._mounts[n]
+        c, s = math.cos(est.h), math.sin(est.h)
+        sx, sy = est.x + ahead * c + left * s, est.y + ahead * s - left * c
+        reach = (metres + MAP_AGREE_M) / cell + 1.0
+        offsets = (0.0, -self._cone, self._cone) if self._cone else (0.0,)
+        return min(self.walls.cast(sx, sy, est.h - yaw + off, reach) for off in offsets) * cell
 
     def _the_maps_wall(self, metres: float) -> bool:
         """Whether what the front sensor sees at ``metres`` is a wall of the robot's own map, where
         the estimate says it should be (then the course's free cells are what limit the robot, as
         a cell before a wall is a legal place to stop); anything the map does not have keeps its
         distance of ``stop_gap_m``."""
-        if self.walls is None or self.lost is not None or not self._mounts:
-            return False
-        est, cell = self.estimator, self.cfg.cell_m
-        ahead, left, yaw = self._mounts[0]
-        c, s = math.cos(est.h), math.sin(est.h)
-        sx, sy = est.x + ahead * c + left * s, est.y + ahead * s - left * c
-        reach = (metres + MAP_AGREE_M) / cell + 1.0
-        offsets = (0.0, -self._cone, self._cone) if self._cone else (0.0,)
-        expected = min(self.walls.cast(sx, sy, est.h - yaw + off, reach) for off in offsets) * cell
-        tolerance = MAP_AGREE_M + 3 * (RANGE_SIGMA_M + RANGE_SIGMA_REL * metres)
-        return abs(metres - expected) <= tolerance
+        expected = self._map_range(0, metres)
+        return expected is not None and abs(metres - expected) <= _agree_m(metres)
 
     def _held(self, goal: _Goal, free: float, remaining: float, now: float) -> bool:
         """Whether something in the way holds the robot where it is this period (motors off); it
@@ -553,7 +614,8 @@ class DriveController:
         cfg = self.cfg
         resume = self.sensors.stop_gap_m * 0.5 * cfg.ticks_per_m
         limit = resume if self.blocked_since is not None else cfg.stop_lead_ticks
-        clear = free > limit or remaining <= free
+        # (within the stop's lead of its target it is there: nothing to hold it from)
+        clear = free > limit or remaining <= max(free, cfg.stop_lead_ticks)
         if clear and self.blocked_since is not None:
             # the way must stay clear a moment (a noisy distance near the limit is not a way)
             if self._clear_since is None:
@@ -592,12 +654,15 @@ class DriveController:
         if self.on_blocked is not None:
             self.on_blocked(what)
 
-    def _profile(self, goal: _Goal, remaining: float, dt: float) -> float:
-        """The speed to ask for now, ticks/s: accelerate to the top speed, brake to arrive at the
-        creep speed, never below it until there (the trapezoid of a profiled motion)."""
+    def _profile(self, goal: _Goal, remaining: float, dt: float, slow: bool = False) -> float:
+        """The speed to ask for now, ticks/s: accelerate to the top speed (``slow``: no more than
+        ``SLOW_M_S``), brake to arrive at the creep speed, never below it until there (the
+        trapezoid of a profiled motion)."""
         cfg = self.cfg
         per_m = cfg.ticks_per_m
         top = (cfg.max_speed_m_s if goal.move is Move.FORWARD else cfg.turn_speed_m_s) * per_m
+        if slow:
+            top = min(top, SLOW_M_S * per_m)
         # never ask for more than the slower side can give with room for the PID to correct
         top = min(top * self.speed_factor, 0.9 * min(cfg.full_duty_of(0), cfg.full_duty_of(1)))
         accel = cfg.accel_m_s2 * per_m
