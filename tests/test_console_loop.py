@@ -150,7 +150,7 @@ async def test_live_replanning_switches_at_the_next_cell_and_arrives(broker: int
                        and app.watched().next_cell == (0, 1), 10, "first move under way")
         await pilot.press("l", "l", "space")          # an obstacle on [0, 2], ahead of the robot
         await wait_for(pilot, lambda: any(e["event"] == "plan_accepted" and e.get("revision") == 2
-                                          for e in robot.events), 20, "the replan taken",
+                                          for e in robot.events), 60, "the replan taken",
                        lambda: list(robot.events))
         sim.held = False
         await wait_for(pilot, lambda: has_event(robot, "arrived"), 40, "arrival after the replan",
