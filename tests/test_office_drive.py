@@ -277,6 +277,19 @@ def test_the_service_reports_blocked_stuck_and_clear_as_events() -> None:
     assert "ahead" in str(told[0]["reason"])
 
 
+def ranged_robot(course: Course, cell: tuple[int, int]) -> tuple[SimulatedClock, SimWorld, SimRobot,
+                                                                  DriveController]:
+    """A simulated robot with gyro and range sensors on ``cell`` facing right, among the course's
+    walls, and its controller localising on them (not yet running)."""
+    clock = SimulatedClock()
+    world = SimWorld.of_course(course)
+    sim = SimRobot(clock, cell=cell, params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=world,
+                   sensors=GYRO_RANGE)
+    controller = DriveController(sim, clock, SMALL, start=Pose.at(cell, Direction.RIGHT), sensors=GYRO_RANGE,
+                                 walls=world.field())
+    return clock, world, sim, controller
+
+
 def test_a_cell_just_short_of_a_wall_of_the_map_is_reached_while_an_obstacle_keeps_its_distance() -> None:
     """The plan ends on a free cell whose centre is 0.15 m from the corridor's end wall: the body's
     front stands 2 cm from it there, inside ``stop_gap_m``. The wall is the robot's own map's, where
@@ -287,12 +300,7 @@ def test_a_cell_just_short_of_a_wall_of_the_map_is_reached_while_an_obstacle_kee
     end = course.with_changes(obstacles=course.obstacles | {(r, 41) for r in range(1, 6)})
 
     async def go(person: bool) -> tuple[str, float, list[str]]:
-        clock = SimulatedClock()
-        world = SimWorld.of_course(end)
-        sim = SimRobot(clock, cell=(3, 1), params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=world,
-                       sensors=GYRO_RANGE)
-        controller = DriveController(sim, clock, SMALL, start=Pose.at((3, 1), Direction.RIGHT),
-                                     sensors=GYRO_RANGE, walls=world.field())
+        clock, world, sim, controller = ranged_robot(end, (3, 1))
         told: list[str] = []
         controller.on_blocked = told.append
         if person:  # standing where the wall's face would be, 0.4 m before it
@@ -360,12 +368,7 @@ def test_someone_beside_the_way_ahead_slows_the_robot_and_the_map_walls_do_not()
                   frame=MapFrame(cell_m=0.1))
 
     async def go(person: bool) -> list[tuple[float, float]]:
-        clock = SimulatedClock()
-        world = SimWorld.of_course(hall)
-        sim = SimRobot(clock, cell=(20, 1), params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=world,
-                       sensors=GYRO_RANGE)
-        controller = DriveController(sim, clock, SMALL, start=Pose.at((20, 1), Direction.RIGHT),
-                                     sensors=GYRO_RANGE, walls=world.field())
+        clock, world, sim, controller = ranged_robot(hall, (20, 1))
         if person:  # 5 m on, 0.5 m to its left (y grows downward)
             world.movers.append(Mover(50.5, 15.5, 1.5, 0.0, 1e9))
         loop = asyncio.create_task(controller.run())
