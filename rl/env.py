@@ -167,9 +167,12 @@ class GridMDP:
         """
         straight = self._walk(q, TIE_SHARE)
         plain = self.argmax_path(q)
-        if straight is not None and (plain is None or len(straight) <= len(plain)):
-            return straight
-        return plain
+        if straight is None or plain is None:
+            return straight or plain
+        if self.costs is not None:  # near ties are real with clearance costs: no dearer than plain
+            dear, cheap = self.path_cost(straight), self.path_cost(plain)
+            return straight if dear is not None and cheap is not None and dear <= cheap + 1e-9 else plain
+        return straight if len(straight) <= len(plain) else plain
 
     def argmax_path(self, q: np.ndarray) -> list[Cell] | None:
         """The plain greedy walk of the values ``q`` (the learner's stop rule watches its length)."""

@@ -56,7 +56,7 @@ OPTIMISM = ("distance", "zero")
 
 def auto_gamma(course: Course) -> float:
     """The discount for ``course`` when none is given: 0.99, or ``0.1 ** (1 / (rows + cols))`` where
-    that is closer to 1 (past 50x50).
+    that is closer to 1 (past 50x50); 1 on a course with clearance (:mod:`rl.clearance`).
 
     Values are float32, and a discounted value ``-(1 - gamma**d) / (1 - gamma)`` tells a cell ``d``
     moves out from one ``d + 1`` out only while ``gamma**d`` stays well above float32's resolution
@@ -64,6 +64,11 @@ def auto_gamma(course: Course) -> float:
     ``gamma**(rows + cols)`` at 0.1, a thousand times float32's resolution, so a course's far
     corners stay apart; no closer to 1 than that, since values nearer 1 take longer to settle.
     """
+    if course.frame is not None and course.frame.clearance_m:
+        # costs that differ from move to move: a discount would weigh a route's first moves over
+        # its last and learn another route than the cheapest (undiscounted, a value is minus the
+        # cost to go, a float32 sum of a few thousand moves: well within its resolution)
+        return 1.0
     return max(0.99, 0.1 ** (1.0 / (course.rows + course.cols)))
 
 
@@ -85,7 +90,8 @@ class QConfig:
     alpha: float = 1.0
     """Learning rate; 1 is exact on a deterministic course."""
     gamma: float = 0.0
-    """Discount factor; 0 means :func:`auto_gamma` (0.99 up to 50x50, closer to 1 beyond)."""
+    """Discount factor; 0 means :func:`auto_gamma` (0.99 up to 50x50, closer to 1 beyond; 1 on a
+    course with clearance)."""
     epsilon_start: float = 0.1
     """Probability of a random action at the start."""
     epsilon_end: float = 0.01

@@ -213,3 +213,18 @@ def test_the_coordinators_planner_guides_robots_along_the_routes_that_keep_their
     course = framed(room, 0.5)
     assert min(r for r, c in kept if 10 <= c <= 30) >= 4
     assert route_cost(course, kept) == pytest.approx(cheapest_cost(course), abs=0.05)  # costs to a 64th
+
+
+def test_on_a_floor_plan_the_learner_finds_the_cheapest_route_not_a_discounted_one() -> None:
+    """The example office at 0.15 m cells with 0.5 m of clearance: with the discount that keeps
+    shortest paths optimal (0.993 here), Q-learning weighed the route's first moves over its last
+    and settled 0.8 moves' worth dearer than the cheapest; undiscounted, as a course with clearance
+    now learns, it finds the cheapest."""
+    from gridcourier.rl.floorplan import import_map
+
+    root = Path(__file__).resolve().parents[1]
+    course = import_map(root / "examples" / "office.yaml", cell_m=0.15, robot_radius_m=0.15, margin_m=0.05,
+                        clearance_m=0.5).course
+    assert qlearning.auto_gamma(course) == 1.0
+    result, _ = qlearning.train(course)
+    assert result.optimal and result.path_cost == pytest.approx(result.best_cost)
