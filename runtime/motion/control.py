@@ -43,7 +43,7 @@ from gridcourier.runtime.hardware.hardware import Clock, Hardware, HardwareError
 from gridcourier.runtime.motion.fusion import Estimator, FusionConfig, Lost
 from gridcourier.runtime.motion.odometry import Pose
 from gridcourier.runtime.motion.pid import PID_START, PIDGains, PIDState, pid_update
-from gridcourier.runtime.motion.wallmap import WallField
+from gridcourier.runtime.motion.wallmap import WallField, cone_rays
 
 log = logging.getLogger(__name__)
 
@@ -231,6 +231,8 @@ class DriveController:
         """While :meth:`scan` turns: each range reading, with the turn so far (see relocalise)."""
         self._scan_from = 0.0
         self._slow_until = -math.inf
+        self._map_seen: dict[int, tuple[float, float]] = {}
+        """Each sensor's last reading's time and the map's distance for it (see _map_range)."""
         """Until when something beside the way ahead holds the speed down (see SLOW_ZONE_M)."""
         self.on_blocked: Callable[[str], None] | None = None
         """Told ``blocked``, ``stuck`` and ``clear`` as something in the way holds the robot."""
@@ -545,7 +547,7 @@ class DriveController:
         if not math.isinf(front.metres):
             # it drove on since the ranging
             moved = (speeds[0] + speeds[1]) / 2 * (now - front.t)
-            gap = MAP_GAP_M if self._the_maps_wall(front.metres) else self.sensors.stop_gap_m
+            gap = MAP_GAP_M if self._the_maps_wall(front) else self.sensors.stop_gap_m
             free = max(0.0, (front.metres - gap) * self.cfg.ticks_per_m - moved)
         return min(free, self._free_of_the_rest(now, speeds, ranges))
 
@@ -557,7 +559,7 @@ class DriveController:
         (someone crossing from the side)."""
         sensors, cell, per_m = self.sensors, self.cfg.cell_m, self.cfg.ticks_per_m
         front, half = sensors.range_ahead_m, sensors.range_ahead_m + SWEPT_MARGIN_M
-        offsets = (0.0, -self._cone, self._cone) if self._cone else (0.0,)
+        offsets = cone_rays(self._cone)
         free = math.inf
         for reading in ranges:
             n = reading.sensor
@@ -568,7 +570,7 @@ class DriveController:
             cx, cy = ahead + reading.metres * math.cos(yaw), left + reading.metres * math.sin(yaw)
             # (without a map there is no telling a wall from a person beside the way)
             if (self.walls is not None and cx > 0.0 and abs(cy) <= SLOW_ZONE_SIDE_M
-                    and math.hypot(cx, cy) <= SLOW_ZONE_M and not self._explained(n, reading.metres)):
+                    and math.hypot(cx, cy) <= SLOW_ZONE_M and not self._explained(reading)):
                 self._slow_until = max(self._slow_until, reading.t + SLOW_HOLD_S)
             nearest = math.inf
             for off in offsets:
@@ -576,37 +578,44 @@ class DriveController:
                 y = left + reading.metres * math.sin(yaw + off)
                 if x > front and abs(y) <= half:
                     nearest = min(nearest, x - front)
-            if math.isinf(nearest) or self._explained(n, reading.metres):
+            if math.isinf(nearest) or self._explained(reading):
                 continue
             moved = (speeds[0] + speeds[1]) / 2 * (now - reading.t)
             free = min(free, max(0.0, (nearest - sensors.stop_gap_m) * per_m - moved))
         return free
 
-    def _explained(self, n: int, metres: float) -> bool:
-        """Whether sensor ``n``'s reading is no nearer than the wall its map has there."""
-        expected = self._map_range(n, metres)
-        return expected is not None and metres >= expected - _agree_m(metres)
+    def _explained(self, reading: RangeReading) -> bool:
+        """Whether a reading is no nearer than the wall the robot's map has there."""
+        expected = self._map_range(reading)
+        return expected is not None and reading.metres >= expected - _agree_m(reading.metres)
 
-    def _map_range(self, n: int, metres: float) -> float | None:
-        """How far sensor ``n`` should see (metres) by the map from where the estimate is, looked
-        for a little beyond ``metres``; None without a map to ask (or when lost)."""
+    def _map_range(self, reading: RangeReading) -> float | None:
+        """How far the reading's sensor should see (metres) by the map from where the estimate is
+        (looked for a little beyond the reading), once a reading: the loop asks each period; None
+        without a map to ask (or when lost)."""
+        n, metres = reading.sensor, reading.metres
         if self.walls is None or self.lost is not None or not 0 <= n < len(self._mounts):
             return None
+        known = self._map_seen.get(n)
+        if known is not None and known[0] == reading.t:
+            return known[1]
         est, cell = self.estimator, self.cfg.cell_m
         ahead, left, yaw = self._mounts[n]
         c, s = math.cos(est.h), math.sin(est.h)
         sx, sy = est.x + ahead * c + left * s, est.y + ahead * s - left * c
         reach = (metres + MAP_AGREE_M) / cell + 1.0
-        offsets = (0.0, -self._cone, self._cone) if self._cone else (0.0,)
-        return min(self.walls.cast(sx, sy, est.h - yaw + off, reach) for off in offsets) * cell
+        rays = cone_rays(self._cone)
+        expected = min(self.walls.cast(sx, sy, est.h - yaw + off, reach) for off in rays) * cell
+        self._map_seen[n] = (reading.t, expected)
+        return expected
 
-    def _the_maps_wall(self, metres: float) -> bool:
-        """Whether what the front sensor sees at ``metres`` is a wall of the robot's own map, where
+    def _the_maps_wall(self, front: RangeReading) -> bool:
+        """Whether what the front sensor sees is a wall of the robot's own map, where
         the estimate says it should be (then the course's free cells are what limit the robot, as
         a cell before a wall is a legal place to stop); anything the map does not have keeps its
         distance of ``stop_gap_m``."""
-        expected = self._map_range(0, metres)
-        return expected is not None and abs(metres - expected) <= _agree_m(metres)
+        expected = self._map_range(front)
+        return expected is not None and abs(front.metres - expected) <= _agree_m(front.metres)
 
     def _held(self, goal: _Goal, free: float, remaining: float, now: float) -> bool:
         """Whether something in the way holds the robot where it is this period (motors off); it

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from gridcourier.runtime.config import DriveConfig, SensorConfig
 from gridcourier.runtime.hardware.hardware import HardwareError, LineEdge
 from gridcourier.runtime.motion.odometry import Pose
-from gridcourier.runtime.motion.wallmap import WallField
+from gridcourier.runtime.motion.wallmap import WallField, cone_rays
 
 log = logging.getLogger(__name__)
 
@@ -408,7 +408,7 @@ class Estimator:
         c, s = math.cos(h), math.sin(h)
         sx, sy = x + ahead * c + left * s, y + ahead * s - left * c
         best: tuple[float, float, float, float, float] | None = None
-        for off in ((0.0, -cone, cone) if cone else (0.0,)):
+        for off in cone_rays(cone):
             aim = h - yaw + off
             ca, sa = math.cos(aim), math.sin(aim)
             v, vx, vy = walls.value(sx + distance * ca, sy + distance * sa)
@@ -456,7 +456,7 @@ class Estimator:
         have, and says nothing of being lost); raise :class:`Lost` once one sensor has done that
         ``range_lost_after`` times in a row over twice ``range_lost_travel_cells`` of driving."""
         sx, sy, aim, distance, cone = beam
-        offsets = (0.0, -cone, cone) if cone else (0.0,)
+        offsets = cone_rays(cone)
         expected = min(walls.cast(sx, sy, aim + off, distance + gate + 1.0) for off in offsets)
         if distance <= expected + gate:
             return

@@ -26,7 +26,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from gridcourier.runtime.motion.wallmap import WallField
+from gridcourier.runtime.motion.wallmap import WallField, cone_rays
 
 #: One reading of the scan: how far the robot had turned since the start (radians, the
 #: estimate's sense), the sensor's index, the distance (cells).
@@ -107,7 +107,7 @@ def search(walls: WallField, scan: Sequence[Beam], mounts: Sequence[tuple[float,
     if not coarse:
         return NotFound(f"no place within {radius_m:.2f} m of the guess has room for the robot")
     coarse.sort()
-    offsets = (0.0, -cone, cone) if cone else (0.0,)
+    offsets = cone_rays(cone)
     middle = usable[::max(1, len(usable) // 100)]
     rough = sorted(_refine(lambda a, b, c: score(a, b, c, middle, offsets), x, y, h)
                    for _, x, y, h in _distinct(coarse, 12, apart_cells / 2, apart_rad / 2))

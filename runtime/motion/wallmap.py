@@ -69,6 +69,12 @@ def nearest(width: int, height: int, source: Callable[[int], bool]) -> list[int]
     return near
 
 
+def cone_rays(cone: float) -> tuple[float, ...]:
+    """The rays of a range sensor whose field of view is ``cone`` radians either side: its centre
+    and both edges (the nearest of them is what it reads), or the centre alone."""
+    return (0.0, -cone, cone) if cone else (0.0,)
+
+
 class WallField:
     """Signed distance to the nearest wall, cells, over an occupancy grid placed in cell units."""
 
