@@ -26,7 +26,9 @@ from gridcourier.grid import Cell, Direction
 from gridcourier.places import resolve_where
 from gridcourier.protocol import Command, Plan
 from gridcourier.runtime.config import RuntimeConfig
-from gridcourier.runtime.motion.control import DriveController, EStopError
+from gridcourier.runtime.hardware.hardware import HardwareError
+from gridcourier.runtime.motion.control import DriveController, EStopError, StallError
+from gridcourier.runtime.motion.fusion import Lost
 from gridcourier.runtime.motion.odometry import HEADING_RAD, Pose
 from gridcourier.runtime.motion.relocalise import Found, search
 
@@ -97,7 +99,7 @@ class Relocation:
                 await self._scan_and_place(cmd, cell)
             except EStopError:
                 pass  # the e-stop's own answer has been given; the robot waits for resume
-            except Exception as exc:  # a stall, the hardware: the robot stays lost
+            except (StallError, HardwareError, Lost) as exc:  # the robot stays lost, stopped
                 log.warning("relocate ended: %s", exc)
                 self.state = "lost" if self.controller.lost is not None else "stopped"
                 self._event("lost" if self.state == "lost" else "stopped", reason=f"relocate ended: {exc}",

@@ -500,33 +500,35 @@ class DriveController:
             if not goal.done.done():
                 goal.done.set_result(None)
 
-    def _keep_scan(self, ranges: list[RangeReading]) -> None:
-        assert self._scan is not None
-        per_m = 1.0 / self.cfg.cell_m
+    def _fresh(self, ranges: list[RangeReading]) -> list[RangeReading]:
+        """The readings not taken before that saw something within range (nothing in range says
+        little); each is marked taken."""
+        fresh = []
         for reading in ranges:
             n = reading.sensor
             if not 0 <= n < len(self._mounts) or reading.t <= self._ranged[n]:
                 continue
             self._ranged[n] = reading.t
             if math.isfinite(reading.metres) and reading.metres <= self.sensors.range_max_m:
-                turned = self.estimator.heading_at(reading.t) - self._scan_from
-                self._scan.append((turned, n, reading.metres * per_m))
+                fresh.append(reading)
+        return fresh
+
+    def _keep_scan(self, ranges: list[RangeReading]) -> None:
+        assert self._scan is not None
+        per_m = 1.0 / self.cfg.cell_m
+        for reading in self._fresh(ranges):
+            turned = self.estimator.heading_at(reading.t) - self._scan_from
+            self._scan.append((turned, reading.sensor, reading.metres * per_m))
 
     def _localise(self, ranges: list[RangeReading]) -> None:
         """Each new range reading is a fix against the map (sigma: the sensor's noise and a
         quarter of a pixel of the map). Raises :class:`Lost`."""
         assert self.walls is not None
         walls, per_m = self.walls, 1.0 / self.cfg.cell_m
-        for reading in ranges:
-            n = reading.sensor
-            if not 0 <= n < len(self._mounts) or reading.t <= self._ranged[n]:
-                continue
-            self._ranged[n] = reading.t
-            if not math.isfinite(reading.metres) or reading.metres > self.sensors.range_max_m:
-                continue  # nothing in range says little
+        for reading in self._fresh(ranges):
             sigma = (RANGE_SIGMA_M + RANGE_SIGMA_REL * reading.metres) * per_m + 0.25 / walls.k
-            self.estimator.range_fix(reading.t, self._mounts[n], reading.metres * per_m, sigma, walls,
-                                     self._cone)
+            self.estimator.range_fix(reading.t, self._mounts[reading.sensor], reading.metres * per_m, sigma,
+                                     walls, self._cone)
 
     def _free_ahead(self, now: float, speeds: tuple[float, float], ranges: list[RangeReading]) -> float:
         """Ticks the robot may still drive before it is ``stop_gap_m`` short of what its front
@@ -604,8 +606,7 @@ class DriveController:
         c, s = math.cos(est.h), math.sin(est.h)
         sx, sy = est.x + ahead * c + left * s, est.y + ahead * s - left * c
         reach = (metres + MAP_AGREE_M) / cell + 1.0
-        rays = cone_rays(self._cone)
-        expected = min(self.walls.cast(sx, sy, est.h - yaw + off, reach) for off in rays) * cell
+        expected = self.walls.cast_cone(sx, sy, est.h - yaw, self._cone, reach) * cell
         self._map_seen[n] = (reading.t, expected)
         return expected
 

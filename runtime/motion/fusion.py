@@ -174,8 +174,10 @@ class Estimator:
         self.range_rejected = 0
         """Range readings the map could not explain (gated out)."""
         self._range_outliers = 0
-        self._moved_since_fix = 0.0
         self._travelled = 0.0
+        """how far the robot has driven, cells (forward or back)"""
+        self._fixed_at = 0.0
+        """``_travelled`` at the last range reading the map explained"""
         self._beam_outliers: dict[tuple[float, float, float], tuple[int, float]] = {}
         """each sensor's (mount's) readings in a row the map could not explain, and the driving
         done at its last one it could"""
@@ -193,7 +195,7 @@ class Estimator:
         self._pulses = [_Pulse(), _Pulse()]
         self._outliers = 0
         self._range_outliers = 0
-        self._moved_since_fix = 0.0
+        self._fixed_at = self._travelled
         self._beam_outliers.clear()
 
     # -- what the controller asks ------------------------------------------------------------
@@ -245,7 +247,6 @@ class Estimator:
         self.x += ds * c
         self.y += ds * s
         self.h += dh
-        self._moved_since_fix += abs(ds)
         self._travelled += abs(ds)
         # P = F P F' + G Q G': F = I + E, the motion's Jacobian in (x, y, h, k, b, g), sparse;
         # Q the noise of the distance, of the heading change, of the floor's scale and of the
@@ -434,7 +435,7 @@ class Estimator:
             self._range_outliers += 1
             cfg = self.cfg
             if (self._range_outliers >= cfg.range_lost_after
-                    and self._moved_since_fix >= cfg.range_lost_travel_cells):
+                    and self._travelled - self._fixed_at >= cfg.range_lost_travel_cells):
                 self._range_outliers = 0
                 raise Lost(f"lost: {cfg.range_lost_after} range readings in a row disagree with the map "
                            f"near ({self.x:.2f}, {self.y:.2f})")
@@ -442,7 +443,7 @@ class Estimator:
             return False
         self._beam_outliers[mount] = (0, self._travelled)
         self._range_outliers = 0
-        self._moved_since_fix = 0.0
+        self._fixed_at = self._travelled
         self.range_fixes += 1
         dx, dy, dh = self._update(jac, innovation, r)
         self._history = deque(((tt, hx + dx, hy + dy, hh + dh) for tt, hx, hy, hh in self._history),
@@ -456,8 +457,7 @@ class Estimator:
         have, and says nothing of being lost); raise :class:`Lost` once one sensor has done that
         ``range_lost_after`` times in a row over twice ``range_lost_travel_cells`` of driving."""
         sx, sy, aim, distance, cone = beam
-        offsets = cone_rays(cone)
-        expected = min(walls.cast(sx, sy, aim + off, distance + gate + 1.0) for off in offsets)
+        expected = walls.cast_cone(sx, sy, aim, cone, distance + gate + 1.0)
         if distance <= expected + gate:
             return
         cfg = self.cfg

@@ -120,6 +120,11 @@ class WallField:
             t += gap
         return math.inf
 
+    def cast_cone(self, x: float, y: float, heading: float, cone: float, max_cells: float) -> float:
+        """:meth:`cast` of a sensor whose field of view is ``cone`` either side: the nearest of its
+        rays (:func:`cone_rays`), what it should read by this map."""
+        return min(self.cast(x, y, heading + off, max_cells) for off in cone_rays(cone))
+
     def value(self, x: float, y: float) -> tuple[float, float, float]:
         """The signed distance at a point (cells) and its gradient ``(d/dx, d/dy)``; off the grid
         reads as inside a wall."""
