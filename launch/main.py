@@ -211,6 +211,18 @@ def _add_robot_commands(sub: argparse._SubParsersAction[_Parser]) -> None:
             tool.add_argument("--cell-m", type=float, metavar="METRES",
                               help="a cell's side, so distances can be answered in metres")
         tool.set_defaults(handler=_lazy(f"gridcourier.launch.tools:cmd_{name}"))
+    readdress = sub.add_parser("range-address", help="give a TF-Luna range sensor its own I2C address "
+                                                       "(one on the bus at a time)")
+    readdress.add_argument("--to", required=True, metavar="ADDR", help="its new address (0x11 front, 0x12 "
+                                                                      "left, 0x13 right by default)")
+    readdress.add_argument("--from", dest="old", default="0x10", metavar="ADDR",
+                           help="where it answers now (default: the factory's 0x10)")
+    readdress.add_argument("--bus", type=int, metavar="N", help="the I2C bus (default: [sensors] range_bus)")
+    readdress.add_argument("--backend", choices=("sim", "pigpio", "lgpio", "auto"),
+                           help="robot backend (default: the configuration's)")
+    readdress.add_argument("--config", metavar="FILE", help="TOML configuration (the backend's daemon)")
+    readdress.add_argument("--json", action="store_true", help="print one JSON object")
+    readdress.set_defaults(handler=_lazy("gridcourier.launch.tools:cmd_range_address"))
     off = sub.add_parser("motors-off", help="zero every motor pin on the configured backend (ExecStopPost)")
     off.add_argument("--config", metavar="FILE", help="TOML configuration (the backend and the wiring)")
     off.add_argument("--backend", choices=("sim", "pigpio", "lgpio", "auto"), help="override the backend")

@@ -1,4 +1,5 @@
-"""``gridcourier calibrate`` and ``gridcourier doctor``: the robot on its backend, measured and tested.
+"""``gridcourier calibrate``, ``doctor`` and ``range-address``: the robot on its backend, measured,
+tested and set up.
 
 On the simulator both run in simulated time, and the simulator is the observer (its true pose is
 the tape measure); on a Pi the operator is, asked at the keyboard (over SSH), unless ``--yes``.
@@ -11,9 +12,11 @@ import asyncio
 import json
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 from gridcourier.errors import ConfigError
+from gridcourier.grid import Direction
 from gridcourier.launch.robot import build_hardware
 from gridcourier.runtime.config import RuntimeConfig, load_runtime_config
 from gridcourier.runtime.hardware.backends import resolved
@@ -89,9 +92,13 @@ def _rig(args: argparse.Namespace
         raise ConfigError(f"--sim-fault {fault} needs a gyro: [sensors] gyro = true in the --config file")
     if config.backend == "sim":
         from gridcourier.runtime.hardware.sim import MiswiredRobot, SimObserver, SimRobot, sim_params_for
+        from gridcourier.runtime.hardware.sim_world import SimWorld
 
         clock: Clock = SimulatedClock()
-        sim = SimRobot(clock, seed=args.seed, params=sim_params_for(config.sensors))
+        # with range sensors it stands on its course, among the walls they see
+        world = SimWorld.of_course(config.course) if config.sensors.range and config.course else None
+        sim = SimRobot(clock, seed=args.seed, params=sim_params_for(config.sensors), cell=config.start_cell,
+                       heading=Direction(config.start_heading), world=world, sensors=config.sensors)
         hardware: Hardware = MiswiredRobot(sim, fault) if fault else sim
         return config, clock, lambda: hardware, SimObserver(sim), True
     clock = MonotonicClock()
@@ -172,7 +179,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
         try:
             wired = config.pins.estop is not None or simulated
             return await doctor(hardware, clock, observer, estop_wired=wired, say=_say(args),
-                                gyro=config.sensors.gyro)
+                                gyro=config.sensors.gyro, ranges=config.sensors.range)
         finally:
             hardware.stop()
             hardware.close()
@@ -189,3 +196,41 @@ def cmd_doctor(args: argparse.Namespace) -> int:
             print(f"fault: {line}")
         print("all checks passed" if report.ok else "some checks FAILED")
     return 0 if report.ok else 1
+
+
+def _address(text: str, what: str) -> int:
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise ConfigError(f"{what} must be an I2C address such as 0x11, got {text!r:.20}") from None
+    if not 0x08 <= value <= 0x77:
+        raise ConfigError(f"{what} must be an I2C address 0x08-0x77, got {text!r:.20}")
+    return value
+
+
+def cmd_range_address(args: argparse.Namespace) -> int:
+    """``gridcourier range-address``: give the TF-Luna at ``--from`` (a new one: 0x10) the address
+    ``--to`` for good; one sensor on the bus at a time, as they all come at 0x10."""
+    old = _address(args.old, "--from")
+    new = _address(args.to, "--to")
+    config = resolved(load_runtime_config(args.config, backend=args.backend))
+    if config.backend == "sim":
+        raise ConfigError("range-address sets a TF-Luna's address on the robot's I2C bus: it needs "
+                          "--backend pigpio or lgpio (or auto on the Pi)")
+    bus = config.sensors.range_bus if args.bus is None else args.bus
+    # open the backend without the range sensors: they are not at their addresses yet
+    bare = replace(config, sensors=replace(config.sensors, range=False))
+
+    async def run() -> None:  # a real backend's clock is the running loop's
+        hardware = build_hardware(bare, MonotonicClock(), None)
+        try:
+            hardware.set_range_address(bus, old, new)  # type: ignore[attr-defined]
+        finally:
+            hardware.close()
+
+    asyncio.run(run())
+    if args.json:
+        print(json.dumps({"backend": config.backend, "bus": bus, "from": old, "to": new, "ok": True}))
+    else:
+        print(f"the TF-Luna on I2C bus {bus} at {old:#04x} answers at {new:#04x} now, for good")
+    return 0

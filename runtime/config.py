@@ -225,6 +225,8 @@ class SensorConfig:
 
         MPU-6050   VCC 3V3  GND  SDA <- GPIO2 (pin 3)  SCL <- GPIO3 (pin 5)  bus 1, address 0x68
         line left  DO -> GPIO23 (pin 16)     line right  DO -> GPIO24 (pin 18)   (3V3 modules)
+        TF-Luna x3 5V  GND  SDA/SCL on bus 1 beside the gyro, pin 5 to GND (I2C mode)
+                   front 0x11, left 0x12, right 0x13
     """
 
     gyro: bool = False
@@ -233,7 +235,13 @@ class SensorConfig:
     """Two grid-line sensors give position fixes at the cell boundaries' tape."""
     range: bool = False
     """Three time-of-flight range sensors (front, left, right): the front one stops the robot
-    before it touches what is in its way (simulated only in this release)."""
+    before it touches what is in its way, all three localise it on its floor plan. On a Pi: three
+    Benewake TF-Luna on I2C (:mod:`runtime.hardware.tfluna`)."""
+    range_bus: int = 1
+    """The I2C bus of the range sensors (1: the header's SDA/SCL, shared with the gyro)."""
+    range_addresses: tuple[int, int, int] = (0x11, 0x12, 0x13)
+    """The I2C addresses of the front, left and right range sensors (a TF-Luna comes at 0x10: give
+    each its own, one at a time on the bus, with ``gridcourier range-address --to ADDR``)."""
     range_ahead_m: float = 0.13
     """How far ahead of the robot's centre the front sensor sits (at the body's front), metres."""
     range_side_m: float = 0.08
@@ -317,10 +325,11 @@ class SensorConfig:
         if self.line_left == self.line_right:
             raise ConfigError(f"[sensors] line_left and line_right share GPIO {self.line_left}")
         for name, low, high in (("gyro_bus", 0, 31), ("gyro_address", 0x08, 0x77), ("line_level", 0, 1),
-                                ("line_filter_us", 0, 300_000)):
+                                ("line_filter_us", 0, 300_000), ("range_bus", 0, 31)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
                 raise ConfigError(f"[sensors] {name} must be an integer {low}-{high}, got {value!r:.40}")
+        self._check_range_addresses()
         ranges: tuple[tuple[str, float, float], ...] = (
             ("gyro_scale", 0.8, 1.2), ("line_ahead_m", 0.0, 1.0), ("range_ahead_m", 0.0, 1.0),
             ("range_side_m", 0.0, 1.0), ("range_side_yaw_deg", 20.0, 135.0), ("range_max_m", 0.1, 10.0),
@@ -338,6 +347,20 @@ class SensorConfig:
             if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
                     or not 0.02 <= value <= 5.0):
                 raise ConfigError(f"[sensors] cell_m must be between 0.02 and 5, got {value!r:.40}")
+
+    def _check_range_addresses(self) -> None:
+        addresses = self.range_addresses
+        if (not isinstance(addresses, (list, tuple)) or len(addresses) != 3
+                or not all(isinstance(a, int) and not isinstance(a, bool) and 0x08 <= a <= 0x77
+                           for a in addresses)):
+            raise ConfigError("[sensors] range_addresses must be three I2C addresses 0x08-0x77 (front, "
+                              f"left, right), got {addresses!r:.60}")
+        object.__setattr__(self, "range_addresses", tuple(addresses))
+        if len(set(addresses)) != 3:
+            raise ConfigError(f"[sensors] range_addresses must differ, got {[hex(a) for a in addresses]}")
+        if self.range and self.gyro and self.range_bus == self.gyro_bus and self.gyro_address in addresses:
+            raise ConfigError(f"[sensors] a range sensor and the gyro share address {self.gyro_address:#04x} "
+                              f"on I2C bus {self.gyro_bus}")
 
     def check_drive(self, drive: DriveConfig) -> None:
         """ConfigError unless these sensors fit ``drive``'s cells: one cell size, and line sensors
@@ -459,9 +482,6 @@ class RuntimeConfig:
             raise ConfigError(f"start_cell must be a [row, col] pair of non-negative integers, got {cell!r}")
         object.__setattr__(self, "start_cell", (cell[0], cell[1]))
         self.sensors.check_drive(self.drive)
-        if self.sensors.range and self.backend != "sim":
-            raise ConfigError("[sensors] range: range sensors are simulated only in this release "
-                              "(backend sim); leave it out on a real robot")
         if self.sensors.range and self.course is None:
             raise ConfigError("[sensors] range needs the robot's own course (course_file, --course): "
                               "its walls are what the sensors see and the map it localises on")

@@ -22,9 +22,11 @@ import contextlib
 import socket
 import struct
 from dataclasses import dataclass, field
+from typing import Any
 
 from fake_daemon import SocketDaemon
 from fake_mpu6050 import Mpu6050
+from fake_tfluna import TfLuna, device_at
 
 CMD = {"MODES": 0, "MODEG": 1, "PUD": 2, "READ": 3, "WRITE": 4, "PWM": 5, "PRS": 6, "PFS": 7,
        "BR1": 10, "TICK": 16, "HWVER": 17, "NB": 19, "NP": 20, "NC": 21, "PRG": 22, "PFG": 23,
@@ -64,7 +66,8 @@ class FakePigpiod(SocketDaemon):
     log: list[tuple[str, int, int]] = field(default_factory=list)
     fail_commands: set[str] = field(default_factory=set)
     """Names of commands to answer with an error (-1), to inject refusals."""
-    i2c_devices: dict[tuple[int, int], Mpu6050] = field(default_factory=lambda: {(1, 0x68): Mpu6050()})
+    i2c_devices: dict[tuple[int, int], Mpu6050 | TfLuna] = field(
+        default_factory=lambda: {(1, 0x68): Mpu6050()})
     """What answers on each (bus, address)."""
     i2c_buses: set[int] = field(default_factory=lambda: {1})
     """The I2C buses enabled (an open on another fails, as without ``dtparam=i2c_arm=on``)."""
@@ -174,7 +177,7 @@ class FakePigpiod(SocketDaemon):
             elif name in ("I2CC", "I2CRB", "I2CWB", "I2CRI"):
                 if p1 not in self._i2c:
                     return -25  # PI_BAD_HANDLE
-                device = self.i2c_devices.get(self._i2c[p1])
+                device: Any = device_at(self.i2c_devices, *self._i2c[p1])
                 if device is None and name != "I2CC":
                     return -83 if name != "I2CWB" else -82  # PI_I2C_READ_FAILED / _WRITE_FAILED
                 if name == "I2CC" or device is None:

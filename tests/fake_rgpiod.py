@@ -25,9 +25,11 @@ import socket
 import struct
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 from fake_daemon import SocketDaemon
 from fake_mpu6050 import Mpu6050
+from fake_tfluna import TfLuna, device_at
 
 MAGIC = 1818715245
 CMD = {"GO": 10, "GC": 11, "GSIX": 12, "GSOX": 13, "GSAX": 14, "GSF": 15, "GR": 19, "GW": 20, "PX": 24,
@@ -62,7 +64,8 @@ class FakeRgpiod(SocketDaemon):
     log: list[tuple[str, tuple[int, ...]]] = field(default_factory=list)
     fail_commands: set[str] = field(default_factory=set)
     """Names of commands to answer with an error, to inject refusals."""
-    i2c_devices: dict[tuple[int, int], Mpu6050] = field(default_factory=lambda: {(1, 0x68): Mpu6050()})
+    i2c_devices: dict[tuple[int, int], Mpu6050 | TfLuna] = field(
+        default_factory=lambda: {(1, 0x68): Mpu6050()})
     """What answers on each (bus, address)."""
     i2c_buses: set[int] = field(default_factory=lambda: {1})
     """The I2C buses enabled (an open on another fails, as without ``dtparam=i2c_arm=on``)."""
@@ -164,7 +167,7 @@ class FakeRgpiod(SocketDaemon):
                 if not 0 <= args[0] < len(self._i2c) or self._i2c[args[0]] is None:
                     return BAD_HANDLE
                 where = self._i2c[args[0]]
-                device = self.i2c_devices.get(where) if where is not None else None
+                device: Any = device_at(self.i2c_devices, *where) if where is not None else None
                 if name == "I2CC":
                     self._i2c[args[0]] = None
                 elif device is None:

@@ -132,7 +132,8 @@ def test_setting_keys_keeps_the_file_and_refuses_what_it_cannot_set_safely() -> 
 
 def test_doctor_passes_a_correct_robot(tmp_path: Path) -> None:
     conf = tmp_path / "pi.toml"
-    conf.write_text("[sensors]\ngyro = true\n")
+    office = Path(__file__).resolve().parents[1] / "examples" / "office.json"
+    conf.write_text(f"course_file = {str(office)!r}\n[sensors]\ngyro = true\nrange = true\n")
     done = subprocess.run([EXE, "doctor", "--backend", "sim", "--config", str(conf), "--yes", "--json"],
                           capture_output=True, text=True, check=False, timeout=60)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -142,6 +143,7 @@ def test_doctor_passes_a_correct_robot(tmp_path: Path) -> None:
     names = [c["check"] for c in report["checks"]]
     assert "left wheel turns forward" in names and "e-stop input reads released" in names
     assert "gyro answers, standing still" in names
+    assert {f"{side} range sensor ranges" for side in ("front", "left", "right")} <= set(names)
     assert "gyro sees the left motor turn the robot right" in names
     sense = next(c for c in report["checks"] if c["check"].startswith("gyro sees"))
     assert float(sense["seen"].split()[0]) > 5  # the left wheel's half second pivots it well past 2 deg

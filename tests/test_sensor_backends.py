@@ -6,17 +6,21 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import json
 import math
 import time
 from collections.abc import Callable, Coroutine, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 from fake_mpu6050 import Mpu6050
 from fake_pigpiod import FakePigpiod
 from fake_rgpiod import FakeRgpiod
+from fake_tfluna import TfLuna
 from waiting import until
 
+from gridcourier.launch.main import main
 from gridcourier.runtime.config import PinConfig, SensorConfig
 from gridcourier.runtime.hardware.hardware import Hardware, HardwareError, LineEdge
 from gridcourier.runtime.motion.clock import MonotonicClock
@@ -156,3 +160,223 @@ async def test_a_sensor_whose_output_is_low_over_the_tape_is_read_the_right_way_
     await until(lambda: bool(got.extend(hw.read_lines()) or got), 3, "the line edge", every_s=0.005)
     assert (got[0].sensor, got[0].level) == (1, 0)
     hw.close()
+
+
+# -- the TF-Luna range sensors ---------------------------------------------------------------------
+
+RANGES = SensorConfig(gyro=True, range=True)
+
+
+def _lunas(daemon: Daemon, **kwargs: Any) -> list[TfLuna]:
+    """Three TF-Lunas at the default addresses (front, left, right), as range-address left them."""
+    lunas = [TfLuna(address=a, **kwargs) for a in RANGES.range_addresses]
+    for luna in lunas:
+        daemon.d.i2c_devices[(1, luna.address)] = luna
+    return lunas
+
+
+@in_loop
+async def test_three_tf_lunas_are_set_up_to_range_on_trigger_and_read_every_period(daemon: Daemon) -> None:
+    front, left, right = _lunas(daemon)
+    front.distance_cm, left.distance_cm, right.distance_cm = 84, 37, 250
+    hw = daemon.open(RANGES)
+    for luna in (front, left, right):  # trigger mode, ranging on, and its first ranging asked for
+        assert (luna.registers[0x23], luna.registers[0x25]) == (1, 1) and (0x24, 1) in luna.writes
+    first = hw.read_ranges()
+    assert [(r.sensor, r.metres) for r in first] == [(0, 0.84), (1, 0.37), (2, 2.5)]
+    front.distance_cm = 60  # the ranging asked for by that read was taken before this...
+    assert hw.read_ranges()[0].metres == 0.84
+    second = hw.read_ranges()  # ...the next one after it: a distance is one period old at most
+    assert second[0].metres == 0.6 and second[0].t > first[0].t
+    hw.close()
+
+
+@in_loop
+async def test_a_weak_echo_is_nothing_in_range_and_a_blinded_or_stopped_sensor_repeats_its_last(
+        daemon: Daemon) -> None:
+    front, left, right = _lunas(daemon)
+    hw = daemon.open(RANGES)
+    hw.read_ranges()
+    front.amp = 40  # too weak: nothing within its range
+    left.amp = 0xFFFF  # overexposed: no distance to trust
+    right.ranging = False  # it has stopped ranging
+    hw.read_ranges()
+    before = hw.read_ranges()
+    got = hw.read_ranges()
+    assert math.isinf(got[0].metres) and got[0].t > before[0].t
+    assert got[1] == before[1] and got[2] == before[2]  # the same reading, its old time: stale soon
+    front.distance_cm = 5000  # beyond range_max_m
+    front.amp = 900
+    hw.read_ranges()
+    assert math.isinf(hw.read_ranges()[0].metres)
+    hw.close()
+
+
+@pytest.mark.parametrize(("fault", "message"), [
+    ("missing", "no left range sensor answers on I2C bus 1 at 0x12 .*range-address"),
+    ("another chip", "the I2C device at 0x12 is not a TF-Luna .its address register reads 0x00"),
+    ("I2C off", "cannot open I2C bus 1 for the front range sensor"),
+])
+@in_loop
+async def test_a_missing_or_wrong_range_sensor_is_one_line_and_the_motors_stay_off(
+        daemon: Daemon, fault: str, message: str) -> None:
+    _lunas(daemon)
+    del daemon.d.i2c_devices[(1, 0x12)]
+    if fault == "another chip":
+        daemon.d.i2c_devices[(1, 0x12)] = Mpu6050()
+        daemon.d.i2c_devices[(1, 0x12)].registers[0x22] = 0  # type: ignore[union-attr]
+    elif fault == "I2C off":
+        daemon.d.i2c_buses.clear()
+    with pytest.raises(HardwareError, match=message) as caught:
+        daemon.open(SensorConfig(range=True))
+    assert "\n" not in str(caught.value)
+    assert daemon.motors_low()
+
+
+@in_loop
+async def test_a_range_sensor_that_stops_answering_stops_the_motors(daemon: Daemon) -> None:
+    _lunas(daemon)
+    hw = daemon.open(RANGES)
+    hw.set_duty(0.5, 0.5)
+    del daemon.d.i2c_devices[(1, 0x13)]
+    with pytest.raises(HardwareError, match="read the range sensors"):
+        hw.read_ranges()
+    assert daemon.motors_low()
+
+
+@in_loop
+async def test_range_address_gives_a_new_tf_luna_its_own_address_for_good(daemon: Daemon) -> None:
+    fresh = TfLuna()  # at the factory's 0x10
+    daemon.d.i2c_devices[(1, 0x10)] = fresh
+    hw = daemon.open(SensorConfig())
+    hw.set_range_address(1, 0x10, 0x12)  # type: ignore[attr-defined]
+    assert fresh.address == 0x12 and fresh.saved[0x22] == 0x12  # saved, rebooted, answering there
+    assert [w for w in fresh.writes if w[0] in (0x20, 0x21, 0x22)] == [(0x22, 0x12), (0x20, 1), (0x21, 2)]
+    with pytest.raises(HardwareError, match="no range sensor answers on I2C bus 1 at 0x10"):
+        hw.set_range_address(1, 0x10, 0x13)  # type: ignore[attr-defined]
+    assert daemon.motors_low()
+    hw.close()
+
+
+def test_the_range_address_command_readdresses_the_sensor_on_the_bus(
+        daemon: Daemon, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    fresh = TfLuna()
+    daemon.d.i2c_devices[(1, 0x10)] = fresh
+    conf = tmp_path / "pi.toml"
+    where = (f'pigpio_port = {daemon.d.port}\n' if daemon.kind == "pigpio"
+             else f'rgpiod_host = "127.0.0.1"\nrgpiod_port = {daemon.d.port}\n')
+    conf.write_text(where)
+    command = ["range-address", "--backend", daemon.kind, "--config", str(conf)]
+    assert main([*command, "--to", "0x13", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"backend": daemon.kind, "bus": 1, "from": 0x10, "to": 0x13,
+                                                   "ok": True}
+    assert fresh.address == 0x13
+    for args, message in ((["--to", "0x80"], "--to must be an I2C address 0x08-0x77"),
+                          (["--to", "front"], "--to must be an I2C address such as 0x11"),
+                          (["--to", "0x11", "--backend", "sim"], "needs --backend pigpio or lgpio")):
+        backend = [] if "--backend" in args else ["--backend", daemon.kind]
+        assert main(["range-address", "--config", str(conf), *backend, *args]) == 2
+        assert message in capsys.readouterr().err
+    assert main([*command, "--to", "0x11"]) == 2
+    assert "no range sensor answers on I2C bus 1 at 0x10" in capsys.readouterr().err
+
+
+@in_loop
+async def test_the_doctor_finds_a_range_sensor_that_has_stopped_ranging(daemon: Daemon) -> None:
+    from gridcourier.runtime.tools.doctor import doctor
+
+    _, left, _ = _lunas(daemon)
+    hw = daemon.open(SensorConfig(range=True))
+    left.ranging = False
+    report = await doctor(hw, MonotonicClock(), None, estop_wired=False, seconds=0.05, ranges=True)
+    hw.close()
+    ranged = {c.check: c.ok for c in report.checks if "range sensor" in c.check}
+    assert ranged == {"front range sensor ranges": True, "left range sensor ranges": False,
+                      "right range sensor ranges": True}
+    assert any("the left range sensor gives no fresh distances" in line for line in report.diagnosis)
+
+
+async def _bridge(daemon: Daemon, sim: Any, lunas: list[TfLuna], clock: MonotonicClock, t0: float) -> None:
+    """The emulated pigpiod's motor pins drive a simulated robot in real time; its encoders tick
+    back through the daemon, and what its range sensors see in its world is what the emulated
+    TF-Lunas sense."""
+    sent = [0, 0]
+
+    def duty(in_a: int, in_b: int, en: int) -> float:
+        pwm = daemon.d.pin(en).hw_pwm
+        level = pwm[1] / 1e6 if pwm else 0.0
+        a, b = daemon.d.pin(in_a).level, daemon.d.pin(in_b).level
+        return level if a and not b else -level if b and not a else 0.0
+
+    while True:
+        await asyncio.sleep(0.001)
+        daemon.d.tick = (1_000_000 + int((clock.now() - t0) * 1e6)) % (1 << 32)
+        sim.set_duty(duty(PINS.in1, PINS.in2, PINS.ena), duty(PINS.in3, PINS.in4, PINS.enb))
+        reading = sim.read_encoders()
+        for i, (count, gpio) in enumerate(((reading.left_ticks, PINS.encoder_left),
+                                           (reading.right_ticks, PINS.encoder_right))):
+            while sent[i] < count:
+                daemon.d.edge(gpio, tick=daemon.d.tick)
+                sent[i] += 1
+        for seen in sim.read_ranges():
+            luna = lunas[seen.sensor]
+            luna.amp = 0 if math.isinf(seen.metres) else 3000
+            luna.distance_cm = 0 if math.isinf(seen.metres) else round(seen.metres * 100)
+
+
+@pytest.mark.slow
+def test_through_pigpio_the_front_tf_luna_stops_the_robot_short_of_a_person_and_it_goes_on() -> None:
+    """The real controller and the real pigpio client, an emulated pigpiod with three emulated
+    TF-Lunas, and a simulated robot in a corridor of 0.1 m cells whose range sensors say what
+    the TF-Lunas sense: someone standing in the way (not on the map) stops it ``stop_gap_m``
+    short and it says it is blocked; once they step away it drives on to its cell."""
+    from gridcourier.decoder import Move
+    from gridcourier.grid import Course, Direction
+    from gridcourier.places import MapFrame
+    from gridcourier.runtime.config import DriveConfig
+    from gridcourier.runtime.hardware.sim import SimRobot, sim_params_for
+    from gridcourier.runtime.hardware.sim_world import Mover, SimWorld
+    from gridcourier.runtime.motion.control import DriveController
+    from gridcourier.runtime.motion.odometry import Pose
+
+    daemon = Daemon("pigpio")
+    lunas = _lunas(daemon)
+    sensors = SensorConfig(range=True)
+    walls = {(0, c) for c in range(30)} | {(6, c) for c in range(30)}
+    course = Course(rows=7, cols=30, source=(3, 1), destination=(3, 25), obstacles=frozenset(walls),
+                    frame=MapFrame(cell_m=0.1))
+
+    async def go() -> tuple[list[str], float, float]:
+        clock = MonotonicClock()
+        t0 = clock.now()
+        daemon.d.tick = 1_000_000
+        world = SimWorld.of_course(course)
+        person = Mover(16.0, 3.5, 0.5, 0.0, math.inf)
+        world.movers.append(person)
+        sim = SimRobot(clock, cell=(3, 1), params=sim_params_for(sensors, cell_m=0.1), world=world,
+                       sensors=sensors, seed=4)
+        hw = daemon.open(sensors)
+        controller = DriveController(hw, clock, DriveConfig().for_cell(0.1),
+                                     start=Pose.at((3, 1), Direction.RIGHT), sensors=sensors,
+                                     walls=world.field())
+        told: list[str] = []
+        controller.on_blocked = told.append
+        bridge = asyncio.create_task(_bridge(daemon, sim, lunas, clock, t0))
+        loop = asyncio.create_task(controller.run())
+        move = asyncio.create_task(controller.execute(Move.FORWARD, Pose.at((3, 25), Direction.RIGHT)))
+        try:
+            await until(lambda: "blocked" in told, 30, "the robot held up by the person")
+            await until(lambda: abs(sim.speed_m_s) < 1e-3, 10, "the robot standing")
+            gap = world.clearance(sim.pose.x, sim.pose.y, clock.now()) * 0.1 - sim.params.body_radius_m
+            person.clear_s = clock.now()  # they step away
+            await asyncio.wait_for(move, 30)
+            return told, gap, sim.pose.x
+        finally:
+            for task in (move, loop, bridge):
+                task.cancel()
+            hw.close()
+            daemon.d.kill()
+
+    told, gap, x = asyncio.run(go())
+    assert told[0] == "blocked" and gap >= 0.05
+    assert abs(x - 25.5) < 0.1  # on its cell, once the way was clear

@@ -13,7 +13,7 @@ from robots import has_event, make_linked
 from waiting import until
 
 from gridcourier.errors import ConfigError
-from gridcourier.grid import Direction
+from gridcourier.grid import Course, Direction
 from gridcourier.launch.main import main
 from gridcourier.protocol import RobotState, Telemetry
 from gridcourier.runtime.config import RuntimeConfig, SensorConfig, load_runtime_config
@@ -40,7 +40,12 @@ def test_the_sensors_table_is_read_and_checked(tmp_path: Path) -> None:
                            ("gyro = 1", "gyro must be true or false"),
                            ("gyro_address = 300", "gyro_address must be an integer"),
                            ("lines = true\nline_ahead_m = 0.2", "more than half a cell"),
-                           ("cell_m = 0.1", r"cell_m 0.1 differs from \[drive\] cell_m 0.3")):
+                           ("cell_m = 0.1", r"cell_m 0.1 differs from \[drive\] cell_m 0.3"),
+                           ("range_addresses = [0x11, 0x12]", "range_addresses must be three I2C addresses"),
+                           ("range_addresses = [0x11, 0x12, 0x80]", "range_addresses must be three"),
+                           ("range_addresses = [0x11, 0x12, 0x11]", "range_addresses must differ"),
+                           ("range = true\ngyro = true\nrange_addresses = [0x68, 0x12, 0x13]",
+                            "a range sensor and the gyro share address 0x68 on I2C bus 1")):
         conf.write_text(f"[sensors]\n{table}\n")
         with pytest.raises(ConfigError, match=message):
             load_runtime_config(str(conf))
@@ -136,5 +141,20 @@ def test_the_readmes_sensors_table_is_a_valid_configuration(tmp_path: Path) -> N
     assert block is not None
     conf = tmp_path / "pi.toml"
     conf.write_text(block.group(1))
-    sensors = load_runtime_config(str(conf)).sensors
-    assert sensors.names == ["gyro", "lines"] and sensors.line_spacing_m == 0.14
+    course = tmp_path / "course.json"  # range sensors need the robot's course (a taped grid's here)
+    course.write_text(json.dumps(Course(rows=3, cols=4, source=(0, 0), destination=(2, 3)).to_dict()))
+    sensors = load_runtime_config(str(conf), course_file=str(course)).sensors
+    assert sensors.names == ["gyro", "lines", "range"] and sensors.line_spacing_m == 0.14
+    assert sensors.range_addresses == (0x11, 0x12, 0x13) and sensors.range_cone_deg == 1.0
+
+
+def test_range_sensors_on_a_pi_backend_are_taken_with_their_course(tmp_path: Path) -> None:
+    course = tmp_path / "course.json"
+    course.write_text(json.dumps(Course(rows=3, cols=4, source=(0, 0), destination=(2, 3)).to_dict()))
+    conf = tmp_path / "pi.toml"
+    conf.write_text('backend = "pigpio"\n[sensors]\nrange = true\ngyro = true\n'
+                    "range_addresses = [0x21, 0x22, 0x23]\n")
+    with pytest.raises(ConfigError, match="range needs the robot's own course"):
+        load_runtime_config(str(conf))
+    config = load_runtime_config(str(conf), course_file=str(course))
+    assert config.sensors.range and config.sensors.range_addresses == (0x21, 0x22, 0x23)

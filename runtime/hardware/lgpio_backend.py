@@ -46,6 +46,7 @@ from gridcourier.runtime.hardware.mpu6050 import (
     no_bus,
     rate_rad_s,
 )
+from gridcourier.runtime.hardware.tfluna import I2cCalls, TfLunaRanges, readdress
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +79,7 @@ class LgpioHardware:
         self.pins = pins
         self.sensors = sensors or SensorConfig()
         self._gyro = -1  # the gyro's I2C handle
+        self._ranges: TfLunaRanges | None = None
         self._lines: deque[tuple[int, int, int]] = deque()
         """Line sensor edges from lg's thread, (sensor, level, timestamp ns), not yet read."""
         self.clock = clock
@@ -136,6 +138,8 @@ class LgpioHardware:
                 self._callbacks.append(api.callback(h, gpio, lg.BOTH_EDGES, self._line_callback(side)))
         if sensors.gyro:
             self._open_gyro()
+        if sensors.range:
+            self._ranges = TfLunaRanges(self._i2c(), sensors, self.clock)
         if p.estop is not None:  # normally closed to ground, pulled up: pressed or cut reads high
             self._check(api.gpio_claim_alert(h, p.estop, lg.BOTH_EDGES, lg.SET_PULL_UP), "claim the e-stop")
             self._check(api.gpio_set_debounce_micros(h, p.estop, p.estop_filter_us), "debounce the e-stop")
@@ -174,6 +178,13 @@ class LgpioHardware:
         check_identity(identity, s.gyro_address)
         for reg, value in SETUP:
             self._check(api.i2c_write_byte_data(self._gyro, reg, value), "set the gyro up")
+
+    def _i2c(self) -> I2cCalls:
+        return I2cCalls(self._api, (self._lg.error,), self._lg.error_text)
+
+    def set_range_address(self, bus: int, old: int, new: int) -> None:
+        """Give the TF-Luna at ``old`` on ``bus`` the address ``new`` (``gridcourier range-address``)."""
+        self._guard(lambda: readdress(self._i2c(), bus, old, new), "set the range sensor's address")
 
     def _line_callback(self, side: int) -> Callable[[int, int, int, int], None]:
         def on_edge(chip: int, gpio: int, level: int, timestamp: int) -> None:
@@ -240,6 +251,8 @@ class LgpioHardware:
         with contextlib.suppress(Exception):
             if self._gyro >= 0:
                 self._api.i2c_close(self._gyro)
+        if self._ranges is not None:
+            self._ranges.close()
         with contextlib.suppress(Exception):
             if self._handle >= 0:
                 self._api.gpiochip_close(self._handle)
@@ -325,8 +338,15 @@ class LgpioHardware:
         return rate
 
     def read_ranges(self) -> list[RangeReading]:
-        """No range sensors on this backend yet (the configuration refuses them off the simulator)."""
-        return []
+        """Each TF-Luna's newest distance (one block read and a trigger each); [] without them."""
+        if self._ranges is None:
+            return []
+        if self._closed:
+            raise HardwareError(f"the lg connection ({self.where}) is closed")
+        ranges = self._ranges
+        readings: list[RangeReading] = self._guard(ranges.read, "read the range sensors")
+        self._heard_s = self.clock.now()
+        return readings
 
     def read_lines(self) -> list[LineEdge]:
         """The line sensors' edges since the last call, on the control clock."""

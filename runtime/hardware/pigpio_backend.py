@@ -6,8 +6,8 @@ This is the only module that imports ``pigpio``. Wiring (BCM numbers, the defaul
     L298N   ENA  <- GPIO12 (hardware PWM0)     IN1 <- GPIO5    IN2 <- GPIO6     left side
             ENB  <- GPIO13 (hardware PWM1)     IN3 <- GPIO16   IN4 <- GPIO20    right side
     encoder left -> GPIO17    right -> GPIO27   (pull-ups on, glitch filter on)
-    optional ([sensors]): MPU-6050 on I2C bus 1 (GPIO2/3) through pigpiod's I2C commands, and
-    line sensors on GPIO23/24 with timestamped edges like the encoders'
+    optional ([sensors]): MPU-6050 and three TF-Luna on I2C bus 1 (GPIO2/3) through pigpiod's I2C
+    commands, and line sensors on GPIO23/24 with timestamped edges like the encoders'
 
     side forward:  IN1=1 IN2=0      reverse: IN1=0 IN2=1      stop: IN1=0 IN2=0, ENA duty 0
 
@@ -44,6 +44,7 @@ from gridcourier.runtime.hardware.mpu6050 import (
     no_bus,
     rate_rad_s,
 )
+from gridcourier.runtime.hardware.tfluna import I2cCalls, TfLunaRanges, readdress
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +71,7 @@ class PigpioHardware:
         self.pins = pins
         self.sensors = sensors or SensorConfig()
         self._gyro: int | None = None  # the gyro's I2C handle
+        self._ranges: TfLunaRanges | None = None
         self._lines: deque[tuple[int, int, int]] = deque()
         """Line sensor edges from pigpio's thread, (sensor, level, tick), not yet read."""
         self.clock = clock
@@ -135,6 +137,8 @@ class PigpioHardware:
                 self._callbacks.append(self._pi.callback(gpio, pg.EITHER_EDGE, self._line_callback(side)))
         if sensors.gyro:
             self._open_gyro()
+        if sensors.range:
+            self._ranges = TfLunaRanges(self._i2c(), sensors, self.clock)
         if p.estop is not None:  # normally closed to ground, pulled up: pressed or cut reads high
             self._pi.set_mode(p.estop, pg.INPUT)
             self._pi.set_pull_up_down(p.estop, pg.PUD_UP)
@@ -177,6 +181,13 @@ class PigpioHardware:
         check_identity(identity, s.gyro_address)
         for reg, value in SETUP:
             pi.i2c_write_byte_data(handle, reg, value)
+
+    def _i2c(self) -> I2cCalls:
+        return I2cCalls(self._pi, (self._pigpio.error,), lambda status: f"error {status}")
+
+    def set_range_address(self, bus: int, old: int, new: int) -> None:
+        """Give the TF-Luna at ``old`` on ``bus`` the address ``new`` (``gridcourier range-address``)."""
+        self._guard(lambda: readdress(self._i2c(), bus, old, new), "set the range sensor's address")
 
     def _count(self, side: int, tick: int) -> None:
         last = self._last_raw[side]
@@ -296,8 +307,14 @@ class PigpioHardware:
         return rate
 
     def read_ranges(self) -> list[RangeReading]:
-        """No range sensors on this backend yet (the configuration refuses them off the simulator)."""
-        return []
+        """Each TF-Luna's newest distance (one block read and a trigger each); [] without them."""
+        if self._ranges is None:
+            return []
+        if self._closed:
+            raise HardwareError("the pigpio connection is closed")
+        ranges = self._ranges
+        readings: list[RangeReading] = self._guard(ranges.read, "read the range sensors")
+        return readings
 
     def read_lines(self) -> list[LineEdge]:
         """The line sensors' edges since the last call, on the control clock."""
@@ -331,5 +348,7 @@ class PigpioHardware:
         if self._gyro is not None:
             with contextlib.suppress(Exception):
                 self._pi.i2c_close(self._gyro)
+        if self._ranges is not None:
+            self._ranges.close()
         with contextlib.suppress(Exception):
             self._pi.stop()

@@ -8,6 +8,7 @@
     e-stop input                 reads released (a pressed button or a cut wire reads pressed)
     gyro (where configured)      answers standing still within its datasheet's offset, and sees
                                  the left motor's pulse turn the robot clockwise (a right turn)
+    range sensors (configured)   each gives fresh distances standing still (half a second)
 
 The encoders are single-channel: they count edges in either direction, so a wheel turning the
 wrong way is seen by the observer (the operator, asked; the simulator's true wheels), not by the
@@ -40,6 +41,10 @@ MIN_TICKS = 5
 MAX_OFFSET_DPS = 25.0
 #: A turn the gyro must see in the left motor's pulse to call its sense, degrees.
 MIN_TURN_DEG = 2.0
+#: Fresh readings each range sensor must give in the half second it is watched (it ranges at
+#: the control loop's 50 Hz on a Pi, 30 Hz in the simulator).
+MIN_RANGINGS = 5
+RANGE_NAMES = ("front", "left", "right")
 
 
 @dataclass(frozen=True)
@@ -101,11 +106,18 @@ async def _pulse(hw: Hardware, clock: Clock, side: int, duty: float, observer: O
 
 async def doctor(hw: Hardware, clock: Clock, observer: Observer | None, *, estop_wired: bool,
                  say: Say = lambda _: None, duty: float = 0.6, seconds: float = 0.5,
-                 gyro: bool = False) -> Report:
-    """Run the self-test; the motors are stopped after each pulse and however it ends. ``gyro``:
-    one is configured, and is checked too."""
+                 gyro: bool = False, ranges: bool = False) -> Report:
+    """Run the self-test; the motors are stopped after each pulse and however it ends. ``gyro``,
+    ``ranges``: they are configured, and are checked too."""
     checks: list[Check] = []
     diagnosis: list[str] = []
+    if ranges:
+        say("the range sensors, standing still (0.5 s)")
+        for check in await _ranges_still(hw, clock):
+            checks.append(check)
+            if not check.ok:
+                diagnosis.append(f"the {check.check.split()[0]} range sensor gives no fresh distances: "
+                                 "its lens covered, or it stopped ranging (power it off and on)")
     offset = None
     if gyro:
         say("the gyro, standing still (1 s)")
@@ -164,6 +176,27 @@ async def _gyro_still(hw: Hardware, clock: Clock) -> tuple[float, Check]:
     ok = abs(mean) <= MAX_OFFSET_DPS and spread <= 1.0
     return offset, Check("gyro answers, standing still", f"offset within {MAX_OFFSET_DPS:g} deg/s, steady",
                          f"{mean:+.2f} deg/s, spread {spread:.2f}", ok)
+
+
+async def _ranges_still(hw: Hardware, clock: Clock) -> list[Check]:
+    """Each range sensor watched for half a second at 50 Hz: how many fresh readings it gave,
+    and its last distance."""
+    seen: dict[int, set[float]] = {n: set() for n in range(len(RANGE_NAMES))}
+    last: dict[int, float] = {}
+    for _ in range(25):
+        for reading in hw.read_ranges():
+            if reading.sensor in seen:
+                seen[reading.sensor].add(reading.t)
+                last[reading.sensor] = reading.metres
+        await hold(clock, 0.02)
+    checks = []
+    for n, name in enumerate(RANGE_NAMES):
+        metres = last.get(n)
+        where = ("no reading" if metres is None else "nothing in range" if math.isinf(metres)
+                 else f"{metres:.2f} m")
+        checks.append(Check(f"{name} range sensor ranges", f">= {MIN_RANGINGS} readings in 0.5 s",
+                            f"{len(seen[n])}, {where}", len(seen[n]) >= MIN_RANGINGS))
+    return checks
 
 
 def _gyro_sense(turned: float) -> Check:
