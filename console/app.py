@@ -408,7 +408,25 @@ class ConsoleApp(JobsApp):
                             f"{msg.stops}): {then}")
             if isinstance(msg, RobotEvent) and msg.event == "arrived":
                 self.notify(f"{event.robot_id} arrived at {list(msg.cell) if msg.cell else '?'}")
+            if isinstance(msg, RobotEvent) and msg.event == "stuck":
+                self._robot_stuck(event.robot_id, msg)
             self._robot_dirty = True
+
+    def _robot_stuck(self, robot_id: str, msg: RobotEvent) -> None:
+        """The watched robot has been held up by something in its way for ``stuck_s``: where that
+        is on our plan's path, it becomes an obstacle of the draft, and the edit replans round it
+        (the robot gives way to a new plan from the cell it stands on)."""
+        text = f"{robot_id} is stuck: {msg.reason}"
+        where = msg.to
+        if where is None or not self.operator.blocked(self.watched(), {where}):
+            self.notify(text, severity="warning")
+            return
+        try:
+            self.grid.block(where)
+        except GridcourierError as exc:
+            self.notify(f"{text}; {exc}", severity="warning")
+            return
+        self.notify(f"{text}: cell {list(where)} marked as an obstacle (u undoes it)", severity="warning")
 
     def _redraw_robot(self) -> None:
         # NoMatches: the panels are not composed yet, or are being torn down at exit

@@ -346,6 +346,15 @@ class CourseGrid(ScrollView, can_focus=True):
             self.refresh()
         self.post_message(self.Edited(self.cursor, what))
 
+    def block(self, cell: Cell) -> None:
+        """Mark ``cell`` an obstacle (what a robot found in its way), as an edit of the operator's
+        is (undone by undo; :class:`Edited` follows); CourseError where it cannot be blocked."""
+        if cell in self.draft.obstacles:
+            return
+        self.draft.toggle_obstacle(cell)
+        self.refresh()
+        self.post_message(self.Edited(cell, "obstacle"))
+
     def action_toggle_obstacle(self) -> None:
         """Block or free the cell under the cursor."""
         self._edit("obstacle")

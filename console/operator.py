@@ -27,7 +27,7 @@ from gridcourier.console.robots import RobotView
 from gridcourier.console.settings import ConsoleSettings
 from gridcourier.errors import GridcourierError
 from gridcourier.grid import Cell, Course, directions_to_cells
-from gridcourier.protocol import Plan, utc_now_iso
+from gridcourier.protocol import Plan, course_reference, utc_now_iso
 from gridcourier.rl.training import Cancel, Progress, TrainResult
 from gridcourier.signing import load_key, sign
 
@@ -144,11 +144,23 @@ class Operator:
         if result.path is None or self.plan is None:
             raise NotNow("replanning found no path")
         fresh = Plan.for_path(result.course, result.path, algo=result.algo, robot_id=self.plan.robot_id)
-        # result.course is the edited course with the source moved to the robot's next cell: the
-        # course the path was learned on, so it fits it even if the draft changed meanwhile
-        self.plan = replace(self.plan, directions=fresh.directions, revision=self.plan.revision + 1,
-                            course=result.course, start=result.course.source, heading=None,
-                            algo=result.algo, created_at=utc_now_iso())
+        plan, now = self.plan, utc_now_iso()
+
+        def revision(**reference: Any) -> Plan:
+            return replace(plan, directions=fresh.directions, revision=plan.revision + 1,
+                           start=result.course.source, heading=None, algo=result.algo, created_at=now,
+                           **reference)
+
+        try:
+            # the revision names the floor the first one did: what the draft has more in the way
+            # (an obstacle marked, what held a robot up) is gone round, and a robot that knows
+            # its own course checks the route on it all the same
+            self.plan = revision()
+        except GridcourierError:
+            # the route crosses a cell that floor blocks (the draft freed it): it is a plan for
+            # the draft's floor, the course it was learned on (with the robot's next cell as source)
+            floor, digest = course_reference(result.course)
+            self.plan = revision(course=floor, course_digest=digest)
         return self.plan
 
     # -- publishing ---------------------------------------------------------------------------

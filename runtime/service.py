@@ -96,6 +96,11 @@ class RobotService(PlanIntake, Relocation, CommandDesk):
         self.course = config.course
         """The robot's own course: it wins over anything a plan claims."""
         self._pending: Plan | None = None
+        self._gives_way = False
+        """The plan being driven is the robot's own (not a coordinator's): held up, it gives way."""
+        self._committed: Cell | None = None
+        """Where the robot was committed to stop before something held it up (``next_cell`` is
+        then where it stands)."""
         self._pending_offset = 0
         self._wake = asyncio.Event()
         # Plan documents wait here, a few at most, to be parsed and checked off the control loop.
@@ -202,9 +207,22 @@ class RobotService(PlanIntake, Relocation, CommandDesk):
     def _blocked(self, what: str) -> None:
         """Something in the way holds the robot up (``blocked``, then ``stuck`` after ``stuck_s``, so a
         console, a job or a coordinator can replan), or the way is ``clear`` again."""
-        front = self.controller.front_m
+        controller = self.controller
+        front = controller.front_m
         seen = "the front range sensor is silent" if front is None else f"something {front:.2f} m ahead"
-        self._event(what, cell=self.cell, reason=seen if what != "clear" else "the way is clear")
+        if what == "clear":
+            if self._committed is not None:  # held no more: committed where it was before
+                self.next_cell, self._committed = self._committed, None
+            self._event(what, cell=self.cell, reason="the way is clear")
+            return
+        if what == "blocked" and self._gives_way:
+            standing = controller.standing_cell()
+            if standing is not None and self.course is not None and self.course.is_free(standing):
+                # a plan that replaces this one starts where the robot can stop now
+                self._committed, self.next_cell = self.next_cell, standing
+        where = controller.obstruction_cell()
+        on_course = where is not None and self.course is not None and self.course.in_bounds(where)
+        self._event(what, cell=self.cell, reason=seen, to=where if on_course else None)
 
     def _restore(self, saved: SavedState | None) -> None:
         """Take the cell, heading and plan progress of the last run."""
@@ -314,6 +332,10 @@ class RobotService(PlanIntake, Relocation, CommandDesk):
         self._save(plan, offset, finished=False)
         fleet = plan.plan_id == self.releases.epoch  # released moves: each one's start is reported
         vda = self.vda if self.vda is not None and plan.plan_id == self.vda.plan_id else None
+        # a plan of its own gives way when held up (a coordinator's moves never: it has reserved
+        # the cells ahead, and replans itself)
+        self._gives_way = own = not fleet and vda is None
+        self._committed = None
 
         def moved(p: Progress) -> None:
             self.cell, self.heading = p.cell, p.heading
@@ -344,7 +366,7 @@ class RobotService(PlanIntake, Relocation, CommandDesk):
                 # cell ahead (at 0.30 m cells that costs no speed; at 0.10 m they slow at each)
                 _, _, completed = await execute_plan(self.controller, plan.directions, self.cell,
                                                      self.heading, moved, interrupted, begin,
-                                                     max_ahead=1 if fleet or vda is not None else None)
+                                                     max_ahead=None if own else 1, give_way=own)
             finally:
                 self.controller.speed_factor = 1.0  # every plan starts at the robot's own speeds
         except EStopError:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -230,3 +231,45 @@ async def test_console_survives_both_links_dropping_and_coming_back(tmp_path: Pa
                 assert plan["plan_id"] == app.plan.plan_id  # type: ignore[union-attr]
         finally:
             broker.stop()
+
+
+async def test_a_robot_stuck_on_our_plan_has_what_holds_it_marked_and_is_replanned(broker: int) -> None:
+    """A robot with range sensors (its own course, 0.1 m cells) drives the console's plan down a
+    corridor, and someone stands in its way for good. Stuck, it says where; the console marks that
+    cell an obstacle of the draft (an edit, undoable) and replans from the cell the robot stands
+    on; the robot takes the revision (made on its own floor, with more in the way) and gives way
+    to it, leaving its lane."""
+    from gridcourier.launch.robot import assemble
+    from gridcourier.places import MapFrame
+    from gridcourier.runtime.config import DriveConfig, RuntimeConfig, SensorConfig
+    from gridcourier.runtime.hardware.sim import sim_params_for
+    from gridcourier.runtime.hardware.sim_world import Mover, SimWorld
+    from gridcourier.runtime.motion.clock import MonotonicClock
+
+    url = f"mqtt://127.0.0.1:{broker}"
+    walls = {(0, c) for c in range(30)} | {(12, c) for c in range(30)}
+    course = Course(rows=13, cols=30, source=(6, 1), destination=(6, 26), obstacles=frozenset(walls),
+                    frame=MapFrame(cell_m=0.1), name="corridor")
+    sensors = SensorConfig(range=True, stuck_s=1.0)
+    clock = MonotonicClock()
+    world = SimWorld.of_course(course)
+    world.movers.append(Mover(15.5, 6.5, 1.0, 0.0, math.inf))  # someone in the way, for good
+    sim = SimRobot(clock, cell=course.source, params=sim_params_for(sensors, cell_m=0.1), world=world,
+                   sensors=sensors)
+    config = RuntimeConfig(robot_id="courier-1", mqtt_url=url, course=course, start_cell=course.source,
+                           drive=DriveConfig().for_cell(0.1), sensors=sensors)
+    app = ConsoleApp(course, settings=ConsoleSettings(mqtt=url), torch_present=True)
+    async with running([assemble(config, sim, clock)]) as (robot,), app.run_test(size=(120, 40)) as pilot:
+        events = lambda: list(robot.events)  # noqa: E731
+        await connect_train_publish(pilot, app)
+        await wait_for(pilot, lambda: has_event(robot, "stuck"), 30, "the robot stuck", events)
+        stuck = next(e for e in robot.events if e["event"] == "stuck")
+        assert stuck["to"] == [6, 14]  # the cell of their near side
+        await wait_for(pilot, lambda: any(e["event"] == "plan_accepted" and e.get("revision") == 2
+                                          for e in robot.events), 60, "the replan taken", events)
+        assert (6, 14) in app.draft.obstacles
+        assert any("marked as an obstacle" in n.message for n in app._notifications)
+        assert app.plan is not None and app.plan.start[0] == 6 and app.plan.start[1] < 14
+        off_lane = lambda: any(e["event"] == "move_done" and e["cell"][0] != 6 for e in robot.events)  # noqa: E731
+        await wait_for(pilot, off_lane, 30, "the robot leaving its lane", events)
+        assert not has_event(robot, "plan_rejected") and sim.contacts == 0

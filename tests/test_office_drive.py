@@ -385,3 +385,62 @@ def test_someone_beside_the_way_ahead_slows_the_robot_and_the_map_walls_do_not()
     assert max(v for x, v in asyncio.run(plain) if 30 < x < 60) > 0.4  # walls only: full speed
     near = [v for x, v in asyncio.run(go(person=True)) if 44 < x < 49]
     assert near and max(near) <= SLOW_M_S + 0.02
+
+
+def test_a_robot_held_up_for_good_gives_way_to_a_plan_round_what_holds_it() -> None:
+    """Someone stands in the robot's lane for good (not on its map). Held up, the robot says where
+    it sees them (``to``) and offers the cell it stands on as its ``next_cell``; a replacement plan
+    from there, round them, is taken at once: the motion ends on that cell (it was committed to
+    one it can no longer reach) and the robot drives round to its goal, touching no one. Without
+    a replan, once they step away, it is committed where it was before and drives on."""
+    from gridcourier.protocol import Plan
+    from gridcourier.runtime.link.intake import ThreadChecker
+    from gridcourier.runtime.service import RobotService
+
+    async def go(x: float, replan: bool) -> tuple[RobotService, SimRobot, Mover, list[dict[str, object]],
+                                                   tuple[int, int]]:
+        clock = SimulatedClock()
+        course = corridor(60, width=13)
+        world = SimWorld.of_course(course)
+        sim = SimRobot(clock, cell=course.source, params=sim_params_for(GYRO_RANGE, cell_m=0.1), world=world,
+                       sensors=GYRO_RANGE)
+        config = RuntimeConfig(course=course, start_cell=course.source, drive=SMALL,
+                               sensors=SensorConfig(gyro=True, range=True, stuck_s=2.0))
+        service = RobotService(config, sim, clock, checker=ThreadChecker, walls=world.field())
+        task = asyncio.create_task(service.run())
+        await clock.sleep_until(0.1)
+        person = Mover(x, 6.5, 1.0, 0.0, math.inf)
+        world.movers.append(person)
+        service.submit_plan(Plan(directions=tuple(Direction.RIGHT for _ in range(50)), start=course.source,
+                                 plan_id="p1"), "test")
+        while not any(e["event"] == "stuck" for e in service.events):
+            await clock.sleep_until(clock.now() + 0.1)
+        held = [e for e in service.events if e["event"] in ("blocked", "stuck")]
+        standing = service.next_cell
+        if replan:
+            beyond = int(x) + 6  # round them, four rows up
+            detour = (*[Direction.UP] * 4, *[Direction.RIGHT] * (beyond - standing[1]),
+                      *[Direction.DOWN] * 4, *[Direction.RIGHT] * (51 - beyond))
+            revision = Plan(directions=detour, start=standing, plan_id="p1", revision=2)
+            assert service.submit_plan(revision, "test")
+        else:
+            person.clear_s = clock.now()
+        while not any(e["event"] == "arrived" for e in service.events):
+            await clock.sleep_until(clock.now() + 0.1)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        return service, sim, person, held, standing
+
+    for x in (20.5, 21.2, 21.9):  # where they stand decides how far short of a cell centre it stops
+        service, sim, person, held, standing = asyncio.run(go(x, replan=True))
+        near_side = math.floor(x - 1.0)  # the cell of the person's near side
+        assert [e["event"] for e in held] == ["blocked", "stuck"] and held[0]["to"] == [6, near_side]
+        assert standing[0] == 6 and standing[1] < near_side  # short of them: it can stop there
+        assert service.cell == (6, 51) and sim.contacts == 0 and person.closest_m >= 0.05
+        driven = [tuple(e["cell"]) for e in service.events if e["event"] == "move_done"]
+        lane = driven[:driven.index((5, standing[1]))]  # in its lane until it turned off it
+        assert lane[-1] == standing and all(cell[0] == 6 for cell in lane)
+    service, sim, person, held, standing = asyncio.run(go(20.5, replan=False))
+    assert service.cell == (6, 51) and sim.contacts == 0
+    rows = {e["cell"][0] for e in service.events if e["event"] == "move_done"}  # type: ignore[index]
+    assert rows == {6}  # it waited, and drove on in its lane

@@ -38,6 +38,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from gridcourier.decoder import Move
+from gridcourier.grid import Cell
 from gridcourier.runtime.config import DriveConfig, SensorConfig
 from gridcourier.runtime.hardware.hardware import Clock, Hardware, HardwareError, RangeReading
 from gridcourier.runtime.motion.fusion import Estimator, FusionConfig, Lost
@@ -240,7 +241,8 @@ class DriveController:
     # -- what the executor calls -------------------------------------------------------------
     async def execute(self, move: Move, target: Pose, *, via: Sequence[Pose] = (),
                       on_pass: Callable[[int], None] | None = None,
-                      on_commit: Callable[[int], bool] | None = None, max_ahead: int | None = None) -> int:
+                      on_commit: Callable[[int], bool] | None = None, max_ahead: int | None = None,
+                      give_way: Callable[[], bool] | None = None) -> int:
         """Drive one motion to ``target`` through the centres ``via`` (forward only), without
         stopping at them; raises StallError, EStopError or HardwareError.
 
@@ -249,6 +251,11 @@ class DriveController:
         robot could soon no longer brake for the one before); False ends the motion at the one
         before. With no ``on_commit`` every point is committed to. ``on_pass(i)`` is told as
         ``via[i]`` is passed. Returns the index of the point it stopped on (``len(via)``: ``target``).
+
+        ``give_way`` is asked every period while something in the way holds a forward motion: True
+        gives up the committed point, and the motion ends where the robot stands, on the point
+        (cell centre) nearest it, half a cell at most away (-1: the one it left). A plan that
+        replaces this one, or a stop, can then start from a cell the robot can reach.
         """
         while True:
             if self._estopped:
@@ -291,6 +298,12 @@ class DriveController:
                 if goal.done.done():
                     goal.done.result()
                     break
+                if give_way is not None and self.blocked_since is not None and move is Move.FORWARD:
+                    standing = self._standing(goal)
+                    if standing is not None and give_way():
+                        log.info("held up: the motion ends where the robot stands (point %d)", standing)
+                        goal.committed = standing
+                        break
                 if goal.asking and on_commit is not None:
                     if goal.committed < goal.last and on_commit(goal.committed + 1):
                         goal.committed += 1
@@ -658,7 +671,48 @@ class DriveController:
         if self.duty != (0.0, 0.0):
             self.hw.stop()
             self.duty = (0.0, 0.0)
+        goal.news.set()  # the executor may give way while it stands (see execute)
         return True
+
+    def _standing(self, goal: _Goal) -> int | None:
+        """The point of a forward motion the robot stands nearest (-1: the centre of the cell the
+        motion left), or None when it is nearer none than half a cell (or drives open loop)."""
+        if not self.use_pid:
+            return None
+        half = 0.5 * self.cfg.ticks_per_cell
+        ahead = [self._ahead(goal, i, (0, 0)) for i in range(goal.committed + 1)]
+        best = min(range(-1, len(ahead)), key=lambda i: abs(ahead[i] if i >= 0 else ahead[0] - 2 * half))
+        gap = ahead[best] if best >= 0 else ahead[0] - 2 * half
+        return best if abs(gap) <= half + 1e-9 else None
+
+    @property
+    def held(self) -> bool:
+        """Whether something in the way holds the robot where it stands."""
+        return self.blocked_since is not None
+
+    def standing_cell(self) -> Cell | None:
+        """While a forward motion is held up: the cell of the point :meth:`execute`'s
+        ``give_way`` would end it on (the cell a replacement plan should start from)."""
+        goal = self._goal
+        if goal is None or self.blocked_since is None or goal.move is not Move.FORWARD:
+            return None
+        standing = self._standing(goal)
+        if standing is None:
+            return None
+        if standing >= 0:
+            return goal.points[standing].cell()
+        first = goal.points[0]
+        back = Pose(first.x - math.cos(first.heading_rad), first.y - math.sin(first.heading_rad), 0.0)
+        return back.cell()
+
+    def obstruction_cell(self) -> Cell | None:
+        """The cell where the front sensor sees what is in the way (None when it sees nothing)."""
+        front = self.front_m
+        if front is None or not math.isfinite(front) or not self._mounts:
+            return None
+        est, ahead = self.estimator, self._mounts[0][0]  # (cells)
+        reach = ahead + (front + 0.5 * MAP_AGREE_M) / self.cfg.cell_m  # just beyond the surface seen
+        return Pose(est.x + reach * math.cos(est.h), est.y + reach * math.sin(est.h), est.h).cell()
 
     def _tell(self, what: str) -> None:
         if self.on_blocked is not None:
