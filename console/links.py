@@ -21,7 +21,7 @@ import httpx
 from gridcourier.errors import NetworkError, PlanError
 from gridcourier.grid import Direction
 from gridcourier.jobs import Job
-from gridcourier.mqtt import Backoff, connection, keep_connected, subscribe
+from gridcourier.mqtt import Backoff, connection, failover_window, keep_connected, subscribe
 from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol import (
     MAX_MESSAGE_BYTES,
@@ -246,7 +246,8 @@ async def watch_fleet(url: str, fleet: str, on_state: Callable[[FleetState], Non
     def lost(exc: Exception, wait_s: float) -> None:
         on_link(False, f"{address}: {exc}")
 
-    await keep_connected(session, backoff=backoff or Backoff(initial_s=0.25, max_s=5.0), on_lost=lost)
+    await keep_connected(session, backoff=backoff or Backoff(initial_s=0.25, max_s=5.0), on_lost=lost,
+                         failover_s=failover_window(address))
 
 
 async def clear_retained(url: str, topics: list[str], *, timeout_s: float = 5.0,
@@ -324,7 +325,8 @@ class RobotWatcher:
             self._client = None
             self.on_link(False, f"{self.address}: {exc}")
 
-        await keep_connected(self._session, backoff=self.backoff, on_lost=lost)
+        await keep_connected(self._session, backoff=self.backoff, on_lost=lost,
+                             failover_s=failover_window(self.address))
 
     async def _session(self) -> None:
         async with connection(self.address, self.tls, logger=log, keepalive=10) as client:

@@ -34,7 +34,7 @@ from gridcourier.errors import FleetError, PlanError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.fleet.coordination import Coordination
 from gridcourier.fleet.instance import MAX_ROBOTS, Graph
-from gridcourier.mqtt import Backoff, connection, keep_connected, publish, subscribe
+from gridcourier.mqtt import Backoff, connection, failover_window, keep_connected, publish, subscribe
 from gridcourier.mqtt_url import BrokerAddress, Brokers
 from gridcourier.protocol import (
     FleetTask,
@@ -490,7 +490,8 @@ class Coordinator:
         def lost(exc: Exception, wait_s: float) -> None:
             log.warning("coordinator: broker %s lost (%s); again in %.1f s", address, exc, wait_s)
 
-        await keep_connected(lambda: self.session(address, tls, ready), backoff=Backoff(), on_lost=lost)
+        await keep_connected(lambda: self.session(address, tls, ready), backoff=Backoff(), on_lost=lost,
+                             failover_s=failover_window(address))
 
 
 #: The most horizon cells a robot shows in the fleet state (the console draws a few steps ahead).

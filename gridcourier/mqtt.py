@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import random
 import ssl
 import time
@@ -43,19 +44,32 @@ def client(address: BrokerAddress, tls: ssl.SSLContext | None = None, *,
                           logger=logger or log, **options)
 
 
+#: With several brokers (the nodes of a cluster), how long one may take to answer (its CONNACK, a
+#: SUBACK, a PUBACK) before the client leaves it for the next: a node whose cluster is electing new
+#: leaders after another died takes connections and answers nothing for seconds (aiomqtt's own
+#: default, 10 s, made a failover take 15). A caller's own ``timeout`` wins.
+FAILOVER_TIMEOUT_S = 2.0
+#: With several brokers, how long after a session is lost the client keeps retrying at its first
+#: wait (:func:`keep_connected`): NATS elects a dead node's stream leaders again 4-9 s after it died.
+FAILOVER_WINDOW_S = 30.0
+
+
 @contextlib.asynccontextmanager
 async def connection(address: BrokerAddress | Brokers, tls: ssl.SSLContext | None = None, *,
                      logger: logging.Logger | None = None, **options: Any) -> AsyncIterator[aiomqtt.Client]:
     """A connected client for the block; a cancel stays a cancel.
 
     Given several brokers (:class:`Brokers`), it connects to the one that took the last connection
-    and, when that one refuses or cannot be reached, to the next (failover); a session that fails
-    on one makes the next attempt start with the one after it.
+    and, when that one refuses, cannot be reached or does not answer within
+    :data:`FAILOVER_TIMEOUT_S`, to the next (failover); a session that fails on one makes the next
+    attempt start with the one after it.
 
     aiomqtt can turn a cancel that lands mid-disconnect into an MqttError; a reconnect loop that
     retried on it would swallow the cancel and keep a stopped link alive.
     """
     brokers = address if isinstance(address, Brokers) else Brokers((address,))
+    if len(brokers.addresses) > 1:
+        options.setdefault("timeout", FAILOVER_TIMEOUT_S)
     candidates = brokers.order()
     for k, candidate in enumerate(candidates):
         entered = cancelled = False
@@ -166,17 +180,28 @@ class Backoff:
             raise ConfigError(f"backoff jitter must be in [0, 1), got {self.jitter}")
 
 
+def failover_window(address: BrokerAddress | Brokers) -> float:
+    """How long :func:`keep_connected` should retry briskly after losing a session to ``address``:
+    :data:`FAILOVER_WINDOW_S` for the nodes of a cluster, nothing for one broker."""
+    return FAILOVER_WINDOW_S if isinstance(address, Brokers) and len(address.addresses) > 1 else 0.0
+
+
 async def keep_connected(session: Callable[[], Awaitable[None]], *, backoff: Backoff,
                          on_lost: Callable[[Exception, float], None],
                          sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
                          rng: random.Random | None = None,
-                         clock: Callable[[], float] = time.monotonic) -> NoReturn:
+                         clock: Callable[[], float] = time.monotonic, failover_s: float = 0.0) -> NoReturn:
     """Run ``session`` again each time it fails with an MqttError, until cancelled.
 
-    ``on_lost(error, wait_s)`` is told of each failure before the wait.
+    ``on_lost(error, wait_s)`` is told of each failure before the wait. ``failover_s``: for this
+    long after the first failure, and after one that ends a session that had stayed up, every
+    wait is the first one (the other nodes of a cluster take the session over once they have
+    elected new leaders, within seconds: a wait doubled four times over would miss that by as
+    many); after it, the waits grow as usual.
     """
     rng = rng or random.Random()
     wait = backoff.initial_s
+    brisk_until, brisked = -math.inf, False
     while True:
         checkpoint()
         began = clock()
@@ -187,9 +212,11 @@ async def keep_connected(session: Callable[[], Awaitable[None]], *, backoff: Bac
             if _cancelling():  # a stopped link must stop, never reconnect
                 raise asyncio.CancelledError from None
             error = exc
-        if clock() - began >= backoff.stable_s:
+        if clock() - began >= backoff.stable_s or not brisked:
             wait = backoff.initial_s
+            brisk_until, brisked = clock() + failover_s, True
         delay = wait * rng.uniform(1 - backoff.jitter, 1 + backoff.jitter)
         on_lost(error, delay)
         await sleep(delay)
-        wait = min(backoff.max_s, wait * 2)
+        if clock() >= brisk_until:
+            wait = min(backoff.max_s, wait * 2)

@@ -45,7 +45,17 @@ async def test_the_robot_and_the_console_go_on_on_the_next_broker_when_theirs_is
     b.start()
     both = f"{a.url},{b.url}"
     fast = Backoff(initial_s=0.1, max_s=0.5)
-    robot = make_linked("fo-1", both, backoff=fast)
+    robot = make_linked("fo-1", both, backoff=fast, state_file=str(tmp_path / "fo-1.json"))  # takes retained
+    plans: list[bytes] = []
+    assert robot.link is not None
+    took = robot.link.on_message
+
+    async def counted(name: str, payload: bytes, retained: bool) -> None:
+        await took(name, payload, retained)
+        if name == "plan":
+            plans.append(payload)
+
+    robot.link.on_message = counted
     seen: list[tuple[str, str]] = []
     links: list[bool] = []
 
@@ -69,9 +79,16 @@ async def test_the_robot_and_the_console_go_on_on_the_next_broker_when_theirs_is
             await until(lambda: watcher.connected and ("fo-1", "state") in seen, 20, "the console on it too")
             assert watcher.address.current.port == b.port and False in links
             async with connection(Brokers.parse(b.url)) as client:
-                await publish(client, topic("fo-1", "plan"), Plan(directions=(2, 2)).to_json(), qos=1)
+                await publish(client, topic("fo-1", "plan"), Plan(directions=(2, 2)).to_json(), qos=1,
+                              retain=True)
             await until(lambda: service.cell == (0, 2) and service.state == "idle", 30, "the plan driven")
             assert robot_back < 10, robot_back
+            # on another broker than before, it asks again for its retained plan a little later (a
+            # cluster node that has just taken over may have missed one): the plan it has driven
+            # comes again and is not driven twice
+            await until(lambda: link.refreshes >= 1 and len(plans) >= 2, 30, "the plan asked for again")
+            assert plans[0] == plans[1] and [e["event"] for e in service.events].count("plan_accepted") == 1
+            assert service.cell == (0, 2) and service.state == "idle"
     finally:
         watching.cancel()
         await asyncio.gather(watching, return_exceptions=True)

@@ -24,9 +24,17 @@ import aiomqtt
 
 from gridcourier.errors import ConfigError
 from gridcourier.fileio import atomic_write_text
-from gridcourier.mqtt import Backoff, connection, keep_connected, publish, serve_both, subscribe
+from gridcourier.mqtt import (
+    Backoff,
+    connection,
+    failover_window,
+    keep_connected,
+    publish,
+    serve_both,
+    subscribe,
+)
 from gridcourier.mqtt import client as mqtt_client
-from gridcourier.mqtt_url import Brokers
+from gridcourier.mqtt_url import BrokerAddress, Brokers
 from gridcourier.protocol import topic
 from gridcourier.runtime.link.discovery import discovery_messages, removal_messages
 from gridcourier.untrusted import read_bounded
@@ -37,6 +45,9 @@ log = logging.getLogger(__name__)
 SHORT_SESSION_S = 5.0
 #: Short sessions in a row after which a second runtime with this robot id is reported.
 DUPLICATE_AFTER = 3
+#: After a failover to another broker (node), the retained plan and job are asked for again this
+#: long after connecting, and again this much later (seconds).
+REFRESH_AFTER_S = (5.0, 10.0)
 
 
 @dataclass(frozen=True)
@@ -133,6 +144,10 @@ class MqttLink:
         """Told each time the main connection is up again (the service sends its state anew: the
         broker it is on now may not have it retained, a cluster's other node or a restarted one)."""
         self.duplicate_suspected = False
+        self._last_broker: BrokerAddress | None = None
+        """The broker of the last main session (a new one elsewhere: a failover)."""
+        self.refreshes = 0
+        """Times the retained plan and job were asked for again after a failover."""
         """Set once the main connection was closed soon after opening, again and again: the mark
         of another client with the same id (the broker hands the session to the newest)."""
         self._short_sessions = 0
@@ -162,7 +177,7 @@ class MqttLink:
             def report(exc: Exception, wait_s: float) -> None:
                 if which == "main":
                     self.connected = False
-                    self._note_session_end()
+                    self._note_session_end(exc)
                 self._mark(which, False)
                 self.failures += 1
                 log.warning("MQTT %s link to %s lost: %s; retrying in %.1fs", which, self.address, exc,
@@ -170,9 +185,10 @@ class MqttLink:
             return report
 
         async with asyncio.TaskGroup() as tg:
-            tg.create_task(keep_connected(self._session, backoff=self.backoff, on_lost=lost("main")))
+            tg.create_task(keep_connected(self._session, backoff=self.backoff, on_lost=lost("main"),
+                                          failover_s=failover_window(self.address)))
             tg.create_task(keep_connected(self._command_session, backoff=self.backoff,
-                                          on_lost=lost("commands")))
+                                          on_lost=lost("commands"), failover_s=failover_window(self.address)))
 
     def _mark(self, which: str, up: bool) -> None:
         self._up[which] = up
@@ -187,11 +203,13 @@ class MqttLink:
                               identifier=self.client_id) as client:
             await self._serve(client)
 
-    def _note_session_end(self) -> None:
-        """Count main sessions that ended within ``SHORT_SESSION_S`` of opening; report a likely
-        second runtime with this robot id once ``DUPLICATE_AFTER`` come in a row."""
+    def _note_session_end(self, why: Exception) -> None:
+        """Count main sessions the broker closed within ``SHORT_SESSION_S`` of opening; report a
+        likely second runtime with this robot id once ``DUPLICATE_AFTER`` come in a row. One that
+        this side gave up on (a broker that stopped answering: a cluster electing new leaders
+        after a node died) says nothing of that and is not counted."""
         up, self._up_since = self._up_since, None
-        if up is None:
+        if up is None or "timed out" in str(why):  # aiomqtt's words for an answer that never came
             return
         if time.monotonic() - up >= SHORT_SESSION_S:
             self._short_sessions = 0
@@ -242,11 +260,38 @@ class MqttLink:
         try:
             # a clean exit says offline on this connection, before it closes (the last will only
             # fires on an unclean one), so a dashboard hears it in order after the last report
-            await serve_both(self._receive(client, mine), self._transmit(client),
+            failed_over = self._last_broker is not None and self._last_broker != self.address.current
+            self._last_broker = self.address.current
+            receive = self._receive_refreshing(client, mine) if failed_over else self._receive(client, mine)
+            await serve_both(receive, self._transmit(client),
                              goodbye=lambda: self._say_offline(client))
         finally:
             self.connected = False
             self._mark("main", False)
+
+    async def _receive_refreshing(self, client: aiomqtt.Client, mine: dict[str, str]) -> None:
+        """:meth:`_receive`, asking again for the retained plan and job :data:`REFRESH_AFTER_S`
+        after connecting to another node than last time: a cluster node that has just taken over
+        from a dead one can miss, at the first subscription, a retained message another node
+        acknowledged moments before (measured on NATS: one failover in six). A plan or job taken
+        already is known again by its id, as after any reconnect."""
+        refresh = asyncio.create_task(self._refresh(client))
+        try:
+            await self._receive(client, mine)
+        finally:
+            refresh.cancel()
+            await asyncio.gather(refresh, return_exceptions=True)
+
+    async def _refresh(self, client: aiomqtt.Client) -> None:
+        for after_s in REFRESH_AFTER_S:
+            await asyncio.sleep(after_s)
+            try:
+                for name in ("plan", "job"):
+                    await subscribe(client, topic(self.robot_id, name), qos=1)
+            except aiomqtt.MqttError as exc:  # the session's own loop hears of a dead connection
+                log.debug("could not ask again for the retained plan and job: %s", exc)
+                return
+            self.refreshes += 1
 
     async def _receive(self, client: aiomqtt.Client, mine: dict[str, str]) -> None:
         async for msg in client.messages:

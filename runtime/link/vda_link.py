@@ -26,6 +26,7 @@ from gridcourier.mqtt import (
     Backoff,
     MqttError,
     connection,
+    failover_window,
     keep_connected,
     last_will,
     publish,
@@ -79,7 +80,8 @@ class VdaLink:
             self.connected = False
             log.warning("VDA 5050 link to %s lost: %s; retrying in %.1fs", self.address, exc, wait_s)
 
-        await keep_connected(self._session, backoff=self.backoff, on_lost=lost)
+        await keep_connected(self._session, backoff=self.backoff, on_lost=lost,
+                             failover_s=failover_window(self.address))
 
     async def _session(self) -> None:
         will = last_will(self.topic("connection"), self.vehicle.connection("CONNECTIONBROKEN").encode())
