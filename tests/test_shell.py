@@ -156,6 +156,42 @@ def test_the_mqtt_links_reconnect_with_capped_doubling_backoff_and_jitter() -> N
     assert len({round(d / b, 6) for d, b in zip(delays, bases, strict=True)}) > 1  # jittered, not fixed
 
 
+def test_with_several_brokers_the_waits_stay_short_while_the_others_take_over() -> None:
+    """``failover_s``: after the first failure, and after a session that had stayed up ends, the
+    waits stay at the first for that long (a cluster's nodes elect new leaders within seconds),
+    then grow as usual. On a simulated clock: each attempt takes 2 s (a node that does not answer)."""
+    import asyncio
+
+    from gridcourier.mqtt import FAILOVER_WINDOW_S, Backoff, failover_window, keep_connected
+    from gridcourier.mqtt_url import Brokers
+
+    assert failover_window(Brokers.parse("mqtt://a,mqtt://b")) == FAILOVER_WINDOW_S
+    assert failover_window(Brokers.parse("mqtt://a")) == 0.0
+    now = [0.0]
+    delays: list[float] = []
+    lengths = iter([60.0] + [2.0] * 30)  # one long session, then attempts that time out
+
+    async def session() -> None:
+        now[0] += next(lengths)
+        raise aiomqtt.MqttError("operation timed out")
+
+    async def sleep(seconds: float) -> None:
+        delays.append(seconds)
+        now[0] += seconds
+        if len(delays) == 16:
+            raise asyncio.CancelledError
+
+    async def go() -> None:
+        with pytest.raises(asyncio.CancelledError):
+            await keep_connected(session, backoff=Backoff(initial_s=0.5, max_s=8.0, jitter=0.0),
+                                 on_lost=lambda exc, wait: None, sleep=sleep, clock=lambda: now[0],
+                                 failover_s=10.0)
+
+    asyncio.run(go())
+    # the session of 60 s ends at 60: brisk until 70, five attempts of 2 s with waits of 0.5 s
+    assert delays[:5] == [0.5] * 5 and delays[5:9] == [1.0, 2.0, 4.0, 8.0] and delays[9:] == [8.0] * 7
+
+
 @pytest.mark.parametrize(("argv", "names"), [
     (["runtime"], ("mqtt", "robot", "jsonblob", "key_file")),
     (["publish", "plan.json"], ("mqtt", "robot", "jsonblob", "key_file")),
