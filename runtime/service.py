@@ -490,6 +490,7 @@ class RobotService(PlanIntake, Relocation, CommandDesk):
                           moves=self.moves_total, fault=self.fault, signed_plans=self._key is not None,
                           backend=self.config.backend, state_problem=self._state_problem(),
                           sensors=",".join(self.config.sensors.names) or "none",
+                          held=("stuck" if self.controller.stuck else "blocked") if self.controller.held else None,
                           **{**self.jobs.status_fields(), **self.releases.status_fields()})
 
     def _state_problem(self) -> str | None:

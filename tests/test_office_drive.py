@@ -416,6 +416,7 @@ def test_a_robot_held_up_for_good_gives_way_to_a_plan_round_what_holds_it() -> N
         while not any(e["event"] == "stuck" for e in service.events):
             await clock.sleep_until(clock.now() + 0.1)
         held = [e for e in service.events if e["event"] in ("blocked", "stuck")]
+        assert service.status().held == "stuck"  # in the retained state too
         standing = service.next_cell
         if replan:
             beyond = int(x) + 6  # round them, four rows up
@@ -427,6 +428,7 @@ def test_a_robot_held_up_for_good_gives_way_to_a_plan_round_what_holds_it() -> N
             person.clear_s = clock.now()
         while not any(e["event"] == "arrived" for e in service.events):
             await clock.sleep_until(clock.now() + 0.1)
+        assert service.status().held is None
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)
         return service, sim, person, held, standing

@@ -157,7 +157,7 @@ class RobotState(_RobotMessage):
         "plan_id": "text", "revision": "int", "move": "int", "moves": "int", "fault": "text",
         "signed_plans": "bool", "backend": "text", "state_problem": "text", "job_id": "text", "stop": "int",
         "stops": "int", "place": "text", "waiting": "text", "wait_left_s": "float", "jobs_queued": "int",
-        "sensors": "text"}
+        "sensors": "text", "held": "text"}
 
     robot_id: str | None = None
     ts: str | None = None
@@ -191,6 +191,9 @@ class RobotState(_RobotMessage):
     """Jobs waiting behind the current one."""
     sensors: str | None = None
     """The optional sensors the robot drives with, ``gyro,lines``, a subset, or ``none``."""
+    held: str | None = None
+    """While something in its way holds the robot up: ``blocked``, then ``stuck`` after
+    ``stuck_s`` (the events say where)."""
 
     def fields(self) -> dict[str, Any]:
         """As the base, but ``plan_id``, ``revision`` and ``fault`` are sent even when null."""

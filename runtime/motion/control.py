@@ -303,6 +303,8 @@ class DriveController:
                     if standing is not None and give_way():
                         log.info("held up: the motion ends where the robot stands (point %d)", standing)
                         goal.committed = standing
+                        # the hold ends with the motion (the next forward one looks again)
+                        self.blocked_since, self.stuck, self._clear_since = None, False, None
                         break
                 if goal.asking and on_commit is not None:
                     if goal.committed < goal.last and on_commit(goal.committed + 1):
