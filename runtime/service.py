@@ -484,13 +484,14 @@ class RobotService(PlanIntake, Relocation, CommandDesk):
 
     def status(self) -> RobotState:
         """The retained state for dashboards."""
+        held = ("stuck" if self.controller.stuck else "blocked") if self.controller.held else None
         return RobotState(robot_id=self.config.robot_id, state=self.state, cell=self.cell,
                           heading=self.heading, plan_id=self.plan.plan_id if self.plan else None,
                           revision=self.plan.revision if self.plan else None, move=self.move_index,
                           moves=self.moves_total, fault=self.fault, signed_plans=self._key is not None,
                           backend=self.config.backend, state_problem=self._state_problem(),
                           sensors=",".join(self.config.sensors.names) or "none",
-                          held=("stuck" if self.controller.stuck else "blocked") if self.controller.held else None,
+                          held=held,
                           **{**self.jobs.status_fields(), **self.releases.status_fields()})
 
     def _state_problem(self) -> str | None:
