@@ -26,15 +26,14 @@ is lifted.
 
 from __future__ import annotations
 
-import heapq
 import random
 from collections import OrderedDict, deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from gridcourier.errors import FleetError
-from gridcourier.fleet.distance import UNREACHABLE
-from gridcourier.fleet.instance import STEP, Graph
+from gridcourier.fleet.distance import UNREACHABLE, costs_to
+from gridcourier.fleet.instance import Graph
 from gridcourier.fleet.lacam import Pibt
 from gridcourier.fleet.schedule import Move, Schedule
 
@@ -327,23 +326,9 @@ class Lifelong:
                     if dist[w] == UNREACHABLE:
                         dist[w] = du
                         queue.append(w)
-        else:  # a floor plan's clearance: what the cheapest way costs, in STEP units (Dijkstra)
-            dist[goal] = 0
-            heap = [(0, goal)]
-            nbrs = self._far_nbrs
-            while heap:
-                du, u = heapq.heappop(heap)
-                if du > dist[u]:
-                    continue
-                dw = du + STEP + extra[u]  # a move from a neighbour into u
-                for w in nbrs[u]:
-                    if dw < dist[w]:
-                        dist[w] = dw
-                        heapq.heappush(heap, (dw, w))
-            # counted from where a move into each cell begins (its own cost in), so that the
-            # neighbour with the least is the one to move to; the goal still reads 0
-            at_goal = extra[goal]
-            dist = [d if d == UNREACHABLE else d + e - at_goal for d, e in zip(dist, extra, strict=True)]
+        else:  # a floor plan's clearance: what the cheapest way costs, in STEP units (Dijkstra),
+            # counted from where a move into each cell begins (see costs_to)
+            dist = costs_to(self._far_nbrs, extra, goal, ranked=True)
         tables[goal] = dist
         if len(tables) > self._max_tables:
             tables.popitem(last=False)

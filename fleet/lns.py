@@ -16,7 +16,8 @@ import time
 from bisect import bisect_left
 from collections.abc import Callable, Sequence
 
-from gridcourier.fleet.distance import sum_of_costs
+from gridcourier.fleet.distance import UNREACHABLE, path_cost
+from gridcourier.fleet.instance import STEP
 
 STEP_LIMIT = 20_000
 """space-time states one replan may expand before it gives up (the neighbourhood is then kept)"""
@@ -177,6 +178,60 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
     return None
 
 
+def plan_weighted(nbrs: Sequence[Sequence[int]], start: int, goal: int, costs: Sequence[int],
+                  extra: Sequence[int], table: Table, horizon: int, limit: int | None = None,
+                  deadline: float | None = None,
+                  clock: Callable[[], float] = time.perf_counter) -> list[int] | None:
+    """As :func:`plan_one` on a graph with clearance costs: the path of least cost (``STEP`` a time
+    step, waits too, plus the ``extra`` of every vertex moved into) through everyone in ``table``;
+    ``costs``: the cheapest cost to the goal from every vertex (:func:`~gridcourier.fleet.distance.costs_to`).
+
+    A* over cells and time steps (a wait is a state of its own here: what a step costs depends on
+    where it goes, so safe intervals reached as early as possible are not enough)."""
+    size, who = table.size, table.who
+    passed = table.last_visit(goal)  # someone passes the goal until then: no stopping on it before
+    bound = max(horizon, passed + 1) + 1
+    if who(0, start) is not None or costs[start] == UNREACHABLE:
+        return None
+    best = {start: 0}  # t * size + v -> least cost
+    parent = {start: -1}
+    heap = [(costs[start], 0, start)]
+    pop, push = heapq.heappop, heapq.heappush
+    expanded = 0
+    while heap:
+        _, g, state = pop(heap)
+        if g > best[state]:
+            continue
+        t, v = divmod(state, size)
+        if v == goal and t > passed:
+            chain = []
+            while state != -1:
+                chain.append(state % size)
+                state = parent[state]
+            return chain[::-1]
+        expanded += 1
+        if expanded > STEP_LIMIT or (not expanded & 255 and deadline is not None and clock() > deadline):
+            return None
+        if t + 1 > bound:
+            continue
+        for w in (v, *nbrs[v]):
+            if who(t + 1, w) is not None:
+                continue
+            if w != v:
+                j = who(t, w)
+                if j is not None and who(t + 1, v) == j:  # swapping cells with someone
+                    continue
+            g2 = g + STEP + (extra[w] if w != v else 0)
+            if limit is not None and g2 + costs[w] > limit:
+                continue
+            nxt = (t + 1) * size + w
+            if g2 < best.get(nxt, FOREVER):
+                best[nxt] = g2
+                parent[nxt] = state
+                push(heap, (g2 + costs[w], g2, nxt))
+    return None
+
+
 def _unfold(state: int, size: int, best: dict[int, int], parent: dict[int, int]) -> list[int]:
     """The cell at every time step along the states ending at ``state`` (waits filled in)."""
     chain = []
@@ -243,8 +298,13 @@ class Refiner:
     """Improves ``paths`` (each robot's, trimmed at its last arrival) until ``deadline``."""
 
     def __init__(self, nbrs: Sequence[Sequence[int]], goals: Sequence[int], dist: Sequence[Sequence[int]],
-                 paths: list[list[int]], *, rotations: bool, seed: int, neighbourhood: int = 8) -> None:
+                 paths: list[list[int]], *, rotations: bool, seed: int, neighbourhood: int = 8,
+                 extra: Sequence[int] | None = None, costs: Sequence[Sequence[int]] | None = None) -> None:
+        """``extra`` and ``costs`` (a graph with clearance costs, and each robot's cheapest cost to
+        its goal): the paths' cost in STEP units is what is lowered (:func:`plan_weighted`), not
+        their moves."""
         self.nbrs, self.goals, self.dist = nbrs, goals, dist
+        self.extra, self.costs = extra, costs
         self.rotations = rotations
         self.rng = random.Random(seed)
         self.sizes = sorted({max(2, min(n, len(goals))) for n in (neighbourhood // 2, neighbourhood)})
@@ -271,7 +331,7 @@ class Refiner:
         if agents < 2:
             return
         while clock() < deadline:
-            if all(len(p) - 1 == self.dist[i][p[0]] for i, p in enumerate(self.table.paths)):
+            if all(self._cost(i, p) == self._least(i, p[0]) for i, p in enumerate(self.table.paths)):
                 return  # every robot on a shortest path: the lower bound, nothing to gain
             self.iterations += 1
             size = self.rng.choices(range(len(self.sizes)), weights=self.size_weights)[0]
@@ -288,10 +348,25 @@ class Refiner:
             if gain > 0:
                 self.improvements += 1
 
+    def _cost(self, i: int, path: list[int]) -> int:
+        """What robot ``i``'s path costs: its moves, or on a graph with clearance costs its cost."""
+        return len(path) - 1 if self.extra is None else path_cost(path, self.extra)
+
+    def _least(self, i: int, v: int) -> int:
+        """The least robot ``i`` can cost from ``v``, in :meth:`_cost`'s units."""
+        return self.dist[i][v] if self.costs is None else self.costs[i][v]
+
+    def _plan(self, i: int, start: int, table: Table, horizon: int, limit: int) -> list[int] | None:
+        if self.extra is None or self.costs is None:
+            return plan_one(self.nbrs, start, self.goals[i], self.dist[i], table, horizon, limit=limit,
+                            deadline=self.deadline, clock=self.clock)
+        return plan_weighted(self.nbrs, start, self.goals[i], self.costs[i], self.extra, table, horizon,
+                             limit=limit, deadline=self.deadline, clock=self.clock)
+
     def _replan(self, group: list[int], ordered: bool = False) -> float:
         table = self.table
         old = {i: table.paths[i] for i in group}
-        before = sum_of_costs(old.values())
+        before = sum(self._cost(i, old[i]) for i in group)
         for i in group:
             table.remove(i)
         if ordered:  # the first robot first, the rest in random order
@@ -304,17 +379,16 @@ class Refiner:
         done: list[int] = []
         ok = True
         after = 0
-        rest = sum(self.dist[i][old[i][0]] for i in group)  # what the robots still to plan cost at least
+        rest = sum(self._least(i, old[i][0]) for i in group)  # what the robots still to plan cost at least
         for i in group:
-            rest -= self.dist[i][old[i][0]]
-            path = plan_one(self.nbrs, old[i][0], self.goals[i], self.dist[i], table, horizon,
-                            limit=before - after - rest, deadline=self.deadline, clock=self.clock)
+            rest -= self._least(i, old[i][0])
+            path = self._plan(i, old[i][0], table, horizon, before - after - rest)
             if path is None:
                 ok = False
                 break
             table.add(i, path)
             done.append(i)
-            after += len(path) - 1
+            after += self._cost(i, path)
         if ok and not self.rotations:
             ok = all(rotation_free(table, i) for i in group)
         if ok:
@@ -332,7 +406,7 @@ class Refiner:
         """The robot furthest behind its shortest path, and the robots in the way of one: on its
         cells when it would be there, sitting on them, or passing its goal after it arrives."""
         table = self.table
-        delays = [len(p) - 1 - self.dist[i][p[0]] for i, p in enumerate(table.paths)]
+        delays = [self._cost(i, p) - self._least(i, p[0]) for i, p in enumerate(table.paths)]
         if max(delays) <= 0:
             return []
         a = self.rng.choices(range(len(delays)), weights=[d + 0.01 if d > 0 else 0.0 for d in delays])[0]

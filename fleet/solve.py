@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gridcourier.fleet.cbs import cbs
-from gridcourier.fleet.distance import sum_of_costs, tables
-from gridcourier.fleet.instance import Cell, Instance
+from gridcourier.fleet.distance import costs_to, path_cost, sum_of_costs, tables
+from gridcourier.fleet.instance import STEP, Cell, Instance
 from gridcourier.fleet.lacam import lacam
 from gridcourier.fleet.lns import Refiner, prioritized
 
@@ -39,6 +39,10 @@ class Result:
     """why no plan exists, when that is proven"""
     first: dict[str, Any] = field(default_factory=dict)
     """the first solution's sum of costs and time, and the search's counts"""
+    path_cost: float | None = None
+    """on a map with clearance costs: what the paths cost, in moves (each move 1 plus its
+    clearance cost, each wait 1), the objective planned for; its least is ``cost_bound``"""
+    cost_bound: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
@@ -48,6 +52,8 @@ class Result:
             "optimal": self.optimal, "rotations": self.rotations}
         if self.unsolvable is not None:
             doc["unsolvable"] = self.unsolvable
+        if self.path_cost is not None:
+            doc["path_cost"], doc["cost_bound"] = self.path_cost, self.cost_bound
         doc["search"] = dict(self.first)
         return doc
 
@@ -63,21 +69,31 @@ def trim(path: Sequence[int], goal: int) -> list[int]:
 def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False, rotations: bool = True,
           seed: int = 0, refine: bool = True, clock: Callable[[], float] = time.perf_counter) -> Result:
     """Plan ``instance`` within ``time_limit`` seconds (from the call, the distance tables included);
-    ``refine=False`` stops at the first solution."""
+    ``refine=False`` stops at the first solution.
+
+    On a map with clearance costs (a floor plan's course, :attr:`Graph.extra`) the fast planner
+    lowers the paths' cost, clearance included, as the learners do: PIBT ranks by the cheapest
+    cost to go and the large neighbourhood search replans for cost (``path_cost``); the sum of
+    costs is still reported in moves. ``optimal`` (CBS) plans for moves alone."""
     began = clock()
     deadline = began + time_limit
     graph = instance.graph
     solver = "cbs" if optimal else "lacam+lns"
     info: dict[str, Any] = {}
 
-    def result(paths: list[list[int]] | None, **extra: Any) -> Result:
+    def result(paths: list[list[int]] | None, **more: Any) -> Result:
         cells = [[graph.cells[v] for v in p] for p in paths] if paths else []
         found = paths or []
+        if costs is not None and graph.extra is not None and paths is not None:
+            more["path_cost"] = round(sum(path_cost(p, graph.extra) for p in found) / STEP, 3)
+            least = sum(c[s] for c, s in zip(costs, instance.starts, strict=True))
+            more["cost_bound"] = round(least / STEP, 3)
         return Result(solved=paths is not None, paths=cells, sum_of_costs=sum_of_costs(found),
                       makespan=max((len(p) - 1 for p in found), default=0), lower_bound=bound,
-                      seconds=clock() - began, solver=solver, rotations=rotations, first=info, **extra)
+                      seconds=clock() - began, solver=solver, rotations=rotations, first=info, **more)
 
     bound = 0
+    costs: list[list[int]] | None = None
     reason = instance.unreachable()
     if reason is not None:
         return result(None, unsolvable=reason)
@@ -88,7 +104,11 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
                     rotations=rotations, clock=clock)
         info["nodes"] = found.nodes
         return result(found.paths, optimal=found.paths is not None)
-    outcome = lacam(graph.nbrs, instance.starts, instance.goals, dist, deadline=deadline,
+    ranks: Sequence[Sequence[int]] = dist
+    if graph.extra is not None:  # clearance: ranked and refined by cost (see the docstring)
+        costs = [costs_to(graph.nbrs, graph.extra, g) for g in instance.goals]
+        ranks = [costs_to(graph.nbrs, graph.extra, g, ranked=True) for g in instance.goals]
+    outcome = lacam(graph.nbrs, instance.starts, instance.goals, ranks, deadline=deadline,
                     rotations=rotations, seed=seed, clock=clock)
     info["nodes"] = outcome.nodes
     if outcome.configs is None:
@@ -101,16 +121,19 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
     info["first_seconds"] = round(clock() - began, 4)
     if not refine:
         return result(paths, optimal=info["first_sum_of_costs"] == bound)
-    # prioritized planning's first success is often far cheaper than LaCAM's; a share of the time
-    started = clock()
-    others = prioritized(graph.nbrs, instance.starts, instance.goals, dist, rotations=rotations,
-                         rng=random.Random(seed), deadline=started + (deadline - started) / 4, clock=clock)
-    info["prioritized_seconds"] = round(clock() - started, 4)
-    if others is not None:
-        info["prioritized_sum_of_costs"] = sum_of_costs(others)
-        if info["prioritized_sum_of_costs"] < info["first_sum_of_costs"]:
-            paths = others
-    refiner = Refiner(graph.nbrs, instance.goals, dist, paths, rotations=rotations, seed=seed)
+    if costs is None:
+        # prioritized planning's first success is often far cheaper than LaCAM's; a share of the time
+        started = clock()
+        share = started + (deadline - started) / 4
+        others = prioritized(graph.nbrs, instance.starts, instance.goals, dist, rotations=rotations,
+                             rng=random.Random(seed), deadline=share, clock=clock)
+        info["prioritized_seconds"] = round(clock() - started, 4)
+        if others is not None:
+            info["prioritized_sum_of_costs"] = sum_of_costs(others)
+            if info["prioritized_sum_of_costs"] < info["first_sum_of_costs"]:
+                paths = others
+    refiner = Refiner(graph.nbrs, instance.goals, dist, paths, rotations=rotations, seed=seed,
+                      extra=graph.extra if costs is not None else None, costs=costs)
     refiner.run(deadline, clock)
     info["lns_iterations"] = refiner.iterations
     info["lns_improvements"] = refiner.improvements

@@ -228,3 +228,56 @@ def test_on_a_floor_plan_the_learner_finds_the_cheapest_route_not_a_discounted_o
     assert qlearning.auto_gamma(course) == 1.0
     result, _ = qlearning.train(course)
     assert result.optimal and result.path_cost == pytest.approx(result.best_cost)
+
+
+def test_the_fleet_planner_keeps_robots_off_the_walls_where_there_is_room(tmp_path: Path) -> None:
+    """``fleet solve`` on a floor plan's course with clearance: the paths (valid, checked by the
+    validator that shares no code with the planner) cost less, clearance included, than the same
+    robots planned for moves alone, and each robot alone in the room takes the cheapest route there
+    is; the sum of costs is still in moves. Without clearance the plan is the plain one."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from mapf_check import check
+
+    from gridcourier.fleet.distance import path_cost
+    from gridcourier.fleet.instance import Instance, read_map
+    from gridcourier.fleet.solve import solve
+
+    rows, cols = 20, 36
+    block = {(r, c) for r in range(7, 13) for c in range(12, 24)}
+    room = Course(rows=rows, cols=cols, source=(0, 0), destination=(rows - 1, cols - 1),
+                  obstacles=frozenset(block))
+    robots = [((0, 0), (0, 35)), ((19, 0), (19, 35)), ((0, 35), (19, 0)), ((19, 35), (0, 0)),
+              ((10, 0), (10, 35))]
+    free = {(r, c) for r in range(rows) for c in range(cols)} - set(block)
+
+    def planned(clearance_m: float | None, name: str) -> tuple[dict[str, object], object]:
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(framed(room, clearance_m).to_dict()))
+        graph = read_map(path)
+        instance = Instance.build(graph, [(str(i), s, g) for i, (s, g) in enumerate(robots)])
+        doc = solve(instance, time_limit=2.0, seed=1).to_dict()
+        assert doc["solved"] and check(free, robots, doc) == []
+        return doc, graph
+
+    kept, graph = planned(0.5, "clearance")
+    plain, _ = planned(None, "plain")
+    assert "path_cost" not in plain and plain["sum_of_costs"] == plain["lower_bound"]
+    extra = graph.extra  # type: ignore[attr-defined]
+    assert extra is not None
+
+    def cost(doc: dict[str, object]) -> float:
+        paths = doc["paths"]
+        assert isinstance(paths, list)
+        return sum(path_cost([graph.index[tuple(c)] for c in p], extra) for p in paths) / 64  # type: ignore[attr-defined]
+
+    assert kept["path_cost"] == pytest.approx(cost(kept), abs=1e-3)
+    assert cost(kept) < cost(plain) - 5  # the walls kept off, where the plain plan hugged them
+    assert kept["sum_of_costs"] >= kept["lower_bound"] == plain["lower_bound"]
+    assert kept["path_cost"] >= kept["cost_bound"]  # type: ignore[operator]
+    # a robot alone takes the cheapest route the learners' oracle knows
+    lone = framed(room, 0.5).with_changes(source=(0, 0), destination=(0, 35))
+    instance = Instance.build(graph, [("0", (0, 0), (0, 35))])  # type: ignore[arg-type]
+    alone = solve(instance, time_limit=5.0, seed=1).to_dict()
+    best = cheapest_cost(lone)  # (the planner's costs are in 64ths of a move: 35 moves, 1/128 each)
+    assert alone["path_cost"] == pytest.approx(best, abs=0.3)
+    assert route_cost(lone, [tuple(c) for c in alone["paths"][0]]) == pytest.approx(best, abs=0.3)
