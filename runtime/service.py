@@ -352,6 +352,11 @@ class RobotService(PlanIntake, Relocation, CommandDesk):
         def interrupted() -> bool:
             return self._pending is not None or self._stop_requested
 
+        def gives_way() -> bool:
+            # only once it has offered where it stands (blocked: next_cell), which a replacement
+            # plan was checked from (a robot without a course offers none)
+            return self._committed is not None and interrupted()
+
         def begin(cell: Cell, heading: Direction) -> None:
             if fleet and cell != self.cell:
                 self._event("move_start", plan_id=plan.plan_id, move=self.move_index, from_cell=self.cell,
@@ -366,7 +371,8 @@ class RobotService(PlanIntake, Relocation, CommandDesk):
                 # cell ahead (at 0.30 m cells that costs no speed; at 0.10 m they slow at each)
                 _, _, completed = await execute_plan(self.controller, plan.directions, self.cell,
                                                      self.heading, moved, interrupted, begin,
-                                                     max_ahead=None if own else 1, give_way=own)
+                                                     max_ahead=None if own else 1,
+                                                     give_way=gives_way if own else None)
             finally:
                 self.controller.speed_factor = 1.0  # every plan starts at the robot's own speeds
         except EStopError:

@@ -50,16 +50,17 @@ async def execute_plan(controller: DriveController, directions: Sequence[int], s
                        heading: Direction, on_move: OnMove | None = None,
                        interrupt: Callable[[], bool] | None = None,
                        on_begin: Callable[[Cell, Direction], None] | None = None, *, smooth: bool = True,
-                       max_ahead: int | None = None, give_way: bool = False) -> tuple[Cell, Direction, bool]:
+                       max_ahead: int | None = None,
+                       give_way: Callable[[], bool] | None = None) -> tuple[Cell, Direction, bool]:
     """Run the decoded moves through ``controller``, each run of moves forward as one motion
     (``smooth=False``: each move a motion of its own, stopping at every cell; ``max_ahead``: at
     most this many moves begun and not yet done, see :meth:`DriveController.execute`).
 
     Returns the final cell and heading, and whether every move ran: ``interrupt`` is asked at
     each cell boundary (before a move, and as a motion passes a centre) and a True answer ends
-    the plan at the first cell the robot can stop on (``give_way``: and while something in the
-    way holds a motion, the cell centre it stands nearest, so that a plan replacing this one can
-    go round what holds it). ``on_begin`` is told, as the robot commits
+    the plan at the first cell the robot can stop on. ``give_way`` is asked while something in the
+    way holds a motion: True ends it on the cell centre the robot stands nearest, so that a plan
+    replacing this one can go round what holds it. ``on_begin`` is told, as the robot commits
     to each move, the cell and heading it can stop on next (a motion forward commits to a cell
     once it needs that cell to brake in); ``on_move`` as each one ends (a centre passed counts).
     """
@@ -112,7 +113,7 @@ async def execute_plan(controller: DriveController, directions: Sequence[int], s
         poses = [Pose.at(c, facing) for c in cells]
         last = await controller.execute(Move.FORWARD, poses[-1], via=poses[:-1], on_pass=arrived,
                                         on_commit=commit, max_ahead=max_ahead,
-                                        give_way=interrupt if give_way else None)
+                                        give_way=give_way)
         if last < 0:  # held up before the first centre, and gave way: it stands on the cell it left
             return cell, facing, False
         arrived(last)
