@@ -215,6 +215,8 @@ class PinConfig:
 
 #: The optional sensors (``drive --sensors``; the encoders are always used).
 SENSORS = ("gyro", "lines", "range")
+#: The range sensors, in the order of :attr:`SensorConfig.range_mounts` and their readings.
+RANGE_NAMES = ("front", "left", "right")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from gridcourier.runtime.config import SensorConfig
+from gridcourier.runtime.config import RANGE_NAMES, SensorConfig
 from gridcourier.runtime.hardware.hardware import Clock, HardwareError, RangeReading
 
 DIST = 0x00
@@ -53,8 +53,6 @@ AMP_MIN = 100
 """Under this signal strength the sensor saw nothing within its range (the factory AMP_THR)."""
 AMP_BLINDED = 0x8000
 """At or over this the sensor is overexposed: its distance means nothing."""
-NAMES = ("front", "left", "right")
-FACTORY_ADDRESS = 0x10
 
 
 class I2cCalls:
@@ -135,7 +133,7 @@ class TfLunaRanges:
         self.i2c, self.sensors, self.clock = i2c, sensors, clock
         self.handles: list[int] = []
         try:
-            for name, address in zip(NAMES, sensors.range_addresses, strict=True):
+            for name, address in zip(RANGE_NAMES, sensors.range_addresses, strict=True):
                 self.handles.append(_open_one(i2c, sensors.range_bus, address, f"{name} range sensor"))
             self._ticks = [self._tick(h) for h in self.handles]
             self._triggered = [self._trigger(h) for h in self.handles]

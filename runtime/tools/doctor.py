@@ -30,6 +30,7 @@ import math
 import statistics
 from dataclasses import dataclass
 
+from gridcourier.runtime.config import RANGE_NAMES
 from gridcourier.runtime.hardware.hardware import Clock, Hardware, HardwareError
 from gridcourier.runtime.tools.calibrate import Observer, Say, gyro_offset, hold, integrate_gyro, ticks_of
 
@@ -44,7 +45,6 @@ MIN_TURN_DEG = 2.0
 #: Fresh readings each range sensor must give in the half second it is watched (it ranges at
 #: the control loop's 50 Hz on a Pi, 30 Hz in the simulator).
 MIN_RANGINGS = 5
-RANGE_NAMES = ("front", "left", "right")
 
 
 @dataclass(frozen=True)
@@ -113,10 +113,10 @@ async def doctor(hw: Hardware, clock: Clock, observer: Observer | None, *, estop
     diagnosis: list[str] = []
     if ranges:
         say("the range sensors, standing still (0.5 s)")
-        for check in await _ranges_still(hw, clock):
+        for name, check in zip(RANGE_NAMES, await _ranges_still(hw, clock), strict=True):
             checks.append(check)
             if not check.ok:
-                diagnosis.append(f"the {check.check.split()[0]} range sensor gives no fresh distances: "
+                diagnosis.append(f"the {name} range sensor gives no fresh distances: "
                                  "its lens covered, or it stopped ranging (power it off and on)")
     offset = None
     if gyro:
