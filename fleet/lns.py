@@ -350,11 +350,11 @@ class Refiner:
 
     def _cost(self, i: int, path: list[int]) -> int:
         """What robot ``i``'s path costs: its moves, or on a graph with clearance costs its cost."""
-        return len(path) - 1 if self.extra is None else path_cost(path, self.extra)
+        return len(path) - 1 if self.extra is None or self.costs is None else path_cost(path, self.extra)
 
     def _least(self, i: int, v: int) -> int:
         """The least robot ``i`` can cost from ``v``, in :meth:`_cost`'s units."""
-        return self.dist[i][v] if self.costs is None else self.costs[i][v]
+        return self.dist[i][v] if self.extra is None or self.costs is None else self.costs[i][v]
 
     def _plan(self, i: int, start: int, table: Table, horizon: int, limit: int) -> list[int] | None:
         if self.extra is None or self.costs is None:

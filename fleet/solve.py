@@ -133,7 +133,7 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
             if info["prioritized_sum_of_costs"] < info["first_sum_of_costs"]:
                 paths = others
     refiner = Refiner(graph.nbrs, instance.goals, dist, paths, rotations=rotations, seed=seed,
-                      extra=graph.extra if costs is not None else None, costs=costs)
+                      extra=graph.extra, costs=costs)
     refiner.run(deadline, clock)
     info["lns_iterations"] = refiner.iterations
     info["lns_improvements"] = refiner.improvements

@@ -18,9 +18,11 @@ whose z rate a test sets, and can die like a crashed daemon.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import socket
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -191,3 +193,30 @@ class FakePigpiod(SocketDaemon):
                     (count,) = struct.unpack("<I", ext)
                     return device.read(p2, min(count, 32))
         return 0
+
+
+async def drive_from_pins(daemon: FakePigpiod, sim: Any, now: Callable[[], float], t0: float,
+                          pins: Any, each: Callable[[], None] | None = None) -> None:
+    """Wire the daemon's motor pins (``pins``: a PinConfig) to a simulated robot and its encoders
+    back as edges, in real time, until cancelled; ``each`` runs after every millisecond's step
+    (to feed the robot's other sensors to emulated devices)."""
+    sent = [0, 0]
+
+    def duty(in_a: int, in_b: int, en: int) -> float:
+        pwm = daemon.pin(en).hw_pwm
+        level = pwm[1] / 1e6 if pwm else 0.0
+        a, b = daemon.pin(in_a).level, daemon.pin(in_b).level
+        return level if a and not b else -level if b and not a else 0.0
+
+    while True:
+        await asyncio.sleep(0.001)
+        daemon.tick = (1_000_000 + int((now() - t0) * 1e6)) % (1 << 32)
+        sim.set_duty(duty(pins.in1, pins.in2, pins.ena), duty(pins.in3, pins.in4, pins.enb))
+        reading = sim.read_encoders()
+        for i, (count, gpio) in enumerate(((reading.left_ticks, pins.encoder_left),
+                                           (reading.right_ticks, pins.encoder_right))):
+            while sent[i] < count:
+                daemon.edge(gpio, tick=daemon.tick)
+                sent[i] += 1
+        if each is not None:
+            each()

@@ -14,7 +14,7 @@ import pytest
 
 pigpio = pytest.importorskip("pigpio")
 
-from fake_pigpiod import FakePigpiod  # noqa: E402
+from fake_pigpiod import FakePigpiod, drive_from_pins  # noqa: E402
 from waiting import until  # noqa: E402
 
 from gridcourier.runtime.config import PinConfig  # noqa: E402
@@ -156,31 +156,6 @@ def test_pin_config_validation() -> None:
         PinConfig(encoder_left=40)
 
 
-async def _bridge(daemon: FakePigpiod, sim: object, clock: MonotonicClock, t0: float) -> None:
-    """Wire the emulated daemon's pins to a simulated robot and its encoders back, in real time."""
-    from gridcourier.runtime.hardware.sim import SimRobot
-
-    assert isinstance(sim, SimRobot)
-    sent = [0, 0]
-
-    def duty(in_a: int, in_b: int, en: int) -> float:
-        pwm = daemon.pin(en).hw_pwm
-        level = pwm[1] / 1e6 if pwm else 0.0
-        a, b = daemon.pin(in_a).level, daemon.pin(in_b).level
-        return level if a and not b else -level if b and not a else 0.0
-
-    while True:
-        await asyncio.sleep(0.001)
-        daemon.tick = (1_000_000 + int((clock.now() - t0) * 1e6)) % (1 << 32)
-        sim.set_duty(duty(PINS.in1, PINS.in2, PINS.ena), duty(PINS.in3, PINS.in4, PINS.enb))
-        reading = sim.read_encoders()
-        for i, (count, gpio) in enumerate(((reading.left_ticks, PINS.encoder_left),
-                                           (reading.right_ticks, PINS.encoder_right))):
-            while sent[i] < count:
-                daemon.edge(gpio, tick=daemon.tick)
-                sent[i] += 1
-
-
 @pytest.mark.slow
 def test_drive_through_pigpio_and_the_emulated_daemon(daemon: FakePigpiod) -> None:
     """The real controller, the real pigpio client, an emulated pigpiod and a simulated robot."""
@@ -195,7 +170,7 @@ def test_drive_through_pigpio_and_the_emulated_daemon(daemon: FakePigpiod) -> No
         daemon.tick = 1_000_000
         hw = open_backend(daemon)
         sim = SimRobot(clock, cell=(0, 0), heading=Direction.RIGHT, seed=2)
-        bridge = asyncio.create_task(_bridge(daemon, sim, clock, t0))
+        bridge = asyncio.create_task(drive_from_pins(daemon, sim, clock.now, t0, PINS))
         try:
             cell, _, _ = await drive(hw, clock, DriveConfig(), [2, 2], (0, 0), Direction.RIGHT)
         finally:

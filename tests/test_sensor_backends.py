@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 from fake_mpu6050 import Mpu6050
-from fake_pigpiod import FakePigpiod
+from fake_pigpiod import FakePigpiod, drive_from_pins
 from fake_rgpiod import FakeRgpiod
 from fake_tfluna import TfLuna
 from waiting import until
@@ -296,32 +296,16 @@ async def test_the_doctor_finds_a_range_sensor_that_has_stopped_ranging(daemon: 
     assert any("the left range sensor gives no fresh distances" in line for line in report.diagnosis)
 
 
-async def _bridge(daemon: Daemon, sim: Any, lunas: list[TfLuna], clock: MonotonicClock, t0: float) -> None:
-    """The emulated pigpiod's motor pins drive a simulated robot in real time; its encoders tick
-    back through the daemon, and what its range sensors see in its world is what the emulated
+def _sensed(sim: Any, lunas: list[TfLuna]) -> Callable[[], None]:
+    """What the simulated robot's range sensors see in its world becomes what the emulated
     TF-Lunas sense."""
-    sent = [0, 0]
-
-    def duty(in_a: int, in_b: int, en: int) -> float:
-        pwm = daemon.d.pin(en).hw_pwm
-        level = pwm[1] / 1e6 if pwm else 0.0
-        a, b = daemon.d.pin(in_a).level, daemon.d.pin(in_b).level
-        return level if a and not b else -level if b and not a else 0.0
-
-    while True:
-        await asyncio.sleep(0.001)
-        daemon.d.tick = (1_000_000 + int((clock.now() - t0) * 1e6)) % (1 << 32)
-        sim.set_duty(duty(PINS.in1, PINS.in2, PINS.ena), duty(PINS.in3, PINS.in4, PINS.enb))
-        reading = sim.read_encoders()
-        for i, (count, gpio) in enumerate(((reading.left_ticks, PINS.encoder_left),
-                                           (reading.right_ticks, PINS.encoder_right))):
-            while sent[i] < count:
-                daemon.d.edge(gpio, tick=daemon.d.tick)
-                sent[i] += 1
+    def feed() -> None:
         for seen in sim.read_ranges():
             luna = lunas[seen.sensor]
             luna.amp = 0 if math.isinf(seen.metres) else 3000
             luna.distance_cm = 0 if math.isinf(seen.metres) else round(seen.metres * 100)
+
+    return feed
 
 
 @pytest.mark.slow
@@ -361,7 +345,7 @@ def test_through_pigpio_the_front_tf_luna_stops_the_robot_short_of_a_person_and_
                                      walls=world.field())
         told: list[str] = []
         controller.on_blocked = told.append
-        bridge = asyncio.create_task(_bridge(daemon, sim, lunas, clock, t0))
+        bridge = asyncio.create_task(drive_from_pins(daemon.d, sim, clock.now, t0, PINS, _sensed(sim, lunas)))
         loop = asyncio.create_task(controller.run())
         move = asyncio.create_task(controller.execute(Move.FORWARD, Pose.at((3, 25), Direction.RIGHT)))
         try:

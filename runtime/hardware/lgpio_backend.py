@@ -37,16 +37,9 @@ from typing import Any
 
 from gridcourier.runtime.config import PinConfig, SensorConfig
 from gridcourier.runtime.hardware.hardware import Clock, EncoderReading, HardwareError, LineEdge, RangeReading
-from gridcourier.runtime.hardware.mpu6050 import (
-    GYRO_ZOUT,
-    SETUP,
-    WHO_AM_I,
-    check_identity,
-    no_answer,
-    no_bus,
-    rate_rad_s,
-)
-from gridcourier.runtime.hardware.tfluna import I2cCalls, TfLunaRanges, readdress
+from gridcourier.runtime.hardware.i2c import I2cCalls
+from gridcourier.runtime.hardware.mpu6050 import GYRO_ZOUT, open_gyro, rate_rad_s
+from gridcourier.runtime.hardware.tfluna import TfLunaRanges, readdress
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +130,7 @@ class LgpioHardware:
                             f"debounce GPIO {gpio}")
                 self._callbacks.append(api.callback(h, gpio, lg.BOTH_EDGES, self._line_callback(side)))
         if sensors.gyro:
-            self._open_gyro()
+            self._gyro = open_gyro(self._i2c(), sensors)
         if sensors.range:
             self._ranges = TfLunaRanges(self._i2c(), sensors, self.clock)
         if p.estop is not None:  # normally closed to ground, pulled up: pressed or cut reads high
@@ -159,25 +152,6 @@ class LgpioHardware:
                 self._arrived.append((side, timestamp))
 
         return on_edge
-
-    def _open_gyro(self) -> None:
-        """Open the gyro on I2C, check it is one, and set it up (lg's I2C calls)."""
-        s, api, lg = self.sensors, self._api, self._lg
-
-        def call(action: Callable[[], int], failed: Callable[[SensorConfig, str], HardwareError]) -> int:
-            try:  # lg raises its error, or returns a negative status where exceptions are off
-                status = action()
-            except lg.error as exc:
-                raise failed(s, str(exc).strip("'")) from exc
-            if status < 0:
-                raise failed(s, lg.error_text(status))
-            return status
-
-        self._gyro = call(lambda: api.i2c_open(s.gyro_bus, s.gyro_address, 0), no_bus)
-        identity = call(lambda: api.i2c_read_byte_data(self._gyro, WHO_AM_I), no_answer)
-        check_identity(identity, s.gyro_address)
-        for reg, value in SETUP:
-            self._check(api.i2c_write_byte_data(self._gyro, reg, value), "set the gyro up")
 
     def _i2c(self) -> I2cCalls:
         return I2cCalls(self._api, (self._lg.error,), self._lg.error_text)

@@ -1,6 +1,7 @@
 """The MPU-6050's registers the robot uses, and its rate reading as the robot's yaw rate.
 
-Pure: the backends (pigpio, lgpio) do the I2C transfers. From the register map (RM-MPU-6000A)::
+Pure: the backends (pigpio, lgpio) hand over their I2C calls (:mod:`runtime.hardware.i2c`). From
+the register map (RM-MPU-6000A)::
 
     0x19 SMPLRT_DIV    4      sample rate 1 kHz / (1 + 4) = 200 Hz
     0x1A CONFIG        4      digital low-pass filter 21 Hz (the control loop reads at 50 Hz)
@@ -16,6 +17,7 @@ import math
 
 from gridcourier.runtime.config import SensorConfig
 from gridcourier.runtime.hardware.hardware import HardwareError
+from gridcourier.runtime.hardware.i2c import I2cCalls
 
 WHO_AM_I = 0x75
 GYRO_ZOUT = 0x47
@@ -45,6 +47,31 @@ def check_identity(who_am_i: int, address: int) -> None:
         raise HardwareError(f"the I2C device at {address:#04x} is not an MPU-6050-class gyro "
                             f"(WHO_AM_I reads {who_am_i:#04x}, expected one of "
                             f"{', '.join(f'{v:#04x}' for v in IDENTITIES)})")
+
+
+def open_gyro(i2c: I2cCalls, sensors: SensorConfig) -> int:
+    """A handle on the gyro ``sensors`` names, checked to be one and set up; HardwareError
+    naming what is wrong otherwise (the handle closed again)."""
+    try:
+        handle = i2c.open(sensors.gyro_bus, sensors.gyro_address)
+    except OSError as exc:
+        raise no_bus(sensors, str(exc)) from exc
+    try:
+        try:
+            identity = i2c.read_byte(handle, WHO_AM_I)
+        except OSError as exc:
+            raise no_answer(sensors, str(exc)) from exc
+        check_identity(identity, sensors.gyro_address)
+        try:
+            for reg, value in SETUP:
+                i2c.write(handle, reg, value)
+        except OSError as exc:
+            raise HardwareError(f"the gyro at {sensors.gyro_address:#04x} refused its set-up "
+                                f"({exc})") from exc
+    except HardwareError:
+        i2c.close(handle)
+        raise
+    return handle
 
 
 def rate_rad_s(count: int, zout: bytes | bytearray, sensors: SensorConfig) -> float:

@@ -35,16 +35,9 @@ from typing import Any
 
 from gridcourier.runtime.config import PinConfig, SensorConfig
 from gridcourier.runtime.hardware.hardware import Clock, EncoderReading, HardwareError, LineEdge, RangeReading
-from gridcourier.runtime.hardware.mpu6050 import (
-    GYRO_ZOUT,
-    SETUP,
-    WHO_AM_I,
-    check_identity,
-    no_answer,
-    no_bus,
-    rate_rad_s,
-)
-from gridcourier.runtime.hardware.tfluna import I2cCalls, TfLunaRanges, readdress
+from gridcourier.runtime.hardware.i2c import I2cCalls
+from gridcourier.runtime.hardware.mpu6050 import GYRO_ZOUT, open_gyro, rate_rad_s
+from gridcourier.runtime.hardware.tfluna import TfLunaRanges, readdress
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +129,7 @@ class PigpioHardware:
                 self._pi.set_glitch_filter(gpio, sensors.line_filter_us)
                 self._callbacks.append(self._pi.callback(gpio, pg.EITHER_EDGE, self._line_callback(side)))
         if sensors.gyro:
-            self._open_gyro()
+            self._gyro = open_gyro(self._i2c(), sensors)
         if sensors.range:
             self._ranges = TfLunaRanges(self._i2c(), sensors, self.clock)
         if p.estop is not None:  # normally closed to ground, pulled up: pressed or cut reads high
@@ -167,23 +160,8 @@ class PigpioHardware:
 
         return on_edge
 
-    def _open_gyro(self) -> None:
-        """Open the gyro on I2C, check it is one, and set it up (pigpio's I2C commands)."""
-        s, pi, error = self.sensors, self._pi, self._pigpio.error
-        try:
-            self._gyro = handle = pi.i2c_open(s.gyro_bus, s.gyro_address, 0)
-        except error as exc:
-            raise no_bus(s, str(exc).strip('"')) from exc
-        try:
-            identity = pi.i2c_read_byte_data(handle, WHO_AM_I)
-        except error as exc:
-            raise no_answer(s, str(exc).strip('"')) from exc
-        check_identity(identity, s.gyro_address)
-        for reg, value in SETUP:
-            pi.i2c_write_byte_data(handle, reg, value)
-
     def _i2c(self) -> I2cCalls:
-        return I2cCalls(self._pi, (self._pigpio.error,), lambda status: f"error {status}")
+        return I2cCalls(self._pi, (self._pigpio.error,), self._pigpio.error_text)
 
     def set_range_address(self, bus: int, old: int, new: int) -> None:
         """Give the TF-Luna at ``old`` on ``bus`` the address ``new`` (``gridcourier range-address``)."""

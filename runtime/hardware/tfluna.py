@@ -1,7 +1,6 @@
 """Benewake TF-Luna time-of-flight sensors on I2C: the robot's front and side range sensors.
 
-Pure: the backends (pigpio, lgpio) hand over their I2C calls, which have the same names in both
-libraries (``i2c_open``, ``i2c_read_i2c_block_data``, ``i2c_write_byte_data``, ``i2c_close``).
+Pure: the backends (pigpio, lgpio) hand over their I2C calls (:mod:`runtime.hardware.i2c`).
 From the I2C register table of the product manual (pin 5 to ground at power-up: I2C mode)::
 
     0x00 DIST        2 bytes, little-endian: centimetres
@@ -28,14 +27,13 @@ from ST's API at every power-up, which this project does not carry.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from collections.abc import Callable
-from typing import Any
 
 from gridcourier.runtime.config import RANGE_NAMES, SensorConfig
 from gridcourier.runtime.hardware.hardware import Clock, HardwareError, RangeReading
+from gridcourier.runtime.hardware.i2c import I2cCalls
 
 DIST = 0x00
 TICK = 0x06
@@ -55,43 +53,6 @@ AMP_BLINDED = 0x8000
 """At or over this the sensor is overexposed: its distance means nothing."""
 
 
-class I2cCalls:
-    """One backend's I2C calls, with its way of telling a failure: pigpio raises its error, lg
-    raises its own or returns a negative status."""
-
-    def __init__(self, api: Any, errors: tuple[type[BaseException], ...],
-                 error_text: Callable[[int], str]) -> None:
-        self.api, self.errors, self.error_text = api, errors, error_text
-
-    def call(self, action: Callable[[], Any]) -> Any:
-        """The result of ``action``; OSError (with the library's words) on a failure."""
-        try:
-            result = action()
-        except self.errors as exc:
-            raise OSError(str(exc).strip("'\"") or type(exc).__name__) from exc
-        status = result[0] if isinstance(result, tuple) else result
-        if isinstance(status, int) and status < 0:
-            raise OSError(self.error_text(status))
-        return result
-
-    def open(self, bus: int, address: int) -> int:
-        handle: int = self.call(lambda: self.api.i2c_open(bus, address, 0))
-        return handle
-
-    def read(self, handle: int, reg: int, count: int) -> bytes:
-        got, data = self.call(lambda: self.api.i2c_read_i2c_block_data(handle, reg, count))
-        if got != count or len(data) != count:
-            raise OSError(f"{got} bytes where {count} were asked for")
-        return bytes(data)
-
-    def write(self, handle: int, reg: int, value: int) -> None:
-        self.call(lambda: self.api.i2c_write_byte_data(handle, reg, value))
-
-    def close(self, handle: int) -> None:
-        with contextlib.suppress(OSError):  # closing what is gone
-            self.call(lambda: self.api.i2c_close(handle))
-
-
 def _where(bus: int, address: int) -> str:
     return f"I2C bus {bus} at {address:#04x}"
 
@@ -105,23 +66,23 @@ def _open_one(i2c: I2cCalls, bus: int, address: int, what: str) -> int:
         raise HardwareError(f"cannot open I2C bus {bus} for the {what} ({exc}; is I2C "
                             "enabled? sudo raspi-config nonint do_i2c 0)") from exc
     try:
-        (own,) = i2c.read(handle, SLAVE_ADDR, 1)
-    except OSError as exc:
+        try:
+            (own,) = i2c.read(handle, SLAVE_ADDR, 1)
+        except OSError as exc:
+            raise HardwareError(f"no {what} answers on {_where(bus, address)} ({exc}; check its wiring "
+                                f"and address: i2cdetect -y {bus}; a new TF-Luna is at 0x10 until "
+                                "gridcourier range-address gives it its own)") from exc
+        if own != address:
+            raise HardwareError(f"the I2C device at {address:#04x} is not a TF-Luna (its address "
+                                f"register reads {own:#04x})")
+        try:
+            for reg, value in SETUP:
+                i2c.write(handle, reg, value)
+        except OSError as exc:
+            raise HardwareError(f"the {what} on {_where(bus, address)} refused its set-up ({exc})") from exc
+    except HardwareError:
         i2c.close(handle)
-        raise HardwareError(f"no {what} answers on {_where(bus, address)} ({exc}; check its "
-                            f"wiring and address: i2cdetect -y {bus}; a new TF-Luna is at 0x10 until "
-                            "gridcourier range-address gives it its own)") from exc
-    if own != address:
-        i2c.close(handle)
-        raise HardwareError(f"the I2C device at {address:#04x} is not a TF-Luna (its address register "
-                            f"reads {own:#04x})")
-    try:
-        for reg, value in SETUP:
-            i2c.write(handle, reg, value)
-    except OSError as exc:
-        i2c.close(handle)
-        raise HardwareError(f"the {what} on {_where(bus, address)} refused its set-up "
-                            f"({exc})") from exc
+        raise
     return handle
 
 

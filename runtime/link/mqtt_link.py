@@ -273,7 +273,8 @@ class MqttLink:
         """:meth:`_receive`, asking again for the retained plan and job :data:`REFRESH_AFTER_S`
         after connecting to another node than last time: a cluster node that has just taken over
         from a dead one can miss, at the first subscription, a retained message another node
-        acknowledged moments before (measured on NATS: one failover in six). A plan or job taken
+        acknowledged moments before; asking again catches it where the cluster kept it (on NATS,
+        2 of 12 such plans were not kept at all: ``bench/bench_failover.py``). A plan or job taken
         already is known again by its id, as after any reconnect."""
         refresh = asyncio.create_task(self._refresh(client))
         try:
