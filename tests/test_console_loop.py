@@ -201,8 +201,8 @@ async def test_robot_offline_then_online_without_restarting_the_console(broker: 
         await link.goodbye()
         await wait_for(pilot, lambda: app.watched().online is False, 10, "offline")  # type: ignore[union-attr]
         app.query_one("#side").active = "tab-robot"  # type: ignore[attr-defined]
-        await pilot.pause(0.3)
-        assert "OFFLINE" in text_of(app, "#robot-status")
+        await wait_for(pilot, lambda: "OFFLINE" in text_of(app, "#robot-status"), 10, "OFFLINE shown",
+                       detail=lambda: text_of(app, "#robot-status"))
         async with robots(url, "courier-1"):
             await wait_for(pilot, lambda: app.watched().online is True, 10, "online again")  # type: ignore[union-attr]
 

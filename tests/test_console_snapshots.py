@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from console_helpers import text_of, wait_for
 from textual.pilot import Pilot
 from textual.widgets import TabbedContent
 
@@ -61,8 +62,8 @@ def test_robot_telemetry(snap_compare: Any) -> None:
                 "state": "driving", "cell": cell, "next_cell": [cell[0] + 1, 0], "heading": 3,
                 "ticks": [58 * i, 59 * i], "duty": [0.4 + 0.05 * i, 0.38], "pid_error": [1.5 - i, 0.5],
                 "move": i, "moves": 13, "plan_id": "p1"})))
-        await pilot.pause(0.4)
         app.query_one("#side", TabbedContent).active = "tab-robot"
+        await wait_for(pilot, lambda: "move 2 of 13" in text_of(app, "#robot-status"), 10, "telemetry")
         await pilot.pause()
 
     assert snap_compare(app, terminal_size=SIZE, run_before=telemetry)
