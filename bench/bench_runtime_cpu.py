@@ -135,6 +135,7 @@ def measure(backend: str, seconds: float, folder: Path, windows: int = 5,
         robot = subprocess.Popen([EXE, "runtime", "--config", str(conf), "--mqtt", f"mqtt://127.0.0.1:{broker}"],
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         bare = subprocess.Popen([sys.executable, "-c", BARE_LOOP])
+        helpers: list[subprocess.Popen[str]] = []
         try:
             subprocess.run(["mosquitto_sub", "-h", "127.0.0.1", "-p", str(broker), "-t",
                             f"gridcourier/cpu-{backend}/availability", "-C", "1", "-W", "20"],
@@ -145,10 +146,12 @@ def measure(backend: str, seconds: float, folder: Path, windows: int = 5,
             telemetry = subprocess.Popen(["mosquitto_sub", "-h", "127.0.0.1", "-p", str(broker), "-t",
                                           f"gridcourier/cpu-{backend}/telemetry"], stdout=subprocess.PIPE,
                                          text=True)
+            helpers.append(telemetry)
             time.sleep(3.0)  # warm up: the first moves, imports settled (a window, not a signal)
             spy = None if profile is None else subprocess.Popen(
-                ["py-spy", "record", "-p", str(robot.pid), "-d", str(int(seconds)), "-r", "200", "-t",
-                 "-f", "speedscope" if profile.endswith(".json") else "flamegraph", "-o", profile],
+                [str(Path(sys.executable).parent / "py-spy"), "record", "-p", str(robot.pid), "-d",
+                 str(int(seconds)), "-r", "200", "-t", "-f",
+                 "speedscope" if profile.endswith(".json") else "flamegraph", "-o", profile],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             shares: list[tuple[float, float]] = []
             for _ in range(windows):
@@ -163,7 +166,7 @@ def measure(backend: str, seconds: float, folder: Path, windows: int = 5,
                 spy.wait(timeout=30)
             states = [json.loads(line).get("state") for line in out.splitlines() if line.startswith("{")]
         finally:
-            for proc in (robot, bare):
+            for proc in (robot, bare, *helpers):
                 proc.terminate()
                 proc.wait(timeout=15)
             rig.kill()
