@@ -218,6 +218,11 @@ class Coordinator:
             if known and not failed:
                 self._fail(robot, f"reported {state.state}")
             return
+        if known and not failed and state.fleet_epoch is not None and state.fleet_done is not None \
+                and state.fleet_epoch == self.epochs.get(robot):
+            # moves done while this coordinator was away (their events went to nobody)
+            self._caught_up(robot, state.fleet_done, f"says it has done {state.fleet_done} moves")
+            return
         if state.cell is None or (known and not failed):
             return
         if state.state != "idle":
@@ -299,12 +304,18 @@ class Coordinator:
         done = self.vda.moves_done(vehicle, report)
         if done is None:
             return  # not yet on this coordinator's order
+        self._caught_up(name, done, f"reported node {report.last_node_id!r:.40} (sequenceId "
+                                    f"{report.last_sequence_id})")
+
+    def _caught_up(self, name: str, done: int, what: str) -> None:
+        """``name`` has done ``done`` moves of its epoch: those not heard of are done now (a robot
+        that claims more than it was released is out)."""
+        core = self.core
         robot, sched = core.index[name], core.schedule
         while sched.done[robot] < done:
             move = sched.next_move(robot)
-            if move is None:
-                self._fail(name, f"reported node {report.last_node_id!r:.40} (sequenceId "
-                                 f"{report.last_sequence_id}), past what it was released")
+            if move is None or sched.released[robot] <= sched.done[robot]:
+                self._fail(name, f"{what}, past what it was released")
                 return
             for task_id in core.finished(name, move.seq, move.dst):
                 self._events.append({"event": "task_done", "id": task_id, "robot": name})

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import random
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -206,6 +207,41 @@ def test_a_robot_that_claims_a_held_cell_is_refused_and_the_coordinator_goes_on(
         coordinator.handle(f"gridcourier/{robot}/state", state.to_json().encode())
     assert coordinator.core.names == ["a"] and coordinator.dropped == 1
     assert set(coordinator.summary()["robots"]) == {"a"}  # what the state topic shows still works
+
+
+def test_the_retained_state_tells_a_coordinator_the_moves_it_missed_and_no_more() -> None:
+    """A robot's retained state names its fleet epoch and the moves of it done: a coordinator back
+    from a crash (the ``move_done`` events went to nobody) takes those moves as done; a claim past
+    what was released takes the robot out; a state of another epoch, or behind, changes nothing."""
+    from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
+    from gridcourier.protocol import FleetTask, RobotState, fleet_topic
+
+    graph = parse_text_map("......")
+    coordinator = Coordinator(graph, CoordinatorConfig())
+
+    def state(robot: str, **fields: Any) -> None:
+        message = RobotState(robot_id=robot, state="idle", heading=2, **fields)
+        coordinator.handle(f"gridcourier/{robot}/state", message.to_json().encode())
+
+    state("a", cell=(0, 0))
+    state("b", cell=(0, 5))
+    task = FleetTask(id="t", start=(0, 0), goal=(0, 3))
+    coordinator.handle(fleet_topic("fleet", "tasks"), task.to_json().encode())
+    core = coordinator.core
+    core.settled()
+    core.advance()
+    a, epoch = core.index["a"], coordinator.epochs["a"]
+    released = core.schedule.released[a]
+    assert released >= 2 and core.schedule.done[a] == 0
+    state("a", cell=(0, 1), fleet_epoch="another", fleet_done=1)  # another time in the fleet
+    state("a", cell=(0, 0), fleet_epoch=epoch, fleet_done=0)  # nothing new
+    assert core.schedule.done[a] == 0
+    state("a", cell=(0, 2), fleet_epoch=epoch, fleet_done=2)  # two moves nobody heard of
+    assert core.schedule.done[a] == 2 and core.robot_view("a")["cell"] == (0, 2)
+    state("a", cell=(0, 1), fleet_epoch=epoch, fleet_done=1)  # an older state, delivered late
+    assert core.schedule.done[a] == 2 and a not in core.failed
+    state("b", cell=(0, 5), fleet_epoch=coordinator.epochs["b"], fleet_done=3)  # released nothing
+    assert core.index["b"] in core.failed and core.schedule.done[core.index["b"]] == 0
 
 
 def test_fleet_sim_over_a_real_broker_does_every_task_and_the_observer_sees_no_collision(

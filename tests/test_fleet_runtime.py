@@ -381,3 +381,58 @@ async def test_a_robot_that_lost_its_epoch_is_taken_out_and_joins_again(tmp_path
         finally:
             serving.cancel()
             await asyncio.gather(serving, return_exceptions=True)
+
+
+@pytest.mark.timeout(180)
+async def test_robots_that_drive_on_while_the_coordinator_is_down_are_taken_up_where_they_are(
+        tmp_path: Path) -> None:
+    """The coordinator stops (its process killed) while robots drive what it released; they finish
+    it, say so to nobody, and hold. Started again from its state file it must learn where they are
+    now, not wait for ever for news it missed."""
+    graph, course = floor()
+    chosen = {name: ROUTES[name] for name in ("fr-1", "fr-2")}
+    with mosquitto(tmp_path) as port:
+        url = f"mqtt://127.0.0.1:{port}"
+        address = BrokerAddress.parse(url)
+        robots = [make_linked(name, url, start_cell=start, course=course, seed=k)
+                  for k, (name, (start, _)) in enumerate(chosen.items())]
+        config = CoordinatorConfig(robots=frozenset(chosen), state_path=tmp_path / "fleet.json")
+        first = Coordinator(graph, config)
+        observer = Observer(graph)
+
+        async def watch() -> None:
+            async with connection(address, keepalive=10) as client:
+                for which in ("state", "event"):
+                    await subscribe(client, f"gridcourier/+/{which}", qos=1)
+                await subscribe(client, fleet_topic("fleet", "events"), qos=1)
+                async for message in client.messages:
+                    payload = message.payload if isinstance(message.payload, bytes) else b""
+                    observer.take(str(message.topic), payload)
+
+        tasks = [asyncio.create_task(watch())]
+        try:
+            down = asyncio.create_task(first.run(address))
+            async with running(robots) as services:
+                await until(lambda: len(first.core.names) == 2, 20, "both robots joined")
+                async with connection(address, keepalive=10) as client:
+                    for name, (start, goal) in chosen.items():
+                        await publish(client, fleet_topic("fleet", "tasks"),
+                                      FleetTask(id=name, start=start, goal=goal).to_json(), qos=1)
+                lead = services[0]
+                await until(lambda: lead.releases.done >= 1 and lead.state == "driving", 60, "fr-1 under way")
+                down.cancel()  # as a kill would: nothing more is saved or said
+                await asyncio.gather(down, return_exceptions=True)
+                knew = first.core.schedule.done[first.core.index["fr-1"]]
+                await until(lambda: all(not s.releases.driving for s in services), 60,
+                            "both robots holding at the end of what they were released")
+                assert lead.releases.done > knew  # it drove on, and nobody heard it
+                second = Coordinator(graph, config)
+                tasks.append(asyncio.create_task(second.run(address)))
+                await until(lambda: observer.done == set(chosen), 90, "every task done after the restart")
+                for service, (name, (_, goal)) in zip(services, chosen.items(), strict=True):
+                    assert service.cell == goal, name
+        finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+    assert observer.occupancy.collisions == []

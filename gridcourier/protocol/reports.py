@@ -157,7 +157,7 @@ class RobotState(_RobotMessage):
         "plan_id": "text", "revision": "int", "move": "int", "moves": "int", "fault": "text",
         "signed_plans": "bool", "backend": "text", "state_problem": "text", "job_id": "text", "stop": "int",
         "stops": "int", "place": "text", "waiting": "text", "wait_left_s": "float", "jobs_queued": "int",
-        "sensors": "text", "held": "text"}
+        "sensors": "text", "held": "text", "fleet_epoch": "text", "fleet_done": "int"}
 
     robot_id: str | None = None
     ts: str | None = None
@@ -194,6 +194,11 @@ class RobotState(_RobotMessage):
     held: str | None = None
     """While something in its way holds the robot up: ``blocked``, then ``stuck`` after
     ``stuck_s`` (the events say where)."""
+    fleet_epoch: str | None = None
+    """The fleet epoch whose releases the robot drives (a coordinator's robots only)."""
+    fleet_done: int | None = None
+    """The moves of that epoch done: a coordinator that missed some ``move_done`` (it was down)
+    learns from the retained state where the robot is."""
 
     def fields(self) -> dict[str, Any]:
         """As the base, but ``plan_id``, ``revision`` and ``fault`` are sent even when null."""

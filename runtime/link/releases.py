@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import logging
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from gridcourier.errors import PlanError
 from gridcourier.fields import check_fits
@@ -153,12 +153,16 @@ class Releases:
     def _confirmed(self) -> None:
         self.host.report("command_accepted", command="confirm", plan_id=self.epoch, move=self.confirmed_at)
 
-    def status_fields(self) -> dict[str, str]:
-        """The fleet's part of the robot's retained state: what it waits for."""
-        if not self.waiting:
+    def status_fields(self) -> dict[str, Any]:
+        """The fleet's part of the robot's retained state: its epoch, the moves of it done, and
+        what it waits for."""
+        if self.epoch is None:
             return {}
-        cell = self.host.cell
-        return {"waiting": "confirm", "place": f"{cell[0]},{cell[1]}"}
+        fields: dict[str, Any] = {"fleet_epoch": self.epoch, "fleet_done": self.done}
+        if self.waiting:
+            cell = self.host.cell
+            fields |= {"waiting": "confirm", "place": f"{cell[0]},{cell[1]}"}
+        return fields
 
     def resume(self) -> None:
         """After a stop is lifted: drive on through what was released (nothing was revoked)."""
