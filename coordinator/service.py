@@ -58,6 +58,9 @@ STOPPED_FOR_GOOD = ("estop", "fault", "lost")
 #: The most state-file bytes read back at a restart.
 MAX_STATE_BYTES = 64_000_000
 
+#: The longest a batch of messages is taken in before what it caused is planned, saved and sent.
+MAX_BATCH_S = 0.02
+
 
 @dataclass(frozen=True, kw_only=True)
 class CoordinatorConfig:
@@ -384,11 +387,15 @@ class Coordinator:
                 self._dirty.discard(robot)
         dirty, self._dirty = sorted(self._dirty), set()
         orders = self._vda_orders(dirty)  # before the save: what is sent is what the file says
-        self._save()
         events, self._events = self._events, []
+        asks, self._vda_asks = self._vda_asks, []
+        if dirty or orders or events or asks:
+            # A batch that sends nothing is not saved: what it changed is the robots' progress
+            # (each robot's retained state tells it again, see _state) and plans not yet released.
+            # Saving the whole state after every few events was a third of the work at 200 robots.
+            self._save()
         vda = self.vda.vehicles if self.vda is not None else {}
         # side by side: each waits for its acknowledgement, and one robot's need not wait for another's
-        asks, self._vda_asks = self._vda_asks, []
         releases = [(topic(robot, "release"), self.release_of(robot).to_json()) for robot in dirty
                     if robot not in vda] + orders + asks
         await asyncio.gather(*(publish(client, name, payload, qos=1) for name, payload in releases))
@@ -487,7 +494,10 @@ class Coordinator:
                 async for message in client.messages:
                     payload = message.payload if isinstance(message.payload, bytes) else b""
                     self.handle(str(message.topic), payload)
-                    if len(client.messages) == 0:
+                    # a batch ends when nothing more is waiting, or when it has taken its time
+                    # (under a steady stream the queue never empties, and nothing would be sent)
+                    if len(client.messages) == 0 or (self._batch_began is not None
+                                                     and self.clock() - self._batch_began >= MAX_BATCH_S):
                         await self.flush(client)
             finally:
                 beat.cancel()

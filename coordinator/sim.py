@@ -15,14 +15,22 @@ import asyncio
 import logging
 import random
 import time
-from collections.abc import Awaitable, Callable
-from typing import Any
+from collections.abc import Awaitable, Callable, Collection
+from typing import Any, Protocol
 
 from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
 from gridcourier.errors import FleetError, PlanError
 from gridcourier.fleet.instance import Graph
 from gridcourier.fleet.kinematic import KinematicRobot, Occupancy
-from gridcourier.fleet.simulate import SimConfig, TaskFeed, Watch, heading_table, percentile, placements
+from gridcourier.fleet.simulate import (
+    FleetView,
+    SimConfig,
+    TaskFeed,
+    Watch,
+    heading_table,
+    percentile,
+    placements,
+)
 from gridcourier.grid import Direction
 from gridcourier.mqtt import connection, last_will, publish, subscribe
 from gridcourier.mqtt_url import BrokerAddress, Brokers
@@ -47,6 +55,50 @@ JOIN_TIMEOUT_S = 60.0
 
 #: The most robots one simulation over MQTT runs (each is a broker connection).
 MAX_MQTT_ROBOTS = 1000
+
+
+class CoordinatorSide(FleetView, Protocol):
+    """The coordinator as a simulation sees it: its counters (the barrier between ticks waits on
+    them), the cells no task may use, and its run. :class:`SimCoordinator` is the coordinator in
+    this process; another side may run it in a process of its own and mirror these."""
+
+    progress: asyncio.Condition
+    """notified whenever the counters below move"""
+    handled: int
+    flushed: int
+    sent: dict[str, int]
+    events_sent: int
+    dropped: int
+    release_ms: list[float]
+
+    @property
+    def joined(self) -> int:
+        """Robots taking part so far."""
+
+    @property
+    def blocked(self) -> Collection[int]:
+        """Cells no task may start or end on (what robots out for good hold)."""
+
+    async def run(self, address: BrokerAddress | Brokers, *, ready: Callable[[], None]) -> None:
+        """Serve until cancelled; ``ready`` once it takes messages."""
+
+
+class SimCoordinator(Coordinator):
+    """The coordinator in this process, with the views a simulation asks of it."""
+
+    @property
+    def joined(self) -> int:
+        return len(self.core.names)
+
+    @property
+    def blocked(self) -> Collection[int]:
+        return self.core.planner.blocked
+
+    def moves_planned(self, name: str) -> bool:
+        return self.core.moves_planned(name)
+
+    def out(self, name: str) -> bool:
+        return self.core.out(name)
 
 
 class _Robot:
@@ -169,9 +221,15 @@ async def observe(address: BrokerAddress | Brokers, observer: Observer, *, fleet
 
 
 async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: str = "robot",
-                        clock: Callable[[], float] = time.perf_counter) -> dict[str, Any]:
+                        clock: Callable[[], float] = time.perf_counter,
+                        side: Callable[[CoordinatorConfig], CoordinatorSide] | None = None,
+                        tick_s: float | None = None) -> dict[str, Any]:
     """Run ``config`` (its tasks or steps, delays, seed) through the broker at ``url``, robots
-    ``<prefix>-1..N``; the JSON summary."""
+    ``<prefix>-1..N``; the JSON summary. ``side`` makes the coordinator from its configuration
+    (by default :class:`SimCoordinator`, in this process). ``tick_s``: a tick takes at least this
+    long, and each robot reports its tick's moves at a random moment in its first half, as robots
+    on their own clocks do (by default ticks follow one another as fast as they settle, and every
+    robot reports at once)."""
     if config.robots > MAX_MQTT_ROBOTS:
         raise FleetError(f"--robots must be at most {MAX_MQTT_ROBOTS} over MQTT, got {config.robots}")
     address = Brokers.parse(url)
@@ -183,15 +241,15 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
                                     quarter_turn_ticks=config.quarter_turn_ticks), graph)
               for k, cell in enumerate(starts)]
     await _clear_retained(address, [r.name for r in robots])
-    coordinator = Coordinator(graph, CoordinatorConfig(robot_prefix=f"{prefix}-",
-                                                       robots=frozenset(r.name for r in robots),
-                                                       lookahead=config.lookahead,
-                                                       quarter_turn_steps=config.quarter_turn_ticks,
-                                                       seed=config.seed, state_interval_s=1.0))
+    settings = CoordinatorConfig(robot_prefix=f"{prefix}-", robots=frozenset(r.name for r in robots),
+                                 lookahead=config.lookahead, quarter_turn_steps=config.quarter_turn_ticks,
+                                 seed=config.seed, state_interval_s=1.0)
+    coordinator: CoordinatorSide = SimCoordinator(graph, settings) if side is None else side(settings)
     observer = Observer(graph, {r.name for r in robots})
     progress = coordinator.progress
     feed = TaskFeed(cells, config.robots, config.tasks, random.Random(config.seed + 1))
     delay_rng = random.Random(config.seed + 2)
+    pace_rng = random.Random(config.seed + 3)
     published = 0
     watch = Watch({r.name: r.model for r in robots})
 
@@ -231,18 +289,21 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
             await up.wait()
         try:
             async with asyncio.timeout(JOIN_TIMEOUT_S), progress:  # every robot has joined
-                await progress.wait_for(lambda: len(coordinator.core.names) == config.robots)
+                await progress.wait_for(lambda: coordinator.joined == config.robots
+                                        and coordinator.flushed == coordinator.handled)
         except TimeoutError:
-            raise FleetError(f"only {len(coordinator.core.names)} of {config.robots} robots joined the "
+            raise FleetError(f"only {coordinator.joined} of {config.robots} robots joined the "
                              f"coordinator within {JOIN_TIMEOUT_S:g} s") from None
         feeder = robots[0].client
         handled_target = coordinator.handled
         began = clock()
         ticks = idle = deadlocks = 0
+        settle_ms: list[float] = []
+        """per tick with events: its last event out to the last release (and news) it caused in"""
         stall = config.stall_ticks or 2000 + 10 * config.delays.max_ticks
         while True:
             open_tasks = feed.fed - observer.tasks_done
-            for task_id, start, goal in feed.more(open_tasks, coordinator.core.planner.blocked):
+            for task_id, start, goal in feed.more(open_tasks, coordinator.blocked):
                 errand = FleetTask(id=task_id, start=graph.cells[start], goal=graph.cells[goal])
                 await publish(feeder, fleet_topic("fleet", "tasks"), errand.to_json(), qos=1)
                 handled_target += 1
@@ -252,7 +313,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
                 break
             if config.steps is not None and ticks >= config.steps:
                 break
-            if watch.deadlocked(coordinator.core):
+            if watch.deadlocked(coordinator):
                 deadlocks = 1
                 break
             ticks += 1
@@ -261,10 +322,17 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
             count = sum(len(events) for _, events in acts)
             published += count
             handled_target += count
-            await asyncio.gather(*(_report(robot, events) for robot, events in acts if events))
+            tick_began = clock()
+            await asyncio.gather(*(_report(robot, events, pace_rng.uniform(0, tick_s / 2) if tick_s else 0.0)
+                                   for robot, events in acts if events))
+            reported = clock()
             async with progress:
                 await progress.wait_for(quiet)
-            watch.tick(coordinator.core)
+            if count:
+                settle_ms.append(1000 * (clock() - reported))
+            if tick_s:  # the robots' own pace: a tick is a move's time
+                await asyncio.sleep(max(0.0, tick_began + tick_s - clock()))
+            watch.tick(coordinator)
             idle = 0 if observer.tasks_done > before else idle + 1
             if idle >= stall:
                 break
@@ -276,7 +344,9 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
             "seconds": round(seconds, 3), "collisions": len(observer.occupancy.collisions),
             "deadlocks": deadlocks, "stalled": idle >= stall, "max_wait_ticks": watch.longest,
             "p99_release_ms": round(percentile(latencies, 0.99), 3),
-            "median_release_ms": round(percentile(latencies, 0.5), 3), "events": observer.events,
+            "median_release_ms": round(percentile(latencies, 0.5), 3),
+            "p99_settle_ms": round(percentile(sorted(settle_ms), 0.99), 3),
+            "median_settle_ms": round(percentile(sorted(settle_ms), 0.5), 3), "events": observer.events,
             "dropped": coordinator.dropped, "refused": sum(r.refused for r in robots),
             "first_collision": observer.occupancy.collisions[0] if observer.occupancy.collisions else None}
 
@@ -289,7 +359,10 @@ async def _clear_retained(address: BrokerAddress | Brokers, names: list[str]) ->
                 await publish(client, topic(name, which), b"", qos=1, retain=True)
 
 
-async def _report(robot: _Robot, events: list[tuple[str, int, int, int]]) -> None:
-    """One robot's events of a tick, in order (the robots of a tick report side by side)."""
+async def _report(robot: _Robot, events: list[tuple[str, int, int, int]], after_s: float) -> None:
+    """One robot's events of a tick, in order, ``after_s`` into the tick (the robots of a tick
+    report side by side)."""
+    if after_s:
+        await asyncio.sleep(after_s)
     for kind, seq, a, b in events:
         await publish(robot.client, topic(robot.name, "event"), robot.event(kind, seq, a, b), qos=1)

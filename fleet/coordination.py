@@ -88,6 +88,14 @@ class Coordination:
         self.failed.add(robot)
         self._replan(lambda: self._drop_robot(robot))
 
+    def moves_planned(self, name: str) -> bool:
+        """Whether moves are planned for ``name`` that it has not reported done."""
+        return bool(self.schedule.pending[self.index[name]])
+
+    def out(self, name: str) -> bool:
+        """Whether ``name`` has stopped for good (the others are planned around it)."""
+        return self.index[name] in self.failed
+
     def _drop_robot(self, robot: int) -> None:
         self.planner.remove_robot(robot)
         for t in reversed(self.planned[robot]):  # planned to its end, but it will not drive there

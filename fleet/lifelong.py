@@ -27,6 +27,7 @@ is lifted.
 from __future__ import annotations
 
 import random
+from array import array
 from collections import OrderedDict, deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -132,7 +133,7 @@ class Lifelong:
         """what distances are measured around: the failed robots' cells only (a robot waiting at a
         stop is waited for, not planned around: recomputing every distance table each time one
         starts or ends a wait made a 200-robot plan step take half a second)"""
-        self._tables: OrderedDict[int, list[int]] = OrderedDict()
+        self._tables: OrderedDict[int, array[int]] = OrderedDict()
         self._max_tables = max_tables or max(64, 30_000_000 // max(graph.size, 1))
 
     # -- robots and tasks
@@ -303,10 +304,14 @@ class Lifelong:
 
     # -- distances and parking
 
-    def table(self, goal: int) -> list[int]:
+    def table(self, goal: int) -> array[int]:
         """Moves from every cell to ``goal`` around the blocked cells (cached, least recently used
         out); on a graph with clearance costs, what the cheapest way costs, in STEP units: robots
-        are guided along the routes that keep their distance, and take the cheapest tasks."""
+        are guided along the routes that keep their distance, and take the cheapest tasks.
+
+        Kept as arrays of machine ints, not lists: the garbage collector walks every item of a
+        list, and a thousand tables of a warehouse's cells made each full collection 40 ms, a
+        pause in the middle of whichever batch of messages it fell on."""
         tables = self._tables
         found = tables.get(goal)
         if found is not None:
@@ -329,7 +334,7 @@ class Lifelong:
         else:  # a floor plan's clearance: what the cheapest way costs, in STEP units (Dijkstra),
             # counted from where a move into each cell begins (see costs_to)
             dist = costs_to(self._far_nbrs, extra, goal, ranked=True)
-        tables[goal] = dist
+        table = tables[goal] = array("i", dist)
         if len(tables) > self._max_tables:
             tables.popitem(last=False)
-        return dist
+        return table

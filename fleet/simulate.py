@@ -13,7 +13,7 @@ import random
 import time
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from gridcourier.errors import FleetError
 from gridcourier.fleet.coordination import Coordination
@@ -222,6 +222,16 @@ def percentile(values: Sequence[float], q: float) -> float:
     return values[int(q * (len(values) - 1))] if values else 0.0
 
 
+class FleetView(Protocol):
+    """What :class:`Watch` asks of the coordinator's side, in this process or another."""
+
+    def moves_planned(self, name: str) -> bool:
+        """Whether moves are planned for robot ``name`` that it has not reported done."""
+
+    def out(self, name: str) -> bool:
+        """Whether robot ``name`` has stopped for good (the others are planned around it)."""
+
+
 class Watch:
     """What both simulations watch a tick at a time: how long robots wait for a release, and
     whether the run is deadlocked."""
@@ -232,20 +242,19 @@ class Watch:
         self.longest = 0
         """the most ticks in a row any robot had planned moves and none released"""
 
-    def tick(self, core: Coordination) -> None:
+    def tick(self, fleet: FleetView) -> None:
         """Count a tick's waits: a robot with nothing to do now while moves are planned for it."""
         for name, robot in self.robots.items():
-            waiting = not _busy(robot) and bool(core.schedule.pending[core.index[name]])
+            waiting = not _busy(robot) and fleet.moves_planned(name)
             self.waits[name] = self.waits[name] + 1 if waiting else 0
             self.longest = max(self.longest, self.waits[name])
 
-    def deadlocked(self, core: Coordination) -> bool:
+    def deadlocked(self, fleet: FleetView) -> bool:
         """Nobody delayed, moving, turning or released anything, yet moves are planned for a robot
         still taking part: nothing can ever be released again (releases follow only from moves done)."""
         if any(_busy(robot) for robot in self.robots.values()):
             return False
-        return any(core.schedule.pending[core.index[name]] and core.index[name] not in core.failed
-                   for name in self.robots)
+        return any(fleet.moves_planned(name) and not fleet.out(name) for name in self.robots)
 
 
 def _busy(robot: KinematicRobot) -> bool:
