@@ -213,41 +213,92 @@ class Schedule:
     # -- persistence
 
     def to_dict(self) -> dict[str, Any]:
-        """The schedule as JSON-ready data (:meth:`from_dict` reads it back)."""
-        return {"size": self.size, "robots": {
-            str(r): {"at": self.at[r], "done": self.done[r], "released": self.released[r],
-                     "moving": self.moving.get(r),
-                     "moves": [[m.dst, m.step] for m in self.pending[r]]} for r in self.robots},
-            "queues": {str(v): [list(visit) for visit in q] for v, q in enumerate(self.queues) if q}}
+        """The schedule as JSON-ready data (:meth:`from_dict` reads it back).
+
+        Flat lists of integers (the coordinator writes this after nearly every batch, and
+        nested objects took ten times as long to build and encode):
+        ``robots``: per robot ``robot, at, done, released, moving (-1: none), n`` then ``n`` pairs
+        ``dst, step`` (its moves not yet done); ``queues``: per cell with visits ``cell, n`` then
+        ``n`` pairs ``robot, move``."""
+        robots: list[int] = []
+        for r in self.robots:
+            pending = self.pending[r]
+            robots += (r, self.at[r], self.done[r], self.released[r], self.moving.get(r, -1), len(pending))
+            for m in pending:
+                robots += (m.dst, m.step)
+        queues: list[int] = []
+        for v, q in enumerate(self.queues):
+            if q:
+                queues += (v, len(q))
+                for visit in q:
+                    queues += visit
+        return {"size": self.size, "flat": 1, "robots": robots, "queues": queues}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], size: int) -> Schedule:
-        """Read :meth:`to_dict`'s data back, checked against a graph of ``size`` cells; FleetError
-        names what does not add up."""
+        """Read :meth:`to_dict`'s data back (or the nested objects of earlier releases), checked
+        against a graph of ``size`` cells; FleetError names what does not add up."""
         try:
             if data["size"] != size:
                 raise FleetError(f"the schedule is for {data['size']!r:.20} cells, the course has {size}")
             schedule = cls(size)
-            for key, robot in data["robots"].items():
-                r = int(key)
-                at, done, released = (_int(robot[k], k) for k in ("at", "done", "released"))
-                schedule.at[r], schedule.done[r], schedule.released[r] = _cell(at, size), done, released
-                cell, pending = at, deque[Move]()
-                for seq, (dst, step) in enumerate(robot["moves"], start=done):
-                    pending.append(Move(seq, cell, _cell(dst, size), _int(step, "step")))
-                    cell = dst
-                schedule.pending[r] = pending
-                if not done <= released <= done + len(pending):
-                    raise FleetError(f"robot {r}: {released} released, {done} done, {len(pending)} planned")
-                if robot.get("moving") is not None:
-                    schedule.moving[r] = _int(robot["moving"], "moving")
-            for key, visits in data["queues"].items():
-                schedule.queues[_cell(int(key), size)] = deque((_int(r, "robot"), _int(s, "move"))
-                                                               for r, s in visits)
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            if data.get("flat") == 1:
+                schedule._read_flat(data["robots"], data["queues"])
+            else:
+                for key, robot in data["robots"].items():
+                    moves = [(m[0], m[1]) for m in robot["moves"]]
+                    schedule._put(int(key), robot["at"], robot["done"], robot["released"],
+                                  robot.get("moving"), moves)
+                for key, visits in data["queues"].items():
+                    schedule._queue(int(key), [(r, s) for r, s in visits])
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             raise FleetError(f"the schedule is malformed: {exc!r:.80}") from exc
         schedule.check()
         return schedule
+
+    def _read_flat(self, robots: Sequence[Any], queues: Sequence[Any]) -> None:
+        if not isinstance(robots, list) or not isinstance(queues, list):
+            raise FleetError("the schedule's robots and queues must be lists")
+        i = 0
+        while i < len(robots):
+            r, at, done, released, moving, n = robots[i:i + 6]
+            n = _int(n, "moves")
+            pairs = robots[i + 6:i + 6 + 2 * n]
+            if n < 0 or len(pairs) != 2 * n:
+                raise FleetError(f"robot {r!r:.20}: {n!r:.20} moves, {len(pairs)} numbers for them")
+            self._put(_int(r, "robot"), at, done, released, None if moving == -1 else moving,
+                      list(zip(pairs[0::2], pairs[1::2], strict=True)))
+            i += 6 + 2 * n
+        i = 0
+        while i < len(queues):
+            v, n = queues[i:i + 2]
+            n = _int(n, "visits")
+            pairs = queues[i + 2:i + 2 + 2 * n]
+            if n < 1 or len(pairs) != 2 * n:
+                raise FleetError(f"cell {v!r:.20}: {n!r:.20} visits, {len(pairs)} numbers for them")
+            self._queue(_int(v, "cell"), list(zip(pairs[0::2], pairs[1::2], strict=True)))
+            i += 2 + 2 * n
+
+    def _put(self, r: int, at: Any, done: Any, released: Any, moving: Any,
+             moves: list[tuple[Any, Any]]) -> None:
+        """One robot read back: where it stands, its counts, its moves not done (dst, step)."""
+        if r in self.at:
+            raise FleetError(f"robot {r} is in the schedule twice")
+        at, done, released = (_int(x, k) for x, k in ((at, "at"), (done, "done"), (released, "released")))
+        self.at[r], self.done[r], self.released[r] = _cell(at, self.size), done, released
+        cell, pending = at, deque[Move]()
+        for seq, (dst, step) in enumerate(moves, start=done):
+            pending.append(Move(seq, cell, _cell(_int(dst, "dst"), self.size), _int(step, "step")))
+            cell = dst
+        self.pending[r] = pending
+        if not done <= released <= done + len(pending):
+            raise FleetError(f"robot {r}: {released} released, {done} done, {len(pending)} planned")
+        if moving is not None:
+            self.moving[r] = _int(moving, "moving")
+
+    def _queue(self, v: int, visits: list[tuple[Any, Any]]) -> None:
+        """One cell's visits read back, in order."""
+        self.queues[_cell(v, self.size)] = deque((_int(r, "robot"), _int(s, "move")) for r, s in visits)
 
     def check(self) -> None:
         """FleetError unless every planned move has exactly one visit, in its robot's order."""

@@ -124,15 +124,33 @@ def test_the_schedule_survives_its_own_file_and_rejects_a_tampered_one() -> None
     instance = Instance.build(graph, random_robots(graph, 20, seed=1))
     schedule = schedule_of(graph, solve(instance, time_limit=10, rotations=False, refine=False).paths)
     schedule.release()
+    schedule.start(0, 0, schedule.at[0], schedule.pending[0][0].dst)  # one robot under way
     data = json.loads(json.dumps(schedule.to_dict()))
     again = Schedule.from_dict(data, graph.size)
-    assert again.to_dict() == schedule.to_dict()
-    robot = next(iter(data["robots"]))
-    data["robots"][robot]["released"] = 10**6
-    with pytest.raises(FleetError):
-        Schedule.from_dict(data, graph.size)
-    with pytest.raises(FleetError):
-        Schedule.from_dict({"size": graph.size, "robots": {"0": {"at": "x"}}, "queues": {}}, graph.size)
+    assert again.to_dict() == schedule.to_dict() and again.moving == {0: 0}
+    # the nested objects an earlier release wrote read back the same
+    nested = {"size": graph.size, "robots": {
+        str(r): {"at": schedule.at[r], "done": schedule.done[r], "released": schedule.released[r],
+                 "moving": schedule.moving.get(r), "moves": [[m.dst, m.step] for m in schedule.pending[r]]}
+        for r in schedule.robots},
+        "queues": {str(v): [list(visit) for visit in q] for v, q in enumerate(schedule.queues) if q}}
+    assert Schedule.from_dict(nested, graph.size).to_dict() == schedule.to_dict()
+    robots, queues = data["robots"], data["queues"]
+    tampered = [
+        dict(data, robots=robots[:3] + [10**6] + robots[4:]),  # the first robot released a million
+        dict(data, robots=robots[:-1]),  # cut short
+        dict(data, robots=robots[:5] + [-1] + robots[6:]),  # a negative count of moves
+        dict(data, robots=robots[:5] + [10**9] + robots[6:]),  # more moves than numbers
+        dict(data, robots=robots + robots[:6 + 2 * robots[5]]),  # a robot twice
+        dict(data, robots=["0", *robots[1:]]),
+        dict(data, queues=queues[:1] + [0] + queues[2:]),  # a cell with no visit
+        dict(data, queues=queues[:-2]),  # a visit lost: the queues do not match the moves
+        dict(data, robots={"0": 1}),
+        {"size": graph.size, "robots": {"0": {"at": "x"}}, "queues": {}},
+    ]
+    for bad in tampered:
+        with pytest.raises(FleetError):
+            Schedule.from_dict(bad, graph.size)
 
 
 @pytest.mark.parametrize("name, robots, tasks, delays", [

@@ -87,6 +87,17 @@ class Observer:
             self.occupancy.done(parts[1], index[report.cell])
 
 
+async def watch(address: BrokerAddress, observer: Observer) -> None:
+    """Feed ``observer`` every robot's state and events and the fleet's events, until cancelled."""
+    async with connection(address, keepalive=10) as client:
+        for which in ("state", "event"):
+            await subscribe(client, f"gridcourier/+/{which}", qos=1)
+        await subscribe(client, fleet_topic("fleet", "events"), qos=1)
+        async for message in client.messages:
+            payload = message.payload if isinstance(message.payload, bytes) else b""
+            observer.take(str(message.topic), payload)
+
+
 @pytest.mark.timeout(180)
 async def test_four_runtimes_cross_one_corridor_one_held_at_a_confirm_stop_none_ever_shares_a_cell(
         tmp_path: Path) -> None:
@@ -100,16 +111,7 @@ async def test_four_runtimes_cross_one_corridor_one_held_at_a_confirm_stop_none_
                                                            state_path=tmp_path / "fleet.json"))
         observer = Observer(graph)
 
-        async def watch() -> None:
-            async with connection(address, keepalive=10) as client:
-                for which in ("state", "event"):
-                    await subscribe(client, f"gridcourier/+/{which}", qos=1)
-                await subscribe(client, fleet_topic("fleet", "events"), qos=1)
-                async for message in client.messages:
-                    payload = message.payload if isinstance(message.payload, bytes) else b""
-                    observer.take(str(message.topic), payload)
-
-        tasks = [asyncio.create_task(watch())]
+        tasks = [asyncio.create_task(watch(address, observer))]
         try:
             tasks.append(asyncio.create_task(coordinator.run(address)))
             async with running(robots) as services:
@@ -400,16 +402,7 @@ async def test_robots_that_drive_on_while_the_coordinator_is_down_are_taken_up_w
         first = Coordinator(graph, config)
         observer = Observer(graph)
 
-        async def watch() -> None:
-            async with connection(address, keepalive=10) as client:
-                for which in ("state", "event"):
-                    await subscribe(client, f"gridcourier/+/{which}", qos=1)
-                await subscribe(client, fleet_topic("fleet", "events"), qos=1)
-                async for message in client.messages:
-                    payload = message.payload if isinstance(message.payload, bytes) else b""
-                    observer.take(str(message.topic), payload)
-
-        tasks = [asyncio.create_task(watch())]
+        tasks = [asyncio.create_task(watch(address, observer))]
         try:
             down = asyncio.create_task(first.run(address))
             async with running(robots) as services:
