@@ -168,11 +168,8 @@ class ProcessSide:
 # -- the console's watcher in a process of its own
 
 
-async def console_child(url: str) -> None:
-    """The console's watcher (``--console URL``): on SIGTERM, one JSON line of its lags."""
-    if os.environ.get("GRIDCOURIER_BENCH_CPUS"):
-        os.sched_setaffinity(0, [int(c) for c in os.environ["GRIDCOURIER_BENCH_CPUS"].split(",")])
-    lags: list[float] = []
+def lag_recorder(lags: list[float]) -> Callable[[str, str, object], None]:
+    """A watcher's callback that adds to ``lags`` each move event's age when it came (ms)."""
 
     def seen(robot_id: str, name: str, report: object) -> None:
         if isinstance(report, RobotEvent) and report.event == "move_done" and report.ts:
@@ -180,7 +177,15 @@ async def console_child(url: str) -> None:
             if sent is not None:
                 lags.append((datetime.now(UTC) - sent).total_seconds() * 1000)
 
-    watcher = RobotWatcher(url, seen, lambda up, where: None)
+    return seen
+
+
+async def console_child(url: str) -> None:
+    """The console's watcher (``--console URL``): on SIGTERM, one JSON line of its lags."""
+    if os.environ.get("GRIDCOURIER_BENCH_CPUS"):
+        os.sched_setaffinity(0, [int(c) for c in os.environ["GRIDCOURIER_BENCH_CPUS"].split(",")])
+    lags: list[float] = []
+    watcher = RobotWatcher(url, lag_recorder(lags), lambda up, where: None)
     task = asyncio.create_task(watcher.run())
     stop = asyncio.Event()
     asyncio.get_running_loop().add_signal_handler(15, stop.set)
@@ -208,14 +213,7 @@ async def run(url: str, robots: int, steps: int, map_name: str, together: bool, 
     config = SimConfig(robots=robots, steps=steps, seed=1)
     if together:
         lags: list[float] = []
-
-        def seen(robot_id: str, name: str, report: object) -> None:
-            if isinstance(report, RobotEvent) and report.event == "move_done" and report.ts:
-                sent = parse_time(report.ts)
-                if sent is not None:
-                    lags.append((datetime.now(UTC) - sent).total_seconds() * 1000)
-
-        watcher = RobotWatcher(url, seen, lambda up, where: None)
+        watcher = RobotWatcher(url, lag_recorder(lags), lambda up, where: None)
         console = asyncio.create_task(watcher.run())
         try:
             result = await run_fleet_sim(graph, config, url, prefix="scale", tick_s=tick_s)
