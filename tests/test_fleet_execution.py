@@ -137,13 +137,13 @@ def test_the_schedule_survives_its_own_file_and_rejects_a_tampered_one() -> None
     assert Schedule.from_dict(nested, graph.size).to_dict() == schedule.to_dict()
     robots, queues = data["robots"], data["queues"]
     tampered = [
-        dict(data, robots=robots[:3] + [10**6] + robots[4:]),  # the first robot released a million
+        dict(data, robots=[*robots[:3], 10 ** 6, *robots[4:]]),  # the first robot released a million
         dict(data, robots=robots[:-1]),  # cut short
-        dict(data, robots=robots[:5] + [-1] + robots[6:]),  # a negative count of moves
-        dict(data, robots=robots[:5] + [10**9] + robots[6:]),  # more moves than numbers
+        dict(data, robots=[*robots[:5], -1, *robots[6:]]),  # a negative count of moves
+        dict(data, robots=[*robots[:5], 10 ** 9, *robots[6:]]),  # more moves than numbers
         dict(data, robots=robots + robots[:6 + 2 * robots[5]]),  # a robot twice
         dict(data, robots=["0", *robots[1:]]),
-        dict(data, queues=queues[:1] + [0] + queues[2:]),  # a cell with no visit
+        dict(data, queues=[*queues[:1], 0, *queues[2:]]),  # a cell with no visit
         dict(data, queues=queues[:-2]),  # a visit lost: the queues do not match the moves
         dict(data, robots={"0": 1}),
         {"size": graph.size, "robots": {"0": {"at": "x"}}, "queues": {}},
