@@ -87,6 +87,13 @@ class Observer:
             self.occupancy.done(parts[1], index[report.cell])
 
 
+async def stop_all(tasks: list[asyncio.Task[None]]) -> None:
+    """Cancel ``tasks`` and wait for them to end."""
+    for task in tasks:
+        task.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
+
+
 async def watch(address: BrokerAddress, observer: Observer) -> None:
     """Feed ``observer`` every robot's state and events and the fleet's events, until cancelled."""
     async with connection(address, keepalive=10) as client:
@@ -148,9 +155,7 @@ async def test_four_runtimes_cross_one_corridor_one_held_at_a_confirm_stop_none_
                 for service, (name, (_, goal)) in zip(services, ROUTES.items(), strict=True):
                     assert service.cell == goal, name
         finally:
-            for task in tasks:
-                task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+            await stop_all(tasks)
     assert observer.occupancy.collisions == []
     assert observer.moves >= sum(abs(a[0] - b[0]) + abs(a[1] - b[1]) for a, b in ROUTES.values())
     assert coordinator.dropped == 0
@@ -412,7 +417,8 @@ async def test_robots_that_drive_on_while_the_coordinator_is_down_are_taken_up_w
                         await publish(client, fleet_topic("fleet", "tasks"),
                                       FleetTask(id=name, start=start, goal=goal).to_json(), qos=1)
                 lead = services[0]
-                await until(lambda: lead.releases.done >= 1 and lead.state == "driving", 60, "fr-1 under way")
+                await until(lambda: lead.releases.done >= 1 and lead.state == "driving"
+                            and lead.next_cell != lead.cell, 60, "fr-1 under way, between two cells")
                 down.cancel()  # as a kill would: nothing more is saved or said
                 await asyncio.gather(down, return_exceptions=True)
                 knew = first.core.schedule.done[first.core.index["fr-1"]]
@@ -425,7 +431,5 @@ async def test_robots_that_drive_on_while_the_coordinator_is_down_are_taken_up_w
                 for service, (name, (_, goal)) in zip(services, chosen.items(), strict=True):
                     assert service.cell == goal, name
         finally:
-            for task in tasks:
-                task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+            await stop_all(tasks)
     assert observer.occupancy.collisions == []

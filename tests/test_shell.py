@@ -100,10 +100,10 @@ def test_every_command_reads_the_consoles_environment(broker: int) -> None:
 def test_exit_status_tells_bad_input_from_a_network_failure() -> None:
     missing = gc("cmd", "estop")
     assert missing.returncode == 2 and "GRIDCOURIER_MQTT" in missing.stderr
-    with socket.socket() as s:
+    with socket.socket() as s:  # bound, never listening: refused, and no other test's server can take it
         s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]  # nothing listens here
-    down = gc("cmd", "estop", "--mqtt", f"mqtt://127.0.0.1:{port}")
+        port = s.getsockname()[1]
+        down = gc("cmd", "estop", "--mqtt", f"mqtt://127.0.0.1:{port}")
     assert down.returncode == 3, down.stderr
     assert down.stderr.count("\n") == 1 and "Traceback" not in down.stderr
     assert gc("cmd", "estop", "--mqtt", "ftp://nowhere").returncode == 2
