@@ -289,6 +289,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
             await up.wait()
         try:
             async with asyncio.timeout(JOIN_TIMEOUT_S), progress:  # every robot has joined
+                # and everything taken in so far answered: the barrier's count starts from here
                 await progress.wait_for(lambda: coordinator.joined == config.robots
                                         and coordinator.flushed == coordinator.handled)
         except TimeoutError:
@@ -339,14 +340,14 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
         seconds = clock() - began
         for running in tasks:
             running.cancel()
-    latencies = sorted(coordinator.release_ms)
+    latencies, settles = sorted(coordinator.release_ms), sorted(settle_ms)
     return {"robots": config.robots, "tasks_done": observer.tasks_done, "tasks": config.tasks, "ticks": ticks,
             "seconds": round(seconds, 3), "collisions": len(observer.occupancy.collisions),
             "deadlocks": deadlocks, "stalled": idle >= stall, "max_wait_ticks": watch.longest,
             "p99_release_ms": round(percentile(latencies, 0.99), 3),
             "median_release_ms": round(percentile(latencies, 0.5), 3),
-            "p99_settle_ms": round(percentile(sorted(settle_ms), 0.99), 3),
-            "median_settle_ms": round(percentile(sorted(settle_ms), 0.5), 3), "events": observer.events,
+            "p99_settle_ms": round(percentile(settles, 0.99), 3),
+            "median_settle_ms": round(percentile(settles, 0.5), 3), "events": observer.events,
             "dropped": coordinator.dropped, "refused": sum(r.refused for r in robots),
             "first_collision": observer.occupancy.collisions[0] if observer.occupancy.collisions else None}
 
