@@ -401,13 +401,15 @@ class Coordinator:
         await asyncio.gather(*(publish(client, name, payload, qos=1) for name, payload in releases))
         for robot in dirty:
             self.sent[robot] = self.sent.get(robot, 0) + 1
-        for event in events:
-            await publish(client, fleet_topic(self.config.name, "events"),
-                          json.dumps({"version": 1, **event}, separators=(",", ":")), qos=1)
-            self.events_sent += 1
         if dirty and self._batch_began is not None:
             self.release_ms.append(1000 * (self.clock() - self._batch_began))
         self._batch_began = None
+        # the fleet's news after the releases, side by side too: each publish goes on the wire as
+        # it is called, so they keep their order
+        news = fleet_topic(self.config.name, "events")
+        payloads = [json.dumps({"version": 1, **event}, separators=(",", ":")) for event in events]
+        await asyncio.gather(*(publish(client, news, payload, qos=1) for payload in payloads))
+        self.events_sent += len(events)
         if self.clock() - self._state_at >= self.config.state_interval_s:
             await self._publish_state(client)
         else:  # sent a moment ago: the state beat sends this batch's news once the interval is up
