@@ -30,7 +30,7 @@ the console draws. Cells are graph vertices here.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -216,7 +216,7 @@ class Schedule:
         """The schedule as JSON-ready data (:meth:`from_dict` reads it back).
 
         Flat lists of integers (the coordinator writes this after nearly every batch, and
-        nested objects took ten times as long to build and encode):
+        nested objects took five times as long to build and encode):
         ``robots``: per robot ``robot, at, done, released, moving (-1: none), n`` then ``n`` pairs
         ``dst, step`` (its moves not yet done); ``queues``: per cell with visits ``cell, n`` then
         ``n`` pairs ``robot, move``."""
@@ -259,25 +259,10 @@ class Schedule:
     def _read_flat(self, robots: Sequence[Any], queues: Sequence[Any]) -> None:
         if not isinstance(robots, list) or not isinstance(queues, list):
             raise FleetError("the schedule's robots and queues must be lists")
-        i = 0
-        while i < len(robots):
-            r, at, done, released, moving, n = robots[i:i + 6]
-            n = _int(n, "moves")
-            pairs = robots[i + 6:i + 6 + 2 * n]
-            if n < 0 or len(pairs) != 2 * n:
-                raise FleetError(f"robot {r!r:.20}: {n!r:.20} moves, {len(pairs)} numbers for them")
-            self._put(_int(r, "robot"), at, done, released, None if moving == -1 else moving,
-                      list(zip(pairs[0::2], pairs[1::2], strict=True)))
-            i += 6 + 2 * n
-        i = 0
-        while i < len(queues):
-            v, n = queues[i:i + 2]
-            n = _int(n, "visits")
-            pairs = queues[i + 2:i + 2 + 2 * n]
-            if n < 1 or len(pairs) != 2 * n:
-                raise FleetError(f"cell {v!r:.20}: {n!r:.20} visits, {len(pairs)} numbers for them")
-            self._queue(_int(v, "cell"), list(zip(pairs[0::2], pairs[1::2], strict=True)))
-            i += 2 + 2 * n
+        for (r, at, done, released, moving), moves in _blocks(robots, 5, 0, "moves"):
+            self._put(_int(r, "robot"), at, done, released, None if moving == -1 else moving, moves)
+        for (v,), visits in _blocks(queues, 1, 1, "visits"):
+            self._queue(_int(v, "cell"), visits)
 
     def _put(self, r: int, at: Any, done: Any, released: Any, moving: Any,
              moves: list[tuple[Any, Any]]) -> None:
@@ -317,6 +302,21 @@ class Schedule:
                 last[robot] = seq
         if seen != expected:
             raise FleetError("the cells' queues do not match the robots' moves")
+
+
+def _blocks(items: list[Any], head: int, least: int,
+            what: str) -> Iterator[tuple[list[Any], list[tuple[Any, Any]]]]:
+    """Split a flat list into blocks of ``head`` numbers, a count ``n`` (at least ``least``) and
+    ``n`` pairs; FleetError where a block does not add up."""
+    i = 0
+    while i < len(items):
+        fields = items[i:i + head]
+        n = _int(items[i + head], what)
+        pairs = items[i + head + 1:i + head + 1 + 2 * n]
+        if n < least or len(fields) != head or len(pairs) != 2 * n:
+            raise FleetError(f"{fields[:1]!r:.20}: {n} {what}, {len(pairs)} numbers for them")
+        yield fields, list(zip(pairs[0::2], pairs[1::2], strict=True))
+        i += head + 1 + 2 * n
 
 
 def _int(value: Any, what: str) -> int:
