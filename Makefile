@@ -13,6 +13,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "$(TORCH)"
 	$(PY) -m pip install -q -e '.[all,dev]'
+	$(PY) -c 'from gridcourier.fleet import sipp_jit; sipp_jit.warm()'  # compiled once, kept by numba
 	touch $@
 
 setup: $(VENV)/.installed

@@ -36,7 +36,9 @@ from baseline_mapf import prioritized  # noqa: E402
 from common import machine, median, write_csv  # noqa: E402
 from mapf_check import bfs_length, check, free_cells  # noqa: E402
 
+from gridcourier.fleet import lns  # noqa: E402
 from gridcourier.fleet.instance import Instance, random_robots, read_map, read_scen, scen_text  # noqa: E402
+from gridcourier.fleet.lns import compiled  # noqa: E402
 from gridcourier.fleet.solve import solve  # noqa: E402
 
 MAPS = HERE / "mapf"
@@ -90,13 +92,21 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     scen = scenario(name, k)
     free = free_cells(map_path.read_text())
     robots = robots_of(scen, n)
-    out: dict[str, Any] = {**job, "solved": False, "seconds": None, "ratio": None, "valid": None}
+    out: dict[str, Any] = {**job, "solved": False, "seconds": None, "ratio": None, "valid": None,
+                           "iterations": None}
     if kind.startswith("ours"):
         rotations = not kind.endswith("norot")
         graph = read_map(map_path)
         instance = Instance.build(graph, read_scen(scen, graph, n))
-        result = solve(instance, time_limit=LIMIT, rotations=rotations, refine=job["refine"], seed=k)
+        saved = lns._compiled
+        if kind.endswith("python"):  # the same planner with its search in Python (as without numba)
+            lns._compiled = False
+        try:
+            result = solve(instance, time_limit=LIMIT, rotations=rotations, refine=job["refine"], seed=k)
+        finally:
+            lns._compiled = saved
         doc = result.to_dict()
+        out["iterations"] = result.first.get("lns_iterations")
         out["seconds"] = result.first.get("first_seconds", result.seconds)
         if result.solved:
             problems = check(free, robots, doc, rotations=rotations)
@@ -127,6 +137,14 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def warm() -> None:
+    """Loads the planner's compiled search, where numba is installed (what a long-running
+    coordinator has done before its first plan)."""
+    fast = compiled()
+    if fast is not None:
+        fast.warm()  # type: ignore[attr-defined]
+
+
 def print_tables(results: list[dict[str, Any]], counts: dict[str, list[int]], quality_at: list[int]) -> None:
     """Two tables: success and time to the first solution at every N; quality where it was run."""
     table: dict[tuple[str, int, str], list[dict[str, Any]]] = defaultdict(list)
@@ -142,6 +160,9 @@ def print_tables(results: list[dict[str, Any]], counts: dict[str, list[int]], qu
             return f"{len(good)}/{len(rows)}"
         if not good:
             return "-"
+        if what == "iterations":
+            good = [r for r in good if r.get("iterations") not in (None, "")]
+            return f"{median(float(r[what]) for r in good):.1f}" if good else "-"
         return f"{median(float(r[what]) for r in good):.{2 if what == 'seconds' else 3}f}"
 
     print("\n| map | N | ours solved | median s to the first | no rotations solved | median s | "
@@ -161,15 +182,29 @@ def print_tables(results: list[dict[str, Any]], counts: dict[str, list[int]], qu
                 continue
             kinds = ("ours", "ours-10s", "ours-10s-norot", "pp", "pymapf-lacam")
             cells = [cell(name, n, k, "ratio") for k in kinds]
-            lns = f"{cell(name, n, 'pymapf-lns', 'ratio')} ({cell(name, n, 'pymapf-lns', 'solved')})"
-            print(f"| {name} | {n} | " + " | ".join(cells) + f" | {lns} |")
+            other = f"{cell(name, n, 'pymapf-lns', 'ratio')} ({cell(name, n, 'pymapf-lns', 'solved')})"
+            print(f"| {name} | {n} | " + " | ".join(cells) + f" | {other} |")
+    print("\n| map | N | compiled: after 10 s | groups replanned | search in Python: after 10 s | groups "
+          "replanned | groups, compiled / Python |")
+    print("|---|---|---|---|---|---|---|")
+    for name, ns in counts.items():
+        for n in ns:
+            if n not in quality_at:
+                continue
+            fast, slow = (cell(name, n, k, "iterations") for k in ("ours-10s", "ours-10s-python"))
+            ratio = f"{float(fast) / float(slow):.1f}x" if "-" not in (fast, slow) else "-"
+            print(f"| {name} | {n} | {cell(name, n, 'ours-10s', 'ratio')} | {fast.split('.')[0]} | "
+                  f"{cell(name, n, 'ours-10s-python', 'ratio')} | {slow.split('.')[0]} | {ratio} |")
 
 
 def from_csv() -> list[dict[str, Any]]:
     """The last run's results, read back from bench/out/fleet.csv."""
     import csv
 
-    with (HERE / "out" / "fleet.csv").open() as fh:
+    path = HERE / "out" / "fleet.csv"
+    if not path.exists():
+        return []
+    with path.open() as fh:
         rows = list(csv.DictReader(fh))
     for r in rows:
         r["n"], r["scen"] = int(r["n"]), int(r["scen"])
@@ -205,13 +240,15 @@ def main() -> None:
                     jobs.append({**base, "kind": "pymapf-lacam"})
                 if n in args.quality_at:
                     jobs += [{**base, "kind": "ours-10s", "refine": True},
-                             {**base, "kind": "ours-10s-norot", "refine": True}]
+                             {**base, "kind": "ours-10s-norot", "refine": True},
+                             {**base, "kind": "ours-10s-python", "refine": True}]
                     if not args.quick and not args.quality_only:
                         jobs.append({**base, "kind": "pymapf-lns"})
     print(f"{machine()}; {len(jobs)} runs on {args.workers} workers", flush=True)
     began = time.perf_counter()
     results = []
-    with ProcessPoolExecutor(args.workers) as pool:
+    warm()  # the compiled search built (or found in numba's cache) before any run's clock starts
+    with ProcessPoolExecutor(args.workers, initializer=warm) as pool:
         for r in pool.map(run_job, jobs):
             results.append(r)
             print(json.dumps({k: r[k] for k in ("map", "n", "scen", "kind", "solved", "seconds", "ratio")}),
@@ -221,9 +258,9 @@ def main() -> None:
         fresh = {(r["map"], r["n"], r["scen"], r["kind"]) for r in results}
         results += [r for r in from_csv() if (r["map"], r["n"], r["scen"], r["kind"]) not in fresh]
         counts = COUNTS
-    write_csv("fleet.csv", ["map", "n", "scen", "kind", "solved", "seconds", "ratio", "valid"],
-              [[r["map"], r["n"], r["scen"], r["kind"], r["solved"], r["seconds"], r["ratio"], r["valid"]]
-               for r in results])
+    write_csv("fleet.csv", ["map", "n", "scen", "kind", "solved", "seconds", "ratio", "valid", "iterations"],
+              [[r["map"], r["n"], r["scen"], r["kind"], r["solved"], r["seconds"], r["ratio"], r["valid"],
+                r.get("iterations")] for r in results])
     print_tables(results, counts, args.quality_at)
     invalid = [r for r in results if r["valid"] is False]
     print(f"\ninvalid solutions: {len(invalid)}", invalid[:5])

@@ -11,6 +11,7 @@ lacam3 refines its solutions the same way).
 from __future__ import annotations
 
 import heapq
+import os
 import random
 import time
 from bisect import bisect_left
@@ -24,6 +25,26 @@ STEP_LIMIT = 20_000
 
 
 FOREVER = 1 << 40
+DECAY = 0.9
+"""how much of a neighbourhood kind's weight stays after each use (the rest is what it just paid)"""
+
+_compiled: object = None  # the compiled search's module once looked for; False where there is none
+
+
+def compiled() -> object | None:
+    """:mod:`gridcourier.fleet.sipp_jit` where numba is installed and ``GRIDCOURIER_FLEET_JIT``
+    is not ``0``; else None (the search in Python)."""
+    global _compiled
+    if _compiled is None:
+        _compiled = False
+        if os.environ.get("GRIDCOURIER_FLEET_JIT", "1") != "0":
+            try:
+                from gridcourier.fleet import sipp_jit
+            except ImportError:
+                pass
+            else:
+                _compiled = sipp_jit
+    return _compiled or None
 
 
 class Table:
@@ -31,49 +52,68 @@ class Table:
 
     def __init__(self, size: int, agents: int) -> None:
         self.size = size
-        self.at: dict[int, int] = {}  # t * size + v -> robot
         self.hold: dict[int, int] = {}  # v -> the time from which a finished robot sits on it
         self.times: list[dict[int, int]] = [{} for _ in range(size)]  # v -> t -> robot
-        self.visits: list[dict[int, int]] = [{} for _ in range(size)]  # v -> robot -> how often
         self.paths: list[list[int]] = [[] for _ in range(agents)]
         self.safe_cache: dict[int, tuple[list[int], list[int]]] = {}  # v -> its safe intervals (see safe)
+        fast = compiled()
+        self.occupancy = fast.Occupancy(size) if fast is not None else None  # type: ignore[attr-defined]
+        """the same, as the compiled search reads it (None: the search runs in Python)"""
 
     def add(self, i: int, path: list[int]) -> None:
-        self.paths[i] = path
-        size = self.size
-        for t, v in enumerate(path):
-            self.at[t * size + v] = i
-            self.times[v][t] = i
-            self.safe_cache.pop(v, None)
-            seen = self.visits[v]
-            seen[i] = seen.get(i, 0) + 1
-        self.hold[path[-1]] = len(path) - 1
+        if self.occupancy is not None:
+            self.occupancy.add(i, path)
+        self.index(i, path)
 
     def remove(self, i: int) -> None:
+        if self.occupancy is not None:
+            self.occupancy.remove(self.paths[i])
+        self.unindex(i)
+
+    def index(self, i: int, path: list[int]) -> None:
+        """:meth:`add` but for :attr:`occupancy` (where the compiled search has put ``path`` itself)."""
+        self.paths[i] = path
+        times = self.times
+        if self.occupancy is not None:
+            for t, v in enumerate(path):
+                times[v][t] = i
+        else:
+            drop = self.safe_cache.pop
+            for t, v in enumerate(path):
+                times[v][t] = i
+                drop(v, None)
+        self.hold[path[-1]] = len(path) - 1
+
+    def unindex(self, i: int) -> None:
+        """:meth:`remove` but for :attr:`occupancy`."""
         path = self.paths[i]
-        size = self.size
-        for t, v in enumerate(path):
-            del self.at[t * size + v]
-            del self.times[v][t]
-            self.safe_cache.pop(v, None)
-            seen = self.visits[v]
-            seen[i] -= 1
-            if not seen[i]:
-                del seen[i]
+        times = self.times
+        if self.occupancy is not None:
+            for t, v in enumerate(path):
+                del times[v][t]
+        else:
+            drop = self.safe_cache.pop
+            for t, v in enumerate(path):
+                del times[v][t]
+                drop(v, None)
         del self.hold[path[-1]]
         self.paths[i] = []
+
+    def visitors(self, v: int) -> dict[int, None]:
+        """Every robot that is ever on ``v``."""
+        return dict.fromkeys(self.times[v].values())
 
     def where(self, j: int, t: int) -> int:
         path = self.paths[j]
         return path[t] if t < len(path) else path[-1]
 
     def who(self, t: int, v: int) -> int | None:
-        j = self.at.get(t * self.size + v)
+        j = self.times[v].get(t)
         if j is not None:
             return j
         start = self.hold.get(v)
         if start is not None and start <= t:
-            return self.at[start * self.size + v]
+            return self.times[v][start]
         return None
 
     def last_visit(self, v: int) -> int:
@@ -117,12 +157,14 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
     is the number ``interval * size + cell``.
     """
     size = table.size
-    at = table.at
+    times = table.times
     bound = max(horizon, table.last_visit(goal) + 1) + 1
     if limit is not None and limit < bound:
         bound = limit
     if dist[start] > bound:
         return None
+    if table.occupancy is not None:
+        return table.occupancy.plan(nbrs, start, goal, dist, bound, STEP_LIMIT)
     safe = table.safe
     cached = table.safe_cache  # the hot loop reads the cache itself
     firsts0, _ = safe(start)
@@ -163,8 +205,8 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
                 if last > leave_by:
                     last = leave_by
                 while t2 <= last:  # leaving v at t2 - 1 for w: not while someone comes the other way
-                    j = at.get((t2 - 1) * size + w)
-                    if j is None or at.get(t2 * size + v) != j:
+                    j = times[w].get(t2 - 1)
+                    if j is None or times[v].get(t2) != j:
                         break
                     t2 += 1
                 if t2 > last or t2 + hw > bound:
@@ -269,10 +311,12 @@ def rotation_free(table: Table, i: int) -> bool:
 
 
 def prioritized(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[int],
-                dist: Sequence[Sequence[int]], *, rotations: bool, rng: random.Random,
+                dist: Sequence[Sequence[int]], *, rotations: bool,
                 deadline: float, clock: Callable[[], float] = time.perf_counter) -> list[list[int]] | None:
     """Prioritized planning: robots planned one after another, each around those before it (longest
-    first, then in random orders, until one order works or the deadline passes)."""
+    first; a robot that cannot be planned goes first next time, until an order works or the
+    deadline passes: in a maze's corridors random orders seldom work, this one within a few
+    dozen tries)."""
     agents = len(starts)
     order = sorted(range(agents), key=lambda i: -dist[i][starts[i]])
     horizon = len(nbrs) + max(dist[i][starts[i]] for i in range(agents))
@@ -290,7 +334,8 @@ def prioritized(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Seq
                 break
         else:
             return table.paths
-        order = rng.sample(range(agents), agents)
+        order.remove(i)
+        order.insert(0, i)
     return None
 
 
@@ -308,14 +353,16 @@ class Refiner:
         self.rotations = rotations
         self.rng = random.Random(seed)
         self.sizes = sorted({max(2, min(n, len(goals))) for n in (neighbourhood // 2, neighbourhood)})
-        """neighbourhood sizes tried, each chosen in proportion to the gain a second it has paid"""
-        self.size_weights = [1.0] * len(self.sizes)
         self.k = self.sizes[-1]
         self.table = Table(len(nbrs), len(goals))
         for i, path in enumerate(paths):
             self.table.add(i, path)
         self.junctions = [v for v, n in enumerate(nbrs) if len(n) >= 3] or list(range(len(nbrs)))
-        self.weights = [1.0, 1.0, 1.0, 1.0]
+        self.arms = [(choice, k) for choice in range(4) for k in self.sizes]
+        """how a neighbourhood is chosen (at random, round the most delayed robot, round a junction,
+        those passing a robot's goal) and its size; each drawn in proportion to the gain a second
+        it has paid lately"""
+        self.arm_weights = [1.0] * len(self.arms)
         self.iterations = 0
         self.improvements = 0
         self.deadline: float | None = None
@@ -330,23 +377,25 @@ class Refiner:
         agents = len(self.goals)
         if agents < 2:
             return
+        gained = True  # since the lower bound was last looked for
         while clock() < deadline:
-            if all(self._cost(i, p) == self._least(i, p[0]) for i, p in enumerate(self.table.paths)):
+            if gained and all(self._cost(i, p) == self._least(i, p[0])
+                              for i, p in enumerate(self.table.paths)):
                 return  # every robot on a shortest path: the lower bound, nothing to gain
+            gained = False
             self.iterations += 1
-            size = self.rng.choices(range(len(self.sizes)), weights=self.size_weights)[0]
-            self.k = self.sizes[size]
-            choice = self.rng.choices(range(4), weights=self.weights)[0]
+            arm = self.rng.choices(range(len(self.arms)), weights=self.arm_weights)[0]
+            choice, self.k = self.arms[arm]
             began = clock()
             group = (self._random, self._delayed, self._junction, self._passed)[choice]()
             if len(group) < 2:
                 continue
             gain = self._replan(group, ordered=choice == 3)
-            self.weights[choice] = 0.9 * self.weights[choice] + 0.1 * max(gain, 0.0) + 0.01
-            per_ms = max(gain, 0.0) / max(1000 * (clock() - began), 1.0)
-            self.size_weights[size] = 0.9 * self.size_weights[size] + 0.1 * per_ms + 0.01
+            per_ms = max(gain, 0.0) / max(1000 * (clock() - began), 0.05)
+            self.arm_weights[arm] = DECAY * self.arm_weights[arm] + (1 - DECAY) * per_ms + 0.01
             if gain > 0:
                 self.improvements += 1
+                gained = True
 
     def _cost(self, i: int, path: list[int]) -> int:
         """What robot ``i``'s path costs: its moves, or on a graph with clearance costs its cost."""
@@ -367,15 +416,17 @@ class Refiner:
         table = self.table
         old = {i: table.paths[i] for i in group}
         before = sum(self._cost(i, old[i]) for i in group)
-        for i in group:
-            table.remove(i)
         if ordered:  # the first robot first, the rest in random order
             others = group[1:]
             self.rng.shuffle(others)
             group = [group[0], *others]
         else:
             self.rng.shuffle(group)
-        horizon = max((len(p) for p in table.paths if p), default=0) + len(self.nbrs)
+        horizon = max(map(len, table.paths)) + len(self.nbrs)  # (the limit below is what binds)
+        if table.occupancy is not None and self.extra is None:
+            return self._replan_compiled(group, old, before, horizon)
+        for i in group:
+            table.remove(i)
         done: list[int] = []
         ok = True
         after = 0
@@ -398,6 +449,28 @@ class Refiner:
         for i in group:
             table.add(i, old[i])
         return 0.0
+
+    def _replan_compiled(self, group: list[int], old: dict[int, list[int]], before: int,
+                         horizon: int) -> float:
+        """:meth:`_replan`'s search in one compiled call: a group that cannot do better (most of
+        them) costs the Python table nothing."""
+        table = self.table
+        assert table.occupancy is not None
+        new = table.occupancy.replan(self.nbrs, self.dist, group, self.goals, [old[i] for i in group],
+                                     horizon, STEP_LIMIT)
+        if new is None:
+            return 0.0
+        for i in group:
+            table.unindex(i)
+        for i, path in zip(group, new, strict=True):
+            table.index(i, path)
+        if not self.rotations and not all(rotation_free(table, i) for i in group):
+            for i in group:
+                table.remove(i)
+            for i in group:
+                table.add(i, old[i])
+            return 0.0
+        return float(before - sum(len(p) - 1 for p in new))
 
     def _random(self) -> list[int]:
         return self.rng.sample(range(len(self.goals)), self.k)
@@ -439,7 +512,7 @@ class Refiner:
         self.rng.shuffle(cells)
         for v in cells:
             for w in (v, *self.nbrs[v]):
-                for j in table.visits[w]:
+                for j in table.visitors(w):
                     if meet(j):
                         return group
         return group
@@ -469,7 +542,7 @@ class Refiner:
         seen = {start}
         queue = [start]
         for v in queue:
-            for j in self.table.visits[v]:
+            for j in self.table.visitors(v):
                 group.add(j)
                 if len(group) >= self.k:
                     return list(group)

@@ -8,7 +8,6 @@ of costs, proven, or nothing.
 
 from __future__ import annotations
 
-import random
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -124,9 +123,9 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
     if costs is None:
         # prioritized planning's first success is often far cheaper than LaCAM's; a share of the time
         started = clock()
-        share = started + (deadline - started) / 4
+        share = started + (deadline - started) / 10
         others = prioritized(graph.nbrs, instance.starts, instance.goals, dist, rotations=rotations,
-                             rng=random.Random(seed), deadline=share, clock=clock)
+                             deadline=share, clock=clock)
         info["prioritized_seconds"] = round(clock() - started, 4)
         if others is not None:
             info["prioritized_sum_of_costs"] = sum_of_costs(others)

@@ -44,7 +44,7 @@ MAY_IMPORT: dict[str, set[str]] = {
 THIRD_PARTY: dict[str, set[str]] = {
     GROUND: {"aiomqtt"},
     "rl": {"numpy", "torch", "PIL"},
-    "fleet": set(),
+    "fleet": {"numba", "numpy"},
     "coordinator": set(),
     "runtime": {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio"},
     "console": {"textual", "rich", "aiomqtt", "httpx", "textual_serve", "aiohttp"},
@@ -54,7 +54,7 @@ THIRD_PARTY: dict[str, set[str]] = {
 
 #: I/O libraries with one owning module per floor, so swapping one touches one file.
 OWNED = {"aiomqtt", "httpx", "pigpio", "lgpio", "rgpio", "starlette", "uvicorn", "amqtt", "torch",
-         "textual_serve", "aiohttp", "PIL"}
+         "textual_serve", "aiohttp", "PIL", "numba"}
 
 _MODULE_STRING = re.compile(r"^gridcourier(\.\w+)+(:\w+)?$")
 
