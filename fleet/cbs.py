@@ -15,10 +15,15 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from gridcourier.fleet.distance import sum_of_costs
+from gridcourier.fleet.distance import UNREACHABLE, sum_of_costs
 
 Constraint = tuple[int, int, int]
-"""(t, u, v): no move from ``u`` at ``t`` to ``v`` at ``t + 1``; ``u == -1`` forbids ``v`` at ``t``."""
+"""(t, u, v): no move from ``u`` at ``t`` to ``v`` at ``t + 1``; ``u == -1`` forbids ``v`` at ``t``;
+``u == LONGER`` (``v`` the robot's goal): it arrives for good after ``t``; ``u == NEVER_FROM``:
+``v`` forbidden from ``t`` on."""
+
+LONGER = -2
+NEVER_FROM = -3
 
 
 @dataclass(frozen=True)
@@ -44,13 +49,36 @@ def _cycle(moves: dict[int, tuple[int, int]], where: dict[int, int]) -> list[int
     return []
 
 
+def _never_from(constraints: Sequence[Constraint]) -> dict[int, int]:
+    """Cell -> the time from which it is forbidden for good."""
+    banned: dict[int, int] = {}
+    for t, u, v in constraints:
+        if u == NEVER_FROM and t < banned.get(v, t + 1):
+            banned[v] = t
+    return banned
+
+
+def _around(nbrs: Sequence[Sequence[int]], goal: int, banned: set[int]) -> list[int]:
+    """Moves to ``goal`` from every cell without entering ``banned`` (:data:`UNREACHABLE`: none)."""
+    dist = [UNREACHABLE] * len(nbrs)
+    dist[goal] = 0
+    queue = [goal]
+    for u in queue:
+        for w in nbrs[u]:
+            if dist[w] == UNREACHABLE and w not in banned:
+                dist[w] = dist[u] + 1
+                queue.append(w)
+    return dist
+
+
 def low_level(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequence[int],
               constraints: Sequence[Constraint], others: Sequence[Sequence[int]]) -> list[int] | None:
     """The shortest path keeping ``constraints``, ties to fewest cells shared with ``others``."""
     size = len(nbrs)
     banned_at = {t * size + v for t, u, v in constraints if u == -1}
-    banned_move = {(t, u, v) for t, u, v in constraints if u != -1}
-    finish = max((t + 1 for t, u, v in constraints if u == -1 and v == goal), default=0)
+    banned_move = {(t, u, v) for t, u, v in constraints if u >= 0}
+    banned_from = _never_from(constraints)
+    finish = max((t + 1 for t, u, v in constraints if u in (-1, LONGER) and v == goal), default=0)
     last = max((t for t, _, _ in constraints), default=0)
     horizon = last + size + 1
     cat: dict[int, int] = {}
@@ -59,30 +87,51 @@ def low_level(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequen
         for t, v in enumerate(path):
             cat[t * size + v] = cat.get(t * size + v, 0) + 1
         hold[path[-1]] = len(path) - 1
+    # cells forbidden for good from some time on: from then the way to the goal goes round them
+    # (or there is none, and the states that could only wait are not opened)
+    stages: list[tuple[int, Sequence[int]]] = [(0, dist)]
+    for since in sorted(set(banned_from.values())):
+        stages.append((since, _around(nbrs, goal, {v for v, t in banned_from.items() if t <= since})))
     # the robot cannot stop before `finish`: max(t + dist, finish) bounds its cost, so the states
     # that could only wait out the time before it are not all opened first
+    if start == goal and finish == 0:
+        return [start]
+    # an entry is a state, t * size + cell, or the arrival for good at the goal at t: -1 - (t * size + goal)
+    # (a robot that has waited on its goal since before `finish` has not arrived after it)
     heap = [(max(dist[start], finish), 0, dist[start], 0, start)]
     parent = {start: -1}
     while heap:
-        _, conflicts, _, t, v = heapq.heappop(heap)
-        if v == goal and t >= finish:
+        _, conflicts, _, t, key = heapq.heappop(heap)
+        if key < 0:
             path = []
-            key = t * size + v
+            key = parent[key]
             while key != -1:
                 path.append(key % size)
                 key = parent[key]
-            return path[::-1]
+            return [*path[::-1], goal]
+        v = key % size
         if t >= horizon:
             continue
         nt = t + 1
+        togo = dist
+        for since, table in stages:
+            if since <= nt:
+                togo = table
         for w in (*nbrs[v], v):
-            key = nt * size + w
-            if key in parent or key in banned_at or (t, v, w) in banned_move:
+            nxt = nt * size + w
+            if nxt in banned_at or (t, v, w) in banned_move or togo[w] == UNREACHABLE:
                 continue
-            parent[key] = t * size + v
+            if banned_from.get(w, nt + 1) <= nt:
+                continue
             held = hold.get(w)
-            extra = cat.get(key, 0) + (1 if held is not None and held < nt else 0)
-            heapq.heappush(heap, (max(nt + dist[w], finish), conflicts + extra, dist[w], nt, w))
+            extra = cat.get(nxt, 0) + (1 if held is not None and held < nt else 0)
+            if w == goal and v != goal and nt >= finish and -1 - nxt not in parent:
+                parent[-1 - nxt] = key
+                heapq.heappush(heap, (nt, conflicts + extra, 0, nt, -1 - nxt))
+            if nxt in parent:
+                continue
+            parent[nxt] = key
+            heapq.heappush(heap, (max(nt + togo[w], finish), conflicts + extra, togo[w], nt, nxt))
     return None
 
 
@@ -107,7 +156,7 @@ def all_conflicts(paths: Sequence[Sequence[int]], rotations: bool) -> list[tuple
             v = padded[i][t]
             j = where.get(v)
             if j is not None and (j, i) not in found:
-                found[(j, i)] = (t, Conflict((j, i), ((t, -1, v), (t, -1, v))))
+                found[(j, i)] = (t, _vertex_conflict(paths, j, i, t, v))
             where[v] = i
         if t + 1 >= span:
             break
@@ -127,20 +176,33 @@ def all_conflicts(paths: Sequence[Sequence[int]], rotations: bool) -> list[tuple
     return list(found.values())
 
 
+def _vertex_conflict(paths: Sequence[Sequence[int]], j: int, i: int, t: int, v: int) -> Conflict:
+    """Robots ``j`` and ``i`` both on ``v`` at ``t``. Where one of them is there for good (``v`` its
+    goal, its path over), a target conflict (Li et al., *Pairwise symmetry reasoning for
+    multi-agent path finding search*, AIJ 2021): either it arrives for good after ``t``, or the
+    other is never on ``v`` from ``t`` on; one split instead of one for every time step the other
+    might pass."""
+    for a, b in ((j, i), (i, j)):
+        if t >= len(paths[a]) - 1 and paths[a][-1] == v:
+            return Conflict((a, b), ((t, LONGER, v), (t, NEVER_FROM, v)))
+    return Conflict((j, i), ((t, -1, v), (t, -1, v)))
+
+
 def mdd(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequence[int],
         constraints: Sequence[Constraint], cost: int) -> list[set[int]]:
     """The cells each step of some path of ``cost`` moves keeping ``constraints`` may be on (a
     multi-valued decision diagram, level by level)."""
     size = len(nbrs)
     banned_at = {t * size + v for t, u, v in constraints if u == -1}
-    banned_move = {(t, u, v) for t, u, v in constraints if u != -1}
+    banned_move = {(t, u, v) for t, u, v in constraints if u >= 0}
+    banned_from = _never_from(constraints)
     forward = [{start}]
     for t in range(cost):
         level = set()
         for v in forward[-1]:
             for w in (*nbrs[v], v):
                 if (dist[w] <= cost - t - 1 and (t + 1) * size + w not in banned_at
-                        and (t, v, w) not in banned_move):
+                        and (t, v, w) not in banned_move and banned_from.get(w, t + 2) > t + 1):
                     level.add(w)
         forward.append(level)
     levels: list[set[int]] = [set() for _ in range(cost + 1)]
@@ -166,6 +228,18 @@ def _vertex_cover(edges: list[tuple[int, int]], budget: int) -> int:
     return best
 
 
+def _matching(edges: list[tuple[int, int, int]]) -> int:
+    """The weight of robot pairs that share no robot, taken heaviest first: what their conflicts
+    add at least (each pair's robots pay their part apart from every other pair's)."""
+    used: set[int] = set()
+    total = 0
+    for w, a, b in sorted(edges, reverse=True):
+        if w > 0 and a not in used and b not in used:
+            used.update((a, b))
+            total += w
+    return total
+
+
 def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[int],
         dist: Sequence[Sequence[int]], *, deadline: float, rotations: bool = True,
         clock: Callable[[], float] = time.perf_counter) -> CbsOutcome:
@@ -174,6 +248,10 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
     Improved CBS (Boyarski et al., IJCAI 2015): conflicts that raise a robot's cost whichever way
     they are split (cardinal, told by each robot's MDD) are split first; and the cardinal conflicts'
     graph gives an admissible heuristic, its smallest vertex cover (Felner et al., ICAPS 2018).
+    A robot on its goal in another's way is a target conflict, split once for good (see
+    :func:`_vertex_conflict`); what such a conflict costs its pair at least (the one arrives after
+    the other passes, or the other goes round) weighs its edge, and the heaviest pairs that share no
+    robot bound the node from below too.
     """
     agents = len(starts)
     root_paths: list[list[int]] = []
@@ -199,11 +277,11 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
         count = 0
         for i, (_, u, v) in zip(conflict.agents, conflict.constraints, strict=True):
             path = paths[i]
-            if t >= len(path) - 1 and u == -1:
+            if u == LONGER or (t >= len(path) - 1 and u == -1):
                 count += 1  # it sits on its goal there: any way round ends later
                 continue
             levels = diagram(i, constraints[i], path)
-            if u == -1:
+            if u in (-1, NEVER_FROM):
                 count += t < len(levels) and levels[t] == {v}
             else:
                 count += t + 1 < len(levels) and levels[t] == {u} and levels[t + 1] == {v}
@@ -217,14 +295,35 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
             return 0, None
         ranked = []
         cardinal_edges = []
+        weighted: list[tuple[int, int, int]] = []
         for t, conflict in found:
             kind = sides(conflict, t, constraints, paths)
             if kind == 2:
                 cardinal_edges.append((conflict.agents[0], conflict.agents[1]))
+            a, b = conflict.agents[0], conflict.agents[-1]
+            if conflict.constraints[0][1] == LONGER:
+                weighted.append((target_weight(conflict, t, constraints, paths), a, b))
+            elif kind == 2:
+                weighted.append((1, a, b))
             ranked.append((-kind, t, conflict.agents, conflict))
         ranked.sort(key=lambda r: r[:3])
         h = _vertex_cover(cardinal_edges, len(cardinal_edges)) if cardinal_edges else 0
-        return h, ranked[0][3]
+        return max(h, _matching(weighted)), ranked[0][3]
+
+    passing: dict[tuple[int, tuple[Constraint, ...]], int] = {}
+
+    def target_weight(conflict: Conflict, t: int, constraints: tuple[tuple[Constraint, ...], ...],
+                      paths: list[list[int]]) -> int:
+        """What a target conflict adds to its two robots' costs at least: the one on its goal
+        arrives for good after ``t``, or the other pays to keep off that goal from ``t`` on (its
+        cheapest path so, alone)."""
+        a, b = conflict.agents
+        mine = (*constraints[b], conflict.constraints[1])
+        cost = passing.get((b, mine))
+        if cost is None:
+            path = low_level(nbrs, starts[b], goals[b], dist[b], mine, ())
+            cost = passing[(b, mine)] = len(path) - 1 if path is not None else UNREACHABLE
+        return max(0, min(t + 1 - (len(paths[a]) - 1), cost - (len(paths[b]) - 1)))
 
     tie = itertools.count()
     no_constraints: tuple[tuple[Constraint, ...], ...] = tuple(() for _ in range(agents))

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from mapf_check import bfs_length, check, free_cells
 
-from gridcourier.fleet.instance import Graph, Instance
+from gridcourier.fleet.instance import Graph, Instance, random_robots
 from gridcourier.fleet.solve import solve
 from gridcourier.launch.main import main
 
@@ -129,6 +129,40 @@ def test_optimal_mode_matches_a_brute_force_joint_search(rotations: bool) -> Non
         assert doc["sum_of_costs"] == want, (text, robots)
         checked += 1
     assert checked >= 25
+
+
+@pytest.mark.parametrize("rotations", [True, False])
+def test_optimal_mode_sends_a_robot_off_its_goal_for_one_that_must_pass_it(rotations: bool) -> None:
+    """Target conflicts: A's goal is the only way to B's, so A must make way, in a side pocket, and
+    come back after B has passed; a third robot bound the other way through the same corridor.
+    Brute force agrees."""
+    text = "......\n#.#.#.\n"
+    free = free_cells(text)
+    for robots in ([((0, 3), (0, 4)), ((0, 0), (1, 5))],
+                   [((0, 3), (0, 4)), ((0, 0), (1, 5)), ((0, 1), (0, 5))]):
+        want = brute_force(free, robots, rotations)
+        assert want is not None
+        doc = solved(text, robots, optimal=True, rotations=rotations, time_limit=30)
+        assert doc["solved"] and doc["optimal"], robots
+        assert check(free, robots, doc, rotations=rotations) == []
+        assert doc["sum_of_costs"] == want > doc["lower_bound"], robots
+
+
+def test_a_robot_waiting_long_for_another_to_pass_its_goal_is_proven_at_eight_robots() -> None:
+    """A 16x16 course, 30% blocked: one robot's goal is the door to another's, which comes 30 steps
+    later; split a time step at a time, as plain CBS does, that wait took more than 60 s unproven
+    (the optimum 26 moves above the lower bound). Target reasoning proves it in a few nodes."""
+    rng = random.Random(8007)
+    text = "\n".join("".join("#" if rng.random() < 0.3 else "." for _ in range(16)) for _ in range(16))
+    graph = graph_of(text)
+    robots = random_robots(graph, 8, 7)
+    instance = Instance.build(graph, robots)
+    optimum = solve(instance, optimal=True, time_limit=10)
+    assert optimum.solved and optimum.optimal and optimum.first["nodes"] < 1000
+    pairs = [(s, g) for _, s, g in robots]
+    assert check(free_cells(text), pairs, optimum.to_dict()) == []
+    assert optimum.sum_of_costs >= optimum.lower_bound + 20
+    assert solve(instance, time_limit=2, seed=1).sum_of_costs >= optimum.sum_of_costs
 
 
 def test_a_full_ring_turns_only_where_rotations_are_allowed() -> None:
