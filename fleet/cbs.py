@@ -247,11 +247,13 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
 
     Improved CBS (Boyarski et al., IJCAI 2015): conflicts that raise a robot's cost whichever way
     they are split (cardinal, told by each robot's MDD) are split first; and the cardinal conflicts'
-    graph gives an admissible heuristic, its smallest vertex cover (Felner et al., ICAPS 2018).
-    A robot on its goal in another's way is a target conflict, split once for good (see
-    :func:`_vertex_conflict`); what such a conflict costs its pair at least (the one arrives after
-    the other passes, or the other goes round) weighs its edge, and the heaviest pairs that share no
-    robot bound the node from below too.
+    graph gives an admissible heuristic, its smallest vertex cover (Felner et al., ICAPS 2018),
+    with an edge too for every pair that cannot keep both costs (their MDDs give no two paths clear
+    of each other: the dependency graph); a node whose child is as cheap with fewer conflicts takes
+    the child's path instead of splitting (bypass). A robot on its goal in another's way is a
+    target conflict, split once for good (see :func:`_vertex_conflict`); what such a conflict
+    costs its pair at least (the one arrives after the other passes, or the other goes round)
+    weighs its edge, and the heaviest pairs that share no robot bound the node from below too.
     """
     agents = len(starts)
     root_paths: list[list[int]] = []
@@ -288,29 +290,67 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
         return count
 
     def evaluate(constraints: tuple[tuple[Constraint, ...], ...], paths: list[list[int]]
-                 ) -> tuple[int, Conflict | None]:
-        """The node's heuristic and the conflict to split on (None: no conflict)."""
+                 ) -> tuple[int, Conflict | None, int]:
+        """The node's heuristic, the conflict to split on (None: no conflict) and how many pairs
+        of robots conflict."""
         found = all_conflicts(paths, rotations)
         if not found:
-            return 0, None
+            return 0, None, 0
         ranked = []
         cardinal_edges = []
         weighted: list[tuple[int, int, int]] = []
         for t, conflict in found:
             kind = sides(conflict, t, constraints, paths)
-            if kind == 2:
-                cardinal_edges.append((conflict.agents[0], conflict.agents[1]))
             a, b = conflict.agents[0], conflict.agents[-1]
+            costly = kind == 2 or (len(conflict.agents) == 2 and dependent(a, b, constraints, paths))
+            if costly:
+                cardinal_edges.append((a, b))
             if conflict.constraints[0][1] == LONGER:
                 weighted.append((target_weight(conflict, t, constraints, paths), a, b))
-            elif kind == 2:
+            elif costly:
                 weighted.append((1, a, b))
             ranked.append((-kind, t, conflict.agents, conflict))
         ranked.sort(key=lambda r: r[:3])
         h = _vertex_cover(cardinal_edges, len(cardinal_edges)) if cardinal_edges else 0
-        return max(h, _matching(weighted)), ranked[0][3]
+        return max(h, _matching(weighted)), ranked[0][3], len(found)
 
     passing: dict[tuple[int, tuple[Constraint, ...]], int] = {}
+    pairs: dict[tuple[int, tuple[Constraint, ...], int, int, tuple[Constraint, ...], int], bool] = {}
+
+    def dependent(i: int, j: int, constraints: tuple[tuple[Constraint, ...], ...],
+                  paths: list[list[int]]) -> bool:
+        """Whether robots ``i`` and ``j`` cannot both keep their costs, whatever the others do:
+        no two paths of their MDDs keep clear of each other (Li et al., *Improved heuristics for
+        multi-agent path finding with conflict-based search*, IJCAI 2019). Above a budget of
+        pairs of cells looked at, taken as not (the heuristic stays admissible)."""
+        key = (i, constraints[i], len(paths[i]), j, constraints[j], len(paths[j]))
+        got = pairs.get(key)
+        if got is not None:
+            return got
+        mi, mj = diagram(i, constraints[i], paths[i]), diagram(j, constraints[j], paths[j])
+        span = max(len(mi), len(mj))
+        frontier = {(starts[i], starts[j])}
+        budget = 20_000
+        for t in range(span - 1):
+            ahead_i = mi[t + 1] if t + 1 < len(mi) else {goals[i]}
+            ahead_j = mj[t + 1] if t + 1 < len(mj) else {goals[j]}
+            step: set[tuple[int, int]] = set()
+            for u, v in frontier:
+                budget -= 1
+                if budget < 0:
+                    pairs[key] = False
+                    return False
+                for u2 in (u, *nbrs[u]):
+                    if u2 not in ahead_i:
+                        continue
+                    for v2 in (v, *nbrs[v]):
+                        if v2 in ahead_j and v2 != u2 and (u2 != v or v2 != u):
+                            step.add((u2, v2))
+            frontier = step
+            if not frontier:
+                break
+        pairs[key] = not frontier
+        return not frontier
 
     def target_weight(conflict: Conflict, t: int, constraints: tuple[tuple[Constraint, ...], ...],
                       paths: list[list[int]]) -> int:
@@ -327,17 +367,19 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
 
     tie = itertools.count()
     no_constraints: tuple[tuple[Constraint, ...], ...] = tuple(() for _ in range(agents))
-    h, split = evaluate(no_constraints, root_paths)
+    h, split, count = evaluate(no_constraints, root_paths)
     root_cost = sum_of_costs(root_paths)
-    heap = [(root_cost + h, root_cost, next(tie), no_constraints, root_paths, split)]
+    heap = [(root_cost + h, count, next(tie), no_constraints, root_paths, split)]
     nodes = 0
     while heap:
         nodes += 1
         if nodes % 16 == 1 and clock() > deadline:
             return CbsOutcome(None, False, nodes)
-        _, _, _, constraints, paths, conflict = heapq.heappop(heap)
+        _, count, _, constraints, paths, conflict = heapq.heappop(heap)
         if conflict is None:
             return CbsOutcome(paths, False, nodes)
+        cost = sum_of_costs(paths)
+        children = []
         for i, rule in zip(conflict.agents, conflict.constraints, strict=True):
             mine = (*constraints[i], rule)
             others = paths[:i] + paths[i + 1:]
@@ -346,7 +388,15 @@ def cbs(nbrs: Sequence[Sequence[int]], starts: Sequence[int], goals: Sequence[in
                 continue
             child_paths = [*paths[:i], path, *paths[i + 1:]]
             child_constraints = (*constraints[:i], mine, *constraints[i + 1:])
-            h, split = evaluate(child_constraints, child_paths)
-            cost = sum_of_costs(child_paths)
-            heapq.heappush(heap, (cost + h, cost, next(tie), child_constraints, child_paths, split))
+            h, split, conflicts = evaluate(child_constraints, child_paths)
+            child_cost = sum_of_costs(child_paths)
+            if child_cost == cost and conflicts < count:
+                # bypass (Boyarski et al., SoCS 2015): a path as cheap with fewer conflicts keeps
+                # the node's own constraints too, so the node takes it instead of splitting
+                h, split, conflicts = evaluate(constraints, child_paths)
+                children = [(cost + h, conflicts, next(tie), constraints, child_paths, split)]
+                break
+            children.append((child_cost + h, conflicts, next(tie), child_constraints, child_paths, split))
+        for child in children:
+            heapq.heappush(heap, child)
     return CbsOutcome(None, True, nodes)

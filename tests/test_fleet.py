@@ -165,6 +165,23 @@ def test_a_robot_waiting_long_for_another_to_pass_its_goal_is_proven_at_eight_ro
     assert solve(instance, time_limit=2, seed=1).sum_of_costs >= optimum.sum_of_costs
 
 
+def test_a_pair_that_cannot_keep_both_costs_raises_the_bound_at_once() -> None:
+    """An open 16x16 course, 8 robots, no rotations: the optimum is one over the lower bound, and
+    two robots' shortest paths cross in many places at equal cost, each split moving the crossing
+    and none raising the cost (plain improved CBS: over 30 s, unproven). Their MDDs show that no
+    two of their paths keep clear of each other, so the root's bound is already the optimum."""
+    text = "\n".join("." * 16 for _ in range(16))
+    graph = graph_of(text)
+    robots = random_robots(graph, 8, 60056)
+    instance = Instance.build(graph, robots)
+    optimum = solve(instance, optimal=True, time_limit=10, rotations=False)
+    assert optimum.solved and optimum.optimal and optimum.first["nodes"] < 1000
+    assert optimum.sum_of_costs > optimum.lower_bound
+    pairs = [(s, g) for _, s, g in robots]
+    assert check(free_cells(text), pairs, optimum.to_dict(), rotations=False) == []
+    assert solve(instance, time_limit=2, seed=1, rotations=False).sum_of_costs >= optimum.sum_of_costs
+
+
 def test_a_full_ring_turns_only_where_rotations_are_allowed() -> None:
     """Four robots on a 2x2 ring each want the next cell round: with rotations it is one step
     each; without, nothing on a full ring can move, which the fast planner proves."""
