@@ -176,25 +176,20 @@ def print_tables(results: list[dict[str, Any]], counts: dict[str, list[int]], qu
     print("\n| map | N | ours first | ours after 10 s | no rotations after 10 s | prioritized | "
           "pymapf LaCAM | pymapf LNS (solved) |")
     print("|---|---|---|---|---|---|---|---|")
-    for name, ns in counts.items():
-        for n in ns:
-            if n not in quality_at:
-                continue
-            kinds = ("ours", "ours-10s", "ours-10s-norot", "pp", "pymapf-lacam")
-            cells = [cell(name, n, k, "ratio") for k in kinds]
-            other = f"{cell(name, n, 'pymapf-lns', 'ratio')} ({cell(name, n, 'pymapf-lns', 'solved')})"
-            print(f"| {name} | {n} | " + " | ".join(cells) + f" | {other} |")
+    quality = [(name, n) for name, ns in counts.items() for n in ns if n in quality_at]
+    for name, n in quality:
+        kinds = ("ours", "ours-10s", "ours-10s-norot", "pp", "pymapf-lacam")
+        cells = [cell(name, n, k, "ratio") for k in kinds]
+        other = f"{cell(name, n, 'pymapf-lns', 'ratio')} ({cell(name, n, 'pymapf-lns', 'solved')})"
+        print(f"| {name} | {n} | " + " | ".join(cells) + f" | {other} |")
     print("\n| map | N | compiled: after 10 s | groups replanned | search in Python: after 10 s | groups "
           "replanned | groups, compiled / Python |")
     print("|---|---|---|---|---|---|---|")
-    for name, ns in counts.items():
-        for n in ns:
-            if n not in quality_at:
-                continue
-            fast, slow = (cell(name, n, k, "iterations") for k in ("ours-10s", "ours-10s-python"))
-            ratio = f"{float(fast) / float(slow):.1f}x" if "-" not in (fast, slow) else "-"
-            print(f"| {name} | {n} | {cell(name, n, 'ours-10s', 'ratio')} | {fast.split('.')[0]} | "
-                  f"{cell(name, n, 'ours-10s-python', 'ratio')} | {slow.split('.')[0]} | {ratio} |")
+    for name, n in quality:
+        fast, slow = (cell(name, n, k, "iterations") for k in ("ours-10s", "ours-10s-python"))
+        ratio = f"{float(fast) / float(slow):.1f}x" if "-" not in (fast, slow) else "-"
+        print(f"| {name} | {n} | {cell(name, n, 'ours-10s', 'ratio')} | {fast.split('.')[0]} | "
+              f"{cell(name, n, 'ours-10s-python', 'ratio')} | {slow.split('.')[0]} | {ratio} |")
 
 
 def from_csv() -> list[dict[str, Any]]:
