@@ -118,8 +118,8 @@ def solve(instance: Instance, *, time_limit: float = 10.0, optimal: bool = False
     paths = [trim([c[i] for c in outcome.configs], g) for i, g in enumerate(instance.goals)]
     info["first_sum_of_costs"] = sum_of_costs(paths)
     info["first_seconds"] = round(clock() - began, 4)
-    if not refine:
-        return result(paths, optimal=info["first_sum_of_costs"] == bound)
+    if not refine or (costs is None and info["first_sum_of_costs"] == bound):
+        return result(paths, optimal=info["first_sum_of_costs"] == bound)  # (at the lower bound: optimal)
     if costs is None:
         # prioritized planning's first success is often far cheaper than LaCAM's; a share of the time
         started = clock()
