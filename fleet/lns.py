@@ -71,7 +71,8 @@ class Table:
         self.unindex(i)
 
     def index(self, i: int, path: list[int]) -> None:
-        """:meth:`add` but for :attr:`occupancy` (where the compiled search has put ``path`` itself)."""
+        """As :meth:`add`, leaving :attr:`occupancy` alone (the compiled search has put ``path``
+        there itself)."""
         self.paths[i] = path
         times = self.times
         if self.occupancy is not None:
@@ -85,7 +86,7 @@ class Table:
         self.hold[path[-1]] = len(path) - 1
 
     def unindex(self, i: int) -> None:
-        """:meth:`remove` but for :attr:`occupancy`."""
+        """As :meth:`remove`, leaving :attr:`occupancy` alone."""
         path = self.paths[i]
         times = self.times
         if self.occupancy is not None:
@@ -154,7 +155,9 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
 
     Safe-interval path planning (Phillips and Likhachev, ICRA 2011): a state is a cell and one of
     its intervals free of others, reached as early as possible, so waiting costs no states. A state
-    is the number ``interval * size + cell``.
+    is the number ``interval * size + cell``. Where the table has an :attr:`~Table.occupancy` the
+    same search runs compiled; it looks at the ``deadline`` only before it starts (the step limit
+    bounds it: a few milliseconds).
     """
     size = table.size
     times = table.times
