@@ -156,8 +156,8 @@ def plan_one(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequenc
     Safe-interval path planning (Phillips and Likhachev, ICRA 2011): a state is a cell and one of
     its intervals free of others, reached as early as possible, so waiting costs no states. A state
     is the number ``interval * size + cell``. Where the table has an :attr:`~Table.occupancy` the
-    same search runs compiled; it looks at the ``deadline`` only before it starts (the step limit
-    bounds it: a few milliseconds).
+    same search runs compiled, without looking at the ``deadline`` (the step limit bounds it to a
+    few milliseconds; callers look at the deadline between searches).
     """
     size = table.size
     times = table.times
