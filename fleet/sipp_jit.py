@@ -1,15 +1,16 @@
 """The safe-interval search of :func:`~gridcourier.fleet.lns.plan_one`, compiled with numba.
 
 Imported only where numba is installed (``pip install gridcourier[fleet]``); without it the
-planner runs the same search in Python, about thirty times slower (``bench/RESULTS.md``). The
+planner runs the same search in Python, each search some forty times slower (5 ms against 0.11 ms
+on maze-32-32-2 with 100 robots; ``bench/RESULTS.md``). The
 search is the same one, state for state: a state is a cell and one of its intervals free of
 others, reached as early as possible. What it reads is kept beside the Python table, in arrays:
 for every cell the times someone is on it, sorted, and who; a cell's intervals are the gaps
 between those times (the gap before its ``k``-th time is interval ``k``, empty ones never
 reached), and a robot that has arrived for good closes its goal's last gap.
 
-Compiled once and cached on disk (numba's ``cache=True``): the first call on a machine takes a few
-seconds, later processes load it in a fraction of one.
+Compiled once and cached on disk (numba's ``cache=True``): the first call on a machine takes
+about 8 s (``make setup`` makes it, :func:`warm`), later processes load it in about 0.45 s.
 """
 
 from __future__ import annotations
