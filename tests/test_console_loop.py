@@ -265,8 +265,9 @@ async def test_a_robot_stuck_on_our_plan_has_what_holds_it_marked_and_is_replann
         await wait_for(pilot, lambda: has_event(robot, "stuck"), 30, "the robot stuck", events)
         stuck = next(e for e in robot.events if e["event"] == "stuck")
         assert stuck["to"] == [6, 14]  # the cell of their near side
+        told = lambda: (list(robot.events), [n.message for n in app._notifications])  # noqa: E731
         await wait_for(pilot, lambda: any(e["event"] == "plan_accepted" and e.get("revision") == 2
-                                          for e in robot.events), 60, "the replan taken", events)
+                                          for e in robot.events), 60, "the replan taken", told)
         assert (6, 14) in app.draft.obstacles
         assert any("marked as an obstacle" in n.message for n in app._notifications)
         assert app.plan is not None and app.plan.start[0] == 6 and app.plan.start[1] < 14
