@@ -92,12 +92,12 @@ def low_level(nbrs: Sequence[Sequence[int]], start: int, goal: int, dist: Sequen
     stages: list[tuple[int, Sequence[int]]] = [(0, dist)]
     for since in sorted(set(banned_from.values())):
         stages.append((since, _around(nbrs, goal, {v for v, t in banned_from.items() if t <= since})))
-    # the robot cannot stop before `finish`: max(t + dist, finish) bounds its cost, so the states
-    # that could only wait out the time before it are not all opened first
     if start == goal and finish == 0:
         return [start]
     # an entry is a state, t * size + cell, or the arrival for good at the goal at t: -1 - (t * size + goal)
-    # (a robot that has waited on its goal since before `finish` has not arrived after it)
+    # (a robot that has waited on its goal since before `finish` has not arrived after it). The robot
+    # cannot stop before `finish`: max(t + dist, finish) bounds its cost, so the states that could
+    # only wait out the time before it are not all opened first
     heap = [(max(dist[start], finish), 0, dist[start], 0, start)]
     parent = {start: -1}
     while heap:
