@@ -50,13 +50,15 @@ def compiled() -> object | None:
 class Table:
     """Who is where when: every robot's path, and its goal held from its arrival on."""
 
-    def __init__(self, size: int, agents: int) -> None:
+    def __init__(self, size: int, agents: int, *, arrays: bool = True) -> None:
+        """``arrays=False``: no :attr:`occupancy` even where the compiled search is installed (a
+        caller that plans with :func:`plan_weighted`, which reads the Python table alone)."""
         self.size = size
         self.hold: dict[int, int] = {}  # v -> the time from which a finished robot sits on it
         self.times: list[dict[int, int]] = [{} for _ in range(size)]  # v -> t -> robot
         self.paths: list[list[int]] = [[] for _ in range(agents)]
         self.safe_cache: dict[int, tuple[list[int], list[int]]] = {}  # v -> its safe intervals (see safe)
-        fast = compiled()
+        fast = compiled() if arrays else None
         self.occupancy = fast.Occupancy(size) if fast is not None else None  # type: ignore[attr-defined]
         """the same, as the compiled search reads it (None: the search runs in Python)"""
 
@@ -357,7 +359,7 @@ class Refiner:
         self.rng = random.Random(seed)
         self.sizes = sorted({max(2, min(n, len(goals))) for n in (neighbourhood // 2, neighbourhood)})
         self.k = self.sizes[-1]
-        self.table = Table(len(nbrs), len(goals))
+        self.table = Table(len(nbrs), len(goals), arrays=extra is None or costs is None)
         for i, path in enumerate(paths):
             self.table.add(i, path)
         self.junctions = [v for v, n in enumerate(nbrs) if len(n) >= 3] or list(range(len(nbrs)))
@@ -426,7 +428,7 @@ class Refiner:
         else:
             self.rng.shuffle(group)
         horizon = max(map(len, table.paths)) + len(self.nbrs)  # (the limit below is what binds)
-        if table.occupancy is not None and self.extra is None:
+        if table.occupancy is not None:  # (none on a graph with clearance costs)
             return self._replan_compiled(group, old, before, horizon)
         for i in group:
             table.remove(i)
@@ -473,7 +475,7 @@ class Refiner:
             for i in group:
                 table.add(i, old[i])
             return 0.0
-        return float(before - sum(len(p) - 1 for p in new))
+        return float(before - sum(self._cost(i, p) for i, p in zip(group, new, strict=True)))
 
     def _random(self) -> list[int]:
         return self.rng.sample(range(len(self.goals)), self.k)
