@@ -40,6 +40,7 @@ from common import machine, percentile  # noqa: E402
 from mosquitto import mosquitto  # noqa: E402
 
 from gridcourier.console.links import RobotWatcher  # noqa: E402
+from gridcourier.coordinator.failover import FailoverConfig  # noqa: E402
 from gridcourier.coordinator.service import Coordinator, CoordinatorConfig  # noqa: E402
 from gridcourier.coordinator.sim import run_fleet_sim  # noqa: E402
 from gridcourier.fleet.instance import read_map  # noqa: E402
@@ -56,18 +57,21 @@ async def coordinator_child(spec: dict[str, Any]) -> None:
     if spec.get("cpus"):
         os.sched_setaffinity(0, spec["cpus"])
     graph = read_map(spec["map"])
+    failover = spec.get("failover")
     config = CoordinatorConfig(robot_prefix=spec["prefix"], robots=frozenset(spec["robots"]),
                                lookahead=spec["lookahead"], quarter_turn_steps=spec["quarter_turn_steps"],
                                seed=spec["seed"], state_interval_s=spec["state_interval_s"],
-                               state_path=Path(spec["state"]))
+                               state_path=Path(spec["state"]) if spec.get("state") else None,
+                               failover=FailoverConfig(**failover) if failover else None)
     coordinator = Coordinator(graph, config)
-    core = coordinator.core
     told: dict[str, Any] = {"sent": {}, "planned": {}, "out": [], "blocked": [], "release_ms": 0}
 
     def report(**extra: Any) -> None:
         line: dict[str, Any] = {"handled": coordinator.handled, "flushed": coordinator.flushed,
                                 "events_sent": coordinator.events_sent, "dropped": coordinator.dropped,
-                                "joined": len(core.names), "cpu_s": time.process_time(), **extra}
+                                "joined": len(coordinator.core.names), "cpu_s": time.process_time(),
+                                "role": coordinator.role, **extra}
+        core = coordinator.core  # a standby that takes over takes up another
         sent = {k: v for k, v in coordinator.sent.items() if told["sent"].get(k) != v}
         planned = {name: core.moves_planned(name) for name in core.names}
         planned = {k: v for k, v in planned.items() if told["planned"].get(k) != v}
@@ -101,14 +105,23 @@ class ProcessSide:
     """The coordinator in a child process (this file, ``--coordinator``), mirrored from the
     counters it writes: what :func:`run_fleet_sim` asks of a coordinator's side."""
 
-    def __init__(self, config: CoordinatorConfig, map_path: Path, url: str, state: Path,
-                 cpus: list[int] | None = None) -> None:
-        self.spec = {"map": str(map_path), "url": url, "state": str(state), "cpus": cpus,
+    def __init__(self, config: CoordinatorConfig, map_path: Path, url: str, state: Path | None,
+                 cpus: list[int] | None = None, *, failover: dict[str, Any] | None = None,
+                 progress: asyncio.Condition | None = None) -> None:
+        """``failover``: the instance's FailoverConfig fields; ``progress``: notify this one (a
+        pair's) instead of its own."""
+        self.spec = {"map": str(map_path), "url": url, "state": str(state) if state else None, "cpus": cpus,
+                     "failover": failover,
                      "prefix": config.robot_prefix,
                      "robots": sorted(config.robots or ()), "lookahead": config.lookahead,
                      "quarter_turn_steps": config.quarter_turn_steps, "seed": config.seed,
                      "state_interval_s": config.state_interval_s}
-        self.progress = asyncio.Condition()
+        self.progress = progress or asyncio.Condition()
+        self.role = "starting"
+        self.ready_at: float | None = None
+        """when it first served (monotonic)"""
+        self.proc: asyncio.subprocess.Process | None = None
+        self.killed = False
         self.handled = self.flushed = self.events_sent = self.dropped = 0
         self.sent: dict[str, int] = {}
         self.release_ms: list[float] = []
@@ -136,16 +149,16 @@ class ProcessSide:
         return name in self._out
 
     async def run(self, address: BrokerAddress | Brokers, *, ready: Callable[[], None]) -> None:
-        proc = await asyncio.create_subprocess_exec(sys.executable, __file__, "--coordinator",
-                                                    json.dumps(self.spec), stdout=asyncio.subprocess.PIPE,
-                                                    limit=1 << 24)
+        self.proc = proc = await asyncio.create_subprocess_exec(
+            sys.executable, __file__, "--coordinator", json.dumps(self.spec), stdout=asyncio.subprocess.PIPE,
+            limit=1 << 24)
         assert proc.stdout is not None
         try:
             async for raw in proc.stdout:
                 line = json.loads(raw)
                 self.handled, self.flushed = line["handled"], line["flushed"]
                 self.events_sent, self.dropped = line["events_sent"], line["dropped"]
-                self._joined, self.cpu_s = line["joined"], line["cpu_s"]
+                self._joined, self.cpu_s, self.role = line["joined"], line["cpu_s"], line["role"]
                 self.sent.update(line["sent"])
                 self._planned.update(line["planned"])
                 self.release_ms += line["release_ms"]
@@ -155,10 +168,13 @@ class ProcessSide:
                 if "blocked" in line:
                     self._blocked = set(line["blocked"])
                 if line.get("ready"):
+                    self.ready_at = time.monotonic()
                     ready()
                 async with self.progress:
                     self.progress.notify_all()
-            raise RuntimeError(f"the coordinator's process ended (status {await proc.wait()})")
+            status = await proc.wait()
+            if not self.killed:
+                raise RuntimeError(f"the coordinator's process ended (status {status})")
         finally:
             with contextlib.suppress(ProcessLookupError):
                 proc.terminate()

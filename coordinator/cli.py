@@ -7,6 +7,7 @@ import asyncio
 import logging
 from pathlib import Path
 
+from gridcourier.coordinator.failover import FailoverConfig, default_instance
 from gridcourier.coordinator.service import Coordinator, CoordinatorConfig
 from gridcourier.coordinator.vda import VdaFleet
 from gridcourier.errors import CourseError, FleetError
@@ -40,13 +41,18 @@ def cmd_fleet_serve(args: argparse.Namespace) -> int:
     """Coordinate the robots on ``--course`` through the broker at ``--mqtt`` until stopped."""
     graph = read_map(args.course)
     address = Brokers.parse(args.mqtt)
+    if args.instance and not args.failover:
+        raise FleetError("--instance names a coordinator among several: it needs --failover")
+    failover = FailoverConfig(instance=args.instance or default_instance(), lease_s=args.lease) \
+        if args.failover else None
     config = CoordinatorConfig(name=args.name, robot_prefix=args.robot_prefix,
                                state_path=Path(args.state) if args.state else None,
                                lookahead=args.lookahead, quarter_turn_steps=args.quarter_turn_steps,
-                               key=load_key(args.key) if args.key else None)
+                               key=load_key(args.key) if args.key else None, failover=failover)
     coordinator = Coordinator(graph, config, vda=vda_fleet(args.course, graph, args.vda5050 or []))
-    log.info("coordinator %s on %s: %d free cells, %d robots known", args.name, address, graph.size,
-             len(coordinator.core.names))
+    log.info("coordinator %s on %s: %d free cells, %d robots known%s", args.name, address, graph.size,
+             len(coordinator.core.names),
+             f"; instance {failover.instance}, standing by for the lease" if failover is not None else "")
     try:
         asyncio.run(coordinator.run(address, address.tls_context(args.ca_file)))
     except KeyboardInterrupt:

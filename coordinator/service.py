@@ -13,11 +13,17 @@ restarts never releases a cell twice; while it is down the robots hold at the en
 released segments, and they go on when it is back (it sends every outstanding release again).
 A message that does not parse, or a robot that reports a move it was not released, is logged and
 counted; a robot caught moving unreleased becomes an obstacle like a failed one.
+
+With ``failover`` (``fleet serve --failover``), coordinators on several hosts share the fleet: one
+holds a lease on the broker and serves, sending its state as a retained checkpoint before the
+releases it covers; the others stand by and the first to find the lease free takes over from the
+newest checkpoint (:mod:`gridcourier.coordinator.failover`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import json
 import logging
@@ -29,12 +35,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gridcourier.coordinator.failover import RENEW_SHARE, Failover, FailoverConfig, SteppedDown
 from gridcourier.coordinator.vda import VdaFleet, VdaVehicle
 from gridcourier.errors import FleetError, PlanError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.fleet.coordination import Coordination
 from gridcourier.fleet.instance import MAX_ROBOTS, Graph
-from gridcourier.mqtt import Backoff, connection, failover_window, keep_connected, publish, subscribe
+from gridcourier.mqtt import (
+    Backoff,
+    MqttError,
+    connection,
+    failover_window,
+    keep_connected,
+    last_will,
+    publish,
+    subscribe,
+)
 from gridcourier.mqtt_url import BrokerAddress, Brokers
 from gridcourier.protocol import (
     FleetTask,
@@ -61,6 +77,10 @@ MAX_STATE_BYTES = 64_000_000
 #: The longest a batch of messages is taken in before what it caused is planned, saved and sent.
 MAX_BATCH_S = 0.02
 
+#: The most task ids remembered as taken in: a standby that takes over plays again the tasks it
+#: heard lately, and those the checkpoint it took up had taken in already are not new.
+RECENT_TASKS = 4096
+
 
 @dataclass(frozen=True, kw_only=True)
 class CoordinatorConfig:
@@ -83,6 +103,8 @@ class CoordinatorConfig:
     seed: int = 0
     state_interval_s: float = 1.0
     """Publish the retained fleet state at most this often."""
+    failover: FailoverConfig | None = None
+    """Serve only while holding the fleet's lease, standing by otherwise (None: serve alone)."""
 
     def __post_init__(self) -> None:
         check_robot_id(self.name)
@@ -101,6 +123,12 @@ class Coordinator:
         self.clock = clock
         self.vda = vda
         self.epochs: dict[str, str] = {}
+        self.recent_tasks: collections.OrderedDict[str, None] = collections.OrderedDict()
+        """the ids of the last tasks taken in (see RECENT_TASKS)"""
+        self.failover = (Failover(config.name, config.failover, config.key)
+                         if config.failover is not None else None)
+        self.role = "active" if self.failover is None else "standby"
+        """``standby`` while another instance holds the lease (``progress`` is told of a change)"""
         self.core = self._load() or Coordination(graph, quarter_turn_steps=config.quarter_turn_steps,
                                                  lookahead=config.lookahead, seed=config.seed)
         self.handled = 0
@@ -130,7 +158,10 @@ class Coordinator:
         """stateRequests to send with the next flush (VDA 5050 vehicles just heard ONLINE)"""
         self._timers = asyncio.Event()
         """set after each flush: the stop timers look again"""
-        """a batch changed what the state shows, and the state has not been sent since"""
+        self._saved_at = -1e9
+        self._saved_handled = 0
+        self._replaying = False
+        """taking in what a standby heard, on top of the checkpoint it took over from"""
 
     # -- state file
 
@@ -140,30 +171,53 @@ class Coordinator:
             return None
         data = load_json_file(path, "coordinator state", max_bytes=MAX_STATE_BYTES, max_depth=8,
                               error=FleetError)
+        return self._restore(data, path.name)
+
+    def _restore(self, data: object, source: str) -> Coordination:
+        """Take up a saved state (the state file's, or a checkpoint's); FleetError names what is wrong."""
         if not isinstance(data, dict) or not isinstance(data.get("epochs"), dict):
-            raise FleetError(f"{path.name}: not a coordinator state file")
+            raise FleetError(f"{source}: not a coordinator state")
         core = Coordination.from_dict(data.get("core", {}), self.graph,
                                       quarter_turn_steps=self.config.quarter_turn_steps,
                                       seed=self.config.seed)
-        self.epochs = {str(k): str(v) for k, v in data["epochs"].items()}
-        if set(self.epochs) != set(core.names):
-            raise FleetError(f"{path.name}: the epochs do not match the robots")
+        epochs = {str(k): str(v) for k, v in data["epochs"].items()}
+        if set(epochs) != set(core.names):
+            raise FleetError(f"{source}: the epochs do not match the robots")
         kept = data.get("vda5050", {})
+        recent = data.get("recent_tasks", [])
         if not isinstance(kept, dict):
-            raise FleetError(f"{path.name}: vda5050 must be an object")
+            raise FleetError(f"{source}: vda5050 must be an object")
+        if (not isinstance(recent, list) or len(recent) > RECENT_TASKS
+                or not all(isinstance(t, str) for t in recent)):
+            raise FleetError(f"{source}: recent_tasks must be a list of at most {RECENT_TASKS} task ids")
         for name, vehicle in (self.vda.vehicles.items() if self.vda else ()):
             if name in kept:
                 vehicle.restore(kept[name])
+        self.epochs = epochs
+        self.recent_tasks = collections.OrderedDict.fromkeys(recent)
         log.info("coordinator: took up %d robots and %d tasks from %s", len(core.names), core.open_tasks(),
-                 path)
+                 source)
         return core
 
-    def _save(self) -> None:
+    def _state_dict(self) -> dict[str, Any]:
+        state: dict[str, Any] = {"epochs": self.epochs, "core": self.core.to_dict(),
+                                 "recent_tasks": list(self.recent_tasks)}
+        if self.vda is not None:
+            state["vda5050"] = {name: v.to_dict() for name, v in self.vda.vehicles.items()}
+        return state
+
+    async def _save(self, client: Any) -> None:
+        """The state file, and with failover the checkpoint, acknowledged: before what it covers is sent."""
+        self._saved_at, self._saved_handled = self.clock(), self.handled
+        if self.config.state_path is None and self.failover is None:
+            return
+        state = self._state_dict()
         if self.config.state_path is not None:
-            state: dict[str, Any] = {"epochs": self.epochs, "core": self.core.to_dict()}
-            if self.vda is not None:
-                state["vda5050"] = {name: v.to_dict() for name, v in self.vda.vehicles.items()}
             atomic_write_text(self.config.state_path, json.dumps(state, separators=(",", ":")))
+        if self.failover is not None:
+            self.failover.fence()  # the lease is still surely this instance's
+            await publish(client, self.failover.checkpoint_topic, self.failover.checkpoint_of(state), qos=1,
+                          retain=True)
 
     # -- messages in
 
@@ -172,6 +226,9 @@ class Coordinator:
         if self._batch_began is None:
             self._batch_began = self.clock()
         self.handled += 1
+        self._take_in(name, payload)
+
+    def _take_in(self, name: str, payload: bytes) -> None:
         try:
             self._handle(name, payload)
         except (PlanError, FleetError) as exc:
@@ -205,6 +262,8 @@ class Coordinator:
             self._fail(robot, "went offline")
 
     def _task(self, task: FleetTask) -> None:
+        if self._replaying and task.id in self.recent_tasks:
+            return  # the checkpoint had it
         try:
             start, goal = (self.graph.vertex(c, what) for c, what in ((task.start, "task start"),
                                                                      (task.goal, "task goal")))
@@ -212,6 +271,9 @@ class Coordinator:
         except FleetError as exc:  # the sender hears why, on the fleet's events
             self._events.append({"event": "task_rejected", "id": task.id, "reason": str(exc)[:300]})
             raise
+        self.recent_tasks[task.id] = None
+        if len(self.recent_tasks) > RECENT_TASKS:
+            self.recent_tasks.popitem(last=False)
         self._events.append({"event": "task_queued", "id": task.id})
 
     def _state(self, robot: str, state: RobotState) -> None:
@@ -241,7 +303,10 @@ class Coordinator:
             return
         if event.event == "plan_rejected" and event.source == "fleet":
             # the robot will not drive what it was released (it restarted and lost its epoch, or
-            # its own map disagrees): an obstacle until it reports itself idle, in a new epoch
+            # its own map disagrees): an obstacle until it reports itself idle, in a new epoch; a
+            # refusal that names another epoch is of another time in the fleet (played again)
+            if event.plan_id is not None and event.plan_id != self.epochs.get(robot):
+                return
             if self.core.index[robot] not in self.core.failed:
                 self._fail(robot, f"refused its release: {event.reason or 'no reason given'}")
             return
@@ -389,11 +454,14 @@ class Coordinator:
         orders = self._vda_orders(dirty)  # before the save: what is sent is what the file says
         events, self._events = self._events, []
         asks, self._vda_asks = self._vda_asks, []
-        if dirty or orders or events or asks:
-            # A batch that sends nothing is not saved: what it changed is the robots' progress
-            # (each robot's retained state tells it again, see _state) and plans not yet released.
-            # Saving the whole state after every few events was a third of the work at 200 robots.
-            self._save()
+        # A batch that sends nothing is not saved: what it changed is the robots' progress (each
+        # robot's retained state tells it again, see _state; a standby plays again what it heard)
+        # and plans not yet released. Saving the whole state after every few events was a third of
+        # the work at 200 robots. With failover, progress is checkpointed once a lease anyway.
+        progress = (self.failover is not None and self.handled > self._saved_handled
+                    and self.clock() - self._saved_at >= self.failover.config.lease_s)
+        if dirty or orders or events or asks or progress:
+            await self._save(client)
         vda = self.vda.vehicles if self.vda is not None else {}
         # side by side: each waits for its acknowledgement, and one robot's need not wait for another's
         releases = [(topic(robot, "release"), self.release_of(robot).to_json()) for robot in dirty
@@ -473,48 +541,205 @@ class Coordinator:
 
     async def session(self, address: BrokerAddress | Brokers, tls: ssl.SSLContext | None = None,
                       ready: Callable[[], None] | None = None) -> None:
-        """One broker session: subscribe, send every outstanding release again, serve."""
-        async with connection(address, tls, logger=log, keepalive=10) as client:
+        """One broker session: subscribe (with failover, stand by until this instance holds the
+        lease), send every outstanding release again, serve."""
+        failover = self.failover
+        will = last_will(failover.lease_topic, failover.will()) if failover is not None else None
+        async with connection(address, tls, logger=log, keepalive=10, will=will) as client:
             # a batch's releases go out side by side: one per robot in flight is expected, not news
             client.pending_calls_threshold = MAX_ROBOTS
-            for name in ("state", "event", "availability"):
-                await subscribe(client, f"gridcourier/+/{name}", qos=1)
-            await subscribe(client, fleet_topic(self.config.name, "tasks"), qos=1)
-            for name in self.vda.subscriptions() if self.vda is not None else ():
-                await subscribe(client, name, qos=1)
-            for order_topic, order in self._vda_resends():
-                await publish(client, order_topic, order, qos=1)
-            if self.vda is not None:  # their states are not retained: ask for them
-                self._vda_asks += [self.vda.state_request(v) for v in self.vda.vehicles.values()]
-            self._dirty.update(n for n in self.core.names if self.core.index[n] not in self.core.failed)
-            await self.flush(client)
-            if ready is not None:
-                ready()
-            beat = asyncio.create_task(self._state_beat(client))
-            timers = asyncio.create_task(self._stop_timers(client))
+            inbox = _Inbox(client) if failover is not None else None
             try:
-                async for message in client.messages:
-                    payload = message.payload if isinstance(message.payload, bytes) else b""
-                    self.handle(str(message.topic), payload)
-                    # a batch ends when nothing more is waiting, or when it has taken its time
-                    # (under a steady stream the queue never empties, and nothing would be sent)
-                    if len(client.messages) == 0 or (self._batch_began is not None
-                                                     and self.clock() - self._batch_began >= MAX_BATCH_S):
-                        await self.flush(client)
+                await self._serve(client, inbox, ready)
             finally:
-                beat.cancel()
-                timers.cancel()
-                await asyncio.gather(beat, timers, return_exceptions=True)
+                if inbox is not None:
+                    await inbox.close()
+
+    async def _serve(self, client: Any, inbox: _Inbox | None, ready: Callable[[], None] | None) -> None:
+        failover = self.failover
+        if failover is not None:
+            failover.stand_by()
+            await subscribe(client, failover.lease_topic, qos=1)
+            await subscribe(client, failover.checkpoint_topic, qos=1)
+        for name in ("state", "event", "availability"):
+            await subscribe(client, f"gridcourier/+/{name}", qos=1)
+        await subscribe(client, fleet_topic(self.config.name, "tasks"), qos=1)
+        for name in self.vda.subscriptions() if self.vda is not None else ():
+            await subscribe(client, name, qos=1)
+        if failover is not None and inbox is not None:
+            await self._set_role("standby")
+            await self._stand_by(client, inbox)
+            await client.unsubscribe(failover.checkpoint_topic)  # its own, from now on
+        for order_topic, order in self._vda_resends():
+            await publish(client, order_topic, order, qos=1)
+        if self.vda is not None:  # their states are not retained: ask for them
+            self._vda_asks += [self.vda.state_request(v) for v in self.vda.vehicles.values()]
+        self._dirty.update(n for n in self.core.names if self.core.index[n] not in self.core.failed)
+        self.role = "active"
+        await self.flush(client)
+        if ready is not None:
+            ready()
+        background = [asyncio.create_task(self._state_beat(client)),
+                      asyncio.create_task(self._stop_timers(client))]
+        if failover is not None and inbox is not None:
+            background.append(asyncio.create_task(self._renew(client)))
+            for task in background:  # a step down (or a lost broker) in any of them ends the session
+                task.add_done_callback(inbox.fail_with)
+        try:
+            if inbox is None:
+                async for message in client.messages:
+                    await self._serve_one(client, message, len(client.messages))
+            else:
+                while True:
+                    message = await inbox.get()
+                    if message is not None:
+                        await self._serve_one(client, message, len(inbox))
+        finally:
+            for task in background:
+                task.cancel()
+            await asyncio.gather(*background, return_exceptions=True)
+
+    async def _serve_one(self, client: Any, message: Any, waiting: int) -> None:
+        """Take in one message; at the end of a batch, flush."""
+        name = str(message.topic)
+        payload = message.payload if isinstance(message.payload, bytes) else b""
+        if self.failover is None or not self.failover.take(name, payload):
+            self.handle(name, payload)
+        # a batch ends when nothing more is waiting (a lease's message may be the last), or when it
+        # has taken its time (under a steady stream the queue never empties, and nothing would be sent)
+        began = self._batch_began
+        if began is not None and (waiting == 0 or self.clock() - began >= MAX_BATCH_S):
+            await self.flush(client)
+
+    async def _set_role(self, role: str) -> None:
+        self.role = role
+        async with self.progress:
+            self.progress.notify_all()
+
+    async def _stand_by(self, client: Any, inbox: _Inbox) -> None:
+        """Keep what is heard until the lease is free, claim it; once the claim stands, take up the
+        newest checkpoint and play on it what was heard since."""
+        failover = self.failover
+        assert failover is not None
+        while True:
+            wait = failover.free_in()
+            if wait > 0:
+                self._keep(await inbox.get(wait))
+                continue
+            sent = failover.clock()
+            await publish(client, failover.lease_topic, failover.claim(), qos=1, retain=True)
+            until = failover.clock() + failover.settle_s
+            while (left := until - failover.clock()) > 0:
+                self._keep(await inbox.get(left))
+            if failover.won():
+                failover.renewed(sent)
+                break
+            log.info("failover: %s lost the claim to %s", failover.me,
+                     failover.holder.holder if failover.holder is not None else "nobody heard")
+        self._take_over()
+
+    def _keep(self, message: Any) -> None:
+        """A standby's message: the lease's and the checkpoints', else one to play again at a takeover."""
+        if message is None:
+            return
+        failover = self.failover
+        assert failover is not None
+        name = str(message.topic)
+        payload = message.payload if isinstance(message.payload, bytes) else b""
+        if failover.take(name, payload):
+            return
+        self.handled += 1
+        parts = name.split("/")
+        failover.keep(name, payload, latest=len(parts) == 3 and parts[0] == "gridcourier"
+                      and parts[2] in ("state", "availability"))
+
+    def _take_over(self) -> None:
+        """This instance holds the lease now: the newest checkpoint, then what was heard since."""
+        failover = self.failover
+        assert failover is not None
+        checkpoint = failover.checkpoint
+        if checkpoint is not None:
+            self.core = self._restore(dict(checkpoint.state), f"the checkpoint of {checkpoint.holder} "
+                                      f"(term {checkpoint.term}, number {checkpoint.seq})")
+            self._dwell_since = {}
+        replay = failover.replay()
+        self._replaying = True
+        try:
+            for name, payload in replay:
+                self._take_in(name, payload)
+        finally:
+            self._replaying = False
+        log.info("failover: %s serves in term %d (%d messages played again)", failover.me, failover.term,
+                 len(replay))
+
+    async def _renew(self, client: Any) -> None:
+        """The holder renews its lease (a renewal not acknowledged in time fences it, see flush)."""
+        failover = self.failover
+        assert failover is not None
+        while True:
+            await asyncio.sleep(RENEW_SHARE * failover.config.lease_s)
+            failover.fence()  # frozen a while (its host): another may hold the lease by now
+            sent = failover.clock()
+            try:
+                await publish(client, failover.lease_topic, failover.lease().to_json(), qos=1, retain=True)
+            except MqttError as exc:
+                log.warning("failover: renewing the lease failed: %s", exc)
+                continue
+            failover.renewed(sent)
 
     async def run(self, address: BrokerAddress | Brokers, tls: ssl.SSLContext | None = None,
                   ready: Callable[[], None] | None = None) -> None:
-        """Serve through broker restarts, until cancelled."""
+        """Serve through broker restarts (and, with failover, through other instances' turns),
+        until cancelled."""
 
         def lost(exc: Exception, wait_s: float) -> None:
-            log.warning("coordinator: broker %s lost (%s); again in %.1f s", address, exc, wait_s)
+            if isinstance(exc, SteppedDown):
+                log.warning("coordinator: stepped down (%s); standing by again in %.1f s", exc, wait_s)
+            else:
+                log.warning("coordinator: broker %s lost (%s); again in %.1f s", address, exc, wait_s)
 
         await keep_connected(lambda: self.session(address, tls, ready), backoff=Backoff(), on_lost=lost,
                              failover_s=failover_window(address))
+
+
+class _Inbox:
+    """A session's messages through a queue that a timeout may wait on: aiomqtt's own iterator
+    loses the message that a cancel lands on as it arrives."""
+
+    def __init__(self, client: Any) -> None:
+        self._client = client
+        self._queue: asyncio.Queue[Any] = asyncio.Queue()
+        self._reader = asyncio.create_task(self._read())
+
+    async def _read(self) -> None:
+        try:
+            async for message in self._client.messages:
+                self._queue.put_nowait(message)
+        except MqttError as exc:
+            self._queue.put_nowait(exc)
+
+    def __len__(self) -> int:
+        return self._queue.qsize() + len(self._client.messages)
+
+    def fail_with(self, task: asyncio.Task[Any]) -> None:
+        """A task of the session ended: its error (an MqttError) ends the session too."""
+        if not task.cancelled() and isinstance(task.exception(), MqttError):
+            self._queue.put_nowait(task.exception())
+
+    async def get(self, timeout: float | None = None) -> Any:
+        """The next message; None after ``timeout`` seconds; the session's MqttError once it is lost."""
+        try:
+            item = await asyncio.wait_for(self._queue.get(), timeout)
+        except TimeoutError:
+            return None
+        if isinstance(item, MqttError):
+            self._queue.put_nowait(item)  # lost for good: every later call says so too
+            raise item
+        return item
+
+    async def close(self) -> None:
+        self._reader.cancel()
+        await asyncio.gather(self._reader, return_exceptions=True)
 
 
 #: The most horizon cells a robot shows in the fleet state (the console draws a few steps ahead).

@@ -40,7 +40,10 @@ S = TypeVar("S", bound=Signable)
 
 
 def _what(document: Signable) -> str:
-    return "job" if type(document).__name__ == "Job" else "plan"
+    """What the document is called in an error: a job, a lease, a checkpoint, else a plan."""
+    name = type(document).__name__
+    return name.lower() if name in ("Job", "Lease", "Checkpoint") else "plan"
+
 
 SCHEME = "hmac-sha256"
 #: Shortest key accepted, in bytes.

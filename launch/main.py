@@ -400,6 +400,14 @@ def _add_fleet_service_commands(fleet_sub: argparse._SubParsersAction[_Parser]) 
                        help="plan steps a quarter turn takes (default 1)")
     serve.add_argument("--key", help="sign releases with this key file (robots that take only signed plans)")
     serve.add_argument("--ca-file", help="CA certificate for mqtts://")
+    serve.add_argument("--failover", action="store_true",
+                       help="one of several coordinators of this fleet (one per host): serve while "
+                            "holding the lease on the broker, stand by otherwise")
+    serve.add_argument("--instance", help="this coordinator's name in the lease (default: the host's "
+                                          "name and a few random characters)")
+    serve.add_argument("--lease", type=float, default=3.0, metavar="SECONDS",
+                       help="with --failover: a standby takes over after this long without a renewal "
+                            "(default 3; at once when the holder's connection dies)")
     serve.add_argument("--vda5050", action="append", metavar="MANUFACTURER/SERIAL",
                        help="also drive this VDA 5050 vehicle by orders (repeat for more; the course "
                             "must be a named JSON course: its name is the mapId)")

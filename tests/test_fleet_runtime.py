@@ -177,6 +177,9 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
                     if e["event"] == "plan_rejected" and e.get("source") == "fleet"]
         assert len(rejected) == 5 and service.state == "idle" and service.cell == (0, 0)
         assert "wait" in rejected[-1]["reason"]
+        # a refusal names the epoch refused, where the release says one (a coordinator tells a
+        # late one, of another time in the fleet, from a refusal of its robot's epoch now)
+        assert [e.get("plan_id") for e in rejected] == ["e1", "e1", None, None, None]
         await service.on_mqtt("release", bad[2].to_json().encode())  # the same, live: it drives
         await until(lambda: service.cell == (2, 1) and service.state == "idle", 30,
                     "the released moves driven")
@@ -191,6 +194,11 @@ async def test_a_release_that_leaves_the_robots_course_or_comes_retained_moves_n
             late = Release(robot_id="lone-1", epoch="e1", first=4, cells=((2, 1),), created_at=stale)
             await service.on_mqtt("release", late.to_json().encode())
             assert service.events[-1]["event"] == "plan_rejected" and service.releases.cells == []
+        told = len(service.events)  # a late repeat of moves it knows (from a coordinator that lost
+        again = Release(robot_id="lone-1", epoch="e1", first=2, cells=((2, 1), (2, 2)),  # its lease)
+                        created_at="2020-01-01T00:00:00Z")
+        await service.on_mqtt("release", again.to_json().encode())
+        assert len(service.events) == told and service.releases.refused == 7 and service.cell == (2, 2)
         # in a fleet, a plan or a job of its own would move it behind the coordinator's back
         assert not service.submit_plan(Plan(directions=(Direction.LEFT,)), "mqtt")
         job = Job(stops=(Stop(cell=(2, 1), directions=(Direction.LEFT,), wait="time", wait_s=0.0),),

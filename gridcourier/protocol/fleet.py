@@ -22,6 +22,18 @@ reports each move on its ``event`` topic as ``move_start``
 The coordinator's own topics sit beside the robots' (``gridcourier-fleet/<name>``, its name a
 robot-id-like word): ``tasks`` (errands in, QoS 1), ``events`` (``task_assigned``, ``task_done``,
 out) and ``state`` (retained: what it knows, for dashboards and the console).
+
+Coordinators that fail over to one another (``fleet serve --failover``, one per host) share two
+more, both retained and QoS 1, both signed with the release key when there is one:
+
+    gridcourier-fleet/<name>/lease        {"kind": "lease", "holder": "hostb-1f2e", "term": 7,
+                                           "state": "active" | "lost", "created_at": "..."}
+    gridcourier-fleet/<name>/checkpoint   {"kind": "checkpoint", "holder": ..., "term": 7, "seq": 412,
+                                           "state": {...the coordinator's state file...}}
+
+The holder renews its lease every quarter of the lease time; ``lost`` is every instance's last
+will (a standby's own will is no news: only the holder's frees the lease). The checkpoint is
+published, and acknowledged, before the releases it covers are sent.
 """
 
 from __future__ import annotations
@@ -48,7 +60,7 @@ WAITS = ("confirm",)
 MAX_WAIT_S = 86_400
 
 #: The coordinator's topics, under ``gridcourier-fleet/<name>/``.
-FLEET_TOPICS = ("tasks", "events", "state")
+FLEET_TOPICS = ("tasks", "events", "state", "lease", "checkpoint")
 
 FLEET_ROOT = "gridcourier-fleet"
 
@@ -202,6 +214,125 @@ class FleetTask:
                    goal=_cell(data.get("goal"), "task goal"),
                    waits=(_check_stop_wait(waits[0], "task start wait"),
                           _check_stop_wait(waits[1], "task goal wait")))
+
+
+#: What a lease says of its holder: it serves now, or its connection died (its last will).
+LEASE_STATES = ("active", "lost")
+
+#: The largest checkpoint accepted (a coordinator of 200 robots writes about 60 kB).
+MAX_CHECKPOINT_BYTES = 16_000_000
+
+
+def _instance(value: object, what: str) -> str:
+    """A coordinator instance's name: robot-id-like (it sits in logs and in the lease)."""
+    try:
+        return check_robot_id(value)
+    except PlanError:
+        raise PlanError(f"{what} must be 1-64 printable characters without spaces, '/', '+' or '#', "
+                        f"got {value!r:.40}") from None
+
+
+@dataclass(frozen=True, kw_only=True)
+class Lease:
+    """Which coordinator instance serves the fleet now (``gridcourier-fleet/<name>/lease``).
+
+    Of two live claims the greater ``(term, holder)`` wins: every instance that has heard both
+    agrees which."""
+
+    holder: str
+    term: int = 0
+    state: str = "active"
+    created_at: str | None = None
+    signature: str | None = None
+
+    KIND = "lease"
+
+    def __post_init__(self) -> None:
+        _instance(self.holder, "lease holder")
+        if self.state not in LEASE_STATES:
+            raise PlanError(f"lease state must be one of {', '.join(LEASE_STATES)}, got {self.state!r:.40}")
+
+    @property
+    def rank(self) -> tuple[int, str]:
+        return (self.term, self.holder)
+
+    def to_dict(self) -> dict[str, Any]:
+        data: dict[str, Any] = {"version": PROTOCOL_VERSION, "kind": self.KIND, "holder": self.holder,
+                                "term": self.term, "state": self.state}
+        if self.created_at is not None:
+            data["created_at"] = self.created_at
+        if self.signature is not None:
+            data["signature"] = self.signature
+        return data
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, payload: bytes | str) -> Lease:
+        """Parse a lease from untrusted bytes, bounded; PlanError names the field at fault."""
+        data = _object(payload, "lease", {"version", "kind", "holder", "term", "state", "created_at",
+                                          "signature"})
+        if data.get("kind", cls.KIND) != cls.KIND:
+            raise PlanError(f"a {data.get('kind')!r:.40} message on the lease topic")
+        return cls(holder=_instance(data.get("holder"), "lease holder"),
+                   term=_count(data.get("term", 0), "term"),
+                   state=text_field(data.get("state"), "state") or "active",
+                   created_at=text_field(data.get("created_at"), "created_at"),
+                   signature=text_field(data.get("signature"), "signature"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Checkpoint:
+    """A coordinator's whole state as its lease holder last sent it, for the one that takes over
+    (``gridcourier-fleet/<name>/checkpoint``); ``state`` is checked where it is used."""
+
+    holder: str
+    term: int
+    seq: int
+    state: Mapping[str, Any]
+    created_at: str | None = None
+    signature: str | None = None
+
+    KIND = "checkpoint"
+
+    @property
+    def rank(self) -> tuple[int, int]:
+        return (self.term, self.seq)
+
+    def to_dict(self) -> dict[str, Any]:
+        data: dict[str, Any] = {"version": PROTOCOL_VERSION, "kind": self.KIND, "holder": self.holder,
+                                "term": self.term, "seq": self.seq, "state": self.state}
+        if self.created_at is not None:
+            data["created_at"] = self.created_at
+        if self.signature is not None:
+            data["signature"] = self.signature
+        return data
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, payload: bytes | str) -> Checkpoint:
+        """Parse a checkpoint from untrusted bytes, bounded; PlanError names the field at fault."""
+        data = load_json(payload, "checkpoint", max_bytes=MAX_CHECKPOINT_BYTES, max_depth=9)
+        if not isinstance(data, Mapping):
+            raise PlanError(f"a checkpoint must be a JSON object, got {type(data).__name__}")
+        if data.get("version", PROTOCOL_VERSION) != PROTOCOL_VERSION:
+            raise PlanError(f"checkpoint version {data.get('version')!r:.20} is not supported")
+        if data.get("kind") != cls.KIND:
+            raise PlanError(f"a {data.get('kind')!r:.40} message on the checkpoint topic")
+        unknown = sorted(set(data) - {"version", "kind", "holder", "term", "seq", "state", "created_at",
+                                      "signature"})
+        if unknown:
+            raise PlanError(f"checkpoint has unknown field {unknown[0]!r:.60}")
+        state = data.get("state")
+        if not isinstance(state, Mapping):
+            raise PlanError("checkpoint state must be an object")
+        return cls(holder=_instance(data.get("holder"), "checkpoint holder"),
+                   term=_count(data.get("term"), "term"), seq=_count(data.get("seq"), "seq"), state=state,
+                   created_at=text_field(data.get("created_at"), "created_at"),
+                   signature=text_field(data.get("signature"), "signature"))
 
 
 #: The largest fleet state accepted (a coordinator of a few hundred robots sends tens of kB).

@@ -64,14 +64,18 @@ class Releases:
 
     def on_payload(self, payload: bytes, retained: bool) -> None:
         """Take a release message; a bad one is refused in a log line and an event, never raised."""
+        release = None
         try:
             if retained:
                 raise PlanError("a retained release is not taken: it would come again at every reconnect")
-            self._take(Release.from_json(payload))
+            release = Release.from_json(payload)
+            self._take(release)
         except PlanError as exc:
             self.refused += 1
             log.warning("release refused: %s", exc)
-            self.host.report("plan_rejected", source="fleet", reason=str(exc)[:500])
+            # the epoch refused: a coordinator tells a refusal of its robot's epoch from a late one
+            named = {"plan_id": release.epoch[:64]} if release is not None else {}
+            self.host.report("plan_rejected", source="fleet", reason=str(exc)[:500], **named)
 
     def _take(self, release: Release) -> None:
         host = self.host
@@ -83,6 +87,12 @@ class Releases:
         if problem is not None:
             raise PlanError(problem)
         created, newest = parse_time(release.created_at), host.latest_created
+        if (created is not None and newest is not None and created < newest and release.epoch == self.epoch
+                and release.end <= self.done + len(self.cells)):
+            # a late repeat of moves this robot knows (a coordinator that lost its lease had sent
+            # it as another took over): nothing in it to take, and nothing to refuse
+            log.info("release of moves %d-%d again, late: nothing new", release.first, release.end - 1)
+            return
         if created is not None and newest is not None and created < newest:
             # a release older than what this robot drove last: replayed, or from a coordinator
             # that is not the fleet's now (the state file keeps the newest across restarts)
