@@ -15,7 +15,11 @@ A watcher on the broker keeps every release: a move released twice with two diff
 would show as a conflict; the sim's observer counts collisions from the robots' own reports.
 Reported: how long from each kill until the standby served (it had sent every outstanding
 release again), collisions, conflicts, tasks done. Each run has a mosquitto of its own (a run's
-retained lease and checkpoint are of its fleet only).
+retained lease and checkpoint are of its fleet only), or with ``--cluster`` a three-node NATS
+cluster of its own: coordinator k's broker list starts at node k mod 3, the robots are on the
+second node. (No node is killed: the sim's own robots, observer and task feeder hold one
+connection each, and killing the first node, where the serving coordinator was, also dropped the
+connections of the sim's robots on the second: the sim ended there.)
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ from gridcourier.coordinator.service import CoordinatorConfig  # noqa: E402
 from gridcourier.coordinator.sim import run_fleet_sim  # noqa: E402
 from gridcourier.fleet.instance import read_map  # noqa: E402
 from gridcourier.fleet.simulate import Delays, SimConfig  # noqa: E402
+from gridcourier.hub.cluster import Cluster  # noqa: E402
 from gridcourier.mqtt import connection, subscribe  # noqa: E402
 from gridcourier.mqtt_url import BrokerAddress, Brokers  # noqa: E402
 from gridcourier.protocol import Release  # noqa: E402
@@ -57,11 +62,12 @@ class FailoverPair:
     the dead one's, frozen, so the sim's barrier waits through it), releases and events summed
     over all."""
 
-    def __init__(self, config: CoordinatorConfig, map_path: Path, url: str, *, lease_s: float,
+    def __init__(self, config: CoordinatorConfig, map_path: Path, urls: list[str], *, lease_s: float,
                  kill_every: int, kills: int, freeze: bool = False) -> None:
-        """``freeze``: the first kill is a SIGSTOP (a host that froze: no last will, the broker
-        keeps its connection), and once the standby serves it is woken to see that it stands down."""
-        self.config, self.map_path, self.url = config, map_path, url
+        """``urls``: instance k's broker list is ``urls[k % len(urls)]``. ``freeze``: the first kill
+        is a SIGSTOP (a host that froze: no last will, the broker keeps its connection), and once
+        the standby serves it is woken to see that it stands down."""
+        self.config, self.map_path, self.urls = config, map_path, urls
         self.lease_s, self.kill_every, self.kills, self.freeze = lease_s, kill_every, kills, freeze
         self.stood_down_s: float | None = None
         """with ``freeze``: from waking the frozen one until it stood by again"""
@@ -128,9 +134,10 @@ class FailoverPair:
             await self.progress.wait_for(check)
 
     def _start(self, address: BrokerAddress | Brokers) -> ProcessSide:
-        k = len(self.sides) + 1
-        side = ProcessSide(self.config, self.map_path, self.url, None, progress=self.progress,
-                           failover={"instance": f"coordinator-{k}", "lease_s": self.lease_s})
+        k = len(self.sides)
+        side = ProcessSide(self.config, self.map_path, self.urls[k % len(self.urls)], None,
+                           progress=self.progress,
+                           failover={"instance": f"coordinator-{k + 1}", "lease_s": self.lease_s})
         self.sides.append(side)
         self._runs.append(asyncio.create_task(side.run(address, ready=lambda: None)))
         return side
@@ -206,26 +213,32 @@ async def watch_releases(address: BrokerAddress | Brokers, watch: ReleaseWatch, 
             watch.take(message.payload if isinstance(message.payload, bytes) else b"")
 
 
-async def failover_run(url: str, graph_path: Path, robots: int, tasks: int, seed: int, *, lease_s: float,
-                       kill_every: int, kills: int, freeze: bool = False,
+async def failover_run(urls: list[str], robots_url: str, graph_path: Path, robots: int, tasks: int, seed: int,
+                       *, lease_s: float, kill_every: int, kills: int, freeze: bool = False,
                        prefix: str = "fo") -> dict[str, Any]:
-    """One sim with ``kills`` kills of the serving coordinator; its summary, the takeovers and the
-    release conflicts."""
+    """One sim with ``kills`` kills of the serving coordinator (instance k on ``urls[k % len]``,
+    the robots, the sim's observer and the release watcher on ``robots_url``); its summary, the
+    takeovers and the release conflicts."""
     graph = read_map(graph_path)
-    address = Brokers.parse(url)
+    address = Brokers.parse(robots_url)
     pairs: list[FailoverPair] = []
 
     def side(config: CoordinatorConfig) -> FailoverPair:
-        pairs.append(FailoverPair(config, graph_path, url, lease_s=lease_s, kill_every=kill_every,
+        pairs.append(FailoverPair(config, graph_path, urls, lease_s=lease_s, kill_every=kill_every,
                                   kills=kills, freeze=freeze))
         return pairs[-1]
 
     watch, listening = ReleaseWatch(), asyncio.Event()
     watcher = asyncio.create_task(watch_releases(address, watch, listening))
-    await listening.wait()
+    heard = asyncio.create_task(listening.wait())
+    await asyncio.wait([watcher, heard], return_when=asyncio.FIRST_COMPLETED)
+    if not listening.is_set():
+        heard.cancel()
+        watcher.result()  # its error
+        raise SystemExit("the release watcher stopped before it listened")
     try:
         config = SimConfig(robots=robots, tasks=tasks, seed=seed, delays=Delays(p=0.05, max_ticks=5))
-        result = await run_fleet_sim(graph, config, url, prefix=prefix, side=side)
+        result = await run_fleet_sim(graph, config, robots_url, prefix=prefix, side=side)
     finally:
         watcher.cancel()
         await asyncio.gather(watcher, return_exceptions=True)
@@ -234,6 +247,28 @@ async def failover_run(url: str, graph_path: Path, robots: int, tasks: int, seed
             "frozen_stood_down_s": round(pair.stood_down_s, 3) if pair.stood_down_s is not None else None,
             "releases": watch.releases, "release_conflicts": len(watch.conflicts),
             "first_conflict": watch.conflicts[0] if watch.conflicts else None}
+
+
+def one_run(args: argparse.Namespace, run: int, tmp: Path) -> dict[str, Any]:
+    """A run on a mosquitto of its own, or with ``--cluster`` on a three-node NATS cluster of its own
+    (coordinator k's list starting at node k mod 3, the robots on the second node alone)."""
+
+    def go(urls: list[str], robots_url: str) -> dict[str, Any]:
+        return asyncio.run(failover_run(urls, robots_url, MAPS / f"{args.map}.map", args.robots, args.tasks,
+                                        run, lease_s=args.lease, kill_every=args.kill_every, kills=args.kills,
+                                        freeze=args.freeze))
+
+    if not args.cluster:
+        with mosquitto(tmp) as port:
+            return go([f"mqtt://127.0.0.1:{port}"], f"mqtt://127.0.0.1:{port}")
+    cluster = Cluster(tmp / "cluster", 3)
+    cluster.start()
+    try:
+        asyncio.run(cluster.replicated())
+        nodes = [n.url for n in cluster.nodes]
+        return go([",".join(nodes[k:] + nodes[:k]) for k in range(3)], nodes[1])
+    finally:
+        cluster.stop()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -248,20 +283,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--freeze", action="store_true", help="the first kill of each run a SIGSTOP (a "
                         "frozen host: no last will), woken once the standby serves")
     parser.add_argument("--map", default="warehouse-10-20-10-2-1")
+    parser.add_argument("--cluster", action="store_true", help="on a three-node NATS cluster (a run's own)")
     args = parser.parse_args(argv)
     runs = []
     began = time.perf_counter()
     for run in range(args.runs):
-        with TemporaryDirectory() as tmp, mosquitto(Path(tmp)) as port:
-            url = f"mqtt://127.0.0.1:{port}"
-            result = asyncio.run(failover_run(url, MAPS / f"{args.map}.map", args.robots, args.tasks, run,
-                                              lease_s=args.lease, kill_every=args.kill_every,
-                                              kills=args.kills, freeze=args.freeze))
+        with TemporaryDirectory() as tmp:
+            result = one_run(args, run, Path(tmp))
         print(json.dumps(result), file=sys.stderr)
         runs.append(result)
     takeovers = sorted(t for r in runs for t in r["takeover_s"])
     summary = {"machine": machine(), "cpus": os.cpu_count(), "map": args.map, "robots": args.robots,
                "tasks": args.tasks, "lease_s": args.lease, "runs": len(runs), "freeze": args.freeze,
+               "broker": "nats cluster, 3 nodes" if args.cluster else "mosquitto",
                "frozen_stood_down_s": [r["frozen_stood_down_s"] for r in runs],
                "kills": sum(r["kills"] for r in runs), "takeover_s_median": round(median(takeovers), 3),
                "takeover_s_max": max(takeovers), "collisions": sum(r["collisions"] for r in runs),

@@ -59,25 +59,6 @@ async def _until(check: Callable[[], bool], timeout_s: float) -> float | None:
     return time.monotonic() - began
 
 
-async def _replicated(cluster: Cluster) -> None:
-    """The cluster takes a retained QoS 1 message on one node and hands it out on another."""
-    first, last = cluster.nodes[0], cluster.nodes[-1]
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        try:
-            async with asyncio.timeout(5):
-                async with connection(Brokers.parse(first.url)) as client:
-                    await publish(client, "bench/up", b"up", qos=1, retain=True)
-                async with connection(Brokers.parse(last.url)) as client:
-                    await subscribe(client, "bench/up", qos=1)
-                    async for message in client.messages:
-                        if message.payload == b"up":
-                            return
-        except (TimeoutError, MqttError):
-            await asyncio.sleep(0.2)
-    raise SystemExit("the cluster never replicated a retained message")
-
-
 async def _send_plan(urls: str, robot: str) -> float:
     """Send a plan through ``urls`` until the broker acknowledges it; when that was, monotonic."""
     plan = Plan(directions=(2, 2), plan_id="after-the-kill").to_json()
@@ -193,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
             cluster = Cluster(Path(tmp) / f"cluster-{run}", 3)
             cluster.start()
             try:
-                asyncio.run(_replicated(cluster))
+                asyncio.run(cluster.replicated(WAIT_S))
                 runs.append(asyncio.run(one_run(cluster, run, Path(tmp))))
             finally:
                 cluster.stop()

@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from common import machine, percentile  # noqa: E402
-from mosquitto import mosquitto  # noqa: E402
+from mosquitto import mosquitto, mosquitto_pid  # noqa: E402
 
 from gridcourier.console.links import RobotWatcher  # noqa: E402
 from gridcourier.coordinator.failover import FailoverConfig  # noqa: E402
@@ -268,16 +268,7 @@ async def run(url: str, robots: int, steps: int, map_name: str, together: bool, 
 
 def pin_broker(folder: Path, cpu: int) -> None:
     """Keep the mosquitto started in ``folder`` on ``cpu``."""
-    for proc in Path("/proc").iterdir():
-        if proc.name.isdigit():
-            try:
-                command = (proc / "cmdline").read_bytes()
-            except OSError:
-                continue
-            if b"mosquitto" in command and str(folder).encode() in command:
-                os.sched_setaffinity(int(proc.name), [cpu])
-                return
-    raise SystemExit(f"no mosquitto found for {folder}")
+    os.sched_setaffinity(mosquitto_pid(folder), [cpu])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -39,6 +39,8 @@ BENCHMARKS: list[tuple[str, list[str], str | None]] = [
     ("bench_fleet_exec.py", ["--runs", "5"], None),
     ("bench_fleet_scale.py", ["--robots", "50", "--steps", "50"], "mosquitto"),
     ("bench_failover.py", ["--runs", "3"], "nats-server"),
+    ("bench_coordinator_failover.py", ["--runs", "1", "--kills", "1"], "mosquitto"),
+    ("bench_cluster_scale.py", ["--robots", "100", "--seconds", "10"], "nats-server"),
 ]
 
 

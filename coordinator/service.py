@@ -43,6 +43,7 @@ from gridcourier.fleet.coordination import Coordination
 from gridcourier.fleet.instance import MAX_ROBOTS, Graph
 from gridcourier.mqtt import (
     Backoff,
+    Incoming,
     MqttError,
     connection,
     failover_window,
@@ -80,6 +81,24 @@ MAX_BATCH_S = 0.02
 #: The most task ids remembered as taken in: a standby that takes over plays again the tasks it
 #: heard lately, and those the checkpoint it took up had taken in already are not new.
 RECENT_TASKS = 4096
+
+#: The fleet's events a saved state may hold as not surely sent (its batch's, see _save).
+MAX_OUTBOX = 20_000
+#: What those events may be.
+OUTBOX_EVENTS = ("task_queued", "task_rejected", "task_done", "robot_out")
+
+
+def _outbox_event(event: object) -> bool:
+    """Whether ``event`` (from a saved state) is a fleet event as the coordinator sends them."""
+    if not isinstance(event, dict) or len(event) > 8 or event.get("event") not in OUTBOX_EVENTS:
+        return False
+    for key, value in event.items():
+        if not isinstance(key, str) or len(key) > 40:
+            return False
+        if value is not None and not (isinstance(value, str) and len(value) <= 300) and not (
+                isinstance(value, int) and not isinstance(value, bool)):
+            return False
+    return True
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -129,6 +148,8 @@ class Coordinator:
                          if config.failover is not None else None)
         self.role = "active" if self.failover is None else "standby"
         """``standby`` while another instance holds the lease (``progress`` is told of a change)"""
+        self._events: list[dict[str, Any]] = []
+        """the fleet's events of this batch, sent after its releases (a restored state's outbox first)"""
         self.core = self._load() or Coordination(graph, quarter_turn_steps=config.quarter_turn_steps,
                                                  lookahead=config.lookahead, seed=config.seed)
         self.handled = 0
@@ -147,7 +168,6 @@ class Coordinator:
         self.progress = asyncio.Condition()
         self._batch_began: float | None = None
         self._dirty: set[str] = set()
-        self._events: list[dict[str, Any]] = []
         self._state_at = -1e9
         self._state_due = False
         self._flushing = asyncio.Lock()
@@ -185,6 +205,9 @@ class Coordinator:
             raise FleetError(f"{source}: the epochs do not match the robots")
         kept = data.get("vda5050", {})
         recent = data.get("recent_tasks", [])
+        outbox = data.get("outbox", [])
+        if not isinstance(outbox, list) or len(outbox) > MAX_OUTBOX or not all(map(_outbox_event, outbox)):
+            raise FleetError(f"{source}: outbox must be a list of at most {MAX_OUTBOX} fleet events")
         if not isinstance(kept, dict):
             raise FleetError(f"{source}: vda5050 must be an object")
         if (not isinstance(recent, list) or len(recent) > RECENT_TASKS
@@ -195,23 +218,28 @@ class Coordinator:
                 vehicle.restore(kept[name])
         self.epochs = epochs
         self.recent_tasks = collections.OrderedDict.fromkeys(recent)
+        # the events its batch was about to send when it was saved: sent again (the consumers take
+        # a repeat of an event as nothing new, and a lost task_done would leave a task open for them)
+        self._events = [dict(event) for event in outbox] + self._events
         log.info("coordinator: took up %d robots and %d tasks from %s", len(core.names), core.open_tasks(),
                  source)
         return core
 
-    def _state_dict(self) -> dict[str, Any]:
+    def _state_dict(self, outbox: list[dict[str, Any]] | None = None) -> dict[str, Any]:
         state: dict[str, Any] = {"epochs": self.epochs, "core": self.core.to_dict(),
-                                 "recent_tasks": list(self.recent_tasks)}
+                                 "recent_tasks": list(self.recent_tasks), "outbox": outbox or []}
         if self.vda is not None:
             state["vda5050"] = {name: v.to_dict() for name, v in self.vda.vehicles.items()}
         return state
 
-    async def _save(self, client: Any) -> None:
-        """The state file, and with failover the checkpoint, acknowledged: before what it covers is sent."""
+    async def _save(self, client: Any, outbox: list[dict[str, Any]]) -> None:
+        """The state file, and with failover the checkpoint, acknowledged: before what it covers is
+        sent. ``outbox``: the fleet's events to be sent once it is saved (and the releases are), kept
+        in it: whoever takes it up sends them again, for they may not have gone out."""
         self._saved_at, self._saved_handled = self.clock(), self.handled
         if self.config.state_path is None and self.failover is None:
             return
-        state = self._state_dict()
+        state = self._state_dict(outbox[-MAX_OUTBOX:])
         if self.config.state_path is not None:
             atomic_write_text(self.config.state_path, json.dumps(state, separators=(",", ":")))
         if self.failover is not None:
@@ -461,7 +489,7 @@ class Coordinator:
         progress = (self.failover is not None and self.handled > self._saved_handled
                     and self.clock() - self._saved_at >= self.failover.config.lease_s)
         if dirty or orders or events or asks or progress:
-            await self._save(client)
+            await self._save(client, events)
         vda = self.vda.vehicles if self.vda is not None else {}
         # side by side: each waits for its acknowledgement, and one robot's need not wait for another's
         releases = [(topic(robot, "release"), self.release_of(robot).to_json()) for robot in dirty
@@ -587,7 +615,7 @@ class Coordinator:
                 task.add_done_callback(inbox.fail_with)
         try:
             if inbox is None:
-                async for message in client.messages:
+                async for message in Incoming(client):
                     await self._serve_one(client, message, len(client.messages))
             else:
                 while True:
@@ -713,7 +741,7 @@ class _Inbox:
 
     async def _read(self) -> None:
         try:
-            async for message in self._client.messages:
+            async for message in Incoming(self._client):
                 self._queue.put_nowait(message)
         except MqttError as exc:
             self._queue.put_nowait(exc)

@@ -81,15 +81,16 @@ def _pairs(pairs: Sequence[tuple[str, Any]]) -> dict[str, Any]:
 def depth_of(value: Any, limit: int) -> int:
     """Nesting depth of a decoded JSON value (a scalar is 0), counting no further than ``limit + 1``."""
     deepest = 0
-    stack: list[tuple[Any, int]] = [(value, 0)]
-    while stack:
+    stack: list[tuple[Any, int]] = [(value, 1)] if isinstance(value, (dict, list)) else []
+    while stack:  # only containers are stacked: a message is mostly scalars
         item, depth = stack.pop()
-        if isinstance(item, (dict, list)):
-            depth += 1
-            deepest = max(deepest, depth)
+        if depth > deepest:
+            deepest = depth
             if depth > limit:
                 return deepest
-            stack.extend((child, depth) for child in (item.values() if isinstance(item, dict) else item))
+        for child in item.values() if isinstance(item, dict) else item:
+            if isinstance(child, (dict, list)):
+                stack.append((child, depth + 1))
     return deepest
 
 
@@ -114,7 +115,9 @@ def load_json(data: bytes | str, what: str, *, max_bytes: int, max_depth: int = 
         raise error(f"{what} is nested too deeply (the most is {max_depth} levels)") from None
     except ValueError as exc:  # json.JSONDecodeError, and int() past Python's own digit limit
         raise error(f"{what} is not valid JSON: {str(exc).splitlines()[0][:120]}") from None
-    if depth_of(value, max_depth) > max_depth:
+    # nothing nests deeper than the text has brackets that open (in strings they only add to the
+    # count): most documents are let through by a count in C, without a walk
+    if text.count("[") + text.count("{") > max_depth and depth_of(value, max_depth) > max_depth:
         raise error(f"{what} is nested too deeply (the most is {max_depth} levels)")
     return value
 

@@ -17,6 +17,7 @@ and prints its MQTT URLs.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import shutil
 import signal
@@ -28,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gridcourier.errors import ConfigError
+from gridcourier.mqtt import Incoming, MqttError, connection, publish, subscribe
+from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol import MAX_PLAN_BYTES
 
 #: The largest MQTT payload the nodes take: a robot's largest plan and its header (as the shipped
@@ -131,6 +134,27 @@ class Cluster:
                                       f"{timeout_s:g} s") from None
                 time.sleep(0.05)
 
+    async def replicated(self, timeout_s: float = 60) -> None:
+        """Wait until the cluster takes a retained QoS 1 message on its first node and hands it
+        out on its last (a node takes MQTT connections seconds before its JetStream has elected
+        the leaders it needs to answer them); ConfigError if it does not within ``timeout_s``."""
+        probe = "gridcourier-cluster/up"
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:  # aiomqtt's own timeouts bound the connects and acknowledgements: a cancel that
+                # lands in a connect leaves aiomqtt a cancelled future it trips on later
+                async with connection(Brokers.parse(self.nodes[0].url)) as client:
+                    await publish(client, probe, b"up", qos=1, retain=True)
+                async with connection(Brokers.parse(self.nodes[-1].url)) as client:
+                    await subscribe(client, probe, qos=1)
+                    async with asyncio.timeout(5):
+                        async for message in Incoming(client):
+                            if message.payload == b"up":
+                                return
+            except (TimeoutError, MqttError):
+                await asyncio.sleep(0.2)  # still electing: ask again
+        raise ConfigError(f"the cluster in {self.folder} replicated nothing within {timeout_s:g} s")
+
     def stop(self) -> None:
         """Stop every node (SIGTERM, then SIGKILL after 5 s)."""
         for node in self.nodes:
@@ -151,6 +175,11 @@ def cmd_cluster(args: argparse.Namespace) -> int:
     folder = Path(args.dir)
     cluster = Cluster(folder, args.nodes)
     cluster.start()
+    try:
+        asyncio.run(cluster.replicated())  # the URLs are printed once the cluster answers on them
+    except ConfigError:
+        cluster.stop()
+        raise
     urls = cluster.urls
     print(json.dumps({"mqtt": urls, "nodes": [n.url for n in cluster.nodes], "dir": str(folder)}) if args.json
           else f"MQTT on {args.nodes} nodes: --mqtt {urls}", flush=True)

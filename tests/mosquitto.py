@@ -31,7 +31,11 @@ def mosquitto(folder: Path, config: str | None = None) -> Iterator[int]:
     # set_tcp_nodelay: without it Nagle holds a small PUBLISH behind the peer's delayed ACK (~40 ms)
     default = "listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nset_tcp_nodelay true\n"
     conf.write_text((config or default).replace("{port}", str(port)))
-    proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # its log to a file: a pipe nobody reads fills up (64 kB, a few hundred connections logged)
+    # and mosquitto then blocks on it, answering nobody
+    log = folder / "mosquitto.log"
+    with log.open("ab") as sink:
+        proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=sink)
     try:
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
@@ -40,8 +44,7 @@ def mosquitto(folder: Path, config: str | None = None) -> Iterator[int]:
                 break
             except OSError as exc:
                 if proc.poll() is not None:
-                    detail = proc.stderr.read().decode() if proc.stderr else ""
-                    raise RuntimeError(f"mosquitto exited: {detail}") from exc
+                    raise RuntimeError(f"mosquitto exited: {log.read_text(errors='replace')}") from exc
                 time.sleep(0.05)
         yield port
     finally:
@@ -50,6 +53,19 @@ def mosquitto(folder: Path, config: str | None = None) -> Iterator[int]:
             proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def mosquitto_pid(folder: Path) -> int:
+    """The process id of the mosquitto :func:`mosquitto` started in ``folder``."""
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                command = (proc / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"mosquitto" in command and str(folder).encode() in command:
+                return int(proc.name)
+    raise RuntimeError(f"no mosquitto found for {folder}")
 
 
 class Broker:
@@ -80,8 +96,9 @@ class Broker:
 
     def start(self) -> None:
         exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-        self.proc = subprocess.Popen([exe, "-c", str(self.conf)], stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.PIPE)
+        log = self.folder / f"mosquitto-{self.port}.log"  # a file, not a pipe: see mosquitto()
+        with log.open("ab") as sink:
+            self.proc = subprocess.Popen([exe, "-c", str(self.conf)], stdout=subprocess.DEVNULL, stderr=sink)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
             try:
@@ -89,7 +106,7 @@ class Broker:
                 return
             except OSError:
                 if self.proc.poll() is not None:
-                    detail = self.proc.stderr.read().decode() if self.proc.stderr else ""
+                    detail = log.read_text(errors="replace")
                     raise RuntimeError(f"mosquitto exited at start: {detail}") from None
                 time.sleep(0.05)
         raise RuntimeError("mosquitto did not start")

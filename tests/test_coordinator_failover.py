@@ -223,6 +223,32 @@ def test_a_standby_plays_on_the_checkpoint_what_it_heard_since_and_nothing_twice
     assert not [e for e in standby._events if e["event"] in ("task_rejected", "robot_out")]
 
 
+def test_the_events_a_checkpoint_was_to_be_followed_by_are_sent_by_whoever_takes_it_up() -> None:
+    """The holder checkpoints a batch in which a task was done, and dies before it sends the
+    batch's events: the standby, taking the checkpoint up, sends them (a task_done lost there left
+    the task open for whoever waited for it, and a sim stalled at 299 of 300 tasks)."""
+    graph = parse_text_map(GRAPH)
+    holder = Coordinator(graph, CoordinatorConfig(failover=FailoverConfig(instance="a")))
+    standby = Coordinator(graph, CoordinatorConfig(failover=FailoverConfig(instance="b")))
+    assert standby.failover is not None
+    holder.handle(*_state("r1", (0, 0)))
+    task = FleetTask(id="t0", start=(0, 1), goal=(0, 3))
+    holder.handle(fleet_topic("fleet", "tasks"), task.to_json().encode())
+    _drive(holder, 8, [])
+    done = [e for e in holder._events if e["event"] == "task_done"]
+    assert holder.core.done_count == 1 and done == [{"event": "task_done", "id": "t0", "robot": "r1"}]
+    state = json.loads(json.dumps(holder._state_dict(holder._events)))  # as _flush saves a batch
+    checkpoint = Checkpoint(holder="a", term=1, seq=1, state=state, created_at=utc_now_iso())
+    standby.failover.take(CHECKPOINT, checkpoint.to_json().encode())
+    standby._take_over()
+    assert standby.core.done_count == 1
+    assert [e for e in standby._events if e["event"] == "task_done"] == done
+    for outbox in ("x", [{"event": "launch_missiles"}], [{"event": "task_done", "id": "t" * 301}],
+                   [{"event": "task_done", "id": ["t0"]}], [{"event": "robot_out"}] * 20_001):
+        with pytest.raises(FleetError, match="outbox must be a list"):
+            standby._restore({**state, "outbox": outbox}, "a state")
+
+
 def test_a_refusal_of_another_epoch_is_late_news_and_takes_no_robot_out() -> None:
     graph = parse_text_map(GRAPH)
     coordinator = Coordinator(graph, CoordinatorConfig())
@@ -269,9 +295,9 @@ def test_the_serving_coordinator_frozen_then_killed_mid_run_is_taken_over_and_ev
     from bench_coordinator_failover import failover_run
 
     with mosquitto(tmp_path) as port:
-        result = asyncio.run(failover_run(f"mqtt://127.0.0.1:{port}", ROOT / "bench" / "mapf" /
-                                          "warehouse-10-20-10-2-1.map", 10, 40, 3, lease_s=1.0,
-                                          kill_every=600, kills=2, freeze=True))
+        url = f"mqtt://127.0.0.1:{port}"
+        result = asyncio.run(failover_run([url], url, ROOT / "bench" / "mapf" / "warehouse-10-20-10-2-1.map",
+                                          10, 40, 3, lease_s=1.0, kill_every=600, kills=2, freeze=True))
     assert result["kills"] == 2 and all(t < 5.0 for t in result["takeover_s"]), result
     assert result["frozen_stood_down_s"] is not None, result
     assert result["tasks_done"] == 40 and result["collisions"] == 0 and result["deadlocks"] == 0, result

@@ -112,6 +112,15 @@ def _object(payload: bytes | str, what: str, fields: set[str]) -> Mapping[str, A
     return data
 
 
+def _stamped(data: dict[str, Any], message: Any) -> dict[str, Any]:
+    """``data`` with ``message``'s ``created_at`` and ``signature`` where it has them."""
+    for name in ("created_at", "signature"):
+        value = getattr(message, name)
+        if value is not None:
+            data[name] = value
+    return data
+
+
 @dataclass(frozen=True, kw_only=True)
 class Release:
     """Moves a coordinator lets one robot drive: ``cells[k]`` is what move ``first + k`` enters."""
@@ -148,11 +157,7 @@ class Release:
                                 "cells": [list(c) for c in self.cells]}
         if self.wait is not None:
             data["wait"] = self.wait
-        if self.created_at is not None:
-            data["created_at"] = self.created_at
-        if self.signature is not None:
-            data["signature"] = self.signature
-        return data
+        return _stamped(data, self)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), separators=(",", ":"))
@@ -259,11 +264,7 @@ class Lease:
     def to_dict(self) -> dict[str, Any]:
         data: dict[str, Any] = {"version": PROTOCOL_VERSION, "kind": self.KIND, "holder": self.holder,
                                 "term": self.term, "state": self.state}
-        if self.created_at is not None:
-            data["created_at"] = self.created_at
-        if self.signature is not None:
-            data["signature"] = self.signature
-        return data
+        return _stamped(data, self)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), separators=(",", ":"))
@@ -303,11 +304,7 @@ class Checkpoint:
     def to_dict(self) -> dict[str, Any]:
         data: dict[str, Any] = {"version": PROTOCOL_VERSION, "kind": self.KIND, "holder": self.holder,
                                 "term": self.term, "seq": self.seq, "state": self.state}
-        if self.created_at is not None:
-            data["created_at"] = self.created_at
-        if self.signature is not None:
-            data["signature"] = self.signature
-        return data
+        return _stamped(data, self)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), separators=(",", ":"))

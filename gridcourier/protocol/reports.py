@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -22,35 +22,61 @@ STATES = ("idle", "driving", "stopped", "estop", "fault", "lost")
 AVAILABILITY = ("online", "offline")
 
 
+def _integer(value: Any) -> int | None:
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) < 2**53:
+        return value
+    return None
+
+
+def _finite(value: Any) -> float | None:
+    if (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            and abs(value) < 1e12):
+        return float(value)
+    return None
+
+
+def _pair(read: Callable[[Any], Any]) -> Callable[[Any], tuple[Any, Any] | None]:
+    def pair(value: Any) -> tuple[Any, Any] | None:
+        if isinstance(value, list) and len(value) == 2:
+            first, second = read(value[0]), read(value[1])
+            if first is not None and second is not None:
+                return (first, second)
+        return None
+
+    return pair
+
+
+def _pose(value: Any) -> tuple[float, float, float] | None:
+    if isinstance(value, Mapping):
+        x, y, heading = _finite(value.get("x")), _finite(value.get("y")), _finite(value.get("heading_deg"))
+        if x is not None and y is not None and heading is not None:
+            return (x, y, heading)
+    return None
+
+
+#: kind -> the value read as that kind, None when it is not one (a robot sends ten a second, and a
+#: console reads them from hundreds: each kind's check is one call)
+_READERS: dict[str, Callable[[Any], Any]] = {
+    "int": _integer, "float": _finite,
+    "bool": lambda value: value if isinstance(value, bool) else None,
+    "text": lambda value: value if isinstance(value, str) and len(value) <= 500 else None,
+    "state": lambda value: value if isinstance(value, str) and value in STATES else None,
+    "time": lambda value: (value if isinstance(value, str) and len(value) <= 40
+                           and parse_time(value) is not None else None),
+    "heading": lambda value: (Direction(value) if isinstance(value, int) and not isinstance(value, bool)
+                              and 0 <= value <= 3 else None),
+    "cell": _pair(_integer), "ints": _pair(_integer), "floats": _pair(_finite), "pose": _pose}
+
+
 def _robot_field(data: Mapping[str, Any], name: str, kind: str) -> Any:
     """Field ``name`` of a robot message read as ``kind``, None when absent; PlanError if malformed."""
     value = data.get(name)
     if value is None:
         return None
-    number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if kind == "int" and isinstance(value, int) and not isinstance(value, bool) and abs(value) < 2**53:
-        return value
-    if kind == "float" and number and math.isfinite(value) and abs(value) < 1e12:
-        return float(value)
-    if kind == "bool" and isinstance(value, bool):
-        return value
-    if kind == "text" and isinstance(value, str) and len(value) <= 500:
-        return value
-    if kind == "state" and value in STATES:
-        return value
-    if kind == "time" and isinstance(value, str) and len(value) <= 40 and parse_time(value) is not None:
-        return value
-    if kind == "heading" and isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 3:
-        return Direction(value)
-    if kind in ("cell", "ints", "floats") and isinstance(value, list) and len(value) == 2:
-        items = [_robot_field({"v": v}, "v", "float" if kind == "floats" else "int") for v in value]
-        if None not in items:
-            return (items[0], items[1])
-    if kind == "pose" and isinstance(value, Mapping):
-        pose = tuple(_robot_field(value, k, "float") for k in ("x", "y", "heading_deg"))
-        if None not in pose:
-            return pose
-    raise PlanError(f"field {name!r} is not {_KIND_NAMES[kind]}: {value!r:.60}")
+    read = _READERS[kind](value)
+    if read is None:
+        raise PlanError(f"field {name!r} is not {_KIND_NAMES[kind]}: {value!r:.60}")
+    return read
 
 
 _KIND_NAMES = {"int": "an integer", "float": "a finite number", "bool": "true or false",

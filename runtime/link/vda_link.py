@@ -24,6 +24,7 @@ from typing import Any
 
 from gridcourier.mqtt import (
     Backoff,
+    Incoming,
     MqttError,
     connection,
     failover_window,
@@ -104,7 +105,7 @@ class VdaLink:
 
     async def _receive(self, client: Any) -> None:
         mine = {self.topic("order"): "order", self.topic("instantActions"): "instantActions"}
-        async for msg in client.messages:
+        async for msg in Incoming(client):
             name = mine.get(str(msg.topic))
             if name is None:
                 continue
