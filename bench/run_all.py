@@ -1,6 +1,6 @@
 """Run every benchmark in ``bench/`` in turn, or say which is skipped and why.
 
-About 35 minutes on 2 cores (20 of them the long routes) with stable-baselines3 installed,
+About 40 minutes on 2 cores (20 of them the long routes) with stable-baselines3 installed,
 without the soak (10 minutes more with ``--soak``). Each benchmark prints its own table with its
 baseline from the same run.
 
