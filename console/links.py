@@ -21,7 +21,7 @@ import httpx
 from gridcourier.errors import NetworkError, PlanError
 from gridcourier.grid import Direction
 from gridcourier.jobs import Job
-from gridcourier.mqtt import Backoff, Incoming, connection, failover_window, keep_connected, subscribe
+from gridcourier.mqtt import Backoff, connection, failover_window, keep_connected, subscribe
 from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol import (
     MAX_MESSAGE_BYTES,
@@ -112,7 +112,7 @@ async def robot_state(url: str, robot_id: str, *, timeout_s: float = 2.0,
         async with connection(address, address.tls_context(ca_file), logger=log, timeout=timeout_s) as client:
             await subscribe(client, topic(robot_id, "state"), qos=1)
             async with asyncio.timeout(timeout_s):
-                async for msg in Incoming(client):
+                async for msg in client.messages:
                     payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
                     if not payload:
                         return None
@@ -151,7 +151,7 @@ async def watch_events(url: str, robot_id: str, mine: Callable[[RobotEvent], boo
             if ready is not None:
                 await ready()
             async with asyncio.timeout(timeout_s):
-                async for msg in Incoming(client):
+                async for msg in client.messages:
                     payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
                     try:
                         report = parse_robot_message("event", payload)
@@ -201,7 +201,7 @@ async def fleet_task(url: str, fleet: str, task: FleetTask, ends: tuple[str, ...
             await client.subscribe(events, qos=1)
             await client.publish(fleet_topic(fleet, "tasks"), task.to_json(), qos=1)
             async with asyncio.timeout(timeout_s):
-                async for msg in Incoming(client):
+                async for msg in client.messages:
                     if str(msg.topic) != events or not isinstance(msg.payload, bytes):
                         continue
                     try:
@@ -235,7 +235,7 @@ async def watch_fleet(url: str, fleet: str, on_state: Callable[[FleetState], Non
         async with connection(address, tls, logger=log, keepalive=10) as client:
             await subscribe(client, name, qos=1)
             on_link(True, str(address))
-            async for msg in Incoming(client):
+            async for msg in client.messages:
                 if str(msg.topic) != name or not isinstance(msg.payload, bytes) or not msg.payload:
                     continue
                 try:
@@ -340,7 +340,7 @@ class RobotWatcher:
             await subscribe(client, f"gridcourier/+/{name}", qos=1 if name != "telemetry" else 0)
         self._client = client
         self.on_link(True, str(self.address))
-        async for msg in Incoming(client):
+        async for msg in client.messages:
             parts = str(msg.topic).split("/")
             if len(parts) != 3 or parts[2] not in WATCHED_TOPICS:
                 continue

@@ -43,7 +43,6 @@ from gridcourier.fleet.coordination import Coordination
 from gridcourier.fleet.instance import MAX_ROBOTS, Graph
 from gridcourier.mqtt import (
     Backoff,
-    Incoming,
     MqttError,
     connection,
     failover_window,
@@ -615,7 +614,7 @@ class Coordinator:
                 task.add_done_callback(inbox.fail_with)
         try:
             if inbox is None:
-                async for message in Incoming(client):
+                async for message in client.messages:
                     await self._serve_one(client, message, len(client.messages))
             else:
                 while True:
@@ -741,7 +740,7 @@ class _Inbox:
 
     async def _read(self) -> None:
         try:
-            async for message in Incoming(self._client):
+            async for message in self._client.messages:
                 self._queue.put_nowait(message)
         except MqttError as exc:
             self._queue.put_nowait(exc)

@@ -32,7 +32,7 @@ from gridcourier.fleet.simulate import (
     placements,
 )
 from gridcourier.grid import Direction
-from gridcourier.mqtt import Incoming, connection, last_will, publish, subscribe
+from gridcourier.mqtt import connection, last_will, publish, subscribe
 from gridcourier.mqtt_url import BrokerAddress, Brokers
 from gridcourier.protocol import (
     MAX_MESSAGE_BYTES,
@@ -214,7 +214,7 @@ async def observe(address: BrokerAddress | Brokers, observer: Observer, *, fleet
         await subscribe(client, fleet_topic(fleet, "events"), qos=1)
         if ready is not None:
             ready()
-        async for message in Incoming(client):
+        async for message in client.messages:
             observer.take(str(message.topic), message.payload if isinstance(message.payload, bytes) else b"")
             if after is not None:
                 await after()
@@ -266,7 +266,7 @@ async def run_fleet_sim(graph: Graph, config: SimConfig, url: str, *, prefix: st
             await publish(client, topic(robot.name, "state"), robot.state().to_json(), qos=1, retain=True)
             ready.set()
             mine = topic(robot.name, "release")
-            async for message in Incoming(client):
+            async for message in client.messages:
                 if str(message.topic) == mine:  # a broker may hand a client more than it asked for
                     robot.take(message.payload if isinstance(message.payload, bytes) else b"")
                     await poke()

@@ -21,10 +21,9 @@ import math
 import random
 import ssl
 import time
-import weakref
 from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
 from dataclasses import dataclass
-from typing import Any, NoReturn, cast
+from typing import Any, NoReturn
 
 import aiomqtt
 
@@ -37,103 +36,12 @@ log = logging.getLogger(__name__)
 MqttError = aiomqtt.MqttError
 
 
-_Queue = asyncio.Queue[aiomqtt.Message]
-#: Each client's queue of messages in (see :class:`Incoming`).
-_QUEUES: weakref.WeakKeyDictionary[aiomqtt.Client, _Queue] = weakref.WeakKeyDictionary()
-
-
 def client(address: BrokerAddress, tls: ssl.SSLContext | None = None, *,
            logger: logging.Logger | None = None, **options: Any) -> aiomqtt.Client:
     """An MQTT client for ``address``, Nagle off (see ``SOCKET_OPTIONS``), logging to ``logger``."""
-    made: list[_Queue] = []
-
-    def queue(maxsize: int = 0) -> _Queue:
-        made.append(asyncio.Queue(maxsize))
-        return made[-1]
-
-    mqtt = aiomqtt.Client(address.host, address.port, socket_options=SOCKET_OPTIONS,
+    return aiomqtt.Client(address.host, address.port, socket_options=SOCKET_OPTIONS,
                           username=address.username, password=address.password, tls_context=tls,
-                          logger=logger or log, queue_type=cast("type[_Queue]", queue),
-                          **options)
-    if made and made[0].maxsize == 0:  # a bounded queue could not take the mark of a lost connection
-        _QUEUES[mqtt] = made[0]
-    return mqtt
-
-
-#: Put in a client's queue when its connection is lost (see :class:`Incoming`).
-_LOST = aiomqtt.Message("$lost", b"", qos=0, retain=False, mid=0, properties=None)
-
-
-class Incoming:
-    """``async for message in Incoming(client)``: the messages ``client`` receives, as
-    ``client.messages`` gives them (once the connection is lost and those already in are taken,
-    MqttError), in about two thirds of the time: aiomqtt's iterator makes a task that waits for
-    the queue and waits on it and on the connection for every message, which took most of a
-    console's time with hundreds of robots' telemetry coming in. Here the connection's end puts a mark in the
-    queue, and the queue is waited on alone. A client this module did not make, or an aiomqtt
-    that keeps its connection state elsewhere, gets aiomqtt's own iterator."""
-
-    def __init__(self, mqtt: aiomqtt.Client) -> None:
-        self._messages = mqtt.messages
-        self._queue = _QUEUES.get(mqtt)
-        self._lost = False
-        self._disconnected = getattr(mqtt, "_disconnected", None)  # aiomqtt 2's, new each connect
-        if self._queue is None or not isinstance(self._disconnected, asyncio.Future):
-            self._queue = None
-            return
-        queue = self._queue
-        self._disconnected.add_done_callback(lambda _: queue.put_nowait(_LOST))
-
-    def __aiter__(self) -> Incoming:
-        return self
-
-    async def __anext__(self) -> aiomqtt.Message:
-        if self._queue is None:
-            return await self._messages.__anext__()
-        message = _LOST if self._lost else await self._queue.get()
-        if message is _LOST:
-            self._lost = True
-            assert isinstance(self._disconnected, asyncio.Future)
-            cause = self._disconnected.exception() if not self._disconnected.cancelled() else None
-            raise MqttError("Disconnected during message iteration") from cause
-        return message
-
-
-#: The most packets one wake-up of a client's reader takes in (see :func:`_read_in_bursts`).
-READ_BURST = 64
-
-
-def _read_in_bursts(mqtt: aiomqtt.Client) -> None:
-    """Make ``mqtt``'s reader take in every message its socket holds when it wakes, up to
-    :data:`READ_BURST`, where aiomqtt's takes one and the event loop goes round again for the
-    next: with hundreds of robots' telemetry in, a console that fell behind stayed behind. A
-    client this module did not make, or an aiomqtt that keeps its state elsewhere, keeps its own."""
-    paho = getattr(mqtt, "_client", None)
-    queue = _QUEUES.get(mqtt)
-    disconnected = getattr(mqtt, "_disconnected", None)
-    sock = paho.socket() if paho is not None else None
-    if paho is None or queue is None or sock is None or not isinstance(disconnected, asyncio.Future):
-        return
-    reader: Any = paho
-
-    def read() -> None:
-        try:
-            for _ in range(READ_BURST):
-                before = queue.qsize()
-                reader.loop_read()  # one packet, as aiomqtt's reader does
-                now = reader.socket()
-                if now is None:  # closed: paho has told aiomqtt
-                    return
-                buffered = hasattr(now, "pending") and now.pending() > 0  # TLS: decoded, not read
-                if queue.qsize() == before and not buffered:
-                    return
-        except Exception as exc:  # as aiomqtt's reader: a broken connection ends the session
-            if not disconnected.done():
-                disconnected.set_exception(exc)
-
-    loop = asyncio.get_running_loop()
-    loop.remove_reader(sock.fileno())
-    loop.add_reader(sock.fileno(), read)
+                          logger=logger or log, **options)
 
 
 #: With several brokers (the nodes of a cluster), how long one may take to answer (its CONNACK, a
@@ -169,7 +77,6 @@ async def connection(address: BrokerAddress | Brokers, tls: ssl.SSLContext | Non
             async with client(candidate, tls, logger=logger, **options) as connected:
                 entered = True
                 brokers.took(candidate)
-                _read_in_bursts(connected)
                 try:
                     yield connected
                 except asyncio.CancelledError:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gridcourier.errors import ConfigError
-from gridcourier.mqtt import Incoming, MqttError, connection, publish, subscribe
+from gridcourier.mqtt import MqttError, connection, publish, subscribe
 from gridcourier.mqtt_url import Brokers
 from gridcourier.protocol import MAX_PLAN_BYTES
 
@@ -148,7 +148,7 @@ class Cluster:
                 async with connection(Brokers.parse(self.nodes[-1].url)) as client:
                     await subscribe(client, probe, qos=1)
                     async with asyncio.timeout(5):
-                        async for message in Incoming(client):
+                        async for message in client.messages:
                             if message.payload == b"up":
                                 return
             except (TimeoutError, MqttError):

@@ -26,7 +26,6 @@ from gridcourier.errors import ConfigError
 from gridcourier.fileio import atomic_write_text
 from gridcourier.mqtt import (
     Backoff,
-    Incoming,
     connection,
     failover_window,
     keep_connected,
@@ -296,7 +295,7 @@ class MqttLink:
             self.refreshes += 1
 
     async def _receive(self, client: aiomqtt.Client, mine: dict[str, str]) -> None:
-        async for msg in Incoming(client):
+        async for msg in client.messages:
             # only this robot's own topics: some brokers (amqtt 0.12) also hand a new session the
             # retained messages of topics it never subscribed to, such as other robots' plans
             name = mine.get(str(msg.topic))

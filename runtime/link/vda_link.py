@@ -24,7 +24,6 @@ from typing import Any
 
 from gridcourier.mqtt import (
     Backoff,
-    Incoming,
     MqttError,
     connection,
     failover_window,
@@ -105,7 +104,7 @@ class VdaLink:
 
     async def _receive(self, client: Any) -> None:
         mine = {self.topic("order"): "order", self.topic("instantActions"): "instantActions"}
-        async for msg in Incoming(client):
+        async for msg in client.messages:
             name = mine.get(str(msg.topic))
             if name is None:
                 continue
