@@ -686,9 +686,12 @@ class Coordinator:
         assert failover is not None
         checkpoint = failover.checkpoint
         if checkpoint is not None:
-            self.core = self._restore(dict(checkpoint.state), f"the checkpoint of {checkpoint.holder} "
-                                      f"(term {checkpoint.term}, number {checkpoint.seq})")
-            self._dwell_since = {}
+            try:
+                self.core = self._restore(dict(checkpoint.state), f"the checkpoint of {checkpoint.holder} "
+                                          f"(term {checkpoint.term}, number {checkpoint.seq})")
+                self._dwell_since = {}
+            except FleetError as exc:  # retained: raised, it would stop every instance that took over
+                log.warning("failover: refused a checkpoint, serving from what this instance has: %s", exc)
         replay = failover.replay()
         self._replaying = True
         try:

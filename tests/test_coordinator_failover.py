@@ -249,6 +249,22 @@ def test_the_events_a_checkpoint_was_to_be_followed_by_are_sent_by_whoever_takes
             standby._restore({**state, "outbox": outbox}, "a state")
 
 
+def test_a_checkpoint_whose_state_is_not_a_coordinators_is_refused_at_the_takeover() -> None:
+    """A well-formed checkpoint (unsigned: no key) holding a state no coordinator wrote: the
+    instance taking over refuses it in a log line and serves from what it has, never raising."""
+    graph = parse_text_map(GRAPH)
+    standby = Coordinator(graph, CoordinatorConfig(failover=FailoverConfig(instance="b")))
+    assert standby.failover is not None
+    standby.failover.keep(*_state("r1", (0, 0)), latest=True)
+    for state in ({"epochs": "x"}, {"epochs": {"r9": "e"}, "core": {}}, {"epochs": {}, "outbox": "x"}):
+        checkpoint = Checkpoint(holder="a", term=1, seq=1, state=state, created_at=utc_now_iso())
+        standby.failover.checkpoint = None
+        standby.failover.take(CHECKPOINT, checkpoint.to_json().encode())
+        assert standby.failover.checkpoint is not None
+        standby._take_over()
+    assert standby.core.names == ["r1"]  # joined from the state it heard
+
+
 def test_a_refusal_of_another_epoch_is_late_news_and_takes_no_robot_out() -> None:
     graph = parse_text_map(GRAPH)
     coordinator = Coordinator(graph, CoordinatorConfig())
